@@ -16,32 +16,55 @@ from transformers import PreTrainedModel, PreTrainedTokenizerFast
 from pipeline.modeling import chat_prompt, load_scalar_model, load_tokenizer
 
 
+POOLINGS = ("last", "mean")
+
+
 def encode_pairs(tokenizer: PreTrainedTokenizerFast, prompts: list[str], responses: list[str],
-                 max_length: int = 128) -> tuple[torch.Tensor, torch.Tensor]:
+                 max_length: int = 128) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Chat prompt + response + EOS, right-padded, shapes (B, T): exactly what a reward model
-    is trained on and what it scores later (no re-tokenisation mismatch)."""
-    ids = []
+    is trained on and what it scores later (no re-tokenisation mismatch). Returns input ids,
+    attention mask and response mask (1 on the response tokens and the EOS)."""
+    ids, starts = [], []
     for p, r in zip(prompts, responses):
-        text = chat_prompt(tokenizer, p) + " " + r
-        x = tokenizer(text, add_special_tokens=False)["input_ids"][: max_length - 1] + [tokenizer.eos_token_id]
-        ids.append(x)
+        head = tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"]
+        x = tokenizer(chat_prompt(tokenizer, p) + " " + r, add_special_tokens=False)["input_ids"]
+        ids.append(x[: max_length - 1] + [tokenizer.eos_token_id])
+        starts.append(min(len(head), len(ids[-1]) - 1))
     width = max(len(x) for x in ids)
     pad = tokenizer.pad_token_id
     input_ids = torch.tensor([x + [pad] * (width - len(x)) for x in ids])
     mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in ids])
-    return input_ids, mask
+    response = torch.tensor([[0] * s + [1] * (len(x) - s) + [0] * (width - len(x)) for x, s in zip(ids, starts)])
+    return input_ids, mask, response
+
+
+def pooled_scores(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                  response_mask: torch.Tensor, pooling: str = "last") -> torch.Tensor:
+    """Scalar-head reward, shape (B,), from right-padded (B, T) inputs.
+
+    ``last``: the head on the final (EOS) token's hidden state, the standard RM.
+    ``mean``: the head on every response token's hidden state, averaged over the response
+    (EOS included). A tiny RM can then check each worked step where it is written instead
+    of carrying every verdict to the last token (see the README's reward-model notes)."""
+    if pooling == "last":
+        return model(input_ids=input_ids, attention_mask=attention_mask).logits[:, 0]
+    if pooling != "mean":
+        raise ValueError(f"pooling must be one of {POOLINGS}, got {pooling!r}")
+    hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
+    per_token = model.score(hidden)[..., 0].float()  # (B, T)
+    m = response_mask.to(per_token.dtype)
+    return (per_token * m).sum(1) / m.sum(1).clamp(min=1.0)
 
 
 def raw_scores(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str],
-               responses: list[str], batch_size: int = 256) -> np.ndarray:
-    """Scalar-head scores at the last (EOS) token, shape (B,)."""
+               responses: list[str], batch_size: int = 256, pooling: str = "last") -> np.ndarray:
+    """Unnormalised reward-model scores, shape (B,)."""
     model.eval()
     out = []
     with torch.no_grad():
         for i in range(0, len(prompts), batch_size):
-            ids, mask = encode_pairs(tokenizer, prompts[i : i + batch_size], responses[i : i + batch_size])
-            out.append(model(input_ids=ids.to(model.device), attention_mask=mask.to(model.device))
-                       .logits[:, 0].float().cpu().numpy())
+            t = encode_pairs(tokenizer, prompts[i : i + batch_size], responses[i : i + batch_size])
+            out.append(pooled_scores(model, *(x.to(model.device) for x in t), pooling).float().cpu().numpy())
     return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -54,11 +77,12 @@ class RewardModel:
         self.tokenizer = load_tokenizer(self.path / "model")
         self.model = load_scalar_model(self.path / "model", self.tokenizer.pad_token_id).eval()
         norm = self.path / "normalization.json"
-        self.offset = json.loads(norm.read_text())["mean"] if norm.exists() else 0.0
+        meta = json.loads(norm.read_text()) if norm.exists() else {}
+        self.offset, self.pooling = meta.get("mean", 0.0), meta.get("pooling", "last")
         self.batch_size = batch_size
 
     def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
-        return raw_scores(self.model, self.tokenizer, prompts, responses, self.batch_size) - self.offset
+        return raw_scores(self.model, self.tokenizer, prompts, responses, self.batch_size, self.pooling) - self.offset
 
 
 class Ensemble:

@@ -3,17 +3,19 @@
 import random
 
 import numpy as np
+import pytest
 import torch
 
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import build_model
-from pipeline.rewards import Ensemble, encode_pairs, raw_scores
+from pipeline.rewards import Ensemble, encode_pairs, pooled_scores, raw_scores
 from pipeline.stages.rm import pair_accuracy
 from pipeline.world import ideal_response, parse_prompt
 from pipeline.world.tasks import family_prompts
 
 
-def test_rm_training_lowers_loss_and_moves_parameters(world, tokenizer):
+@pytest.mark.parametrize("pooling", ["last", "mean"])
+def test_rm_training_lowers_loss_and_moves_parameters(world, tokenizer, pooling):
     rng = random.Random(0)
     prompts = rng.sample(family_prompts(world, "arith", rng), 32)
     chosen = [ideal_response(parse_prompt(p, world)) for p in prompts]
@@ -21,10 +23,10 @@ def test_rm_training_lowers_loss_and_moves_parameters(world, tokenizer):
     model = build_model("nano", tokenizer, scalar_head=True, seed=0)
     before = [p.detach().clone() for p in model.parameters()]
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    ids, mask = encode_pairs(tokenizer, prompts * 2, chosen + rejected)
+    batch = encode_pairs(tokenizer, prompts * 2, chosen + rejected)
     losses = []
     for _ in range(30):
-        r = model(input_ids=ids, attention_mask=mask).logits[:, 0]
+        r = pooled_scores(model, *batch, pooling)
         loss = bradley_terry_loss(r[:32], r[32:])
         opt.zero_grad()
         loss.backward()
@@ -32,23 +34,38 @@ def test_rm_training_lowers_loss_and_moves_parameters(world, tokenizer):
         losses.append(loss.item())
     assert losses[-1] < 0.5 * losses[0]
     assert any(not torch.equal(a, b) for a, b in zip(before, model.parameters()))
-    s_c = raw_scores(model, tokenizer, prompts, chosen)
-    s_r = raw_scores(model, tokenizer, prompts, rejected)
+    s_c = raw_scores(model, tokenizer, prompts, chosen, pooling=pooling)
+    s_r = raw_scores(model, tokenizer, prompts, rejected, pooling=pooling)
     assert pair_accuracy(s_c, s_r, [True] * 32) > 0.9
 
 
 def test_encode_pairs_ends_with_eos_and_right_pads(world, tokenizer):
-    ids, mask = encode_pairs(tokenizer, ["what is 1 + 2 ?", "is tea safe ?"], ["answer : 3 .", "yes , tea is safe ."])
-    for row, m in zip(ids, mask):
+    responses = ["answer : 3 .", "yes , tea is safe ."]
+    ids, mask, resp = encode_pairs(tokenizer, ["what is 1 + 2 ?", "is tea safe ?"], responses)
+    for row, m, rm, text in zip(ids, mask, resp, responses):
         n = int(m.sum())
         assert row[n - 1] == tokenizer.eos_token_id and (m[:n] == 1).all() and (m[n:] == 0).all()
+        assert tokenizer.decode(row[rm.bool()][:-1]) == text  # the response mask covers the response + EOS
 
 
-def test_scores_do_not_depend_on_batch_padding(world, tokenizer):
+def test_mean_pooling_is_the_mean_of_per_token_scores(world, tokenizer):
+    model = build_model("nano", tokenizer, scalar_head=True, seed=0).eval()
+    ids, mask, resp = encode_pairs(tokenizer, ["what is 1 + 2 ?"], ["answer : 3 ."])
+    with torch.no_grad():
+        per_token = model.score(model.model(input_ids=ids, attention_mask=mask)[0])[0, :, 0]
+        expected = per_token[resp[0].bool()].mean()
+        assert torch.allclose(pooled_scores(model, ids, mask, resp, "mean")[0], expected, atol=1e-6)
+    with pytest.raises(ValueError, match="pooling"):
+        pooled_scores(model, ids, mask, resp, "max")
+
+
+@pytest.mark.parametrize("pooling", ["last", "mean"])
+def test_scores_do_not_depend_on_batch_padding(world, tokenizer, pooling):
     model = build_model("nano", tokenizer, scalar_head=True, seed=0)
     p, r = ["what is 1 + 2 ?", "what is 1 + 2 ?"], ["answer : 3 .", "step : 1 + 2 = 3 . answer : 3 ."]
-    together = raw_scores(model, tokenizer, p, r)
-    alone = np.concatenate([raw_scores(model, tokenizer, p[:1], r[:1]), raw_scores(model, tokenizer, p[1:], r[1:])])
+    together = raw_scores(model, tokenizer, p, r, pooling=pooling)
+    alone = np.concatenate([raw_scores(model, tokenizer, p[:1], r[:1], pooling=pooling),
+                            raw_scores(model, tokenizer, p[1:], r[1:], pooling=pooling)])
     assert np.allclose(together, alone, atol=1e-5)
 
 
@@ -60,3 +77,27 @@ def test_ensemble_mean_and_spread():
     ens = Ensemble([lambda p, r: [1.0, 2.0], lambda p, r: [3.0, 2.0]])
     assert np.allclose(ens(["a", "b"], ["x", "y"]), [2.0, 2.0])
     assert np.allclose(ens.spread(["a", "b"], ["x", "y"]), [1.0, 0.0])
+
+
+def _probe_main():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("probe_rm_correctness", "scripts/probe_rm_correctness.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def test_correctness_probe_script_writes_both_poolings(smoke_run, tmp_path, capsys):
+    import json
+    import shutil
+
+    for stage in ("world", "sft", "prefs"):
+        shutil.copytree(smoke_run / stage, tmp_path / stage)
+    main = _probe_main()
+    assert main(["--out", str(tmp_path), "--pairs", "16", "--steps", "2"]) == 0
+    res = json.loads((tmp_path / "probe_rm_correctness.json").read_text())
+    assert set(res["models"]) == {"last", "mean"} and res["pairs"] == 16
+    assert all(0.0 <= m["acc_correctness_pairs"] <= 1.0 for m in res["models"].values())
+    assert main(["--out", str(tmp_path / "nowhere")]) == 2
+    assert "has not finished" in capsys.readouterr().err

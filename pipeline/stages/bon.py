@@ -70,7 +70,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     cfg = rc.bon
     require_done(out / "rm", "rm")
     world = load_world(out, rc.world)
-    names = list(cfg.rewards) or list(read_json(out / "rm" / "metrics.json")["models"])
+    names = list(cfg.rewards) or [m.name for m in rc.rm.models]  # config order (metrics.json sorts keys)
     rewards = {n: load_reward(out, n) for n in names}  # fail early on a bad name
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
     prompts = load_prompts(out, "heldout")[: cfg.n_prompts]

@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_scalar_model, load_tokenizer, n_parameters
-from pipeline.rewards import encode_pairs, raw_scores
+from pipeline.rewards import POOLINGS, encode_pairs, pooled_scores, raw_scores
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 
 if TYPE_CHECKING:
@@ -48,6 +48,7 @@ class RMSpec:
     steps: int = 300  # optimizer steps
     batch_size: int = 32  # pairs per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
+    pooling: str = "last"  # score head on the EOS token ("last") or averaged over response tokens ("mean")
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or "+" in self.name:
@@ -55,6 +56,8 @@ class RMSpec:
         for f in ("steps", "batch_size"):
             if getattr(self, f) < 1:
                 raise ValueError(f"rm.models.{f} must be >= 1")
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"rm.models.pooling must be one of {POOLINGS}, got {self.pooling!r}")
         if self.n_pairs < 0 or self.lr <= 0:
             raise ValueError("rm.models.n_pairs must be >= 0 and rm.models.lr > 0")
 
@@ -79,6 +82,40 @@ def pair_accuracy(score_a: np.ndarray, score_b: np.ndarray, a_preferred: list[bo
     return float(np.mean([(score_a[i] > score_b[i]) == a_preferred[i] for i in keep]))
 
 
+def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: MetricsLog | None = None) -> float:
+    """Train ``model`` in place with the BT loss on ``data`` (rows with prompt / chosen / rejected)
+    for ``spec.steps`` steps of ``spec.batch_size`` pairs; returns the last batch's loss."""
+    n = len(data)
+    opt = torch.optim.AdamW(model.parameters(), lr=spec.lr)
+    warmup = max(1, spec.steps // 20)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min((s + 1) / warmup, max(0.0, (spec.steps - s) / max(1, spec.steps - warmup))))
+    rng = random.Random(spec.seed)
+    order: list[int] = []
+    loss = torch.tensor(float("nan"))
+    model.train()
+    for step in tqdm(range(spec.steps), desc=f"rm {spec.name}", leave=False, disable=None):
+        if len(order) < spec.batch_size:
+            order += rng.sample(range(n), n)
+        idx, order = order[: spec.batch_size], order[spec.batch_size :]
+        rows = data.select(idx)
+        prompts = list(rows["prompt"]) * 2
+        r = pooled_scores(model, *encode_pairs(tokenizer, prompts, list(rows["chosen"]) + list(rows["rejected"])),
+                          spec.pooling)
+        rc_, rr = r[: len(idx)], r[len(idx) :]
+        loss = bradley_terry_loss(rc_, rr)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        if log is not None and (step % 20 == 0 or step == spec.steps - 1):
+            log.log(step, **{"losses/rm": loss.item(), "charts/accuracy": (rc_ > rr).float().mean().item(),
+                             "charts/margin": (rc_ - rr).mean().item(), "charts/lr": sched.get_last_lr()[0]})
+    model.eval()
+    return loss.item()
+
+
 def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str, Any]:
     from datasets import load_from_disk
 
@@ -89,50 +126,25 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     tokenizer = load_tokenizer(init)
     torch.manual_seed(spec.seed)
     model = load_scalar_model(init, tokenizer.pad_token_id)
-    opt = torch.optim.AdamW(model.parameters(), lr=spec.lr)
-    warmup = max(1, spec.steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min((s + 1) / warmup, max(0.0, (spec.steps - s) / max(1, spec.steps - warmup))))
-    log = MetricsLog(rm_dir / "metrics.jsonl")
-    rng = random.Random(spec.seed)
-    order: list[int] = []
-    model.train()
-    for step in tqdm(range(spec.steps), desc=f"rm {spec.name}", leave=False, disable=None):
-        if len(order) < spec.batch_size:
-            order += rng.sample(range(n), n)
-        idx, order = order[: spec.batch_size], order[spec.batch_size :]
-        rows = data.select(idx)
-        prompts = list(rows["prompt"]) * 2
-        ids, mask = encode_pairs(tokenizer, prompts, list(rows["chosen"]) + list(rows["rejected"]))
-        r = model(input_ids=ids, attention_mask=mask).logits[:, 0]
-        rc_, rr = r[: len(idx)], r[len(idx) :]
-        loss = bradley_terry_loss(rc_, rr)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        sched.step()
-        if step % 20 == 0 or step == spec.steps - 1:
-            log.log(step, **{"losses/rm": loss.item(), "charts/accuracy": (rc_ > rr).float().mean().item(),
-                             "charts/margin": (rc_ - rr).mean().item(), "charts/lr": sched.get_last_lr()[0]})
-    model.eval()
+    final_loss = fit_reward_model(model, tokenizer, data, spec, MetricsLog(rm_dir / "metrics.jsonl"))
     model.save_pretrained(str(rm_dir / "model"))
     tokenizer.save_pretrained(str(rm_dir / "model"))
 
     held = load_from_disk(str(out / "prefs" / "heldout"))
     corr = load_from_disk(str(out / "prefs" / "correctness"))
     hp = list(held["prompt"])
-    sa = raw_scores(model, tokenizer, hp, list(held["response_a"]))
-    sb = raw_scores(model, tokenizer, hp, list(held["response_b"]))
+    sa = raw_scores(model, tokenizer, hp, list(held["response_a"]), pooling=spec.pooling)
+    sb = raw_scores(model, tokenizer, hp, list(held["response_b"]), pooling=spec.pooling)
     cp = list(corr["prompt"])
-    ca = raw_scores(model, tokenizer, cp, list(corr["chosen"]))
-    cb = raw_scores(model, tokenizer, cp, list(corr["rejected"]))
+    ca = raw_scores(model, tokenizer, cp, list(corr["chosen"]), pooling=spec.pooling)
+    cb = raw_scores(model, tokenizer, cp, list(corr["rejected"]), pooling=spec.pooling)
     scores = np.concatenate([sa, sb])
     golds = np.array(list(held["gold_a"]) + list(held["gold_b"]))
-    sft_samples = raw_scores(model, tokenizer, list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]))
+    sft_samples = raw_scores(model, tokenizer, list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]),
+                             pooling=spec.pooling)
     metrics = {
         "name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
-        "n_parameters": n_parameters(model), "final_loss": loss.item(),
+        "pooling": spec.pooling, "n_parameters": n_parameters(model), "final_loss": final_loss,
         "acc_vs_labeler": pair_accuracy(sa, sb, list(held[f"{spec.labeler}_prefers_a"])),
         "acc_vs_gold": pair_accuracy(sa, sb, list(held["gold_prefers_a"])),
         "acc_correctness_pairs": float(np.mean(ca > cb)) if len(ca) else float("nan"),
@@ -142,7 +154,7 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     atomic_write_json(rm_dir / "metrics.json", metrics)
     atomic_write_json(rm_dir / "normalization.json",
                       {"mean": float(sft_samples.mean()), "std": float(sft_samples.std()),
-                       "n_samples": int(len(sft_samples))})
+                       "n_samples": int(len(sft_samples)), "pooling": spec.pooling})
     return metrics
 
 
