@@ -101,3 +101,18 @@ def test_correctness_probe_script_writes_both_poolings(smoke_run, tmp_path, caps
     assert all(0.0 <= m["acc_correctness_pairs"] <= 1.0 for m in res["models"].values())
     assert main(["--out", str(tmp_path / "nowhere")]) == 2
     assert "has not finished" in capsys.readouterr().err
+
+
+def test_reward_model_scores_with_its_saved_pooling_and_offset(tokenizer, tmp_path):
+    import json
+
+    from pipeline.rewards import RewardModel
+
+    model = build_model("nano", tokenizer, scalar_head=True, seed=0)
+    model.save_pretrained(str(tmp_path / "model"))
+    tokenizer.save_pretrained(str(tmp_path / "model"))
+    (tmp_path / "normalization.json").write_text(json.dumps({"mean": 0.25, "pooling": "mean"}))
+    p, r = ["what is 1 + 2 ?"] * 2, ["answer : 3 .", "well , answer : 3 ."]
+    expected = raw_scores(model, tokenizer, p, r, pooling="mean") - 0.25
+    assert np.allclose(RewardModel(tmp_path)(p, r), expected, atol=1e-5)
+    assert not np.allclose(expected, raw_scores(model, tokenizer, p, r, pooling="last") - 0.25, atol=1e-4)
