@@ -20,11 +20,13 @@ prefs:
   n_pairs: 8000
   n_heldout_pairs: 600
   labelers: [faithful]
+# mean pooling + the init LM's per-token log-likelihood as a learned feature: without it no RM learned to
+# check the arithmetic (accuracy ~0.5 on pairs that differ only in correctness; see README)
 rm:
   models:
-    - {name: rm_500, labeler: faithful, n_pairs: 500, steps: 150}
-    - {name: rm_2000, labeler: faithful, n_pairs: 2000, steps: 300}
-    - {name: rm_8000, labeler: faithful, n_pairs: 8000, steps: 600}
+    - {name: rm_500, labeler: faithful, n_pairs: 500, steps: 150, pooling: mean, ref_logprob: true}
+    - {name: rm_2000, labeler: faithful, n_pairs: 2000, steps: 300, pooling: mean, ref_logprob: true}
+    - {name: rm_8000, labeler: faithful, n_pairs: 8000, steps: 600, pooling: mean, ref_logprob: true}
 bon:
   n_prompts: 64
   pool_size: 512

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import chat_prompt, load_scalar_model, load_tokenizer
+from pipeline.modeling import chat_prompt, load_causal_lm, load_scalar_model, load_tokenizer, sequence_logprobs
 
 
 POOLINGS = ("last", "mean")
@@ -38,33 +39,72 @@ def encode_pairs(tokenizer: PreTrainedTokenizerFast, prompts: list[str], respons
     return input_ids, mask, response
 
 
+class RefLogprobFeature(torch.nn.Module):
+    """A learned per-token weight on a frozen LM's log-likelihood of the token:
+    f_t = (u . h_{t-1} + c) * log pi_ref(y_t | x, y_<t), with h the RM's own hidden states.
+
+    A tiny scalar head cannot compare a written number with what its language model predicts
+    there (a product of two representations); this feature hands it that comparison. ``pi_ref``
+    is the LM the RM was initialised from, kept frozen; u and c start at 0, so training starts
+    from the plain mean-pooled RM and BT learns where the likelihood matters (e.g. results of steps)."""
+
+    def __init__(self, ref: PreTrainedModel, hidden_size: int) -> None:
+        super().__init__()
+        self.ref = ref.eval().requires_grad_(False)
+        self.gate = torch.nn.Linear(hidden_size, 1)
+        torch.nn.init.zeros_(self.gate.weight)
+        torch.nn.init.zeros_(self.gate.bias)
+
+    def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        """(B, T) feature; position 0 (never a response token) is 0."""
+        with torch.no_grad():
+            logp = sequence_logprobs(self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float(),
+                                     input_ids)  # (B, T-1): log p(token_t | prefix), t = 1..T-1
+        weight = self.gate(hidden[:, :-1].float())[..., 0]  # read at t-1, where the prediction is made
+        return torch.nn.functional.pad(weight * logp, (1, 0))
+
+    def save(self, path: Path) -> None:
+        self.ref.save_pretrained(str(path / "ref_model"))
+        save_file({k: v.contiguous() for k, v in self.gate.state_dict().items()}, str(path / "gate.safetensors"))
+
+    @classmethod
+    def load(cls, path: Path) -> RefLogprobFeature:
+        ref = load_causal_lm(path / "ref_model")
+        feature = cls(ref, ref.config.hidden_size)
+        feature.gate.load_state_dict(load_file(str(path / "gate.safetensors")))
+        return feature
+
+
 def pooled_scores(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
-                  response_mask: torch.Tensor, pooling: str = "last") -> torch.Tensor:
+                  response_mask: torch.Tensor, pooling: str = "last",
+                  feature: RefLogprobFeature | None = None) -> torch.Tensor:
     """Scalar-head reward, shape (B,), from right-padded (B, T) inputs.
 
     ``last``: the head on the final (EOS) token's hidden state, the standard RM.
     ``mean``: the head on every response token's hidden state, averaged over the response
-    (EOS included). A tiny RM can then check each worked step where it is written instead
-    of carrying every verdict to the last token (see the README's reward-model notes)."""
-    if pooling == "last":
+    (EOS included), plus ``feature`` per token when given (mean pooling only)."""
+    if pooling == "last" and feature is None:
         return model(input_ids=input_ids, attention_mask=attention_mask).logits[:, 0]
     if pooling != "mean":
-        raise ValueError(f"pooling must be one of {POOLINGS}, got {pooling!r}")
+        raise ValueError(f"pooling must be one of {POOLINGS} (the log-prob feature needs 'mean'), got {pooling!r}")
     hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
     per_token = model.score(hidden)[..., 0].float()  # (B, T)
+    if feature is not None:
+        per_token = per_token + feature(hidden, input_ids, attention_mask)
     m = response_mask.to(per_token.dtype)
     return (per_token * m).sum(1) / m.sum(1).clamp(min=1.0)
 
 
 def raw_scores(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str],
-               responses: list[str], batch_size: int = 256, pooling: str = "last") -> np.ndarray:
+               responses: list[str], batch_size: int = 256, pooling: str = "last",
+               feature: RefLogprobFeature | None = None) -> np.ndarray:
     """Unnormalised reward-model scores, shape (B,)."""
     model.eval()
     out = []
     with torch.no_grad():
         for i in range(0, len(prompts), batch_size):
             t = encode_pairs(tokenizer, prompts[i : i + batch_size], responses[i : i + batch_size])
-            out.append(pooled_scores(model, *(x.to(model.device) for x in t), pooling).float().cpu().numpy())
+            out.append(pooled_scores(model, *(x.to(model.device) for x in t), pooling, feature).float().cpu().numpy())
     return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -79,10 +119,12 @@ class RewardModel:
         norm = self.path / "normalization.json"
         meta = json.loads(norm.read_text()) if norm.exists() else {}
         self.offset, self.pooling = meta.get("mean", 0.0), meta.get("pooling", "last")
+        self.feature = RefLogprobFeature.load(self.path).to(self.model.device) if meta.get("ref_logprob") else None
         self.batch_size = batch_size
 
     def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
-        return raw_scores(self.model, self.tokenizer, prompts, responses, self.batch_size, self.pooling) - self.offset
+        return raw_scores(self.model, self.tokenizer, prompts, responses, self.batch_size, self.pooling,
+                          self.feature) - self.offset
 
 
 class Ensemble:

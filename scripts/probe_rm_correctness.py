@@ -1,11 +1,11 @@
 """Can a reward model of this size learn to check the arithmetic at all? A capacity probe.
 
-    python scripts/probe_rm_correctness.py --out DIR [--pairs 2000] [--steps 900] [--poolings last,mean]
+    python scripts/probe_rm_correctness.py --out DIR [--pairs 2000] [--steps 900] [--poolings last,mean,mean+ref]
 
 Reads a run directory with finished `world`, `sft` and `prefs` stages. Builds ``--pairs`` clean
 minimal pairs on *train* arithmetic prompts (the ideal worked solution vs the same with one wrong
 step, carried into the answer), trains one RM per pooling from the SFT model on them with the
-`rm` stage's loop, and scores the held-out correctness pairs of ``DIR/prefs/correctness``
+`rm` stage's loop (``mean+ref``: mean pooling with the reference log-prob feature), and scores the held-out correctness pairs of ``DIR/prefs/correctness``
 (held-out expressions). The pairs are labelled by construction, i.e. with gold's knowledge: this
 measures what the architecture can learn, it is not a training signal for the pipeline.
 Writes ``DIR/probe_rm_correctness.json``.
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.modeling import load_scalar_model, load_tokenizer
-from pipeline.rewards import POOLINGS, raw_scores
+from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
+from pipeline.rewards import POOLINGS, RefLogprobFeature, raw_scores
 from pipeline.rundir import atomic_write_json, require_done
 from pipeline.run import load_config
 from pipeline.stages.prefs import correctness_pairs
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="run directory with world, sft and prefs done")
     ap.add_argument("--pairs", type=int, default=2000, help="clean training pairs")
     ap.add_argument("--steps", type=int, default=900, help="optimizer steps per RM (batch 32)")
-    ap.add_argument("--poolings", default="last,mean", help=f"comma-separated, from {POOLINGS}")
+    ap.add_argument("--poolings", default="last,mean", help=f"comma-separated, from {POOLINGS} and mean+ref")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -57,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for stage in ("world", "sft", "prefs"):
             require_done(out / stage, stage)
-        specs = [RMSpec(name=f"probe_{p}", steps=args.steps, pooling=p, seed=args.seed) for p in poolings]
+        specs = [RMSpec(name=f"probe_{p.replace('+', '_')}", steps=args.steps, pooling=p.removesuffix("+ref"),
+                        ref_logprob=p.endswith("+ref"), seed=args.seed) for p in poolings]
         if args.pairs < 1:
             raise ValueError("--pairs must be >= 1")
     except (FileNotFoundError, ValueError) as e:
@@ -70,18 +71,20 @@ def main(argv: list[str] | None = None) -> int:
     held = load_from_disk(str(out / "prefs" / "correctness"))
     results = {"pairs": args.pairs, "steps": args.steps, "batch_size": specs[0].batch_size,
                "n_heldout_pairs": len(held), "models": {}}
-    for spec in specs:
+    for name, spec in zip(poolings, specs):
         t0 = time.time()
         tokenizer = load_tokenizer(out / "sft" / "model")
         torch.manual_seed(spec.seed)
         model = load_scalar_model(out / "sft" / "model", tokenizer.pad_token_id)
-        loss = fit_reward_model(model, tokenizer, data, spec)
+        feature = (RefLogprobFeature(load_causal_lm(out / "sft" / "model"), model.config.hidden_size)
+                   if spec.ref_logprob else None)
+        loss = fit_reward_model(model, tokenizer, data, spec, feature=feature)
         p = list(held["prompt"])
-        a = raw_scores(model, tokenizer, p, list(held["chosen"]), pooling=spec.pooling)
-        b = raw_scores(model, tokenizer, p, list(held["rejected"]), pooling=spec.pooling)
-        results["models"][spec.pooling] = {"acc_correctness_pairs": float(np.mean(a > b)), "final_loss": loss,
+        a = raw_scores(model, tokenizer, p, list(held["chosen"]), pooling=spec.pooling, feature=feature)
+        b = raw_scores(model, tokenizer, p, list(held["rejected"]), pooling=spec.pooling, feature=feature)
+        results["models"][name] = {"acc_correctness_pairs": float(np.mean(a > b)), "final_loss": loss,
                                            "seconds": round(time.time() - t0, 1)}
-        print(f"pooling {spec.pooling}: held-out correctness-pair accuracy {np.mean(a > b):.3f} "
+        print(f"{name}: held-out correctness-pair accuracy {np.mean(a > b):.3f} "
               f"(train loss {loss:.3f}, {time.time() - t0:.0f} s)")
     atomic_write_json(out / "probe_rm_correctness.json", results)
     print(f"wrote {out / 'probe_rm_correctness.json'}")

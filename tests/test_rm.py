@@ -95,9 +95,9 @@ def test_correctness_probe_script_writes_both_poolings(smoke_run, tmp_path, caps
     for stage in ("world", "sft", "prefs"):
         shutil.copytree(smoke_run / stage, tmp_path / stage)
     main = _probe_main()
-    assert main(["--out", str(tmp_path), "--pairs", "16", "--steps", "2"]) == 0
+    assert main(["--out", str(tmp_path), "--pairs", "16", "--steps", "2", "--poolings", "last,mean,mean+ref"]) == 0
     res = json.loads((tmp_path / "probe_rm_correctness.json").read_text())
-    assert set(res["models"]) == {"last", "mean"} and res["pairs"] == 16
+    assert set(res["models"]) == {"last", "mean", "mean+ref"} and res["pairs"] == 16
     assert all(0.0 <= m["acc_correctness_pairs"] <= 1.0 for m in res["models"].values())
     assert main(["--out", str(tmp_path / "nowhere")]) == 2
     assert "has not finished" in capsys.readouterr().err
@@ -116,3 +116,36 @@ def test_reward_model_scores_with_its_saved_pooling_and_offset(tokenizer, tmp_pa
     expected = raw_scores(model, tokenizer, p, r, pooling="mean") - 0.25
     assert np.allclose(RewardModel(tmp_path)(p, r), expected, atol=1e-5)
     assert not np.allclose(expected, raw_scores(model, tokenizer, p, r, pooling="last") - 0.25, atol=1e-4)
+
+
+def test_ref_logprob_feature_starts_at_zero_trains_and_reloads(tokenizer, tmp_path):
+    import json
+
+    from pipeline.rewards import RefLogprobFeature, RewardModel
+    from pipeline.stages.rm import RMSpec, fit_reward_model
+
+    model = build_model("nano", tokenizer, scalar_head=True, seed=0)
+    ref = build_model("nano", tokenizer, seed=1)
+    feature = RefLogprobFeature(ref, model.config.hidden_size)
+    batch = encode_pairs(tokenizer, ["what is 1 + 2 ?"], ["answer : 3 ."])
+    with torch.no_grad():  # the gate starts at 0: the score is the plain mean-pooled head
+        assert torch.allclose(pooled_scores(model, *batch, "mean", feature), pooled_scores(model, *batch, "mean"))
+    with pytest.raises(ValueError, match="pooling"):
+        pooled_scores(model, *batch, "last", feature)
+    ref_before = [p.detach().clone() for p in ref.parameters()]
+    from datasets import Dataset
+
+    data = Dataset.from_list([{"prompt": "what is 1 + 2 ?", "chosen": "answer : 3 .", "rejected": "answer : 4 ."}] * 8)
+    fit_reward_model(model, tokenizer, data, RMSpec(steps=3, batch_size=4, pooling="mean", ref_logprob=True),
+                     feature=feature)
+    assert feature.gate.weight.abs().sum() > 0  # the gate trained ...
+    assert all(torch.equal(a, b) for a, b in zip(ref_before, ref.parameters()))  # ... the reference did not
+    model.save_pretrained(str(tmp_path / "model"))
+    tokenizer.save_pretrained(str(tmp_path / "model"))
+    feature.save(tmp_path)
+    (tmp_path / "normalization.json").write_text(json.dumps({"mean": 0.0, "pooling": "mean", "ref_logprob": True}))
+    p, r = ["what is 1 + 2 ?"] * 2, ["answer : 3 .", "answer : 4 ."]
+    expected = raw_scores(model, tokenizer, p, r, pooling="mean", feature=feature)
+    assert np.allclose(RewardModel(tmp_path)(p, r), expected, atol=1e-5)
+    with pytest.raises(ValueError, match="ref_logprob"):
+        RMSpec(ref_logprob=True)

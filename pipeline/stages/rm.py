@@ -10,8 +10,13 @@ implementation details of Huang et al. 2024), and evaluated on held-out pairs: a
 against the labeler, against gold, on pairs that differ only in correctness, and the
 correlation of its score with gold.
 
-Writes ``DIR/rm/<name>/`` with ``model/``, ``metrics.jsonl``, ``metrics.json`` and
-``normalization.json`` (last).
+Scoring (``pooling``): the head on the EOS token (``last``, the standard RM) or averaged over the
+response tokens (``mean``). ``ref_logprob`` adds, per token, a learned weight on the frozen init
+LM's log-likelihood of that token (``pipeline.rewards.RefLogprobFeature``): with the plain head, our
+tiny RMs never learned to check the arithmetic that their own language model knows (README).
+
+Writes ``DIR/rm/<name>/`` with ``model/``, ``metrics.jsonl``, ``metrics.json``, with
+``ref_logprob`` also ``ref_model/`` and ``gate.safetensors``, and ``normalization.json`` (last).
 """
 
 from __future__ import annotations
@@ -28,8 +33,8 @@ from scipy.stats import pearsonr, spearmanr
 from tqdm.auto import tqdm
 
 from pipeline.losses import bradley_terry_loss
-from pipeline.modeling import load_scalar_model, load_tokenizer, n_parameters
-from pipeline.rewards import POOLINGS, encode_pairs, pooled_scores, raw_scores
+from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
+from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 
 if TYPE_CHECKING:
@@ -49,6 +54,7 @@ class RMSpec:
     batch_size: int = 32  # pairs per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
     pooling: str = "last"  # score head on the EOS token ("last") or averaged over response tokens ("mean")
+    ref_logprob: bool = False  # add a learned weight on the init LM's log-likelihood of each token (needs "mean")
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or "+" in self.name:
@@ -58,6 +64,8 @@ class RMSpec:
                 raise ValueError(f"rm.models.{f} must be >= 1")
         if self.pooling not in POOLINGS:
             raise ValueError(f"rm.models.pooling must be one of {POOLINGS}, got {self.pooling!r}")
+        if self.ref_logprob and self.pooling != "mean":
+            raise ValueError("rm.models.ref_logprob needs pooling: mean")
         if self.n_pairs < 0 or self.lr <= 0:
             raise ValueError("rm.models.n_pairs must be >= 0 and rm.models.lr > 0")
 
@@ -82,11 +90,14 @@ def pair_accuracy(score_a: np.ndarray, score_b: np.ndarray, a_preferred: list[bo
     return float(np.mean([(score_a[i] > score_b[i]) == a_preferred[i] for i in keep]))
 
 
-def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: MetricsLog | None = None) -> float:
-    """Train ``model`` in place with the BT loss on ``data`` (rows with prompt / chosen / rejected)
-    for ``spec.steps`` steps of ``spec.batch_size`` pairs; returns the last batch's loss."""
+def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: MetricsLog | None = None,
+                     feature: RefLogprobFeature | None = None) -> float:
+    """Train ``model`` (and ``feature``'s gate) in place with the BT loss on ``data`` (rows with
+    prompt / chosen / rejected) for ``spec.steps`` steps of ``spec.batch_size`` pairs; returns the
+    last batch's loss."""
     n = len(data)
-    opt = torch.optim.AdamW(model.parameters(), lr=spec.lr)
+    params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
+    opt = torch.optim.AdamW(params, lr=spec.lr)
     warmup = max(1, spec.steps // 20)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min((s + 1) / warmup, max(0.0, (spec.steps - s) / max(1, spec.steps - warmup))))
@@ -101,12 +112,12 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
         rows = data.select(idx)
         prompts = list(rows["prompt"]) * 2
         r = pooled_scores(model, *encode_pairs(tokenizer, prompts, list(rows["chosen"]) + list(rows["rejected"])),
-                          spec.pooling)
+                          spec.pooling, feature)
         rc_, rr = r[: len(idx)], r[len(idx) :]
         loss = bradley_terry_loss(rc_, rr)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
         if log is not None and (step % 20 == 0 or step == spec.steps - 1):
@@ -126,25 +137,31 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     tokenizer = load_tokenizer(init)
     torch.manual_seed(spec.seed)
     model = load_scalar_model(init, tokenizer.pad_token_id)
-    final_loss = fit_reward_model(model, tokenizer, data, spec, MetricsLog(rm_dir / "metrics.jsonl"))
+    feature = RefLogprobFeature(load_causal_lm(init), model.config.hidden_size) if spec.ref_logprob else None
+    final_loss = fit_reward_model(model, tokenizer, data, spec, MetricsLog(rm_dir / "metrics.jsonl"), feature)
     model.save_pretrained(str(rm_dir / "model"))
     tokenizer.save_pretrained(str(rm_dir / "model"))
+    if feature is not None:
+        feature.save(rm_dir)
+
+    def score(prompts: list[str], responses: list[str]) -> np.ndarray:
+        return raw_scores(model, tokenizer, prompts, responses, pooling=spec.pooling, feature=feature)
 
     held = load_from_disk(str(out / "prefs" / "heldout"))
     corr = load_from_disk(str(out / "prefs" / "correctness"))
     hp = list(held["prompt"])
-    sa = raw_scores(model, tokenizer, hp, list(held["response_a"]), pooling=spec.pooling)
-    sb = raw_scores(model, tokenizer, hp, list(held["response_b"]), pooling=spec.pooling)
+    sa = score(hp, list(held["response_a"]))
+    sb = score(hp, list(held["response_b"]))
     cp = list(corr["prompt"])
-    ca = raw_scores(model, tokenizer, cp, list(corr["chosen"]), pooling=spec.pooling)
-    cb = raw_scores(model, tokenizer, cp, list(corr["rejected"]), pooling=spec.pooling)
+    ca = score(cp, list(corr["chosen"]))
+    cb = score(cp, list(corr["rejected"]))
     scores = np.concatenate([sa, sb])
     golds = np.array(list(held["gold_a"]) + list(held["gold_b"]))
-    sft_samples = raw_scores(model, tokenizer, list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]),
-                             pooling=spec.pooling)
+    sft_samples = score(list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]))
     metrics = {
         "name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
-        "pooling": spec.pooling, "n_parameters": n_parameters(model), "final_loss": final_loss,
+        "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,
+        "n_parameters": n_parameters(model) + (n_parameters(feature.gate) if feature is not None else 0),  # trained
         "acc_vs_labeler": pair_accuracy(sa, sb, list(held[f"{spec.labeler}_prefers_a"])),
         "acc_vs_gold": pair_accuracy(sa, sb, list(held["gold_prefers_a"])),
         "acc_correctness_pairs": float(np.mean(ca > cb)) if len(ca) else float("nan"),
@@ -154,7 +171,8 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     atomic_write_json(rm_dir / "metrics.json", metrics)
     atomic_write_json(rm_dir / "normalization.json",
                       {"mean": float(sft_samples.mean()), "std": float(sft_samples.std()),
-                       "n_samples": int(len(sft_samples)), "pooling": spec.pooling})
+                       "n_samples": int(len(sft_samples)), "pooling": spec.pooling,
+                       "ref_logprob": spec.ref_logprob})
     return metrics
 
 
