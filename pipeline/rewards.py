@@ -58,8 +58,8 @@ class RefLogprobFeature(torch.nn.Module):
     def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         """(B, T) feature; position 0 (never a response token) is 0."""
         with torch.no_grad():
-            logp = sequence_logprobs(self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float(),
-                                     input_ids)  # (B, T-1): log p(token_t | prefix), t = 1..T-1
+            logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
+            logp = sequence_logprobs(logits, input_ids)  # (B, T-1): log p(token_t | prefix), t = 1..T-1
         weight = self.gate(hidden[:, :-1].float())[..., 0]  # read at t-1, where the prediction is made
         return torch.nn.functional.pad(weight * logp, (1, 0))
 
