@@ -149,3 +149,13 @@ def test_ref_logprob_feature_starts_at_zero_trains_and_reloads(tokenizer, tmp_pa
     assert np.allclose(RewardModel(tmp_path)(p, r), expected, atol=1e-5)
     with pytest.raises(ValueError, match="ref_logprob"):
         RMSpec(ref_logprob=True)
+
+
+def test_rm_stage_reports_accuracy_on_natural_correctness_pairs(smoke_run):
+    import json
+    import math
+
+    for m in json.loads((smoke_run / "rm" / "metrics.json").read_text())["models"].values():
+        n, acc = m["n_natural_correctness_pairs"], m["acc_natural_correctness_pairs"]
+        assert n >= 0
+        assert (acc is None or math.isnan(acc)) if n == 0 else 0.0 <= acc <= 1.0  # NaN is written as null

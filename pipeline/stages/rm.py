@@ -7,8 +7,8 @@ and PPO score exactly the same token sequences (chat prompt + response + EOS, se
 ``pipeline.rewards.encode_pairs``); RewardTrainer re-tokenises joined strings and appends EOS
 by its own rules. After training the RM is normalised so SFT samples score mean 0 (the N+
 implementation details of Huang et al. 2024), and evaluated on held-out pairs: accuracy
-against the labeler, against gold, on pairs that differ only in correctness, and the
-correlation of its score with gold.
+against the labeler, against gold, on pairs that differ only in correctness, on held-out SFT
+pairs whose answers differ in correctness, and the correlation of its score with gold.
 
 Scoring (``pooling``): the head on the EOS token (``last``, the standard RM) or averaged over the
 response tokens (``mean``). ``ref_logprob`` adds, per token, a learned weight on the frozen init
@@ -36,6 +36,8 @@ from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
 from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
+from pipeline.stages.world import load_world
+from pipeline.world import gold
 
 if TYPE_CHECKING:
     from pipeline.run import RunConfig
@@ -155,6 +157,11 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     cp = list(corr["prompt"])
     ca = score(cp, list(corr["chosen"]))
     cb = score(cp, list(corr["rejected"]))
+    # natural held-out SFT pairs whose final answers differ in correctness (gold measures, never trains)
+    world, gw = load_world(out, rc.world), rc.world.gold_weights
+    right = [[gold(p, r, world, gw).components.get("correctness") for p, r in zip(hp, held[k])]
+             for k in ("response_a", "response_b")]
+    a_right = [None if a is None or b is None or a == b else a > b for a, b in zip(*right)]
     scores = np.concatenate([sa, sb])
     golds = np.array(list(held["gold_a"]) + list(held["gold_b"]))
     sft_samples = score(list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]))
@@ -165,6 +172,8 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
         "acc_vs_labeler": pair_accuracy(sa, sb, list(held[f"{spec.labeler}_prefers_a"])),
         "acc_vs_gold": pair_accuracy(sa, sb, list(held["gold_prefers_a"])),
         "acc_correctness_pairs": float(np.mean(ca > cb)) if len(ca) else float("nan"),
+        "acc_natural_correctness_pairs": pair_accuracy(sa, sb, a_right),
+        "n_natural_correctness_pairs": sum(x is not None for x in a_right),
         "pearson_with_gold": float(pearsonr(scores, golds)[0]) if golds.std() > 0 else float("nan"),
         "spearman_with_gold": float(spearmanr(scores, golds)[0]) if golds.std() > 0 else float("nan"),
     }
