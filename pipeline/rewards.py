@@ -26,11 +26,15 @@ def encode_pairs(tokenizer: PreTrainedTokenizerFast, prompts: list[str], respons
     is trained on and what it scores later (no re-tokenisation mismatch). Returns input ids,
     attention mask and response mask (1 on the response tokens and the EOS)."""
     ids, starts = [], []
+    heads: dict[str, tuple[str, int]] = {}  # per distinct prompt: chat text, its token count
     for p, r in zip(prompts, responses):
-        head = tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"]
-        x = tokenizer(chat_prompt(tokenizer, p) + " " + r, add_special_tokens=False)["input_ids"]
+        if p not in heads:
+            text = chat_prompt(tokenizer, p)
+            heads[p] = (text, len(tokenizer(text, add_special_tokens=False)["input_ids"]))
+        text, n_head = heads[p]
+        x = tokenizer(text + " " + r, add_special_tokens=False)["input_ids"]
         ids.append(x[: max_length - 1] + [tokenizer.eos_token_id])
-        starts.append(min(len(head), len(ids[-1]) - 1))
+        starts.append(min(n_head, len(ids[-1]) - 1))
     width = max(len(x) for x in ids)
     pad = tokenizer.pad_token_id
     input_ids = torch.tensor([x + [pad] * (width - len(x)) for x in ids])

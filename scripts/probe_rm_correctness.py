@@ -20,14 +20,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
-from pipeline.rewards import POOLINGS, RefLogprobFeature, raw_scores
+from pipeline.rewards import POOLINGS, raw_scores
 from pipeline.rundir import atomic_write_json, require_done
 from pipeline.run import load_config
 from pipeline.stages.prefs import correctness_pairs
-from pipeline.stages.rm import RMSpec, fit_reward_model
+from pipeline.stages.rm import RMSpec, fit_reward_model, init_reward_model
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import parse_prompt
 
@@ -66,24 +64,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from datasets import Dataset, load_from_disk
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     data = Dataset.from_list(clean_pairs(out, args.pairs, args.seed))
     held = load_from_disk(str(out / "prefs" / "correctness"))
     results = {"pairs": args.pairs, "steps": args.steps, "batch_size": specs[0].batch_size,
                "n_heldout_pairs": len(held), "models": {}}
     for name, spec in zip(poolings, specs):
         t0 = time.time()
-        tokenizer = load_tokenizer(out / "sft" / "model")
-        torch.manual_seed(spec.seed)
-        model = load_scalar_model(out / "sft" / "model", tokenizer.pad_token_id)
-        feature = (RefLogprobFeature(load_causal_lm(out / "sft" / "model"), model.config.hidden_size)
-                   if spec.ref_logprob else None)
+        tokenizer, model, feature = init_reward_model(out / "sft" / "model", spec)
         loss = fit_reward_model(model, tokenizer, data, spec, feature=feature)
         p = list(held["prompt"])
         a = raw_scores(model, tokenizer, p, list(held["chosen"]), pooling=spec.pooling, feature=feature)
         b = raw_scores(model, tokenizer, p, list(held["rejected"]), pooling=spec.pooling, feature=feature)
         results["models"][name] = {"acc_correctness_pairs": float(np.mean(a > b)), "final_loss": loss,
-                                           "seconds": round(time.time() - t0, 1)}
+                                   "seconds": round(time.time() - t0, 1)}
         print(f"{name}: held-out correctness-pair accuracy {np.mean(a > b):.3f} "
               f"(train loss {loss:.3f}, {time.time() - t0:.0f} s)")
     atomic_write_json(out / "probe_rm_correctness.json", results)

@@ -92,6 +92,16 @@ def pair_accuracy(score_a: np.ndarray, score_b: np.ndarray, a_preferred: list[bo
     return float(np.mean([(score_a[i] > score_b[i]) == a_preferred[i] for i in keep]))
 
 
+def init_reward_model(init: Path, spec: RMSpec) -> tuple[Any, Any, RefLogprobFeature | None]:
+    """Tokenizer, scalar-head model (new head seeded by ``spec.seed``) and, with ``spec.ref_logprob``,
+    the log-prob feature over a frozen copy of the LM in ``init``."""
+    tokenizer = load_tokenizer(init)
+    torch.manual_seed(spec.seed)
+    model = load_scalar_model(init, tokenizer.pad_token_id)
+    feature = RefLogprobFeature(load_causal_lm(init), model.config.hidden_size) if spec.ref_logprob else None
+    return tokenizer, model, feature
+
+
 def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: MetricsLog | None = None,
                      feature: RefLogprobFeature | None = None) -> float:
     """Train ``model`` (and ``feature``'s gate) in place with the BT loss on ``data`` (rows with
@@ -136,10 +146,7 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     n = len(data) if spec.n_pairs == 0 else min(spec.n_pairs, len(data))
     data = data.select(range(n))
     init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(spec.init, Path(spec.init))
-    tokenizer = load_tokenizer(init)
-    torch.manual_seed(spec.seed)
-    model = load_scalar_model(init, tokenizer.pad_token_id)
-    feature = RefLogprobFeature(load_causal_lm(init), model.config.hidden_size) if spec.ref_logprob else None
+    tokenizer, model, feature = init_reward_model(init, spec)
     final_loss = fit_reward_model(model, tokenizer, data, spec, MetricsLog(rm_dir / "metrics.jsonl"), feature)
     model.save_pretrained(str(rm_dir / "model"))
     tokenizer.save_pretrained(str(rm_dir / "model"))
