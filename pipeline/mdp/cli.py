@@ -20,7 +20,8 @@ import numpy as np
 
 DEMOS: dict[str, str] = {
     "shaping": "potential-based reward shaping and its failure modes",
-    "irl": "LP-IRL, MaxEnt IRL and tabular GAIL on a gridworld",
+    "irl": "LP-IRL, MCE IRL and tabular GAIL on a gridworld",
+    "mce": "MCE IRL (Ziebart 2010) against the MaxEnt 2008 form on RiskyPath",
     "ird": "inverse reward design on the lava gridworld",
     "cirl": "a CIRL game: pedagogic human vs demonstrator",
     "offswitch": "the off-switch game: Delta analytically and by simulation",
@@ -146,17 +147,44 @@ def demo_irl(out: Path, seed: int) -> dict[str, Any]:
     res = irl.irl_experiment(seed=seed)
     arr = res["_arrays"]
     plots.irl_figure(out / "irl.png", grid=arr["grid"],
-                     occupancies={"expert": arr["rho_E"], "MaxEnt IRL": arr["rho_maxent"],
+                     occupancies={"expert": arr["rho_E"], "MCE IRL": arr["rho_mce"],
                                   "GAIL": arr["rho_gail"]},
-                     gaps={"MaxEnt IRL": res["maxent"]["gap_curve"],
+                     gaps={"MCE IRL": res["mce"]["gap_curve"],
                            "GAIL": res["gail"]["gap_curve"]})
     _table("inverse RL", [
         ("LP-IRL: expert optimal under recovered r", res["lp_irl"]["expert_optimal"]),
         ("LP-IRL: share of states strictly optimal", res["lp_irl"]["strictly_optimal_share"]),
         ("uniform policy occupancy L1 gap", res["uniform_occupancy_gap"]),
-        ("MaxEnt IRL occupancy L1 gap", res["maxent"]["occupancy_gap"]),
+        ("LP-IRL: min expert margin / tolerance",
+         f"{res['lp_irl']['min_expert_margin']:.3g} / {res['lp_irl']['tolerance']:.3g}"),
+        ("MCE IRL occupancy L1 gap", res["mce"]["occupancy_gap"]),
         ("GAIL occupancy L1 gap: start", res["gail"]["occupancy_gap_start"]),
         ("GAIL occupancy L1 gap: end", res["gail"]["occupancy_gap_end"]),
+    ])
+    return _public(res)
+
+
+def demo_mce(out: Path, seed: int) -> dict[str, Any]:
+    from pipeline.mdp import mce, plots
+
+    res = mce.mce_vs_2008_experiment()
+    fw, inv = res["forward"], res["inverse_from_mce_demos"]
+    plots.mce_figure(out / "mce.png", rows={
+        "MCE expert": fw["mce"], "2008 expert": fw["maxent2008"],
+        "MCE fit": inv["mce"], "2008 fit": inv["maxent2008"]})
+    _table("MCE (Ziebart 2010) vs MaxEnt 2008 on RiskyPath", [
+        ("P(risky | s0): MCE / 2008", f"{fw['mce']['p_risky']:.3g} / {fw['maxent2008']['p_risky']:.3g}"),
+        ("Q(s0, risky): MCE E[V] / 2008 log E[exp V]",
+         f"{fw['mce']['Q_risky']:.4g} / {fw['maxent2008']['Q_risky']:.4g}"),
+        ("Q(s0, safe) (deterministic: equal)",
+         f"{fw['mce']['Q_safe']:.4g} / {fw['maxent2008']['Q_safe']:.4g}"),
+        ("expected return: MCE / 2008",
+         f"{fw['mce']['expected_return']:.4g} / {fw['maxent2008']['expected_return']:.4g}"),
+        ("fit to MCE demos, occupancy gap in true dynamics: MCE / 2008",
+         f"{inv['mce']['occupancy_gap_in_true_dynamics']:.3g} / "
+         f"{inv['maxent2008']['occupancy_gap_in_true_dynamics']:.3g}"),
+        ("fit to MCE demos, P(risky | s0): MCE / 2008",
+         f"{inv['mce']['p_risky']:.3g} / {inv['maxent2008']['p_risky']:.3g}"),
     ])
     return _public(res)
 
@@ -215,7 +243,7 @@ def demo_offswitch(out: Path, seed: int) -> dict[str, Any]:
 
 
 RUNNERS: dict[str, Callable[[Path, int], dict[str, Any]]] = {
-    "shaping": demo_shaping, "irl": demo_irl, "ird": demo_ird,
+    "shaping": demo_shaping, "irl": demo_irl, "mce": demo_mce, "ird": demo_ird,
     "cirl": demo_cirl, "offswitch": demo_offswitch,
 }
 

@@ -1,4 +1,4 @@
-"""Inverse RL on tabular MDPs: LP-IRL, MaxEnt IRL and (tabular) GAIL.
+"""Inverse RL on tabular MDPs: LP-IRL, MCE IRL (and the MaxEnt 2008 form) and tabular GAIL.
 
 Rewards are not identifiable from behaviour (shaping, scaling and constant
 shifts all leave the optimal policy alone), so results are judged on the
@@ -7,6 +7,7 @@ behaviour they induce: optimality of the expert, and occupancy measures.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,13 +15,19 @@ from scipy.optimize import linprog
 
 from pipeline.mdp.tabular import (
     MDP,
+    Backup,
     Grid,
+    SoftVIConvergenceError,
     make_grid,
     occupancy,
+    occupancy_fh,
     occupancy_gap,
     policy_evaluation,
     soft_value_iteration,
+    soft_value_iteration_fh,
     state_reward,
+    state_visits,
+    tilted_dynamics,
     value_iteration,
 )
 
@@ -39,10 +46,15 @@ def kind_features(*, grid: Grid, kinds: tuple[str, ...] = IRL_KINDS) -> np.ndarr
     return np.array([[float(k in group) for group in kinds] for k in grid.kinds])
 
 
-def soft_expert(*, mdp: MDP, features: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """MaxEnt-optimal ``pi[s, a]`` for the state reward ``r = phi theta``."""
-    _, _, pi = soft_value_iteration(mdp=mdp.with_reward(state_reward(mdp=mdp, r=features @ theta)))
-    return pi
+def soft_expert(
+    *, mdp: MDP, features: np.ndarray, theta: np.ndarray, horizon: int | None = None,
+    backup: Backup = "mce",
+) -> np.ndarray:
+    """Soft-optimal ``pi[s, a]`` (``pi[t, s, a]`` with a horizon) for ``r = phi theta``."""
+    m = mdp.with_reward(state_reward(mdp=mdp, r=features @ theta))
+    if horizon is None:
+        return soft_value_iteration(mdp=m, backup=backup, on_fail="raise")[2]
+    return soft_value_iteration_fh(mdp=m, horizon=horizon, backup=backup)[2]
 
 
 # ----------------------------------------------------------------------------- LP IRL
@@ -96,51 +108,144 @@ def strict_share(*, mdp: MDP, r: np.ndarray, expert: np.ndarray, tol: float = 1e
     return float(np.mean(Q[np.arange(mdp.n_states), expert] - rest.max(axis=1) > tol))
 
 
-# ----------------------------------------------------------------------------- MaxEnt IRL
+# ----------------------------------------------------------------------------- MCE IRL
 
 
 @dataclass
-class MaxEntResult:
+class MCEResult:
     theta: np.ndarray  # indexed as theta[k]
-    policy: np.ndarray  # indexed as pi[s, a]
-    gaps: list[float] = field(default_factory=list)  # occupancy L1 gap per iteration
-    feature_gap: float = 0.0
+    policy: np.ndarray  # indexed as pi[s, a], or pi[t, s, a] with a horizon
+    gaps: list[float] = field(default_factory=list)  # occupancy L1 gap per accepted step
+    feature_gap: float = 0.0  # |mu_E - mu_theta|_1 in expected (discounted) counts
+    nll: float = 0.0  # negative log-likelihood of the expert, per episode
+    converged: bool = False  # max |gradient| < gtol
 
 
-def maxent_irl(
+@dataclass
+class _Fit:
+    nll: float
+    grad: np.ndarray  # indexed as grad[k]
+    policy: np.ndarray
+    rho: np.ndarray  # learner's occupancy in the real dynamics, indexed as rho[s, a]
+    V: np.ndarray | None  # warm start for the next soft VI
+
+
+def _soft_fit(
+    *, mdp: MDP, features: np.ndarray, mu_E: np.ndarray, theta: np.ndarray,
+    horizon: int | None, backup: Backup, V0: np.ndarray | None,
+) -> _Fit:
+    """NLL ``mu0^T V_theta - theta^T mu_E`` and its gradient ``mu_theta - mu_E``."""
+    m = mdp.with_reward(state_reward(mdp=mdp, r=features @ theta))
+    if horizon is None:
+        Q, V, pi = soft_value_iteration(mdp=m, V0=V0, backup=backup, on_fail="raise")
+        V_start, V_warm = V, V
+        P_model = mdp.P if backup == "mce" else tilted_dynamics(mdp=m, Q=Q, V_next=V)
+        d_model, _ = occupancy(mdp=dataclasses.replace(mdp, P=P_model), policy=pi)
+        _, rho = occupancy(mdp=mdp, policy=pi)
+    else:
+        Q, V, pi = soft_value_iteration_fh(mdp=m, horizon=horizon, backup=backup)
+        V_start, V_warm = V[0], None
+        P_model = (mdp.P if backup == "mce" else
+                   np.stack([tilted_dynamics(mdp=m, Q=Q[t], V_next=V[t + 1])
+                             for t in range(horizon)]))
+        d_model, _ = occupancy_fh(mdp=mdp, policy=pi, horizon=horizon, P=P_model)
+        _, rho = occupancy_fh(mdp=mdp, policy=pi, horizon=horizon)
+    nll = float(mdp.init @ V_start - theta @ mu_E)
+    return _Fit(nll=nll, grad=features.T @ d_model - mu_E, policy=pi, rho=rho, V=V_warm)
+
+
+def mce_irl(
     *,
     mdp: MDP,
     features: np.ndarray,
     expert_rho: np.ndarray,
-    iters: int = 150,
-    lr: float = 0.2,
-) -> MaxEntResult:
-    """Maximum-entropy IRL (Ziebart et al. 2008), discounted / causal form.
+    horizon: int | None = None,
+    backup: Backup = "mce",
+    theta0: np.ndarray | None = None,
+    iters: int = 200,
+    gtol: float = 1e-9,
+    memory: int = 10,
+) -> MCEResult:
+    """Maximum causal entropy IRL (Ziebart, Bagnell & Dey 2010) for a state reward ``phi theta``.
 
-    Reward ``r = phi theta``; the learner is the soft-VI policy for ``r``.
-    Gradient of the log-likelihood is the feature-expectation gap
-    ``(1 - gamma) (mu_E - mu_theta)``, ``mu = sum_s d(s) phi(s)``; Adam ascent.
+    The learner is the soft-optimal policy of :func:`soft_value_iteration` (discounted,
+    ``horizon=None``) or :func:`soft_value_iteration_fh` (``T = horizon`` actions).  The
+    expert's discounted log-likelihood ``sum_{s,a} rho_E(s,a) log pi_theta(a|s)`` equals
+    ``theta^T mu_E - mu0^T V_theta`` (telescoping), concave, with gradient
+    ``mu_E - mu_theta``, ``mu = sum_s d(s) phi(s)`` and ``d`` the :func:`state_visits` of
+    each side (terminal arrivals counted on both).  No ``(1 - gamma)`` factor: any
+    ``gamma`` in [0, 1] works.  Minimised by L-BFGS (Nocedal 1980) with a backtracking
+    line search that also backs off where soft VI diverges (``gamma = 1``).
+
+    ``backup="maxent2008"`` fits Ziebart et al. (2008), ``P(xi) ~ exp(theta^T f_xi) prod P``,
+    by exact maximum likelihood: ``mu_theta`` is then taken in the tilted dynamics
+    (:func:`tilted_dynamics`); the paper's Algorithm 1 rolls its policy out in ``P``
+    instead, which is not this gradient on stochastic dynamics.
     """
-    d_E = expert_rho.sum(axis=1)  # indexed as d_E[s]
-    mu_E = (1 - mdp.gamma) * features.T @ d_E  # indexed as mu_E[k]
-    theta = np.zeros(features.shape[1])
-    m, v = np.zeros_like(theta), np.zeros_like(theta)
-    V, gaps = None, []
-    for it in range(1, iters + 1):
-        R = state_reward(mdp=mdp, r=features @ theta)
-        _, V, pi = soft_value_iteration(mdp=mdp.with_reward(R), V0=V, tol=1e-8)
-        d, rho = occupancy(mdp=mdp, policy=pi)
-        gaps.append(occupancy_gap(rho_a=rho, rho_b=expert_rho))
-        grad = mu_E - (1 - mdp.gamma) * features.T @ d
-        m = 0.9 * m + 0.1 * grad
-        v = 0.999 * v + 0.001 * grad**2
-        theta = theta + lr * (m / (1 - 0.9**it)) / (np.sqrt(v / (1 - 0.999**it)) + 1e-8)
-    _, _, pi = soft_value_iteration(mdp=mdp.with_reward(state_reward(mdp=mdp, r=features @ theta)),
-                                    V0=V)
-    d, rho = occupancy(mdp=mdp, policy=pi)
-    gaps.append(occupancy_gap(rho_a=rho, rho_b=expert_rho))
-    fgap = float(np.abs(mu_E - (1 - mdp.gamma) * features.T @ d).sum())
-    return MaxEntResult(theta=theta, policy=pi, gaps=gaps, feature_gap=fgap)
+    if (mdp.init[mdp.terminal] > 0).any():
+        raise ValueError("mce_irl expects no initial mass on terminal states")
+    if horizon is None and mdp.gamma == 1.0 and not mdp.terminal.any():
+        raise ValueError("gamma = 1 without terminal states needs a horizon")
+    mu_E = features.T @ state_visits(mdp=mdp, rho=expert_rho)  # indexed as mu_E[k]
+    theta = np.zeros(features.shape[1]) if theta0 is None else np.array(theta0, dtype=float)
+    V: np.ndarray | None = None
+
+    def fit(th: np.ndarray) -> _Fit | None:
+        try:
+            return _soft_fit(mdp=mdp, features=features, mu_E=mu_E, theta=th,
+                             horizon=horizon, backup=backup, V0=V)
+        except SoftVIConvergenceError:
+            return None
+
+    cur = fit(theta)
+    if cur is None:
+        raise SoftVIConvergenceError(
+            "soft values diverge at theta0 (gamma = 1 lets the learner loiter for ever); pass "
+            "theta0 whose state rewards are below -log(n_actions), or a horizon")
+    gaps = [occupancy_gap(rho_a=cur.rho, rho_b=expert_rho)]
+    s_hist: list[np.ndarray] = []
+    y_hist: list[np.ndarray] = []
+    for _ in range(iters):
+        if np.max(np.abs(cur.grad)) < gtol:
+            break
+        step = -_two_loop(grad=cur.grad, s_hist=s_hist, y_hist=y_hist)
+        if not s_hist:
+            step /= max(1.0, float(np.max(np.abs(step))))
+        slope = float(cur.grad @ step)
+        if slope >= 0:  # not a descent direction: restart from the gradient
+            s_hist.clear(), y_hist.clear()
+            step, slope = -cur.grad, -float(cur.grad @ cur.grad)
+        t, new = 1.0, None
+        for _ in range(40):  # Armijo backtracking; divergent soft VI counts as failure
+            new = fit(theta + t * step)
+            if new is not None and new.nll <= cur.nll + 1e-4 * t * slope:
+                break
+            t, new = t / 2, None
+        if new is None:
+            break
+        s, y = t * step, new.grad - cur.grad
+        if s @ y > 1e-12:
+            s_hist.append(s), y_hist.append(y)
+            del s_hist[:-memory], y_hist[:-memory]
+        theta, cur, V = theta + s, new, new.V
+        gaps.append(occupancy_gap(rho_a=cur.rho, rho_b=expert_rho))
+    return MCEResult(theta=theta, policy=cur.policy, gaps=gaps,
+                     feature_gap=float(np.abs(cur.grad).sum()), nll=cur.nll,
+                     converged=bool(np.max(np.abs(cur.grad)) < gtol))
+
+
+def _two_loop(*, grad: np.ndarray, s_hist: list[np.ndarray], y_hist: list[np.ndarray]) -> np.ndarray:
+    """L-BFGS two-loop recursion: ``H grad`` for the inverse-Hessian estimate ``H``."""
+    q, alphas = grad.copy(), []
+    for s, y in zip(reversed(s_hist), reversed(y_hist)):
+        a = (s @ q) / (y @ s)
+        alphas.append(a)
+        q -= a * y
+    if s_hist:
+        q *= (s_hist[-1] @ y_hist[-1]) / (y_hist[-1] @ y_hist[-1])
+    for (s, y), a in zip(zip(s_hist, y_hist), reversed(alphas)):
+        q += (a - (y @ q) / (y @ s)) * s
+    return q
 
 
 # ----------------------------------------------------------------------------- GAIL
@@ -203,8 +308,18 @@ def gail(
 # ----------------------------------------------------------------------------- the demo
 
 
+def lp_tolerance(*, mdp: MDP, r_max: float, rel: float = 1e-6) -> float:
+    """Optimality tolerance for Q-margins: ``rel`` of the value scale ``r_max / (1 - gamma)``.
+
+    The LP's constraints ``D_a(s) r >= 0`` hold to the solver's feasibility tolerance
+    (HiGHS: 1e-7 on scaled rows), and Q-margins are ``gamma D r``; an absolute threshold
+    ignores that the margins grow with ``r_max`` and ``1 / (1 - gamma)``.
+    """
+    return rel * r_max / (1.0 - mdp.gamma)
+
+
 def irl_experiment(*, seed: int = 0) -> dict[str, object]:
-    """LP-IRL, MaxEnt IRL and GAIL on :data:`IRL_LAYOUT`; returns the numbers."""
+    """LP-IRL, MCE IRL and GAIL on :data:`IRL_LAYOUT`; returns the numbers."""
     grid = irl_grid()
     mdp = grid.mdp
     phi = kind_features(grid=grid)
@@ -212,25 +327,27 @@ def irl_experiment(*, seed: int = 0) -> dict[str, object]:
     # LP-IRL: deterministic optimal expert for the true reward.
     Q_true, _ = value_iteration(mdp=mdp.with_reward(state_reward(mdp=mdp, r=phi @ theta_true)))
     expert_det = np.argmax(Q_true, axis=1)
-    r_lp = lp_irl(mdp=mdp, expert=expert_det)
+    r_max = 1.0
+    r_lp = lp_irl(mdp=mdp, expert=expert_det, r_max=r_max)
     margin = expert_margin(mdp=mdp, r=r_lp, expert=expert_det)
-    # MaxEnt IRL and GAIL: a soft-optimal (MaxEnt) expert.
+    tol = lp_tolerance(mdp=mdp, r_max=r_max)
+    # MCE IRL and GAIL: a soft-optimal (MCE) expert.
     pi_E = soft_expert(mdp=mdp, features=phi, theta=theta_true)
     _, rho_E = occupancy(mdp=mdp, policy=pi_E)
     _, rho_uniform = occupancy(mdp=mdp, policy=np.full_like(pi_E, 1.0 / mdp.n_actions))
-    me = maxent_irl(mdp=mdp, features=phi, expert_rho=rho_E)
+    me = mce_irl(mdp=mdp, features=phi, expert_rho=rho_E)
     ga = gail(mdp=mdp, expert_rho=rho_E, rng=np.random.default_rng(seed))
     _, rho_me = occupancy(mdp=mdp, policy=me.policy)
     _, rho_ga = occupancy(mdp=mdp, policy=ga.policy)
     return {
         "lp_irl": {"reward": r_lp.tolist(), "min_expert_margin": float(margin.min()),
-                   "expert_optimal": bool(margin.min() >= -1e-8),
+                   "tolerance": tol, "expert_optimal": bool(margin.min() >= -tol),
                    "strictly_optimal_share": strict_share(mdp=mdp, r=r_lp, expert=expert_det)},
-        "maxent": {"theta": me.theta.tolist(), "occupancy_gap": me.gaps[-1],
-                   "feature_gap": me.feature_gap, "gap_curve": me.gaps},
+        "mce": {"theta": me.theta.tolist(), "occupancy_gap": me.gaps[-1],
+                "feature_gap": me.feature_gap, "converged": me.converged, "gap_curve": me.gaps},
         "gail": {"occupancy_gap_start": ga.gaps[0], "occupancy_gap_end": ga.gaps[-1],
                  "gap_curve": ga.gaps},
         "uniform_occupancy_gap": occupancy_gap(rho_a=rho_uniform, rho_b=rho_E),
-        "_arrays": {"rho_E": rho_E, "rho_maxent": rho_me, "rho_gail": rho_ga, "r_lp": r_lp,
+        "_arrays": {"rho_E": rho_E, "rho_mce": rho_me, "rho_gail": rho_ga, "r_lp": r_lp,
                     "grid": grid},
     }

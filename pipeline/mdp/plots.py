@@ -173,3 +173,20 @@ def offswitch_figure(path: Path, *, stds: list[float], deltas: dict[str, list[fl
     ax.set_title("Off-switch game: incentive to defer")
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def mce_figure(path: Path, *, rows: dict[str, dict[str, float]]) -> Path:
+    """RiskyPath: ``P(risky | s0)`` (log scale) and expected true return per model."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
+    names = list(rows)
+    colours = ["#3b6ea8", "#d9412b", "#7fb2e5", "#f2a07b"][: len(names)]
+    axes[0].bar(names, [max(rows[n]["p_risky"], 1e-300) for n in names], color=colours)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("P(risky action at s0)")
+    axes[1].bar(names, [rows[n]["expected_return"] for n in names], color=colours)
+    axes[1].axhline(0.0, color="k", lw=0.6)
+    axes[1].set_ylabel("expected return (true reward, true dynamics)")
+    for ax in axes:
+        ax.tick_params(axis="x", labelrotation=20)
+    return _save(fig, path)

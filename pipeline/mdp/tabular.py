@@ -13,10 +13,13 @@ Conventions used throughout ``pipeline.mdp``:
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+from scipy.special import logsumexp
 
 # Gridworld actions, as (d_row, d_col).
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
@@ -228,6 +231,46 @@ def policy_evaluation(*, mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.n
     return q_from_v(mdp=mdp, V=V), V
 
 
+Backup = Literal["mce", "maxent2008"]
+
+
+class SoftVIConvergenceWarning(RuntimeWarning):
+    """Soft value iteration stopped before ``max |V_{k+1} - V_k| < tol``."""
+
+
+class SoftVIConvergenceError(RuntimeError):
+    """Soft value iteration did not converge and ``on_fail="raise"`` was asked."""
+
+
+def soft_backup(
+    *, mdp: MDP, V: np.ndarray, temperature: float = 1.0, backup: Backup = "mce"
+) -> np.ndarray:
+    """Soft Q-values ``Q[s, a]`` from next-state values ``V[s']`` (terminal ``V`` ignored).
+
+    * ``"mce"`` (maximum causal entropy, Ziebart et al. 2010, eq. 9.2 of Ziebart's thesis):
+      ``Q(s,a) = sum_s' P(s'|s,a) [R(s,a,s') + gamma V(s')]``, the expectation over the
+      dynamics: the agent knows the dynamics but not their outcome.
+    * ``"maxent2008"`` (Ziebart et al. 2008, the trajectory partition function
+      ``P(xi) ~ exp(theta^T f_xi) prod P``): ``Q(s,a) = tau log sum_s' P(s'|s,a)
+      exp((R(s,a,s') + gamma V(s')) / tau)``, a log-expectation-exp that lets the agent
+      pick the dynamics' outcome; ``>= "mce"`` by Jensen, equal on deterministic dynamics.
+    """
+    if backup == "mce":
+        return q_from_v(mdp=mdp, V=V)
+    if backup != "maxent2008":
+        raise ValueError(f"backup must be 'mce' or 'maxent2008', got {backup!r}")
+    cont = np.where(mdp.terminal, 0.0, V)  # indexed as cont[s']
+    X = (mdp.R + mdp.gamma * cont[None, None, :]) / temperature  # indexed as X[s, a, s']
+    Q = temperature * logsumexp(X, axis=2, b=mdp.P)  # indexed as Q[s, a]
+    Q[mdp.terminal] = 0.0
+    return Q
+
+
+def soft_max(*, Q: np.ndarray, temperature: float = 1.0) -> np.ndarray:
+    """``V(s) = tau log sum_a exp(Q(s, a) / tau)`` over the last axis."""
+    return temperature * logsumexp(Q / temperature, axis=-1)
+
+
 def soft_value_iteration(
     *,
     mdp: MDP,
@@ -235,26 +278,91 @@ def soft_value_iteration(
     tol: float = 1e-10,
     max_iter: int = 100_000,
     V0: np.ndarray | None = None,
+    backup: Backup = "mce",
+    on_fail: Literal["warn", "raise"] = "warn",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Soft (MaxEnt) values and policy (Ziebart 2008; Haarnoja et al. 2017).
+    """Discounted soft values and policy, iterating ``V <- tau log sum_a exp(Q(V) / tau)``.
 
-    ``V(s) = tau log sum_a exp(Q(s,a)/tau)``, ``pi(a|s) = exp((Q(s,a) - V(s))/tau)``.
-    Returns ``(Q[s, a], V[s], pi[s, a])``.
+    ``Q`` is :func:`soft_backup` (default: MCE, Ziebart et al. 2010; ``"maxent2008"``:
+    Ziebart et al. 2008); ``pi(a|s) = exp((Q(s,a) - V(s)) / tau)`` (Haarnoja et al. 2017).
+    At ``gamma = 1`` the values are finite only if the soft-optimal behaviour ends
+    (terminal states) with bounded reward plus entropy; otherwise ``V`` grows without
+    bound.  It stops once the error estimate ``delta / (1 - rate)`` (``delta`` the last
+    update, ``rate`` the observed contraction) is below ``tol``, or early once that rate
+    projects past ``max_iter``; non-convergence warns (:class:`SoftVIConvergenceWarning`) or raises
+    (:class:`SoftVIConvergenceError`).  Returns ``(Q[s, a], V[s], pi[s, a])``.
     """
     V = np.zeros(mdp.n_states) if V0 is None else np.array(V0, dtype=float)
-    for _ in range(max_iter):
-        Q = q_from_v(mdp=mdp, V=V)
-        m = Q.max(axis=1)
-        V_new = m + temperature * np.log(np.exp((Q - m[:, None]) / temperature).sum(axis=1))
+    deltas: list[float] = []
+    window, converged = 200, False
+    for k in range(max_iter):
+        V_new = soft_max(Q=soft_backup(mdp=mdp, V=V, temperature=temperature, backup=backup),
+                         temperature=temperature)
         V_new[mdp.terminal] = 0.0
-        done = np.max(np.abs(V_new - V)) < tol
+        delta = float(np.max(np.abs(V_new - V)))
         V = V_new
-        if done:
+        rate = min(delta / deltas[-1], 1.0) if deltas else 1.0  # contraction estimate
+        if delta < tol * max(1.0 - rate, 1e-3) or delta < 1e-3 * tol:  # error ~ delta/(1-rate)
+            converged = True
             break
-    Q = q_from_v(mdp=mdp, V=V)
+        if not np.isfinite(delta):
+            break
+        deltas.append(delta)
+        if k >= 2 * window and k % window == 0:  # projected iterations left to reach tol
+            rate = (delta / deltas[-1 - window]) ** (1.0 / window)
+            if rate >= 1.0 or np.log(tol / delta) / np.log(rate) > max_iter - k:
+                break
+    if not converged:
+        msg = (f"soft value iteration ({backup}, gamma={mdp.gamma}) did not converge after "
+               f"{len(deltas) + 1} iterations (last update {deltas[-1] if deltas else np.nan:.3g}); "
+               "at gamma = 1 the soft values may be infinite")
+        if on_fail == "raise":
+            raise SoftVIConvergenceError(msg)
+        warnings.warn(msg, SoftVIConvergenceWarning, stacklevel=2)
+    Q = soft_backup(mdp=mdp, V=V, temperature=temperature, backup=backup)
     pi = np.exp((Q - V[:, None]) / temperature)
     pi[mdp.terminal] = 1.0 / mdp.n_actions
     return Q, V, pi / pi.sum(axis=1, keepdims=True)
+
+
+def soft_value_iteration_fh(
+    *, mdp: MDP, horizon: int, temperature: float = 1.0, backup: Backup = "mce"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Finite-horizon, time-dependent soft values (Ziebart 2010, thesis eqs. 9.1-9.3).
+
+    ``V_T = 0``; for ``t = T-1 .. 0``: ``Q_t = soft_backup(V_{t+1})``,
+    ``V_t(s) = tau log sum_a exp(Q_t(s,a) / tau)``, ``pi_t(a|s) = exp((Q_t - V_t) / tau)``.
+    ``T`` actions are taken; any ``gamma`` in [0, 1] is allowed.  This is the form
+    tabular-IRL libraries use for episodic problems (``imitation``'s ``mce_partition_fh``).
+    Returns ``(Q[t, s, a], V[t, s]`` with ``T + 1`` rows, ``pi[t, s, a])``.
+    """
+    if horizon < 1:
+        raise ValueError("horizon must be positive")
+    n_s, n_a = mdp.n_states, mdp.n_actions
+    Q = np.zeros((horizon, n_s, n_a))  # indexed as Q[t, s, a]
+    V = np.zeros((horizon + 1, n_s))  # indexed as V[t, s]
+    for t in reversed(range(horizon)):
+        Q[t] = soft_backup(mdp=mdp, V=V[t + 1], temperature=temperature, backup=backup)
+        V[t] = soft_max(Q=Q[t], temperature=temperature)
+        V[t, mdp.terminal] = 0.0
+    pi = np.exp((Q - V[:-1, :, None]) / temperature)  # indexed as pi[t, s, a]
+    pi[:, mdp.terminal] = 1.0 / n_a
+    return Q, V, pi / pi.sum(axis=2, keepdims=True)
+
+
+def tilted_dynamics(
+    *, mdp: MDP, Q: np.ndarray, V_next: np.ndarray, temperature: float = 1.0
+) -> np.ndarray:
+    """``P~(s'|s,a) = P(s'|s,a) exp((R + gamma V(s') - Q(s,a)) / tau)`` of a ``"maxent2008"`` backup.
+
+    Under the 2008 model the agent reaches ``s'`` as if it chose the outcome:
+    ``d V(s0) / d r`` is the occupancy of ``pi`` rolled out in ``P~``, not in ``P``.
+    """
+    cont = np.where(mdp.terminal, 0.0, V_next)  # indexed as cont[s']
+    X = (mdp.R + mdp.gamma * cont[None, None, :] - Q[:, :, None]) / temperature
+    Pt = np.where(mdp.P > 0, mdp.P * np.exp(np.minimum(X, 700.0)), 0.0)  # indexed as Pt[s, a, s']
+    Pt[mdp.terminal] = mdp.P[mdp.terminal]
+    return Pt / Pt.sum(axis=2, keepdims=True)
 
 
 def occupancy(
@@ -277,6 +385,49 @@ def occupancy(
     rho = d[:, None] * pi
     rho[mdp.terminal] = 0.0
     return d, rho
+
+
+def occupancy_fh(
+    *, mdp: MDP, policy: np.ndarray, horizon: int, P: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Occupancies ``(d[s], rho[s, a])`` of ``T = horizon`` actions under ``pi_t``.
+
+    ``p_0 = mu0``, ``p_{t+1}(s') = sum_{s non-terminal, a} p_t(s) pi_t(a|s) P_t(s'|s,a)``;
+    ``rho(s, a) = sum_{t<T} gamma^t p_t(s) pi_t(a|s)`` (0 at terminals) and the state
+    visits of :func:`state_visits`: ``d(s) = sum_{t<T} gamma^t p_t(s)`` for non-terminal
+    ``s``, ``sum_{t<=T} gamma^t p_t(s)`` (arrivals) for terminal ``s``.  ``policy`` is
+    ``pi[t, s, a]`` or stationary ``pi[s, a]``; ``P`` (``[s, a, s']`` or ``[t, s, a, s']``,
+    default ``mdp.P``) replaces the dynamics.
+    """
+    n_s, n_a = mdp.n_states, mdp.n_actions
+    pi = np.asarray(policy, dtype=float)
+    pi = np.broadcast_to(pi, (horizon, n_s, n_a)) if pi.ndim == 2 else pi  # pi[t, s, a]
+    dyn = mdp.P if P is None else np.asarray(P, dtype=float)
+    dyn = np.broadcast_to(dyn, (horizon, *mdp.P.shape)) if dyn.ndim == 3 else dyn
+    live = (~mdp.terminal).astype(float)  # indexed as live[s]
+    p = mdp.init.astype(float)  # indexed as p[s], at time t
+    d, rho = np.zeros(n_s), np.zeros((n_s, n_a))
+    for t in range(horizon):
+        d += mdp.gamma**t * p
+        flow = (p * live)[:, None] * pi[t]  # indexed as flow[s, a]
+        rho += mdp.gamma**t * flow
+        p = np.einsum("sa,sat->t", flow, dyn[t])
+    d += mdp.gamma**horizon * p * mdp.terminal  # arrivals at the last step
+    return d, rho
+
+
+def state_visits(*, mdp: MDP, rho: np.ndarray, P: np.ndarray | None = None) -> np.ndarray:
+    """State counts ``d[s]`` where a state reward is paid (see :func:`state_reward`).
+
+    Non-terminal ``s``: ``d(s) = sum_a rho(s, a)`` (paid on leaving); terminal ``s``:
+    arrivals ``d(s) = mu0(s) + gamma sum_{s',a} rho(s', a) P(s|s', a)`` (the Bellman flow).
+    The same formula serves expert and learner, discounted or finite-horizon, so a
+    feature on a terminal state is counted identically on both sides;
+    ``E[return of r] = sum_s d(s) r(s)``.  ``P`` (``[s, a, s']``) replaces the dynamics.
+    """
+    dyn = mdp.P if P is None else P
+    arrivals = mdp.init + mdp.gamma * np.einsum("sa,sat->t", rho, dyn)  # indexed as [s]
+    return np.where(mdp.terminal, arrivals, rho.sum(axis=1))
 
 
 def finite_horizon_vi(*, mdp: MDP, horizon: int) -> np.ndarray:

@@ -34,7 +34,7 @@ def test_all_demos_write_json_and_png(all_out):
     assert set(res) == set(cli.DEMOS)
     assert res["offswitch"]["uniform_-40_60"]["analytic"] == 8.0
     assert res["ird"]["lava_share_literal"] > res["ird"]["lava_share_ird"]
-    assert res["irl"]["maxent"]["occupancy_gap"] < res["irl"]["uniform_occupancy_gap"]
+    assert res["irl"]["mce"]["occupancy_gap"] < res["irl"]["uniform_occupancy_gap"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
 
 

@@ -1,4 +1,4 @@
-"""Inverse RL: LP-IRL, MaxEnt IRL and GAIL judged on behaviour, not reward values."""
+"""Inverse RL: LP-IRL, MCE IRL and GAIL judged on behaviour, not reward values."""
 
 import numpy as np
 import pytest
@@ -25,7 +25,8 @@ def test_lp_irl_reward_makes_the_expert_optimal(world):
     mdp, expert = world["mdp"], world["expert_det"]
     r = irl.lp_irl(mdp=mdp, expert=expert, r_max=1.0)
     assert np.abs(r).max() <= 1.0 + 1e-9 and np.abs(r).max() > 0.5  # non-trivial reward
-    assert irl.expert_margin(mdp=mdp, r=r, expert=expert).min() >= -1e-6
+    tol = irl.lp_tolerance(mdp=mdp, r_max=1.0)
+    assert irl.expert_margin(mdp=mdp, r=r, expert=expert).min() >= -tol
     assert irl.strict_share(mdp=mdp, r=r, expert=expert) > 0.5
 
 
@@ -33,7 +34,15 @@ def test_lp_irl_reward_does_not_make_other_policies_optimal(world):
     mdp = world["mdp"]
     r = irl.lp_irl(mdp=mdp, expert=world["expert_det"])
     other = np.random.default_rng(0).integers(4, size=mdp.n_states)
-    assert irl.expert_margin(mdp=mdp, r=r, expert=other).min() < -1e-3
+    assert irl.expert_margin(mdp=mdp, r=r, expert=other).min() < -100 * irl.lp_tolerance(
+        mdp=mdp, r_max=1.0)
+
+
+def test_lp_tolerance_scales_with_the_value_scale():
+    mdp = irl.irl_grid().mdp
+    assert irl.lp_tolerance(mdp=mdp, r_max=2.0) == pytest.approx(2 * irl.lp_tolerance(mdp=mdp, r_max=1.0))
+    assert irl.lp_tolerance(mdp=mdp.with_gamma(0.99), r_max=1.0) == pytest.approx(
+        10 * irl.lp_tolerance(mdp=mdp, r_max=1.0))
 
 
 def test_lp_irl_rejects_terminal_mdps():
@@ -43,15 +52,15 @@ def test_lp_irl_rejects_terminal_mdps():
         irl.lp_irl(mdp=bicycle_grid().mdp, expert=np.zeros(25, dtype=int))
 
 
-def test_maxent_irl_matches_expert_occupancy(world):
-    res = irl.maxent_irl(mdp=world["mdp"], features=world["phi"], expert_rho=world["rho_E"])
+def test_mce_irl_matches_expert_occupancy(world):
+    res = irl.mce_irl(mdp=world["mdp"], features=world["phi"], expert_rho=world["rho_E"])
     gap = res.gaps[-1]
-    assert gap < 0.01, f"MaxEnt occupancy L1 gap {gap:.4f}"
+    assert res.converged and gap < 1e-6, f"MCE occupancy L1 gap {gap:.4g}"
     assert gap < 0.05 * world["uniform_gap"]
     assert res.feature_gap < 1e-3
     _, rho = occupancy(mdp=world["mdp"], policy=res.policy)
     visited = world["rho_E"].sum(axis=1) > 0.05
-    assert np.abs(res.policy - world["pi_E"])[visited].max() < 0.05
+    assert np.abs(res.policy - world["pi_E"])[visited].max() < 1e-6
 
 
 def test_gail_occupancy_gap_decreases(world):
