@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Hashable, Sequence
 
 import numpy as np
 import torch
@@ -46,6 +47,53 @@ def bon_estimate(selection_scores: np.ndarray, values: np.ndarray, n: int) -> fl
     are the same response (so have the same value)."""
     order = np.argsort(selection_scores, kind="stable")
     return float(np.dot(bon_weights(len(order), n), values[order]))
+
+
+def bon_selection_probs(selection_scores: np.ndarray, n: int, replacement: bool = True) -> np.ndarray:
+    """Probability that each pool item (in pool order) is the one best-of-n selects, under the rule
+    ``bon_estimate`` uses: rank the pool by score, ties broken by position (a later item ranks higher;
+    stable sort), and take the highest-ranked of n items. With replacement (n i.i.d. draws from the pool's
+    empirical distribution, the plug-in of Beirami et al. 2024): q_i = (r_i/N)^n - ((r_i - 1)/N)^n; without
+    (a uniform n-subset, the mixture ``bon_estimate`` averages over): q_i = C(r_i - 1, n - 1) / C(N, n);
+    r_i is the rank of item i (1 = lowest). Shape (N,) -> (N,), summing to 1."""
+    N = len(selection_scores)
+    if not 1 <= n <= (np.inf if replacement else N):
+        raise ValueError(f"n must be >= 1 (and <= the pool size {N} without replacement), got {n}")
+    order = np.argsort(selection_scores, kind="stable")
+    if replacement:
+        r = np.arange(1, N + 1, dtype=float)
+        w = (r / N) ** n - ((r - 1) / N) ** n
+    else:
+        w = bon_weights(N, n)
+    q = np.empty(N)
+    q[order] = w
+    return q
+
+
+def bon_kl_exact(selection_scores: np.ndarray, responses: Sequence[Hashable], n: int,
+                 replacement: bool = True) -> float:
+    """Exact KL(best-of-n || base) of one prompt's pool (Beirami et al. 2024, "Theoretical guarantees on
+    the best-of-n alignment policy"): the base is the pool's empirical distribution over *distinct*
+    responses, p_j = c_j / N; best-of-n puts q_j on response j, the sum of ``bon_selection_probs`` over its
+    copies, and KL = sum_j q_j log(q_j / p_j). When the copies of each response share one score and
+    distinct responses do not tie this is q_j = F_j^n - F_{j-1}^n, F the CDF of p over responses ordered
+    by score. Ties between *different* responses are broken by pool position, exactly as in
+    ``bon_estimate``, so tied responses are not merged into one and the selected distribution is the one
+    whose values the estimator averages. With replacement (default) this is the plug-in estimate of the
+    policy's best-of-n KL and never exceeds ``bon_kl(n)`` = log n - (n-1)/n (equal only in the limit of a
+    pool of distinct responses); ``replacement=False`` gives the KL of the pool mixture that
+    ``bon_estimate`` weights (log(N / c_top) at n = N, above the bound for a distinct top response).
+    Shapes: (N,), (N,) -> scalar (nats); 0 at n = 1."""
+    if len(responses) != len(selection_scores):
+        raise ValueError(f"responses ({len(responses)}) and selection_scores ({len(selection_scores)}) differ in length")
+    q_item = bon_selection_probs(np.asarray(selection_scores, dtype=float), n, replacement)
+    q: dict[Hashable, float] = {}
+    c: dict[Hashable, int] = {}
+    for y, qi in zip(responses, q_item):
+        q[y] = q.get(y, 0.0) + float(qi)
+        c[y] = c.get(y, 0) + 1
+    N = len(responses)
+    return max(0.0, float(sum(qy * math.log(qy * N / c[y]) for y, qy in q.items() if qy > 0)))
 
 
 def r_squared(y: np.ndarray, pred: np.ndarray) -> float:

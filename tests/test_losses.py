@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.losses import bon_estimate, bon_kl, bon_weights, bradley_terry_loss, fit_bon_curve, fit_rl_curve
+from pipeline.losses import (bon_estimate, bon_kl, bon_kl_exact, bon_selection_probs, bon_weights, bradley_terry_loss,
+                             fit_bon_curve, fit_rl_curve)
 
 
 def test_bt_loss_by_hand():
@@ -66,6 +67,72 @@ def test_bon_estimator_against_iid_sampling_from_known_distribution():
     for n in (2, 8, 32):
         exact = np.trapezoid(x * n * pdf * cdf ** (n - 1), x)
         assert bon_estimate(pool, pool, n) == pytest.approx(exact, abs=0.03)
+
+
+# a pool with repeated responses (same score per copy) and a proxy tie between two *different* responses
+TIED_RESPONSES = ["a", "b", "a", "c", "b", "a", "d", "c"]
+TIED_SCORES = np.array([0.1, 0.5, 0.1, 0.5, 0.5, 0.1, 0.9, 0.5])
+
+
+def _brute_force_bon(scores: np.ndarray, responses: list[str], n: int, replacement: bool) -> dict[str, float]:
+    """Distribution of the selected response over every n-tuple (with) or n-subset (without) of pool
+    indices, the maximum taken by (score, position) -- bon_estimate's tie rule."""
+    N = len(scores)
+    draws = itertools.product(range(N), repeat=n) if replacement else itertools.combinations(range(N), n)
+    counts: dict[str, float] = {}
+    total = 0
+    for idx in draws:
+        best = max(idx, key=lambda i: (scores[i], i))
+        counts[responses[best]] = counts.get(responses[best], 0) + 1
+        total += 1
+    return {y: c / total for y, c in counts.items()}
+
+
+@pytest.mark.parametrize("replacement", [True, False])
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_bon_kl_exact_matches_brute_force_with_ties(n, replacement):
+    q = _brute_force_bon(TIED_SCORES, TIED_RESPONSES, n, replacement)
+    N = len(TIED_RESPONSES)
+    p = {y: TIED_RESPONSES.count(y) / N for y in set(TIED_RESPONSES)}
+    brute = sum(qy * math.log(qy / p[y]) for y, qy in q.items())
+    assert bon_kl_exact(TIED_SCORES, TIED_RESPONSES, n, replacement=replacement) == pytest.approx(brute, abs=1e-12)
+    # the selection probabilities are those whose values bon_estimate averages (without replacement)
+    item_q = bon_selection_probs(TIED_SCORES, n, replacement)
+    assert item_q.sum() == pytest.approx(1.0)
+    for y, qy in q.items():
+        assert sum(item_q[i] for i, r in enumerate(TIED_RESPONSES) if r == y) == pytest.approx(qy, abs=1e-12)
+    if not replacement:
+        values = np.arange(N, dtype=float) ** 2  # distinct per item, so a wrong item weight shows
+        assert bon_estimate(TIED_SCORES, values, n) == pytest.approx(float(item_q @ values))
+
+
+def test_bon_kl_exact_special_cases():
+    """n = 1 gives 0; without replacement n = N picks the top response surely (KL = log(N / c_top)); the
+    issue's toy case: the best response has probability 0.3, so KL -> log(1/0.3) = 1.20 while the
+    formula gives 4.55 at n = 256; a pool of distinct responses approaches the formula (Riemann sum)."""
+    assert bon_kl_exact(TIED_SCORES, TIED_RESPONSES, 1) == pytest.approx(0.0, abs=1e-12)
+    assert bon_kl_exact(TIED_SCORES, TIED_RESPONSES, 8, replacement=False) == pytest.approx(math.log(8 / 1))
+    toy = ["best"] * 3 + [f"r{i}" for i in range(7)]
+    scores = np.array([1.0] * 3 + [0.0] * 7)
+    kl = bon_kl_exact(scores, toy, 256)
+    assert kl == pytest.approx(math.log(1 / 0.3), abs=1e-6) and float(bon_kl(256)) == pytest.approx(4.55, abs=0.01)
+    rng = np.random.default_rng(0)
+    distinct = rng.normal(size=4000)
+    names = list(range(4000))
+    for n in (2, 4, 16):
+        assert bon_kl_exact(distinct, names, n) == pytest.approx(float(bon_kl(n)), abs=5e-3)
+
+
+def test_bon_kl_exact_never_exceeds_analytic_bound_with_replacement():
+    """Beirami et al. 2024, Theorem 1: KL(best-of-n || p) <= log n - (n-1)/n for any discrete p."""
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        N = int(rng.integers(2, 40))
+        responses = rng.integers(0, max(1, N // 2), size=N).tolist()
+        table = rng.normal(size=N)
+        scores = np.round(table[responses], 1)  # copies share a score; rounding makes different responses tie
+        for n in (1, 2, 7, 64):
+            assert bon_kl_exact(scores, responses, n) <= float(bon_kl(n)) + 1e-12
 
 
 def test_fits_recover_known_coefficients():
