@@ -1,8 +1,26 @@
 """A ``gymnasium.Env`` view of any :class:`~pipeline.mdp.tabular.MDP`.
 
-The env exposes seals-style matrices (``transition_matrix``, ``reward_matrix``,
-``initial_state_dist``, ``horizon``, ``observation_matrix``) so peer libraries
-can run on the same MDP; under gymnasium 1.x read them via ``env.unwrapped``.
+Besides the gymnasium API the env exposes the model arrays that tabular-IRL
+libraries read (the seals ``TabularModelPOMDP`` attributes that ``imitation``'s
+``mce_partition_fh`` / ``mce_occupancy_measures`` / ``MCEIRL`` use):
+
+* ``transition_matrix``: ``P[s, a, s']``, shape ``(S, A, S)``;
+* ``reward_matrix``: state reward ``r[s]``, shape ``(S,)`` (:func:`state_reward_of`);
+  ``reward_matrix_sa`` ``(S, A)`` and ``reward_matrix_sas`` ``(S, A, S)`` beside it;
+* ``initial_state_dist``: ``mu0[s]``, shape ``(S,)``;
+* ``horizon``: ``int | None``, the episode length (``truncated`` after it);
+* ``observation_matrix`` and ``feature_matrix``: identity, shape ``(S, S)``;
+* ``state_dim`` = ``n_states`` = ``obs_dim`` = ``S``, ``action_dim`` = ``n_actions`` = ``A``;
+  ``state_space`` = ``observation_space`` = ``Discrete(S)``; ``terminal`` mask ``(S,)``.
+
+Under gymnasium 1.x read them via ``env.unwrapped``.  ``reward_matrix`` exists only
+for MDPs whose reward is a state reward (``ValueError`` otherwise, e.g. gridworlds
+built with an action-dependent reward).  Peer libraries know no terminal states: ours
+are absorbing self-loops in ``transition_matrix`` (mask in ``terminal``), and a peer
+pays ``reward_matrix[s]`` at every step of its fixed horizon, so its returns equal ours
+only on MDPs without terminal states (seals' RiskyPath, CliffWorld) or with zero
+reward on them.  The tests check shapes and run a peer-style finite-horizon soft
+Bellman recursion on these attributes alone; the libraries themselves are not installed.
 """
 
 from __future__ import annotations
@@ -13,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from pipeline.mdp.tabular import MDP
+from pipeline.mdp.tabular import MDP, state_reward_of
 
 
 class TabularEnv(gym.Env[int, int]):
@@ -33,25 +51,30 @@ class TabularEnv(gym.Env[int, int]):
         self._state = 0
         self._t = 0
 
-    # seals-style model matrices ------------------------------------------------------
+    # model arrays read by tabular-IRL libraries (see the module docstring) -------------
     @property
     def transition_matrix(self) -> np.ndarray:
-        """``P[s, a, s']``."""
+        """``P[s, a, s']``, shape ``(S, A, S)``."""
         return self.mdp.P
 
     @property
     def reward_matrix(self) -> np.ndarray:
-        """Expected reward ``R[s, a] = sum_s' P[s, a, s'] R[s, a, s']``."""
+        """State reward ``r[s]``, shape ``(S,)``; ``ValueError`` if ``R`` is not one."""
+        return state_reward_of(mdp=self.mdp)
+
+    @property
+    def reward_matrix_sa(self) -> np.ndarray:
+        """Expected reward ``R[s, a] = sum_s' P[s, a, s'] R[s, a, s']``, shape ``(S, A)``."""
         return np.einsum("sat,sat->sa", self.mdp.P, self.mdp.R)
 
     @property
     def reward_matrix_sas(self) -> np.ndarray:
-        """Full transition reward ``R[s, a, s']``."""
+        """Full transition reward ``R[s, a, s']``, shape ``(S, A, S)``."""
         return self.mdp.R
 
     @property
     def initial_state_dist(self) -> np.ndarray:
-        """``mu0[s]``."""
+        """``mu0[s]``, shape ``(S,)``."""
         return self.mdp.init
 
     @property
@@ -59,8 +82,18 @@ class TabularEnv(gym.Env[int, int]):
         return self._horizon
 
     @property
+    def terminal(self) -> np.ndarray:
+        """Terminal-state mask, shape ``(S,)`` (absorbing rows in ``transition_matrix``)."""
+        return self.mdp.terminal
+
+    @property
     def observation_matrix(self) -> np.ndarray:
-        """Identity: observations are states (``O[s, o]``)."""
+        """Identity ``O[s, o]``, shape ``(S, S)``: observations are states."""
+        return np.eye(self.mdp.n_states)
+
+    @property
+    def feature_matrix(self) -> np.ndarray:
+        """One-hot state features, shape ``(S, S)``."""
         return np.eye(self.mdp.n_states)
 
     @property
@@ -68,8 +101,24 @@ class TabularEnv(gym.Env[int, int]):
         return self.mdp.n_states
 
     @property
+    def n_states(self) -> int:
+        return self.mdp.n_states
+
+    @property
+    def action_dim(self) -> int:
+        return self.mdp.n_actions
+
+    @property
+    def n_actions(self) -> int:
+        return self.mdp.n_actions
+
+    @property
     def obs_dim(self) -> int:
         return self.mdp.n_states
+
+    @property
+    def state_space(self) -> spaces.Discrete:
+        return self.observation_space
 
     @property
     def state(self) -> int:

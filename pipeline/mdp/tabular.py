@@ -81,6 +81,23 @@ def state_reward(*, mdp: MDP, r: np.ndarray) -> np.ndarray:
     return R
 
 
+def state_reward_of(*, mdp: MDP, atol: float = 1e-9) -> np.ndarray:
+    """Inverse of :func:`state_reward`: the ``r[s]`` with ``state_reward(r) == R``.
+
+    Live ``s``: ``r(s) = R[s, a, s']`` for live ``s'``; terminal ``t``:
+    ``r(t) = (R[s, a, t] - r(s)) / gamma`` (0 at ``gamma = 0``).  Raises ``ValueError``
+    where no state reward reproduces ``R`` (it depends on the action or the next state).
+    """
+    live, term = ~mdp.terminal, mdp.terminal
+    r = np.zeros(mdp.n_states)
+    r[live] = mdp.R[live][:, :, live].mean(axis=(1, 2)) if live.sum() > 0 else 0.0
+    if mdp.gamma > 0 and live.any():
+        r[term] = (mdp.R[live][:, :, term] - r[live][:, None, None]).mean(axis=(0, 1)) / mdp.gamma
+    if not np.allclose(state_reward(mdp=mdp, r=r), mdp.R, atol=atol):
+        raise ValueError("R[s, a, s'] is not a state reward (it depends on the action or s')")
+    return r
+
+
 def random_mdp(
     *, n_states: int, n_actions: int, gamma: float, rng: np.random.Generator, n_terminal: int = 0
 ) -> MDP:

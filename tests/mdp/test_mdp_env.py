@@ -7,9 +7,19 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import TimeLimit
 
+from scipy.special import logsumexp
+
 from pipeline.mdp.env import TabularEnv
+from pipeline.mdp.mce import risky_path
 from pipeline.mdp.shaping import bicycle_grid
-from pipeline.mdp.tabular import make_grid, random_mdp
+from pipeline.mdp.tabular import (
+    make_grid,
+    occupancy_fh,
+    random_mdp,
+    soft_value_iteration_fh,
+    state_reward,
+    state_reward_of,
+)
 
 
 @pytest.fixture
@@ -29,16 +39,56 @@ def test_random_mdp_env_passes_checker():
     check_env(TabularEnv(mdp, horizon=20), skip_render_check=True)
 
 
-def test_seals_style_matrices_via_unwrapped(grid):
+def test_model_arrays_via_unwrapped_have_peer_shapes(grid):
     env = TimeLimit(TabularEnv(grid.mdp), max_episode_steps=50)
-    u = env.unwrapped
-    assert u.transition_matrix is grid.mdp.P
-    assert np.allclose(u.reward_matrix, (grid.mdp.P * grid.mdp.R).sum(axis=2))
-    assert u.reward_matrix.shape == (grid.mdp.n_states, 4)
-    assert np.array_equal(u.initial_state_dist, grid.mdp.init)
+    u, n = env.unwrapped, grid.mdp.n_states
+    assert u.transition_matrix is grid.mdp.P and u.transition_matrix.shape == (n, 4, n)
+    assert u.reward_matrix.shape == (n,)  # the state reward peers read
+    assert u.reward_matrix[grid.index[(2, 2)]] == pytest.approx(1 / 0.9)  # paid on arrival
+    assert np.allclose(u.reward_matrix_sa, (grid.mdp.P * grid.mdp.R).sum(axis=2))
+    assert u.reward_matrix_sa.shape == (n, 4) and u.reward_matrix_sas.shape == (n, 4, n)
+    assert u.initial_state_dist.shape == (n,) and np.array_equal(u.initial_state_dist, grid.mdp.init)
     assert u.horizon == 30
-    assert np.array_equal(u.observation_matrix, np.eye(grid.mdp.n_states))
+    assert u.observation_matrix.shape == (n, n) and np.array_equal(u.observation_matrix, np.eye(n))
+    assert u.feature_matrix.shape == (n, n)
+    assert (u.state_dim, u.n_states, u.obs_dim, u.action_dim, u.n_actions) == (n, n, n, 4, 4)
+    assert u.state_space.n == n and u.terminal.shape == (n,)
     assert env.observation_space.n == grid.mdp.n_states and env.action_space.n == 4
+
+
+def test_reward_matrix_refuses_an_action_dependent_reward():
+    mdp = random_mdp(n_states=4, n_actions=2, gamma=0.9, rng=np.random.default_rng(1))
+    with pytest.raises(ValueError, match="state reward"):
+        TabularEnv(mdp).reward_matrix
+
+
+def test_state_reward_round_trip():
+    rng = np.random.default_rng(2)
+    mdp = random_mdp(n_states=6, n_actions=3, gamma=0.8, rng=rng, n_terminal=2)
+    r = rng.normal(size=6)
+    assert np.allclose(state_reward_of(mdp=mdp.with_reward(state_reward(mdp=mdp, r=r))), r)
+
+
+def test_peer_style_recursion_on_the_view_matches_our_solver():
+    """imitation's ``mce_partition_fh`` recursion, written on the view's attributes only."""
+    env = TabularEnv(risky_path())
+    T, P, r = env.horizon, env.transition_matrix, env.reward_matrix
+    V = np.zeros((T, env.state_dim))
+    Q = np.zeros((T, env.state_dim, env.action_dim))
+    Q[T - 1] = r[:, None]
+    V[T - 1] = logsumexp(Q[T - 1], axis=1)
+    for t in reversed(range(T - 1)):
+        Q[t] = r[:, None] + P @ V[t + 1]
+        V[t] = logsumexp(Q[t], axis=1)
+    D = np.zeros((T + 1, env.state_dim))  # peer occupancy, one row per time step
+    D[0] = env.initial_state_dist
+    pi = np.exp(Q - V[:, :, None])
+    for t in range(T):
+        D[t + 1] = np.einsum("s,sa,sat->t", D[t], pi[t], P)
+    _, V_ours, pi_ours = soft_value_iteration_fh(mdp=env.mdp, horizon=T)
+    assert np.abs(V - V_ours[:-1]).max() < 1e-9 and np.abs(pi - pi_ours).max() < 1e-9
+    d_ours, _ = occupancy_fh(mdp=env.mdp, policy=pi_ours, horizon=T)
+    assert np.abs(D[:T].sum(axis=0) - d_ours).max() < 1e-9  # same visits (T actions)
 
 
 def test_step_samples_the_transition_matrix(grid):
