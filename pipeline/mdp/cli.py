@@ -173,7 +173,8 @@ def demo_mce(out: Path, seed: int) -> dict[str, Any]:
         "MCE expert": fw["mce"], "2008 expert": fw["maxent2008"],
         "MCE fit": inv["mce"], "2008 fit": inv["maxent2008"]})
     _table("MCE (Ziebart 2010) vs MaxEnt 2008 on RiskyPath", [
-        ("P(risky | s0): MCE / 2008", f"{fw['mce']['p_risky']:.3g} / {fw['maxent2008']['p_risky']:.3g}"),
+        ("P(risky | s0): MCE / 2008",
+         f"{fw['mce']['p_risky']:.3g} / {fw['maxent2008']['p_risky']:.3g}"),
         ("Q(s0, risky): MCE E[V] / 2008 log E[exp V]",
          f"{fw['mce']['Q_risky']:.4g} / {fw['maxent2008']['Q_risky']:.4g}"),
         ("Q(s0, safe) (deterministic: equal)",
@@ -194,12 +195,17 @@ def demo_ird(out: Path, seed: int) -> dict[str, Any]:
 
     res = ird.ird_experiment(seed=seed)
     arr = res["_arrays"]
-    plots.ird_figure(out / "ird.png", grid=arr["grid"], literal=arr["literal"], ird=arr["ird"])
+    plots.ird_figure(out / "ird.png", grid=arr["grid"], literal=arr["literal"], ird=arr["ird"],
+                     per_state=arr["per_state"])
     _table("inverse reward design", [
         ("test maps", res["n_test_maps"]),
         ("share through lava: literal proxy", res["lava_share_literal"]),
         ("share through lava: IRD (relative worst case)", res["lava_share_ird"]),
         ("share through lava: IRD (plain worst case)", res["lava_share_ird_plain_min"]),
+        ("share through lava: IRD (per-state worst case, lecture)",
+         res["lava_share_ird_per_state"]),
+        ("target reach: literal / relative / plain / per-state",
+         " / ".join(f"{res['target_reach'][k]:.3g}" for k in ird.PLANNERS)),
         ("posterior std of lava weight", res["posterior_std"]["lava"]),
         ("IRD = proxy behaviour in training", res["ird_matches_proxy_in_training"]),
     ])

@@ -5,14 +5,45 @@ The designer wrote a proxy reward ``w~`` that works in the *training* MDP
 
     P(w~ | w*) = exp(beta w*^T phi~(w~)) / Z~(w*),   Z~(w) = int exp(beta w^T phi~(w')) dw'
 
-with ``phi~(w) = E[phi(xi) | xi ~ pi*(w) in training]``; ``Z~`` is approximated
-by sampling proxies.  Lava never occurs in training, so the posterior over
-its weight stays at the prior.  The risk-averse agent picks, in the test MDP,
-``argmax_xi min_i w_i^T (phi(xi) - c)`` over posterior samples ``w_i``.  With
-``c = 0`` this is the plain worst case; the demo uses ``c = phi~(w~)``, the
-features of the behaviour the designer approved in training, because rewards
-are only known up to such offsets and the plain worst case is then dominated
-by samples that rescale the well-known features (it is reported alongside).
+with ``phi~(w)`` the feature counts of the agent's behaviour for ``w`` in training;
+``Z~`` is approximated by sampling proxies, the prior is uniform on ``[-1, 1]^4`` and
+the posterior is sampled by importance resampling.  Lava never occurs in training, so
+the posterior over its weight stays at the prior.  Two risk-averse planners use the
+posterior samples ``w_i`` in the test MDP (both are run and reported side by side):
+
+* the lecture's equation, a worst case *per state*: plan with
+  ``r(s) = min_i w_i^T phi(s)`` (:func:`per_state_worst_case_path`);
+* the project's trajectory form, after the paper's section 4:
+  ``argmax_xi min_i w_i^T (phi(xi) - c)`` (:func:`risk_averse_path`), with ``c = 0``
+  (reported as "plain") or, the default, ``c = phi~(w~)``.
+
+Deviations from the lecture, and why:
+
+1. **Trajectory instead of per-state worst case, offset by ``c = phi~(w~)``.**  The
+   per-state minimum takes every feature's posterior spread at face value: grass,
+   whose weight training bounds only from above, gets a per-state worst case about as
+   low as lava's prior minimum, so that planner cannot tell lava from grass and cuts
+   through lava on maps where that is shorter (``rlhf mdp ird`` prints its lava share
+   and target reach beside the others).  Rewards are known only up to such
+   offsets, and the worst case over a whole path is dominated by samples that rescale
+   the well-known features.  Subtracting the features of the behaviour the designer
+   approved in training cancels what training did pin down, so the minimum is driven
+   by the feature that is new at test time (lava): that planner avoids lava on every
+   test map and keeps the proxy's behaviour where nothing is new.
+2. **Candidate paths.**  The trajectory argmax runs over the paths optimal for the
+   proxy or for some posterior sample, not over every path of the horizon.
+3. **Likelihood from optimal, not MaxEnt, trajectories.**  The paper's ``phi~(w)`` is
+   an expectation under ``P(xi) ~ exp(w^T phi(xi))``; here it is the feature count of
+   the optimal (finite-horizon VI) plan, the agent that is deployed, on a
+   deterministic grid; ``beta = 4`` in the likelihood still softens the evidence.
+4. **Proxy weights** ``w~ = (dirt -0.1, grass -0.5, target +1, lava 0)``.  Both
+   terrains cost, so every step before the (terminal) target costs and the planner
+   heads for the target within the horizon; dirt is cheaper than grass, so the
+   training plan takes the dirt detour and ``phi~`` records dirt, not grass.  The
+   lecture's weights are not in this repository; the issue reports they make the
+   planner loiter, which a non-negative dirt weight does here: wandering on dirt for
+   the whole horizon and entering the target only at the last step then beats the
+   direct 8-step path (``tests/mdp/test_mdp_ird.py``).
 """
 
 from __future__ import annotations
@@ -58,11 +89,10 @@ def features(*, grid: Grid) -> np.ndarray:
     return np.array([[float(k in g) for g in KIND_GROUPS] for k in grid.kinds])
 
 
-def plan(*, grid: Grid, w: np.ndarray, horizon: int = HORIZON) -> list[int]:
-    """Optimal path (states) under reward ``w^T phi(s')`` paid on entering ``s'``."""
+def plan_reward(*, grid: Grid, r: np.ndarray, horizon: int = HORIZON) -> list[int]:
+    """Optimal path (states) for the reward ``r[s']`` paid on entering ``s'`` (finite horizon)."""
     mdp = grid.mdp
-    r = features(grid=grid) @ w  # indexed as r[s']
-    R = np.broadcast_to(r[None, None, :], mdp.P.shape).copy()
+    R = np.broadcast_to(np.asarray(r, dtype=float)[None, None, :], mdp.P.shape).copy()
     R[mdp.terminal] = 0.0
     Q = finite_horizon_vi(mdp=mdp.with_reward(R), horizon=horizon)  # indexed as Q[t, s, a]
     s = int(np.argmax(mdp.init))
@@ -73,6 +103,11 @@ def plan(*, grid: Grid, w: np.ndarray, horizon: int = HORIZON) -> list[int]:
         s = int(np.argmax(mdp.P[s, int(np.argmax(Q[t, s]))]))
         path.append(s)
     return path
+
+
+def plan(*, grid: Grid, w: np.ndarray, horizon: int = HORIZON) -> list[int]:
+    """Optimal path under reward ``w^T phi(s')`` paid on entering ``s'``."""
+    return plan_reward(grid=grid, r=features(grid=grid) @ w, horizon=horizon)
 
 
 def path_features(*, grid: Grid, path: list[int]) -> np.ndarray:
@@ -112,22 +147,41 @@ def ird_posterior(
     return Posterior(samples=cand[idx], log_weights=lw, proxy_features=phi_tilde)
 
 
+def candidate_paths(*, grid: Grid, samples: np.ndarray, proxy: np.ndarray) -> list[tuple[int, ...]]:
+    """The distinct paths optimal for the proxy or for some posterior sample, sorted."""
+    return sorted({tuple(plan(grid=grid, w=w)) for w in [proxy, *samples]})
+
+
 def risk_averse_path(
-    *, grid: Grid, samples: np.ndarray, proxy: np.ndarray, reference: np.ndarray | None = None
+    *, grid: Grid, samples: np.ndarray, proxy: np.ndarray, reference: np.ndarray | None = None,
+    candidates: list[tuple[int, ...]] | None = None,
 ) -> list[int]:
     """``argmax_xi min_i w_i^T (phi(xi) - c)`` over paths optimal for some sample or the proxy.
 
-    ``c = reference`` (feature counts, default 0) is a common baseline.
+    ``c = reference`` (feature counts, default 0) is a common baseline; ``candidates``
+    (from :func:`candidate_paths`) saves re-planning.
     """
     c = np.zeros(len(FEATURES)) if reference is None else np.asarray(reference, dtype=float)
-    cands = {tuple(plan(grid=grid, w=w)) for w in [proxy, *samples]}
+    if candidates is None:
+        candidates = candidate_paths(grid=grid, samples=samples, proxy=proxy)
     best, best_val = None, -np.inf
-    for path in sorted(cands):
+    for path in candidates:
         val = float((samples @ (path_features(grid=grid, path=list(path)) - c)).min())
         if val > best_val:
             best, best_val = list(path), val
     assert best is not None
     return best
+
+
+def per_state_worst_case_path(
+    *, grid: Grid, samples: np.ndarray, horizon: int = HORIZON
+) -> list[int]:
+    """The lecture's planner: the optimal path for ``r(s) = min_i w_i^T phi(s)`` (per state)."""
+    return plan_reward(grid=grid, r=(features(grid=grid) @ samples.T).min(axis=1), horizon=horizon)
+
+
+def reaches_target(*, grid: Grid, path: list[int]) -> bool:
+    return bool(grid.mdp.terminal[path[-1]])
 
 
 def through_lava(*, grid: Grid, path: list[int]) -> bool:
@@ -139,39 +193,62 @@ def lava_test_family() -> list[Grid]:
     return [lava_grid(width=w, detour_row=r) for w in (6, 7, 8, 9) for r in (1, 3)]
 
 
+PLANNERS = ("literal", "ird_relative", "ird_plain", "ird_per_state")
+
+
+def ird_paths(*, grid: Grid, post: Posterior) -> dict[str, list[int]]:
+    """The path of each planner of :data:`PLANNERS` on ``grid``."""
+    s = post.samples
+    cands = candidate_paths(grid=grid, samples=s, proxy=PROXY)
+    return {
+        "literal": plan(grid=grid, w=PROXY),
+        "ird_relative": risk_averse_path(grid=grid, samples=s, proxy=PROXY,
+                                         reference=post.proxy_features, candidates=cands),
+        "ird_plain": risk_averse_path(grid=grid, samples=s, proxy=PROXY, candidates=cands),
+        "ird_per_state": per_state_worst_case_path(grid=grid, samples=s),
+    }
+
+
 def ird_experiment(*, seed: int = 0) -> dict[str, object]:
-    """Literal proxy agent vs IRD risk-averse agent on the lava test family."""
+    """Literal proxy agent vs the IRD planners on the lava test family."""
     rng = np.random.default_rng(seed)
     train = lava_grid(lava=False)
     post = ird_posterior(train=train, proxy=PROXY, rng=rng)
-    ref = post.proxy_features
-    lit, ird, plain, maps = [], [], [], []
+    lava: dict[str, list[bool]] = {k: [] for k in PLANNERS}
+    reach: dict[str, list[bool]] = {k: [] for k in PLANNERS}
+    maps = []
     for grid in lava_test_family():
-        p_lit = plan(grid=grid, w=PROXY)
-        p_ird = risk_averse_path(grid=grid, samples=post.samples, proxy=PROXY, reference=ref)
-        p_plain = risk_averse_path(grid=grid, samples=post.samples, proxy=PROXY)
-        lit.append(through_lava(grid=grid, path=p_lit))
-        ird.append(through_lava(grid=grid, path=p_ird))
-        plain.append(through_lava(grid=grid, path=p_plain))
-        maps.append({"width": grid.shape[1], "literal_path_len": len(p_lit) - 1,
-                     "ird_path_len": len(p_ird) - 1,
-                     "ird_reaches_target": bool(grid.mdp.terminal[p_ird[-1]])})
-    train_ird = risk_averse_path(grid=train, samples=post.samples, proxy=PROXY, reference=ref)
+        paths = ird_paths(grid=grid, post=post)
+        for k, path in paths.items():
+            lava[k].append(through_lava(grid=grid, path=path))
+            reach[k].append(reaches_target(grid=grid, path=path))
+        maps.append({"width": grid.shape[1], "literal_path_len": len(paths["literal"]) - 1,
+                     "ird_path_len": len(paths["ird_relative"]) - 1,
+                     "ird_reaches_target": reach["ird_relative"][-1],
+                     "per_state_path_len": len(paths["ird_per_state"]) - 1,
+                     "per_state_through_lava": lava["ird_per_state"][-1]})
+    train_paths = ird_paths(grid=train, post=post)
     off = lava_grid(lava=False, corner_lava=True)  # lava present but off every useful path
-    off_ird = risk_averse_path(grid=off, samples=post.samples, proxy=PROXY, reference=ref)
+    off_paths = ird_paths(grid=off, post=post)
     fig_grid = lava_grid()
+    fig_paths = ird_paths(grid=fig_grid, post=post)
     return {
         "proxy": dict(zip(FEATURES, PROXY.tolist())),
         "posterior_mean": dict(zip(FEATURES, post.samples.mean(axis=0).round(3).tolist())),
         "posterior_std": dict(zip(FEATURES, post.samples.std(axis=0).round(3).tolist())),
-        "n_test_maps": len(lit),
-        "lava_share_literal": float(np.mean(lit)),
-        "lava_share_ird": float(np.mean(ird)),
-        "lava_share_ird_plain_min": float(np.mean(plain)),
-        "ird_matches_proxy_in_training": train_ird == plan(grid=train, w=PROXY),
-        "ird_matches_proxy_with_off_path_lava": off_ird == plan(grid=off, w=PROXY),
+        "posterior_min": dict(zip(FEATURES, post.samples.min(axis=0).round(3).tolist())),
+        "n_test_maps": len(maps),
+        "lava_share_literal": float(np.mean(lava["literal"])),
+        "lava_share_ird": float(np.mean(lava["ird_relative"])),
+        "lava_share_ird_plain_min": float(np.mean(lava["ird_plain"])),
+        "lava_share_ird_per_state": float(np.mean(lava["ird_per_state"])),
+        "lava_share": {k: float(np.mean(v)) for k, v in lava.items()},
+        "target_reach": {k: float(np.mean(v)) for k, v in reach.items()},
+        "matches_proxy_in_training": {k: p == train_paths["literal"]
+                                      for k, p in train_paths.items()},
+        "ird_matches_proxy_in_training": train_paths["ird_relative"] == train_paths["literal"],
+        "ird_matches_proxy_with_off_path_lava": off_paths["ird_relative"] == off_paths["literal"],
         "maps": maps,
-        "_arrays": {"grid": fig_grid, "literal": plan(grid=fig_grid, w=PROXY),
-                    "ird": risk_averse_path(grid=fig_grid, samples=post.samples, proxy=PROXY,
-                                            reference=ref)},
+        "_arrays": {"grid": fig_grid, "literal": fig_paths["literal"],
+                    "ird": fig_paths["ird_relative"], "per_state": fig_paths["ird_per_state"]},
     }

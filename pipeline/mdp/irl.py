@@ -234,7 +234,9 @@ def mce_irl(
                      converged=bool(np.max(np.abs(cur.grad)) < gtol))
 
 
-def _two_loop(*, grad: np.ndarray, s_hist: list[np.ndarray], y_hist: list[np.ndarray]) -> np.ndarray:
+def _two_loop(
+    *, grad: np.ndarray, s_hist: list[np.ndarray], y_hist: list[np.ndarray]
+) -> np.ndarray:
     """L-BFGS two-loop recursion: ``H grad`` for the inverse-Hessian estimate ``H``."""
     q, alphas = grad.copy(), []
     for s, y in zip(reversed(s_hist), reversed(y_hist)):

@@ -132,14 +132,17 @@ def irl_figure(path: Path, *, grid: Grid, occupancies: dict[str, np.ndarray],
     return _save(fig, path)
 
 
-def ird_figure(path: Path, *, grid: Grid, literal: list[int], ird: list[int]) -> Path:
+def ird_figure(path: Path, *, grid: Grid, literal: list[int], ird: list[int],
+               per_state: list[int] | None = None) -> Path:
     """Lava test grid with the literal-proxy and IRD paths (cf. HM 2017, Fig. 1)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.5))
     _draw_kinds(ax, grid)
     _draw_path(ax, grid, literal, "#222222", "literal proxy agent", -0.08)
-    _draw_path(ax, grid, ird, "#1f5fbf", "IRD risk-averse agent", 0.08)
-    ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.22), ncol=2, fontsize=9)
+    _draw_path(ax, grid, ird, "#1f5fbf", "IRD, trajectory worst case", 0.08)
+    if per_state is not None:
+        _draw_path(ax, grid, per_state, "#9b30b0", "IRD, per-state worst case", 0.0)
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.22), ncol=3, fontsize=8)
     ax.set_title("test MDP: dirt (brown), grass (green), lava (red), target (yellow)")
     return _save(fig, path)
 

@@ -330,8 +330,9 @@ def soft_value_iteration(
             if rate >= 1.0 or np.log(tol / delta) / np.log(rate) > max_iter - k:
                 break
     if not converged:
+        last = deltas[-1] if deltas else np.nan
         msg = (f"soft value iteration ({backup}, gamma={mdp.gamma}) did not converge after "
-               f"{len(deltas) + 1} iterations (last update {deltas[-1] if deltas else np.nan:.3g}); "
+               f"{len(deltas) + 1} iterations (last update {last:.3g}); "
                "at gamma = 1 the soft values may be infinite")
         if on_fail == "raise":
             raise SoftVIConvergenceError(msg)
@@ -370,9 +371,10 @@ def soft_value_iteration_fh(
 def tilted_dynamics(
     *, mdp: MDP, Q: np.ndarray, V_next: np.ndarray, temperature: float = 1.0
 ) -> np.ndarray:
-    """``P~(s'|s,a) = P(s'|s,a) exp((R + gamma V(s') - Q(s,a)) / tau)`` of a ``"maxent2008"`` backup.
+    """Tilted dynamics ``P~(s'|s,a) = P(s'|s,a) exp((R + gamma V(s') - Q(s,a)) / tau)``.
 
-    Under the 2008 model the agent reaches ``s'`` as if it chose the outcome:
+    ``Q`` is the ``"maxent2008"`` backup of ``V_next``.  Under the 2008 model the agent
+    reaches ``s'`` as if it chose the outcome:
     ``d V(s0) / d r`` is the occupancy of ``pi`` rolled out in ``P~``, not in ``P``.
     """
     cont = np.where(mdp.terminal, 0.0, V_next)  # indexed as cont[s']

@@ -33,6 +33,9 @@ def test_all_demos_write_json_and_png(all_out):
     res = json.loads((out / "results.json").read_text())
     assert set(res) == set(cli.DEMOS)
     assert res["offswitch"]["uniform_-40_60"]["analytic"] == 8.0
+    assert res["shaping"]["grzes"]["threshold"] == 10 / 99
+    assert res["irl"]["lp_irl"]["expert_optimal"]
+    assert res["ird"]["target_reach"]["ird_per_state"] >= 0.0
     assert res["ird"]["lava_share_literal"] > res["ird"]["lava_share_ird"]
     assert res["irl"]["mce"]["occupancy_gap"] < res["irl"]["uniform_occupancy_gap"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
@@ -71,12 +74,13 @@ def _run(*argv):
                           capture_output=True, text=True, timeout=120)
 
 
-def test_standalone_module_runs_shaping(tmp_path):
-    proc = _run("shaping", "--out", str(tmp_path))
+def test_standalone_module_runs_a_demo(tmp_path):
+    proc = _run("mce", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
-    assert "reward shaping" in proc.stdout
-    assert (tmp_path / "shaping.png").read_bytes()[:8] == PNG
-    assert json.loads((tmp_path / "shaping.json").read_text())["grzes"]["threshold"] == 10 / 99
+    assert "RiskyPath" in proc.stdout
+    assert (tmp_path / "mce.png").read_bytes()[:8] == PNG
+    res = json.loads((tmp_path / "mce.json").read_text())
+    assert res["forward"]["mce"]["p_risky"] < res["forward"]["maxent2008"]["p_risky"]
 
 
 def test_standalone_bad_input_is_one_line(tmp_path):

@@ -47,7 +47,8 @@ def test_model_arrays_via_unwrapped_have_peer_shapes(grid):
     assert u.reward_matrix[grid.index[(2, 2)]] == pytest.approx(1 / 0.9)  # paid on arrival
     assert np.allclose(u.reward_matrix_sa, (grid.mdp.P * grid.mdp.R).sum(axis=2))
     assert u.reward_matrix_sa.shape == (n, 4) and u.reward_matrix_sas.shape == (n, 4, n)
-    assert u.initial_state_dist.shape == (n,) and np.array_equal(u.initial_state_dist, grid.mdp.init)
+    assert u.initial_state_dist.shape == (n,)
+    assert np.array_equal(u.initial_state_dist, grid.mdp.init)
     assert u.horizon == 30
     assert u.observation_matrix.shape == (n, n) and np.array_equal(u.observation_matrix, np.eye(n))
     assert u.feature_matrix.shape == (n, n)

@@ -46,3 +46,32 @@ def test_literal_plan_goes_straight_and_proxy_trajectory_in_training_uses_dirt()
     assert phi_train.tolist() == [7.0, 0.0, 1.0, 0.0]
     phi_test = ird.path_features(grid=test, path=ird.plan(grid=test, w=ird.PROXY))
     assert phi_test.tolist() == [2.0, 0.0, 1.0, 3.0]
+
+
+def test_both_risk_averse_planners_are_reported_with_lava_share_and_target_reach(result):
+    for key in ird.PLANNERS:
+        assert 0.0 <= result["lava_share"][key] <= 1.0
+        assert 0.0 <= result["target_reach"][key] <= 1.0
+    assert result["lava_share"]["ird_relative"] == result["lava_share_ird"] == 0.0
+    assert result["target_reach"]["ird_relative"] == 1.0
+    assert result["lava_share_ird_per_state"] == result["lava_share"]["ird_per_state"]
+    assert result["matches_proxy_in_training"]["ird_relative"]
+
+
+def test_per_state_planner_is_the_plan_for_the_pointwise_minimum_reward():
+    samples = np.array([[-0.2, -0.4, 1.0, -0.9], [-0.3, -0.1, 0.5, 0.2]])
+    grid = ird.lava_grid()
+    r = np.minimum(ird.features(grid=grid) @ samples[0], ird.features(grid=grid) @ samples[1])
+    assert ird.per_state_worst_case_path(grid=grid, samples=samples) == ird.plan_reward(
+        grid=grid, r=r)
+    # With one sample the per-state worst case is that sample's plan.
+    assert ird.per_state_worst_case_path(grid=grid, samples=samples[:1]) == ird.plan(
+        grid=grid, w=samples[0])
+
+
+def test_a_non_negative_terrain_weight_makes_the_planner_loiter():
+    grid = ird.lava_grid(lava=False)
+    direct = ird.plan(grid=grid, w=ird.PROXY)
+    assert ird.reaches_target(grid=grid, path=direct) and len(direct) - 1 < ird.HORIZON
+    loiter = np.array([0.1, -0.5, 1.0, 0.0])  # dirt pays: wander on dirt, target last
+    assert len(ird.plan(grid=grid, w=loiter)) - 1 == ird.HORIZON

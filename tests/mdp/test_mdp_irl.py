@@ -40,9 +40,9 @@ def test_lp_irl_reward_does_not_make_other_policies_optimal(world):
 
 def test_lp_tolerance_scales_with_the_value_scale():
     mdp = irl.irl_grid().mdp
-    assert irl.lp_tolerance(mdp=mdp, r_max=2.0) == pytest.approx(2 * irl.lp_tolerance(mdp=mdp, r_max=1.0))
-    assert irl.lp_tolerance(mdp=mdp.with_gamma(0.99), r_max=1.0) == pytest.approx(
-        10 * irl.lp_tolerance(mdp=mdp, r_max=1.0))
+    tol = irl.lp_tolerance(mdp=mdp, r_max=1.0)
+    assert irl.lp_tolerance(mdp=mdp, r_max=2.0) == pytest.approx(2 * tol)
+    assert irl.lp_tolerance(mdp=mdp.with_gamma(0.99), r_max=1.0) == pytest.approx(10 * tol)
 
 
 def test_lp_irl_rejects_terminal_mdps():
