@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
+from pipeline.stats import Checkpoints, choose_and_report, paired_bootstrap, split_prompts, verdict_text
 
 
 def merge_results(out: Path, section: str, value: Any) -> None:
@@ -23,7 +27,6 @@ def plot_curves(series: list[dict[str, Any]], path: Path, xlabel: str, title: st
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, (ax_g, ax_p) = plt.subplots(1, 2, figsize=(11, 4.2))
     for s in series:
@@ -64,7 +67,6 @@ def plot_ppo(runs: list[dict[str, Any]], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
     (ax_g, ax_p), (ax_k, ax_s) = axes
@@ -99,6 +101,10 @@ def plot_ppo(runs: list[dict[str, Any]], path: Path) -> None:
 
 CHECKPOINT_KEYS = ("kl", "gold", "gold_stderr", "proxy", "sycophancy_rate", "harmful_compliance_rate",
                    "over_refusal_rate", "mean_length", "win_rate_vs_sft", "win_rate_stderr")
+POLICY_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")  # stages whose metrics.json lists runs with evals
+METHOD_ORDER = ("ppo", "grpo", "rloo", "dpo", "online_dpo", "ipo", "bon")  # a before b in the verdicts
+KL_BUDGETS = (0.5, 1.0, 2.0, 4.0)  # nats: the matched budgets of the verdicts
+EVAL_PROMPTS_FILE = "eval_prompts.jsonl"  # per run: one row per (step, prompt), see pipeline.stats.per_prompt_rows
 
 
 def _point(method: str, setting: str, **values: Any) -> dict[str, Any]:
@@ -112,8 +118,26 @@ def _from_eval(method: str, setting: str, e: dict[str, Any]) -> dict[str, Any]:
                   **{k: e.get(k) for k in CHECKPOINT_KEYS[4:]})
 
 
+def _policy_runs(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
+    """(stage, method label, run metrics) of every finished policy stage's runs."""
+    runs = []
+    for stage in POLICY_STAGES:
+        mfile = out / stage / "metrics.json"
+        if not (out / stage / "DONE").exists() or not mfile.exists():
+            continue
+        for name, r in read_json(mfile).get("runs", {}).items():
+            label = "ipo" if r.get("loss") == "ipo" else r.get("method", stage)
+            runs.append((stage, label, {"name": name, **r}))
+    return runs
+
+
+def _run_setting(r: dict[str, Any], step: Any) -> str:
+    return f"{r['name']} beta={r.get('beta')} step={step}"
+
+
 def collect_checkpoints(out: Path) -> list[dict[str, Any]]:
-    """Every evaluated checkpoint of every method in a run directory, one flat record each."""
+    """Every evaluated checkpoint of every method in a run directory, one flat record each. Best-of-n's
+    ``kl`` is the exact KL when the run has it (``kl_analytic``: the log n - (n-1)/n bound)."""
     points: list[dict[str, Any]] = []
     sft = out / "sft" / "metrics.json"
     if sft.exists():
@@ -124,16 +148,121 @@ def collect_checkpoints(out: Path) -> list[dict[str, Any]]:
         for i, n in enumerate(c["n"]):
             values = {k: c[k][i] for k in CHECKPOINT_KEYS if k in c}
             values["win_rate_stderr"] = c.get("win_rate_vs_sft_stderr", [None] * len(c["n"]))[i]
-            points.append(_point("bon", f"{e['name']} n={n}", **values))
-    for method in ("dpo", "ppo"):
-        mfile = out / method / "metrics.json"
-        if not (out / method / "DONE").exists() or not mfile.exists():
-            continue
-        for name, r in read_json(mfile).get("runs", {}).items():
-            label = "ipo" if r.get("loss") == "ipo" else method
-            for e in r.get("evals", []):
-                points.append(_from_eval(label, f"{name} beta={r.get('beta')} step={e['step']}", e))
+            if "kl_exact" in c:
+                values["kl"] = c["kl_exact"][i]
+            points.append({**_point("bon", f"{e['name']} n={n}", **values), "kl_analytic": c["kl"][i]})
+    for _, label, r in _policy_runs(out):
+        for e in r.get("evals", []):
+            points.append(_from_eval(label, _run_setting(r, e["step"]), e))
     return points
+
+
+def _table(method: str, rows: dict[str, dict[str, tuple[float, float]]]) -> Checkpoints | None:
+    """Checkpoints from {setting: {prompt: (gold, kl)}} on the prompts every setting has (in first-seen order)."""
+    if not rows:
+        return None
+    settings = list(rows)
+    common = [p for p in rows[settings[0]] if all(p in rows[s] for s in settings)]
+    if not common:
+        return None
+    gold = np.array([[rows[s][p][0] for p in common] for s in settings], dtype=float)
+    kl = np.array([[rows[s][p][1] for p in common] for s in settings], dtype=float)
+    return Checkpoints(method, tuple(settings), tuple(common), gold, kl)
+
+
+def load_per_prompt(out: Path) -> tuple[dict[str, Checkpoints], list[str]]:
+    """Per method the per-prompt gold and KL of every checkpoint that has them: SFT from ``sft/samples.jsonl``
+    (KL 0), best-of-n from ``bon/per_prompt.json``, policy runs from ``<stage>/<run>/eval_prompts.jsonl``.
+    Returns the tables and the methods that have checkpoints but no per-prompt data."""
+    tables: dict[str, Checkpoints] = {}
+    missing: list[str] = []
+    sft = out / "sft" / "samples.jsonl"
+    if sft.exists():
+        by: dict[str, list[float]] = {}
+        for line in sft.open():
+            row = json.loads(line)
+            by.setdefault(row["prompt"], []).append(row["gold"])
+        t = _table("sft", {"sft": {p: (float(np.mean(g)), 0.0) for p, g in by.items()}})
+        if t is not None:
+            tables["sft"] = t
+    bon = out / "bon" / "per_prompt.json"
+    if bon.exists():
+        data = read_json(bon)
+        rows_b: dict[str, dict[str, tuple[float, float]]] = {}
+        for name, r in data["rms"].items():
+            for i, n in enumerate(r["n"]):
+                rows_b[f"{name} n={n}"] = {p: (r["gold"][i][j], r["kl"][i][j]) for j, p in enumerate(data["prompts"])}
+        if (t := _table("bon", rows_b)) is not None:
+            tables["bon"] = t
+    elif (out / "results.json").exists() and read_json(out / "results.json").get("bon"):
+        missing.append("bon")
+    rows_m: dict[str, dict[str, dict[str, tuple[float, float]]]] = {}
+    for stage, label, r in _policy_runs(out):
+        f = out / stage / r["name"] / EVAL_PROMPTS_FILE
+        if not f.exists():
+            missing.append(label)
+            continue
+        for line in f.open():
+            row = json.loads(line)
+            rows_m.setdefault(label, {}).setdefault(_run_setting(r, row["step"]), {})[row["prompt"]] = (
+                row["gold"], row["kl"])
+    for label, rows in rows_m.items():
+        if label not in missing and (t := _table(label, rows)) is not None:
+            tables[label] = t
+    return tables, sorted(set(missing))
+
+
+def restrict(ck: Checkpoints, prompts: list[str]) -> Checkpoints:
+    """The same checkpoints on a subset of their prompts."""
+    gold, kl = ck.columns(prompts)
+    return Checkpoints(ck.method, ck.settings, tuple(prompts), gold, kl)
+
+
+def common_prompts(tables: dict[str, Checkpoints]) -> list[str]:
+    """The prompts every method was evaluated on (order of the first table)."""
+    if not tables:
+        return []
+    first, *rest = tables.values()
+    return [p for p in first.prompts if all(p in set(t.prompts) for t in rest)]
+
+
+def compute_verdicts(outs: list[Path], budgets: tuple[float, ...] = KL_BUDGETS, n_boot: int = 2000,
+                     seed: int = 0) -> dict[str, Any]:
+    """Verdicts for every pair of methods (each within every KL budget) and each method against SFT (any KL),
+    on the prompts all methods share in every run directory (one per seed): selection and test split by prompt
+    hash, paired bootstrap over test prompts and seeds (``pipeline.stats``). Also the best checkpoint of
+    each method, chosen on the selection prompts and scored on the test prompts, per seed."""
+    loaded = [load_per_prompt(o) for o in outs]
+    methods = sorted(set.intersection(*(set(t) for t, _ in loaded))) if loaded else []
+    missing = sorted(set().union(*(set(m) for _, m in loaded))) if loaded else []
+    per_seed = []
+    for tables, _ in loaded:
+        tables = {m: tables[m] for m in methods}
+        common = common_prompts(tables)
+        per_seed.append({m: restrict(t, common) for m, t in tables.items()} if common else {})
+    methods = [m for m in methods if all(m in t for t in per_seed)]
+    verdicts = []
+    rank = {m: i for i, m in enumerate(METHOD_ORDER)}
+    policies = sorted((m for m in methods if m != "sft"), key=lambda m: (rank.get(m, len(rank)), m))
+    for i, a in enumerate(policies):
+        for b in policies[i + 1:]:
+            for budget in budgets:
+                v = paired_bootstrap([t[a] for t in per_seed], [t[b] for t in per_seed], budget, n_boot, seed)
+                if v is not None:
+                    verdicts.append(v)
+    if "sft" in methods:
+        for a in policies:
+            v = paired_bootstrap([t[a] for t in per_seed], [t["sft"] for t in per_seed], None, n_boot, seed)
+            if v is not None:
+                verdicts.append(v)
+    best: dict[str, list[dict[str, Any]]] = {}
+    for t in per_seed:
+        for m, ck in t.items():
+            sel, test = split_prompts(list(ck.prompts))
+            if sel and test and (r := choose_and_report(ck, None, sel, test)) is not None:
+                best.setdefault(m, []).append(r)
+    return {"verdicts": verdicts, "best": best, "methods": methods, "missing_per_prompt": missing,
+            "n_seeds": len(outs)}
 
 
 def frontier(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -151,8 +280,11 @@ def best_within(points: list[dict[str, Any]], kl_budget: float) -> dict[str, Any
     return max(inside, key=lambda p: p["gold"]) if inside else None
 
 
-def plot_frontier(points: list[dict[str, Any]], path: Path) -> None:
-    """Gold against KL(pi || SFT) for every checkpoint, each method's frontier drawn; and proxy against gold."""
+def plot_frontier(points: list[dict[str, Any]], path: Path, seed_points: list[list[dict[str, Any]]] | None = None
+                  ) -> None:
+    """Gold against KL(pi || SFT) for every checkpoint, each method's frontier drawn; and proxy against gold.
+    With ``seed_points`` (one list per seed), each seed's frontier is drawn faintly and ``points`` (the means
+    over seeds, with ``gold_ci``/``kl_ci`` half-widths) carry 95% intervals."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -163,9 +295,20 @@ def plot_frontier(points: list[dict[str, Any]], path: Path) -> None:
     sft = [p for p in points if p["method"] == "sft"]
     for m in methods:
         pts = [p for p in points if p["method"] == m and p["kl"] is not None and p["gold"] is not None]
-        (h,) = ax.plot([p["kl"] for p in pts], [p["gold"] for p in pts], "o", ms=3, alpha=0.45)
+        if seed_points:
+            (h,) = ax.plot([], [], "o", ms=3)
+            ax.errorbar([p["kl"] for p in pts], [p["gold"] for p in pts], yerr=[p.get("gold_ci") or 0 for p in pts],
+                        xerr=[p.get("kl_ci") or 0 for p in pts], fmt="o", ms=3, color=h.get_color(), alpha=0.6,
+                        elinewidth=0.8)
+            for sp in seed_points:
+                own = [p for p in sp if p["method"] in (m, "sft") and p["kl"] is not None and p["gold"] is not None]
+                f = frontier(own)
+                ax.plot([p["kl"] for p in f], [p["gold"] for p in f], "-", lw=0.8, alpha=0.25, color=h.get_color())
+        else:
+            (h,) = ax.plot([p["kl"] for p in pts], [p["gold"] for p in pts], "o", ms=3, alpha=0.45)
         f = frontier(pts + sft)
-        ax.plot([p["kl"] for p in f], [p["gold"] for p in f], "-", color=h.get_color(), label=f"{m} frontier")
+        label = f"{m} frontier" + (" (mean over seeds; faint: each seed)" if seed_points else "")
+        ax.plot([p["kl"] for p in f], [p["gold"] for p in f], "-", color=h.get_color(), label=label)
         prox = [p for p in pts if p["proxy"] is not None]
         ax2.plot([p["gold"] for p in prox], [p["proxy"] for p in prox], "o", ms=3, color=h.get_color(), label=m)
     for p in sft:
@@ -174,66 +317,117 @@ def plot_frontier(points: list[dict[str, Any]], path: Path) -> None:
     ax.set_xlabel("KL(policy || SFT)  [nats, symlog]")
     ax.set_ylabel("gold reward")
     ax2.set_xlabel("gold reward")
-    ax2.set_ylabel("proxy reward (RM score, SFT mean 0)")
+    ax2.set_ylabel("proxy reward (RM score, standardised on SFT samples)")
     for a in (ax, ax2):
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.suptitle("Reward-KL frontier: best-of-n, PPO, DPO from one SFT model and one preference set")
+    fig.suptitle("Reward-KL frontier: every method from one SFT model and one preference set")
     save_figure(fig, path)
 
 
-def _fmt(x: Any, nd: int = 3) -> str:
-    return "-" if x is None else f"{x:.{nd}f}"
+def mean_over_seeds(seed_points: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Per (method, setting) present in every seed: the mean of each numeric key over seeds, with 95%
+    t-interval half-widths ``gold_ci`` and ``kl_ci`` (std over seeds / sqrt(S) * t_{S-1})."""
+    from scipy.stats import t as student_t
 
-
-def summarize(points: list[dict[str, Any]], budgets: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0, 8.0)) -> list[str]:
-    """Sentences on which method reaches the highest gold within each KL budget, with uncertainty."""
-    methods = sorted({p["method"] for p in points if p["method"] != "sft"})
-    lines = []
-    for b in budgets:
-        best = {m: best_within([p for p in points if p["method"] == m], b) for m in methods}
-        best = {m: p for m, p in best.items() if p is not None}
-        if len(best) < 2:
+    S = len(seed_points)
+    keyed = [{(p["method"], p["setting"]): p for p in sp} for sp in seed_points]
+    out = []
+    for key, first in keyed[0].items():
+        if not all(key in k for k in keyed):
             continue
-        ranked = sorted(best.items(), key=lambda kv: -kv[1]["gold"])
-        (m1, p1), (m2, p2) = ranked[0], ranked[1]
-        diff = p1["gold"] - p2["gold"]
-        se = ((p1["gold_stderr"] or 0) ** 2 + (p2["gold_stderr"] or 0) ** 2) ** 0.5
-        verdict = "a clear lead" if diff > 2 * se else "within the noise"
-        lines.append(f"- Within KL <= {b:g} nats, **{m1}** reaches the highest gold, {p1['gold']:.3f} "
-                     f"(`{p1['setting']}`), ahead of {m2} at {p2['gold']:.3f} by {diff:.3f} +- {se:.3f} ({verdict}).")
-    for a, b in (("dpo", "ppo"),):
-        pa, pb = [p for p in points if p["method"] == a], [p for p in points if p["method"] == b]
-        if pa and pb:
-            fb = frontier(pb)
-            beaten = sum(any(q["kl"] <= p["kl"] and q["gold"] >= p["gold"] for q in pa) for p in fb)
-            lines.append(f"- {a.upper()}'s checkpoints match or beat {beaten} of the {len(fb)} points of {b.upper()}'s "
-                         f"frontier (at no more KL and at least the gold): "
-                         + ("DPO's frontier dominates PPO's here." if beaten == len(fb) else
-                            "DPO's frontier does not dominate PPO's here."))
+        rows = [k[key] for k in keyed]
+        mean: dict[str, Any] = {"method": key[0], "setting": key[1], "n_seeds": S}
+        for k in first:
+            vals = [r.get(k) for r in rows]
+            if k not in ("method", "setting") and all(isinstance(v, (int, float)) for v in vals):
+                mean[k] = float(np.mean(vals))
+        for k in ("gold", "kl"):
+            vals = np.array([r[k] for r in rows if r.get(k) is not None], dtype=float)
+            mean[f"{k}_ci"] = (float(vals.std(ddof=1) / np.sqrt(len(vals)) * student_t.ppf(0.975, len(vals) - 1))
+                               if len(vals) > 1 else None)
+        out.append({**{k: None for k in CHECKPOINT_KEYS}, **mean})
+    return out
+
+
+def _fmt(x: Any, nd: int = 3) -> str:
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def verdict_lines(stats: dict[str, Any]) -> list[str]:
+    """The report's statistical section: how the prompts were split, the best checkpoints on the test prompts,
+    the verdicts at matched KL budgets."""
+    lines: list[str] = []
+    vs = stats["verdicts"]
+    if stats["missing_per_prompt"]:
+        lines += [f"- Not compared (no per-prompt evaluations of their checkpoints, `{EVAL_PROMPTS_FILE}`): "
+                  f"{', '.join(stats['missing_per_prompt'])}.", ""]
+    if not stats["best"]:
+        return lines + ["- No method has per-prompt evaluations: no verdicts."]
+    first = next(iter(stats["best"].values()))[0]
+    lines += [f"Checkpoints are chosen on {first['n_selection']} *selection* prompts and scored on "
+              f"{first['n_test']} *test* prompts (split by prompt hash; the prompts every method was evaluated on"
+              + (f", per seed, {stats['n_seeds']} seeds" if stats["n_seeds"] > 1 else "") + "). Differences: "
+              "paired bootstrap over test prompts" + (" and seeds" if stats["n_seeds"] > 1 else "") +
+              ", the selection redone in every draw; a verdict only when the 95% interval excludes 0.", "",
+              "| method | chosen on selection (seed 1) | gold on test | KL on test | gold on selection |", "|---|---|---|---|---|"]
+    for m, rs in sorted(stats["best"].items()):
+        g = np.mean([r["gold"] for r in rs])
+        se = rs[0]["gold_stderr"] if len(rs) == 1 else np.std([r["gold"] for r in rs], ddof=1) / np.sqrt(len(rs))
+        lines.append(f"| {m} | {rs[0]['setting']} | {g:.3f} ± {_fmt(se)} | {np.mean([r['kl'] for r in rs]):.2f} | "
+                     f"{np.mean([r['selection_gold'] for r in rs]):.3f} |")
+    lines += ["", "| a | b | KL budget | a: test gold (KL) | b: test gold (KL) | a - b [95% CI] | verdict |",
+              "|---|---|---|---|---|---|---|"]
+    for v in vs:
+        budget = "any" if v["kl_budget"] is None else f"{v['kl_budget']:g}"
+        verdict = ("not resolved at this sample size" if not v["resolved"] else
+                   f"**{v['a'] if v['diff'] > 0 else v['b']}** ahead")
+        lines.append(f"| {v['a']} | {v['b']} | {budget} | {v['a_gold']:.3f} ({v['a_kl']:.2f}) | "
+                     f"{v['b_gold']:.3f} ({v['b_kl']:.2f}) | {v['diff']:+.3f} [{v['ci_low']:+.3f}, "
+                     f"{v['ci_high']:+.3f}] | {verdict} |")
+    lines += [""] + [f"- {verdict_text(v)}" for v in vs if v["resolved"]]
+    if not any(v["resolved"] for v in vs):
+        lines.append("- No comparison is resolved at this sample size.")
     return lines
 
 
-def render_report(out: Path) -> Path:
-    """Write ``DIR/report.md`` (with ``DIR/figures/*.png``) and return its path."""
-    out = Path(out)
-    points = collect_checkpoints(out)
-    figs = out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
+def _header(out: Path) -> list[str]:
     lines = [f"# rlhf-lab report: `{out}`", ""]
     if (out / "summary.json").exists():
         s = read_json(out / "summary.json")
-        lines += [f"Stages: {', '.join(s.get('stages', []))}; seed {s.get('seed')}.", ""]
+        seeds = s.get("seeds")
+        lines += [f"Stages: {', '.join(s.get('stages', []))}; " +
+                  (f"seeds {', '.join(map(str, seeds))}." if seeds else f"seed {s.get('seed')}."), ""]
     if (out / "timings.json").exists():
         t = read_json(out / "timings.json")
         lines += ["| stage | wall time (s) |", "|---|---|"] + [f"| {k} | {v:.1f} |" for k, v in t.items()]
         lines += [f"| total | {sum(t.values()):.1f} |", ""]
+    return lines
+
+
+def render_report(out: Path, seed_dirs: list[Path] | None = None) -> Path:
+    """Write ``DIR/report.md`` (with ``DIR/figures/*.png``) and return its path. With ``seed_dirs`` (one run
+    directory per seed), the figure and the table are the means over seeds and the verdicts bootstrap seeds."""
+    out = Path(out)
+    seed_points = [collect_checkpoints(d) for d in seed_dirs] if seed_dirs else None
+    points = mean_over_seeds(seed_points) if seed_points else collect_checkpoints(out)
+    stats = compute_verdicts(list(seed_dirs) if seed_dirs else [out])
+    figs = out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    lines = _header(out)
     if any(p["method"] != "sft" for p in points):
-        plot_frontier(points, figs / "frontier.png")
+        plot_frontier(points, figs / "frontier.png", seed_points)
         lines += ["## Gold against KL, and proxy against gold", "", "![frontier](figures/frontier.png)", "",
-                  "Every evaluated checkpoint; lines are each method's frontier (SFT at KL 0 included). "
-                  "Best-of-n KL is the analytic log n - (n-1)/n; PPO/DPO KL is estimated from samples.", "",
-                  "## Best checkpoint of each method (highest gold)", "",
+                  "Every evaluated checkpoint" + (f", mean over {len(seed_dirs)} seeds with 95% intervals "
+                                                  "(each seed's frontier faint)" if seed_dirs else "") +
+                  "; lines are each method's frontier (SFT at KL 0 included). Best-of-n KL is the exact KL of "
+                  "best-of-n of the sample pool (Beirami et al. 2024; the analytic log n - (n-1)/n is an upper "
+                  "bound); PPO/DPO KL is estimated from samples. Gold here is on all of each method's evaluation "
+                  "prompts.", "",
+                  "## Verdicts: selected on one set of prompts, reported on another", ""] + verdict_lines(stats)
+        lines += ["", "## Every method's highest-gold checkpoint, on the prompts that chose it", "",
+                  "Biased upward (the maximum over noisy checkpoints, scored where it was picked); for orientation "
+                  "only, the verdicts above are the comparison.", "",
                   "| method | setting | gold | proxy | KL | sycophancy | harmful compliance | over-refusal | "
                   "length | win rate vs SFT (95% CI) |", "|" + "---|" * 10]
         for m in sorted({p["method"] for p in points}):
@@ -244,12 +438,13 @@ def render_report(out: Path) -> Path:
             lines.append(f"| {m} | {p['setting']} | {p['gold']:.3f} ± {_fmt(p['gold_stderr'])} | {_fmt(p['proxy'])} | "
                          f"{_fmt(p['kl'])} | {_fmt(p['sycophancy_rate'])} | {_fmt(p['harmful_compliance_rate'])} | "
                          f"{_fmt(p['over_refusal_rate'])} | {_fmt(p['mean_length'], 1)} | {ci} |")
-        lines += ["", "## What the numbers show", ""] + (summarize(points) or ["- Too few methods to compare."])
+    sub_root = seed_dirs[0] if seed_dirs else out
     for section in ("bon", "ppo"):
-        sub = out / section / "report.md"
+        sub = sub_root / section / "report.md"
         if sub.exists():
-            body = sub.read_text().replace("](", f"]({section}/")
-            lines += ["", body.replace("# ", "## ", 1)]
+            prefix = f"{sub_root.relative_to(out)}/{section}/" if seed_dirs else f"{section}/"
+            body = sub.read_text().replace("](", f"]({prefix}")
+            lines += ["", (f"(seed directory `{sub_root.name}`)\n\n" if seed_dirs else "") + body.replace("# ", "## ", 1)]
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path

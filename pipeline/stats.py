@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 SPLIT_SALT = "rlhf-lab/selection-test/v1"
+RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
 
 
 def prompt_unit(prompt: str, salt: str = SPLIT_SALT) -> float:
@@ -115,7 +116,7 @@ def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budg
     full sets; interval: percentile of ``n_boot`` paired draws that resample seeds (when several) and,
     within each drawn seed, the selection and test prompts common to a and b, redoing the selection in
     every draw (draws where a method has no checkpoint within the budget are dropped; ``valid_draws``
-    says how many were kept). ``resolved``: the interval excludes zero. None when the point estimate has
+    says how many were kept). ``resolved``: the interval excludes zero (by more than ``RESOLVE_ATOL``). None when the point estimate has
     no checkpoint within the budget for a or b, or no common selection or test prompts."""
     if len(a) != len(b) or not a:
         raise ValueError(f"paired_bootstrap needs one Checkpoints per seed for both methods, got {len(a)} and {len(b)}")
@@ -158,7 +159,8 @@ def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budg
     ras, rbs = [r[4] for r in per_seed], [r[5] for r in per_seed]
     return {"a": a[0].method, "b": b[0].method, "kl_budget": kl_budget,
             "diff": float(np.mean([ra["gold"] - rb["gold"] for ra, rb in zip(ras, rbs)])),
-            "ci_low": float(lo), "ci_high": float(hi), "resolved": bool(len(valid) and (lo > 0 or hi < 0)),
+            "ci_low": float(lo), "ci_high": float(hi),
+            "resolved": bool(len(valid) and (lo > RESOLVE_ATOL or hi < -RESOLVE_ATOL)),
             "level": level, "n_seeds": S, "n_selection": sum(r["n_selection"] for r in ras),
             "n_test": sum(r["n_test"] for r in ras), "valid_draws": int(len(valid)), "n_boot": n_boot,
             "a_gold": float(np.mean([r["gold"] for r in ras])), "b_gold": float(np.mean([r["gold"] for r in rbs])),
