@@ -213,7 +213,8 @@ def mce_irl(
             step /= max(1.0, float(np.max(np.abs(step))))
         slope = float(cur.grad @ step)
         if slope >= 0:  # not a descent direction: restart from the gradient
-            s_hist.clear(), y_hist.clear()
+            s_hist.clear()
+            y_hist.clear()
             step, slope = -cur.grad, -float(cur.grad @ cur.grad)
         t, new = 1.0, None
         for _ in range(40):  # Armijo backtracking; divergent soft VI counts as failure
@@ -224,9 +225,9 @@ def mce_irl(
         if new is None:
             break
         s, y = t * step, new.grad - cur.grad
-        if s @ y > 1e-12:
-            s_hist.append(s), y_hist.append(y)
-            del s_hist[:-memory], y_hist[:-memory]
+        if s @ y > 1e-12:  # keep the curvature pair (the last ``memory`` of them)
+            s_hist[:] = [*s_hist, s][-memory:]
+            y_hist[:] = [*y_hist, y][-memory:]
         theta, cur, V = theta + s, new, new.V
         gaps.append(occupancy_gap(rho_a=cur.rho, rho_b=expert_rho))
     return MCEResult(theta=theta, policy=cur.policy, gaps=gaps,

@@ -306,8 +306,8 @@ def soft_value_iteration(
     (terminal states) with bounded reward plus entropy; otherwise ``V`` grows without
     bound.  It stops once the error estimate ``delta / (1 - rate)`` (``delta`` the last
     update, ``rate`` the observed contraction) is below ``tol``, or early once that rate
-    projects past ``max_iter``; non-convergence warns (:class:`SoftVIConvergenceWarning`) or raises
-    (:class:`SoftVIConvergenceError`).  Returns ``(Q[s, a], V[s], pi[s, a])``.
+    projects past ``max_iter``; non-convergence warns (:class:`SoftVIConvergenceWarning`)
+    or raises (:class:`SoftVIConvergenceError`).  Returns ``(Q[s, a], V[s], pi[s, a])``.
     """
     V = np.zeros(mdp.n_states) if V0 is None else np.array(V0, dtype=float)
     deltas: list[float] = []
