@@ -193,8 +193,9 @@ def demo_mce(out: Path, seed: int) -> dict[str, Any]:
 def demo_ird(out: Path, seed: int) -> dict[str, Any]:
     from pipeline.mdp import ird, plots
 
-    res = ird.ird_experiment(seed=seed)
+    res = ird.ird_experiment(seed=seed, maxent_likelihood=True)
     arr = res["_arrays"]
+    mx = res["maxent_likelihood"]
     plots.ird_figure(out / "ird.png", grid=arr["grid"], literal=arr["literal"], ird=arr["ird"],
                      per_state=arr["per_state"])
     _table("inverse reward design", [
@@ -207,6 +208,10 @@ def demo_ird(out: Path, seed: int) -> dict[str, Any]:
         ("target reach: literal / relative / plain / per-state",
          " / ".join(f"{res['target_reach'][k]:.3g}" for k in ird.PLANNERS)),
         ("posterior std of lava weight", res["posterior_std"]["lava"]),
+        ("MaxEnt likelihood: posterior std of dirt / grass weight",
+         f"{mx['posterior_std']['dirt']:.3g} / {mx['posterior_std']['grass']:.3g}"),
+        ("MaxEnt likelihood: lava share / target reach, relative IRD",
+         f"{mx['lava_share']['ird_relative']:.3g} / {mx['target_reach']['ird_relative']:.3g}"),
         ("IRD = proxy behaviour in training", res["ird_matches_proxy_in_training"]),
     ])
     return _public(res)

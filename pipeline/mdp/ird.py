@@ -33,9 +33,15 @@ Deviations from the lecture, and why:
 2. **Candidate paths.**  The trajectory argmax runs over the paths optimal for the
    proxy or for some posterior sample, not over every path of the horizon.
 3. **Likelihood from optimal, not MaxEnt, trajectories.**  The paper's ``phi~(w)`` is
-   an expectation under ``P(xi) ~ exp(w^T phi(xi))``; here it is the feature count of
-   the optimal (finite-horizon VI) plan, the agent that is deployed, on a
-   deterministic grid; ``beta = 4`` in the likelihood still softens the evidence.
+   an expectation under ``P(xi) ~ exp(w^T phi(xi))`` (``likelihood="maxent"``,
+   :func:`maxent_features`); the default is the feature count of the optimal
+   (finite-horizon VI) plan, the agent that is deployed; ``beta = 4`` in the
+   likelihood still softens the evidence.  At the proxies' scale (weights in
+   [-1, 1], against an entropy of up to log 4 per step) the MaxEnt trajectory
+   distribution mostly wanders and seldom reaches the target within the horizon, so
+   ``phi~`` says little about the weights: the posterior stays near the prior on
+   every feature, and the relative planner, with nothing cancelled, often stops
+   reaching the target (``rlhf mdp ird`` reports it under ``maxent_likelihood``).
 4. **Proxy weights** ``w~ = (dirt -0.1, grass -0.5, target +1, lava 0)``.  Both
    terrains cost, so every step before the (terminal) target costs and the planner
    heads for the target within the horizon; dirt is cheaper than grass, so the
@@ -49,10 +55,17 @@ Deviations from the lecture, and why:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from pipeline.mdp.tabular import Grid, finite_horizon_vi, make_grid
+from pipeline.mdp.tabular import (
+    Grid,
+    finite_horizon_vi,
+    make_grid,
+    occupancy_fh,
+    soft_value_iteration_fh,
+)
 
 FEATURES = ("dirt", "grass", "target", "lava")
 KIND_GROUPS = ("dS", "g", "T", "L")  # layout chars of each feature ('S' = start, on dirt)
@@ -122,6 +135,21 @@ class Posterior:
     proxy_features: np.ndarray  # phi~(w~), indexed as [k]
 
 
+def maxent_features(*, grid: Grid, w: np.ndarray, horizon: int = HORIZON) -> np.ndarray:
+    """``E[phi(xi)]`` under the MaxEnt trajectory distribution ``P(xi) ~ exp(w^T phi(xi))``.
+
+    On a deterministic grid the 2008 and MCE forms coincide: the finite-horizon soft
+    policy of :func:`soft_value_iteration_fh` for the reward ``w^T phi(s')`` paid on
+    entering ``s'``; entered cells are counted by the flow ``sum_{s,a} rho(s,a) P(s'|s,a)``.
+    """
+    mdp = grid.mdp
+    R = np.broadcast_to((features(grid=grid) @ w)[None, None, :], mdp.P.shape).copy()
+    R[mdp.terminal] = 0.0
+    _, _, pi = soft_value_iteration_fh(mdp=mdp.with_reward(R), horizon=horizon)
+    _, rho = occupancy_fh(mdp=mdp, policy=pi, horizon=horizon)
+    return features(grid=grid).T @ np.einsum("sa,sat->t", rho, mdp.P)
+
+
 def ird_posterior(
     *,
     train: Grid,
@@ -131,12 +159,25 @@ def ird_posterior(
     n_candidates: int = 4000,
     n_proxies: int = 300,
     n_samples: int = 100,
+    likelihood: Literal["optimal", "maxent"] = "optimal",
 ) -> Posterior:
-    """Sample ``w ~ P(w | w~, M_train)`` by importance-resampling a uniform prior on [-1, 1]^K."""
+    """Sample ``w ~ P(w | w~, M_train)`` by importance-resampling a uniform prior on [-1, 1]^K.
+
+    ``phi~(w)`` is the optimal plan's feature count (default) or, as in the paper,
+    the MaxEnt expectation of :func:`maxent_features`.
+    """
+    if likelihood == "optimal":
+        def phi_of(w: np.ndarray) -> np.ndarray:
+            return path_features(grid=train, path=plan(grid=train, w=w))
+    elif likelihood == "maxent":
+        def phi_of(w: np.ndarray) -> np.ndarray:
+            return maxent_features(grid=train, w=w)
+    else:
+        raise ValueError(f"likelihood must be 'optimal' or 'maxent', got {likelihood!r}")
     k = len(FEATURES)
-    phi_tilde = path_features(grid=train, path=plan(grid=train, w=proxy))
+    phi_tilde = phi_of(proxy)
     proxies = rng.uniform(-1, 1, size=(n_proxies, k))
-    phi_j = np.array([path_features(grid=train, path=plan(grid=train, w=w)) for w in proxies])
+    phi_j = np.array([phi_of(w) for w in proxies])
     cand = rng.uniform(-1, 1, size=(n_candidates, k))  # indexed as cand[j, k]
     logits = beta * cand @ phi_j.T  # indexed as logits[j, proxy]
     m = logits.max(axis=1, keepdims=True)
@@ -209,29 +250,54 @@ def ird_paths(*, grid: Grid, post: Posterior) -> dict[str, list[int]]:
     }
 
 
-def ird_experiment(*, seed: int = 0) -> dict[str, object]:
-    """Literal proxy agent vs the IRD planners on the lava test family."""
+def _shares(*, post: Posterior) -> tuple[dict[str, list[bool]], dict[str, list[bool]]]:
+    """Per planner: through lava, and target reached, on each map of the test family."""
+    lava: dict[str, list[bool]] = {k: [] for k in PLANNERS}
+    reach: dict[str, list[bool]] = {k: [] for k in PLANNERS}
+    for grid in lava_test_family():
+        for k, path in ird_paths(grid=grid, post=post).items():
+            lava[k].append(through_lava(grid=grid, path=path))
+            reach[k].append(reaches_target(grid=grid, path=path))
+    return lava, reach
+
+
+def maxent_likelihood_check(*, seed: int = 0) -> dict[str, object]:
+    """Deviation 3 measured: the posterior and planners with the paper's MaxEnt likelihood."""
+    train = lava_grid(lava=False)
+    post = ird_posterior(train=train, proxy=PROXY, rng=np.random.default_rng(seed),
+                         likelihood="maxent")
+    lava, reach = _shares(post=post)
+    return {"proxy_features": dict(zip(FEATURES, post.proxy_features.round(3).tolist())),
+            "posterior_mean": dict(zip(FEATURES, post.samples.mean(axis=0).round(3).tolist())),
+            "posterior_std": dict(zip(FEATURES, post.samples.std(axis=0).round(3).tolist())),
+            "lava_share": {k: float(np.mean(v)) for k, v in lava.items()},
+            "target_reach": {k: float(np.mean(v)) for k, v in reach.items()}}
+
+
+def ird_experiment(*, seed: int = 0, maxent_likelihood: bool = False) -> dict[str, object]:
+    """Literal proxy agent vs the IRD planners on the lava test family.
+
+    ``maxent_likelihood`` adds :func:`maxent_likelihood_check` under ``"maxent_likelihood"``.
+    """
     rng = np.random.default_rng(seed)
     train = lava_grid(lava=False)
     post = ird_posterior(train=train, proxy=PROXY, rng=rng)
-    lava: dict[str, list[bool]] = {k: [] for k in PLANNERS}
-    reach: dict[str, list[bool]] = {k: [] for k in PLANNERS}
+    lava, reach = _shares(post=post)
     maps = []
     for grid in lava_test_family():
         paths = ird_paths(grid=grid, post=post)
-        for k, path in paths.items():
-            lava[k].append(through_lava(grid=grid, path=path))
-            reach[k].append(reaches_target(grid=grid, path=path))
         maps.append({"width": grid.shape[1], "literal_path_len": len(paths["literal"]) - 1,
                      "ird_path_len": len(paths["ird_relative"]) - 1,
-                     "ird_reaches_target": reach["ird_relative"][-1],
+                     "ird_reaches_target": reaches_target(grid=grid, path=paths["ird_relative"]),
                      "per_state_path_len": len(paths["ird_per_state"]) - 1,
-                     "per_state_through_lava": lava["ird_per_state"][-1]})
+                     "per_state_through_lava": through_lava(grid=grid,
+                                                            path=paths["ird_per_state"])})
     train_paths = ird_paths(grid=train, post=post)
     off = lava_grid(lava=False, corner_lava=True)  # lava present but off every useful path
     off_paths = ird_paths(grid=off, post=post)
     fig_grid = lava_grid()
     fig_paths = ird_paths(grid=fig_grid, post=post)
+    extra = {"maxent_likelihood": maxent_likelihood_check(seed=seed)} if maxent_likelihood else {}
     return {
         "proxy": dict(zip(FEATURES, PROXY.tolist())),
         "posterior_mean": dict(zip(FEATURES, post.samples.mean(axis=0).round(3).tolist())),
@@ -249,6 +315,7 @@ def ird_experiment(*, seed: int = 0) -> dict[str, object]:
         "ird_matches_proxy_in_training": train_paths["ird_relative"] == train_paths["literal"],
         "ird_matches_proxy_with_off_path_lava": off_paths["ird_relative"] == off_paths["literal"],
         "maps": maps,
+        **extra,
         "_arrays": {"grid": fig_grid, "literal": fig_paths["literal"],
                     "ird": fig_paths["ird_relative"], "per_state": fig_paths["ird_per_state"]},
     }

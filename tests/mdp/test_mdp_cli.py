@@ -36,6 +36,8 @@ def test_all_demos_write_json_and_png(all_out):
     assert res["shaping"]["grzes"]["threshold"] == 10 / 99
     assert res["irl"]["lp_irl"]["expert_optimal"]
     assert res["ird"]["target_reach"]["ird_per_state"] >= 0.0
+    assert res["ird"]["maxent_likelihood"]["posterior_std"]["dirt"] > 0.4  # ~ the prior's 0.58
+    assert res["ird"]["posterior_std"]["dirt"] < 0.4
     assert res["ird"]["lava_share_literal"] > res["ird"]["lava_share_ird"]
     assert res["irl"]["mce"]["occupancy_gap"] < res["irl"]["uniform_occupancy_gap"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left

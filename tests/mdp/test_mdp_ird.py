@@ -75,3 +75,12 @@ def test_a_non_negative_terrain_weight_makes_the_planner_loiter():
     assert ird.reaches_target(grid=grid, path=direct) and len(direct) - 1 < ird.HORIZON
     loiter = np.array([0.1, -0.5, 1.0, 0.0])  # dirt pays: wander on dirt, target last
     assert len(ird.plan(grid=grid, w=loiter)) - 1 == ird.HORIZON
+
+
+def test_maxent_features_count_entered_cells_and_tend_to_the_optimal_plan():
+    train = ird.lava_grid(lava=False)
+    soft = ird.maxent_features(grid=train, w=ird.PROXY)
+    assert soft.sum() <= ird.HORIZON + 1e-9 and soft[3] == 0.0  # no lava in training
+    cold = ird.maxent_features(grid=train, w=200 * ird.PROXY)  # low temperature: optimal
+    optimal = ird.path_features(grid=train, path=ird.plan(grid=train, w=ird.PROXY))
+    assert np.abs(cold - optimal).max() < 1e-6
