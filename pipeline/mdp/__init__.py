@@ -1,9 +1,10 @@
 """Classic-MDP side module: reward shaping, inverse RL, GAIL, IRD, CIRL, off-switch.
 
 Independent of the language-model stages.  Submodules: ``tabular`` (MDPs,
-gridworlds, solvers, Q-learning), ``env`` (gymnasium view), ``shaping``,
-``irl``, ``ird``, ``cirl`` (CIRL and the off-switch game), ``plots`` and
-``cli`` (the ``rlhf mdp`` demos).
+gridworlds, solvers incl. discounted and finite-horizon soft VI, Q-learning),
+``env`` (gymnasium view with the arrays tabular-IRL libraries read), ``shaping``,
+``irl`` (LP-IRL, MCE IRL, GAIL), ``mce`` (MCE vs MaxEnt 2008 on RiskyPath), ``ird``,
+``cirl`` (CIRL and the off-switch game), ``plots`` and ``cli`` (the ``rlhf mdp`` demos).
 """
 
 from pipeline.mdp.tabular import MDP, Grid, make_grid, random_mdp

@@ -7,7 +7,11 @@ Conventions used throughout ``pipeline.mdp``:
   collected after them (``V(terminal) = 0``).  Their rows in ``P`` are
   self-loops only so that the arrays stay stochastic.
 * Policies are ``pi[s, a]`` row-stochastic arrays; deterministic policies are
-  ``pi[s]`` integer arrays and are converted with :func:`as_stochastic`.
+  ``pi[s]`` integer arrays and are converted with :func:`as_stochastic`;
+  finite-horizon ones are ``pi[t, s, a]``.
+* A state reward ``r(s)`` (:func:`state_reward`) is paid on leaving a live state and
+  on arriving in a terminal one; :func:`state_visits` counts states the same way, so
+  ``E[return] = sum_s d(s) r(s)`` for discounted and finite-horizon occupancies alike.
 """
 
 from __future__ import annotations
