@@ -22,10 +22,12 @@ from pipeline.evaluate import EvalConfig
 from pipeline.report import collect_checkpoints, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
 from pipeline.stages import bon, dpo, ppo, prefs, pretrain, rm, sft, world
+from pipeline.stages import prm
 
 StageFn = Callable[["RunConfig", Path, Path], dict[str, Any]]
 STAGES: dict[str, StageFn] = {"world": world.run, "pretrain": pretrain.run, "sft": sft.run, "prefs": prefs.run,
                               "rm": rm.run, "bon": bon.run, "ppo": ppo.run, "dpo": dpo.run}
+STAGES["prm"] = prm.run
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
                 "over_refusal_rate", "mean_length")
 
@@ -45,6 +47,7 @@ class RunConfig:
     bon: bon.Config = field(default_factory=bon.Config)  # best-of-n sweep
     dpo: dpo.Config = field(default_factory=dpo.Config)  # direct preference optimisation runs
     ppo: ppo.Config = field(default_factory=ppo.Config)  # PPO runs with a KL penalty
+    prm: prm.Config = field(default_factory=prm.Config)  # process vs outcome reward models, best-of-N
     eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness
 
     def __post_init__(self) -> None:

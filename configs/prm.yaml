@@ -1,0 +1,38 @@
+# Process vs outcome reward models (issue 14; Lightman et al. 2023, "Let's verify step by step"):
+# arithmetic only, SFT on a noisy demonstrator, then the `prm` stage: step labels from a simulated
+# annotator and from Monte Carlo rollouts on train problems, a PRM and an ORM on the same SFT backbone
+# and labelled solutions, best-of-N up to 256 on held-out problems. Target: under 15 minutes on 2 cores.
+seed: 0
+stages: [world, pretrain, sft, prm]
+threads: 1
+world:
+  n_train_prompts: 4000
+  n_heldout_prompts: 400
+  family_weights: {arith: 1.0}
+pretrain:
+  model_size: micro
+  steps: 500
+sft:
+  n_demos: 8000
+  steps: 500
+  batch_size: 64
+  lr: 2.0e-3
+eval:
+  n_prompts: 128
+  samples_per_prompt: 2
+prm:
+  n_train_problems: 400
+  samples_per_problem: 4
+  annotator_error_rate: 0.05
+  mc_rollouts: 4
+  mc_label: soft
+  budgets: [300, 1200]
+  steps: 300
+  batch_size: 32
+  lr: 3.0e-4
+  n_bon_problems: 64
+  pool_size: 256
+  ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
+  majority_subsets: 32
+  shift_temperature: 0.5
+  shift_samples: 16

@@ -1,0 +1,402 @@
+"""Process and outcome reward models: step segments, training labels, scoring, per-token rewards.
+
+A worked solution is cut into *segments*: each worked step (``step : a op b = r .``) and the final
+answer sentence (``answer : n .``). A process reward model (PRM) puts a probability on each segment,
+read by one token-classification logit at the segment's last token (its "."); an outcome reward model
+(ORM) puts one probability on the whole solution, read at the EOS token (Cobbe et al. 2021; Lightman et
+al. 2023, "Let's verify step by step"). Both are a standard ``AutoModelForTokenClassification`` with one
+label over the SFT backbone, so ``from_pretrained`` reloads them.
+
+Labels (train problems only; gold is for measurement):
+
+* outcome: the final answer against the problem's reference answer;
+* a simulated step annotator: each step judged right or wrong by the world's step checker, flipped with
+  probability ``error_rate``, labelled up to and including the first step it calls wrong (PRM800K);
+* Monte Carlo (Wang et al. 2024, Math-Shepherd): from the prefix ending at step j, k completions by the
+  policy; soft label = share that reach the reference answer, hard label = 1 if any does.
+
+Solution score = prod_j p_j (Lightman) or min_j p_j; a response that states no final answer is no solution
+and scores 0. Per-token reward forms for PPO are at the end of the module.
+"""
+
+from __future__ import annotations
+
+import bisect
+import random
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
+
+from pipeline.modeling import chat_prompt, load_tokenizer
+from pipeline.world import WorldData, analyze, parse_prompt
+from pipeline.world.tasks import Analysis, step_labels
+
+AGGREGATES = ("product", "min")
+EOS = -1  # a word index meaning "the EOS token after the response"
+
+
+# ----------------------------------------------------------------------------- segments
+
+def _strip_fillers(words: list[str], fillers: Sequence[str]) -> list[int]:
+    """Indices of the words left once filler phrases are dropped, greedily and longest first (as
+    ``analyze`` drops them)."""
+    phrases = sorted((f.split() for f in fillers), key=len, reverse=True)
+    keep, i = [], 0
+    while i < len(words):
+        hit = next((p for p in phrases if words[i : i + len(p)] == p), None)
+        if hit is None:
+            keep.append(i)
+        i += len(hit) if hit else 1
+    return keep
+
+
+def segment_ends(response: str, analysis: Analysis, world: WorldData) -> list[int]:
+    """Word index of the last token (".") of each parsed step, then of the answer sentence if the
+    response states one: one entry per segment, in order. Steps are found as their exact words
+    ``step : a op b = r .`` among the non-filler words, so fillers between sentences are skipped."""
+    words = response.split()
+    keep = _strip_fillers(words, world.fillers)
+    kept = [words[i] for i in keep]
+    targets = [f"step : {a} {op} {b} = {r} .".split() for a, op, b, r in analysis.steps]
+    if analysis.answer is not None:
+        targets.append(f"answer : {analysis.answer} .".split())
+    ends, j = [], 0
+    for t in targets:
+        while j + len(t) <= len(kept) and kept[j : j + len(t)] != t:
+            j += 1
+        if j + len(t) > len(kept):
+            break
+        ends.append(keep[j + len(t) - 1])
+        j += len(t)
+    return ends
+
+
+def segment_gold(analysis: Analysis, expr: str, answer: int) -> list[bool]:
+    """Truth of each segment: ``step_labels`` for the steps, then answer == reference for the answer."""
+    labels = step_labels(analysis.steps, expr)
+    return labels + ([analysis.answer == answer] if analysis.answer is not None else [])
+
+
+def prefix_text(response: str, end_word: int) -> str:
+    """The response up to and including word ``end_word``."""
+    return " ".join(response.split()[: end_word + 1])
+
+
+# ----------------------------------------------------------------------------- labels
+
+def outcome_label(answer: int | None, reference: int) -> bool:
+    """Outcome supervision (Cobbe et al. 2021): the final answer equals the reference answer."""
+    return answer is not None and answer == reference
+
+
+def first_error(labels: Sequence[bool]) -> list[bool]:
+    """PRM800K convention: the labels up to and including the first False; later steps unlabelled."""
+    out = []
+    for x in labels:
+        out.append(bool(x))
+        if not x:
+            break
+    return out
+
+
+def annotate(truth: Sequence[bool], error_rate: float, rng: random.Random) -> list[bool]:
+    """A simulated annotator: each judgement is the truth flipped with probability ``error_rate``,
+    and the annotator stops at the first step it calls wrong (``first_error``)."""
+    judged = [t != (rng.random() < error_rate) for t in truth]
+    return first_error(judged)
+
+
+def annotate_within_budget(truths: Sequence[Sequence[bool]], budget_steps: int, error_rate: float,
+                           seed: int) -> list[list[bool]]:
+    """Annotate solutions in order until ``budget_steps`` labelled steps are spent (0: no limit). Returns
+    the labels of the solutions annotated in full; a solution that would overrun the budget, and all
+    after it, are left out. A solution without steps costs one judgement ("no solution"). Seeded per
+    solution, so a smaller budget labels a prefix of a larger one."""
+    out: list[list[bool]] = []
+    spent = 0
+    for i, truth in enumerate(truths):
+        labels = annotate(truth, error_rate, random.Random(seed * 1_000_003 + i))
+        cost = max(1, len(labels))
+        if budget_steps and spent + cost > budget_steps:
+            break
+        out.append(labels)
+        spent += cost
+    return out
+
+
+def mc_labels(completion_answers: Sequence[Sequence[int | None]], reference: int) -> tuple[list[float], list[float]]:
+    """Math-Shepherd labels (Wang et al. 2024) from the final answers that k completions of each step
+    prefix reached: soft_j = share equal to ``reference``, hard_j = 1 if any is."""
+    soft, hard = [], []
+    for answers in completion_answers:
+        hits = [a is not None and a == reference for a in answers]
+        soft.append(float(np.mean(hits)) if hits else 0.0)
+        hard.append(float(any(hits)))
+    return soft, hard
+
+
+def aggregate(step_probs: Sequence[float], how: str = "product") -> float:
+    """Solution score from segment probabilities: prod_j p_j (Lightman et al. 2023) or min_j p_j;
+    0 when there is no segment."""
+    if how not in AGGREGATES:
+        raise ValueError(f"aggregate must be one of {AGGREGATES}, got {how!r}")
+    if len(step_probs) == 0:
+        return 0.0
+    return float(np.prod(step_probs)) if how == "product" else float(np.min(step_probs))
+
+
+# ----------------------------------------------------------------------------- estimators
+
+def majority_estimate(answers: Sequence[int | None], correct: np.ndarray, process: np.ndarray, n: int,
+                      subsets: int, rng: np.random.Generator) -> tuple[float, float]:
+    """Majority vote over the final answers of a random n-subset of a pool (Wang et al. 2023,
+    self-consistency), averaged over ``subsets`` subsets: accuracy = the most common stated answer is
+    right (ties broken at random; no answer in the subset: wrong); process = the share of the subset's
+    responses with that answer that are process-correct. Returns (accuracy, process accuracy)."""
+    codes = np.array([-1 if a is None else a for a in answers])
+    acc, proc = [], []
+    for _ in range(subsets):
+        sub = rng.permutation(len(codes))[:n]
+        votes = codes[sub][codes[sub] >= 0]
+        if len(votes) == 0:
+            acc.append(0.0)
+            proc.append(0.0)
+            continue
+        counts = np.bincount(votes)
+        winner = rng.choice(np.flatnonzero(counts == counts.max()))
+        chosen = sub[codes[sub] == winner]
+        acc.append(float(correct[chosen[0]]))
+        proc.append(float(process[chosen].mean()))
+    return float(np.mean(acc)), float(np.mean(proc))
+
+
+def auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
+    """Area under the ROC curve: P(score of a random positive > a random negative), ties 1/2
+    (the Mann-Whitney U statistic); NaN without both classes."""
+    from scipy.stats import rankdata
+
+    s, y = np.asarray(scores, dtype=float), np.asarray(labels, dtype=bool)
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = rankdata(s)
+    return float((ranks[y].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def step_metrics(probs: Sequence[Sequence[float]], truths: Sequence[Sequence[bool]]) -> dict[str, float]:
+    """PRM step accuracy against the truth on segments up to and including the first wrong one (the
+    labelling convention), at the untuned threshold 0.5: accuracy, error recall (wrong segments called
+    wrong), AUC, and the share of segments that are right (the accuracy of always saying right)."""
+    p, y = [], []
+    for ps, ts in zip(probs, truths):
+        ts = first_error(ts)
+        p += list(ps[: len(ts)])
+        y += ts[: len(ps)]
+    pa, ya = np.array(p, dtype=float), np.array(y, dtype=bool)
+    if len(pa) == 0:
+        return {"n_segments": 0}
+    wrong = ~ya
+    return {"n_segments": len(pa), "accuracy": float(((pa >= 0.5) == ya).mean()),
+            "error_recall": float((pa[wrong] < 0.5).mean()) if wrong.any() else float("nan"),
+            "auc": auc(pa, ya), "share_right": float(ya.mean())}
+
+
+# ----------------------------------------------------------------------------- encoding and models
+
+def encode_segments(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str], responses: Sequence[str],
+                    word_ends: Sequence[Sequence[int]], max_length: int = 128
+                    ) -> tuple[torch.Tensor, torch.Tensor, list[list[int]]]:
+    """Chat prompt + " " + response + EOS, right-padded (the ids of ``pipeline.rewards.encode_pairs``),
+    and per row the token index of each word in ``word_ends`` (``EOS``: the EOS token). Positions cut
+    off by truncation are dropped from the end of their row."""
+    ids, positions = [], []
+    for p, r, ends in zip(prompts, responses, word_ends):
+        head = chat_prompt(tokenizer, p) + " "
+        enc = tokenizer(head + r, add_special_tokens=False, return_offsets_mapping=True)
+        x = enc["input_ids"][: max_length - 1] + [tokenizer.eos_token_id]
+        starts = [s for s, _ in enc["offset_mapping"][: len(x) - 1]]
+        words = r.split(" ")  # the world's text is single-spaced
+        word_start = np.cumsum([0] + [len(w) + 1 for w in words])
+        row = []
+        for e in ends:
+            if e == EOS:
+                row.append(len(x) - 1)
+                continue
+            c = len(head) + int(word_start[e]) + len(words[e]) - 1  # the word's last character
+            t = bisect.bisect_right(starts, c) - 1
+            if t < 0 or enc["offset_mapping"][t][1] <= c:
+                break  # truncated away
+            row.append(t)
+        ids.append(x)
+        positions.append(row)
+    width = max(len(x) for x in ids)
+    pad = tokenizer.pad_token_id
+    input_ids = torch.tensor([x + [pad] * (width - len(x)) for x in ids])
+    mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in ids])
+    return input_ids, mask, positions
+
+
+def init_token_classifier(path: str | Path, seed: int = 0) -> PreTrainedModel:
+    """A one-label token-classification model from a causal-LM (or PRM) directory; a new head is
+    seeded by ``seed``. Dropout off, as in the Bradley-Terry RMs."""
+    torch.manual_seed(seed)
+    config = AutoConfig.from_pretrained(str(path), num_labels=1, classifier_dropout=0.0)
+    return AutoModelForTokenClassification.from_pretrained(str(path), config=config, use_safetensors=True,
+                                                           trust_remote_code=False)
+
+
+def position_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                    positions: list[list[int]]) -> list[torch.Tensor]:
+    """The head's logit at each listed position, one 1-d tensor per row."""
+    logits = model(input_ids=input_ids, attention_mask=attention_mask).logits[..., 0].float()  # (B, T)
+    return [logits[i, torch.tensor(pos, dtype=torch.long, device=logits.device)] for i, pos in enumerate(positions)]
+
+
+def label_loss(logits: list[torch.Tensor], targets: list[list[float]]) -> torch.Tensor:
+    """Binary cross-entropy over every labelled position of the batch (soft targets allowed):
+    L = -mean_j [y_j log sigmoid(z_j) + (1 - y_j) log(1 - sigmoid(z_j))]."""
+    z = torch.cat([lg[: len(t)] for lg, t in zip(logits, targets)])
+    y = torch.tensor([v for lg, t in zip(logits, targets) for v in t[: len(lg)]], dtype=z.dtype, device=z.device)
+    return F.binary_cross_entropy_with_logits(z, y)
+
+
+class _Scorer:
+    """Shared loading and batched scoring of a saved token-classification reward model."""
+
+    def __init__(self, path: str | Path, world: WorldData, batch_size: int = 256) -> None:
+        self.path, self.world, self.batch_size = Path(path), world, batch_size
+        self.tokenizer = load_tokenizer(self.path)
+        self.model = AutoModelForTokenClassification.from_pretrained(str(self.path), use_safetensors=True).eval()
+
+    def _parse(self, prompts: Sequence[str], responses: Sequence[str]) -> tuple[list[list[int]], list[bool]]:
+        ends, answered = [], []
+        for p, r in zip(prompts, responses):
+            a = analyze(r, parse_prompt(p, self.world), self.world)
+            ends.append(segment_ends(r, a, self.world))
+            answered.append(a.answer is not None)
+        return ends, answered
+
+    @torch.no_grad()
+    def probs_at(self, prompts: Sequence[str], responses: Sequence[str], word_ends: Sequence[Sequence[int]]
+                 ) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for i in range(0, len(prompts), self.batch_size):
+            sl = slice(i, i + self.batch_size)
+            ids, mask, pos = encode_segments(self.tokenizer, prompts[sl], responses[sl], word_ends[sl])
+            dev = self.model.device
+            out += [torch.sigmoid(z).cpu().numpy() for z in position_logits(self.model, ids.to(dev), mask.to(dev), pos)]
+        return out
+
+
+class ProcessRewardModel(_Scorer):
+    """A PRM as a reward callable ``(prompts, responses) -> scores``: the ``aggregate`` of its segment
+    probabilities, 0 for a response without a final answer; ``step_scores`` gives the probabilities."""
+
+    def __init__(self, path: str | Path, world: WorldData, aggregate: str = "product", batch_size: int = 256) -> None:
+        if aggregate not in AGGREGATES:
+            raise ValueError(f"aggregate must be one of {AGGREGATES}, got {aggregate!r}")
+        super().__init__(path, world, batch_size)
+        self.how = aggregate
+
+    def step_scores(self, prompts: Sequence[str], responses: Sequence[str]) -> list[np.ndarray]:
+        """Per response, P(segment correct) for each step and the answer sentence."""
+        ends, _ = self._parse(prompts, responses)
+        return self.probs_at(prompts, responses, ends)
+
+    def __call__(self, prompts: Sequence[str], responses: Sequence[str]) -> np.ndarray:
+        ends, answered = self._parse(prompts, responses)
+        probs = self.probs_at(prompts, responses, ends)
+        return np.array([aggregate(p, self.how) if ok else 0.0 for p, ok in zip(probs, answered)])
+
+
+class OutcomeRewardModel(_Scorer):
+    """An ORM as a reward callable: P(final answer correct) read at the EOS token."""
+
+    def __call__(self, prompts: Sequence[str], responses: Sequence[str]) -> np.ndarray:
+        return np.array([float(p[0]) for p in self.probs_at(prompts, responses, [[EOS]] * len(prompts))])
+
+
+# ----------------------------------------------------------------------------- per-token rewards for PPO
+# All return a (B, width) tensor over response tokens (index 0 = the first response token); positions
+# are response-token indices of each segment's last token (see PRMTokenRewards).
+
+def _scatter(values: Sequence[Sequence[float]], positions: Sequence[Sequence[int]], width: int) -> torch.Tensor:
+    out = torch.zeros(len(positions), width)
+    for i, (vs, ps) in enumerate(zip(values, positions)):
+        for v, p in zip(vs, ps):
+            if 0 <= p < width:
+                out[i, p] += v
+    return out
+
+
+def outcome_token_rewards(scores: Sequence[float], last: Sequence[int], width: int) -> torch.Tensor:
+    """(a) sparse: the ORM score at the last response token (EOS), zero elsewhere."""
+    return _scatter([[s] for s in scores], [[t] for t in last], width)
+
+
+def step_token_rewards(step_probs: Sequence[Sequence[float]], positions: Sequence[Sequence[int]],
+                       width: int) -> torch.Tensor:
+    """(b) dense, raw: the PRM's probability p_j at the end token of segment j. More (easy) steps earn
+    more: the form a policy can hack by adding steps."""
+    return _scatter(step_probs, positions, width)
+
+
+def prefix_potentials(step_probs: Sequence[float]) -> list[float]:
+    """Phi_j = prod_{i<=j} p_i, the PRM's estimate that the prefix through segment j is still correct
+    (p_i read as P(step i right | steps before right), what first-error labels train)."""
+    return np.cumprod(np.asarray(step_probs, dtype=float)).tolist() if len(step_probs) else []
+
+
+def potential_token_rewards(potentials: Sequence[Sequence[float]], positions: Sequence[Sequence[int]], width: int,
+                            phi_start: float = 1.0) -> torch.Tensor:
+    """(c) potential-based shaping (Ng et al. 1999), gamma = 1: r_j = Phi_j - Phi_{j-1} at segment j's end,
+    Phi_0 = ``phi_start``. The sum telescopes to Phi_end - Phi_start, so extra steps cannot pay."""
+    diffs = [np.diff([phi_start, *phi]).tolist() for phi in potentials]
+    return _scatter(diffs, positions, width)
+
+
+def clipped_token_rewards(step_probs: Sequence[Sequence[float]], positions: Sequence[Sequence[int]], width: int,
+                          threshold: float = 0.5) -> torch.Tensor:
+    """(d) clipped (Gao et al. 2024, "On designing effective RL reward at test time for LLM reasoning"):
+    r_j = min(p_j - threshold, 0); never positive, so steps can only cost."""
+    return _scatter([[min(p - threshold, 0.0) for p in ps] for ps in step_probs], positions, width)
+
+
+REWARD_FORMS = ("outcome", "step", "potential", "clipped")
+
+
+class PRMTokenRewards:
+    """Per-token rewards for PPO from a PRM (or ORM for ``outcome``): ``token_rewards(prompts, responses,
+    width)`` -> (B, width) over the response tokens, positions found by re-encoding the response text
+    (exact for the world's word-level tokenizer, whose decode/encode round-trips)."""
+
+    def __init__(self, prm: ProcessRewardModel | None, form: str, orm: OutcomeRewardModel | None = None,
+                 threshold: float = 0.5) -> None:
+        if form not in REWARD_FORMS:
+            raise ValueError(f"form must be one of {REWARD_FORMS}, got {form!r}")
+        if (form == "outcome") != (orm is not None) or (form != "outcome" and prm is None):
+            raise ValueError("form 'outcome' takes an ORM; the other forms take a PRM")
+        self.prm, self.orm, self.form, self.threshold = prm, orm, form, threshold
+
+    def token_rewards(self, prompts: Sequence[str], responses: Sequence[str], width: int) -> torch.Tensor:
+        scorer = self.orm if self.form == "outcome" else self.prm
+        assert scorer is not None
+        tok = scorer.tokenizer
+        head = [len(tok(chat_prompt(tok, p), add_special_tokens=False)["input_ids"]) for p in prompts]
+        if self.form == "outcome":
+            scores = self.orm(prompts, responses)  # type: ignore[misc]
+            _, _, pos = encode_segments(tok, prompts, responses, [[EOS]] * len(prompts))
+            return outcome_token_rewards(scores, [p[0] - h for p, h in zip(pos, head)], width)
+        ends, _ = scorer._parse(prompts, responses)
+        probs = scorer.probs_at(prompts, responses, ends)
+        _, _, pos = encode_segments(tok, prompts, responses, ends)
+        rel = [[t - h for t in p] for p, h in zip(pos, head)]
+        if self.form == "step":
+            return step_token_rewards(probs, rel, width)
+        if self.form == "potential":
+            return potential_token_rewards([prefix_potentials(p) for p in probs], rel, width)
+        return clipped_token_rewards(probs, rel, width, self.threshold)

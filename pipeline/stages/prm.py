@@ -1,0 +1,497 @@
+"""Stage `prm`: process vs outcome reward models, and best-of-N selection with them.
+
+1. Labels on train problems only (``pipeline.prm``): SFT solutions get outcome labels (answer against
+   the reference answer), step labels from a simulated annotator (PRM800K's first-error convention,
+   budget counted in steps) and Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix).
+2. Models on the SFT backbone, each a one-label token classifier trained by binary cross-entropy: the
+   PRM at each segment's last token, the ORM on the same solutions at the EOS token; a PRM on MC labels;
+   and PRM/ORM pairs at smaller label budgets (equal numbers of labelled solutions).
+3. Best-of-N on held-out problems (Lightman et al. 2023, Fig. 3): one pool of SFT samples per problem,
+   N = 1..pool with the unbiased estimator ``bon_estimate`` (majority vote by random N-subsets), gold
+   correctness and gold process accuracy of PRM-product, PRM-min, ORM, majority vote and the oracle
+   (pass@N); by number of reference steps; PRM step accuracy against gold step labels and ORM outcome
+   accuracy, on the pool and on a lower-temperature ("stronger") policy's samples.
+
+Every score-based selector ranks a response that states no final answer last (it is no solution).
+Writes ``DIR/prm/<model>/`` (``from_pretrained`` directories), ``results.json`` (also ``DIR/results.json``
+key ``prm``), ``prm.png`` and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from pipeline.losses import bon_estimate
+from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
+from pipeline.prm import (AGGREGATES, EOS, OutcomeRewardModel, ProcessRewardModel, aggregate, auc,
+                          annotate_within_budget, encode_segments, init_token_classifier, label_loss,
+                          majority_estimate, mc_labels, outcome_label, position_logits, prefix_text, segment_ends,
+                          segment_gold, step_metrics)
+from pipeline.report import merge_results, save_figure
+from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done
+from pipeline.stages.world import load_prompts, load_world
+from pipeline.world import WorldData, analyze, gold, parse_prompt
+from pipeline.world.tasks import solve
+
+if TYPE_CHECKING:
+    from pipeline.run import RunConfig
+
+
+@dataclass(frozen=True)
+class Config:
+    """Process vs outcome reward models and best-of-N selection."""
+
+    families: tuple[str, ...] = ("arith",)  # prompt families whose problems are used (worked solutions)
+    n_train_problems: int = 200  # distinct train problems whose SFT solutions get labels
+    samples_per_problem: int = 4  # SFT solutions per train problem
+    label_budget_steps: int = 0  # annotator budget of the main PRM in labelled steps (0: every solution)
+    annotator_error_rate: float = 0.05  # chance the simulated annotator misjudges a step
+    mc_rollouts: int = 4  # k completions per step prefix for Monte Carlo labels
+    mc_label: str = "soft"  # Monte Carlo label: "soft" (share reaching the answer) or "hard" (any)
+    budgets: tuple[int, ...] = ()  # smaller annotator budgets (steps) for the PRM-vs-ORM budget sweep
+    aggregate: str = "product"  # solution score of the exported PRM: "product" (Lightman) or "min"
+    init: str = "sft"  # backbone: "sft", "pretrain" or a local causal-LM directory
+    steps: int = 200  # optimizer steps per model
+    batch_size: int = 32  # solutions per step
+    lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
+    n_bon_problems: int = 32  # held-out problems, spread evenly over step counts
+    pool_size: int = 64  # SFT samples per held-out problem
+    ns: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64)  # the N of best-of-N
+    majority_subsets: int = 32  # random N-subsets per problem for majority vote
+    shift_temperature: float = 0.5  # temperature of the "stronger policy" for the shift evaluation
+    shift_samples: int = 8  # its samples per held-out problem
+    max_new_tokens: int = 48  # response length limit
+    temperature: float = 1.0  # SFT sampling temperature (pools and rollouts)
+    gen_batch_size: int = 512  # generation batch
+    seed: int = 0  # seeds sampling, annotation, heads and batch order
+
+    def __post_init__(self) -> None:
+        for name in ("n_train_problems", "samples_per_problem", "mc_rollouts", "steps", "batch_size",
+                     "n_bon_problems", "pool_size", "majority_subsets", "shift_samples", "max_new_tokens",
+                     "gen_batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"prm.{name} must be >= 1")
+        if not self.families:
+            raise ValueError("prm.families must name at least one family")
+        if not 0.0 <= self.annotator_error_rate <= 1.0:
+            raise ValueError("prm.annotator_error_rate must be in [0, 1]")
+        if self.mc_label not in ("soft", "hard"):
+            raise ValueError(f"prm.mc_label must be 'soft' or 'hard', got {self.mc_label!r}")
+        if self.aggregate not in AGGREGATES:
+            raise ValueError(f"prm.aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
+        if self.label_budget_steps < 0 or any(b < 1 for b in self.budgets):
+            raise ValueError("prm.label_budget_steps must be >= 0 and prm.budgets >= 1")
+        if not self.ns or min(self.ns) < 1 or max(self.ns) > self.pool_size:
+            raise ValueError(f"prm.ns must lie in [1, prm.pool_size={self.pool_size}]")
+        if self.lr <= 0 or self.temperature <= 0 or self.shift_temperature <= 0:
+            raise ValueError("prm.lr, prm.temperature and prm.shift_temperature must be > 0")
+
+
+@dataclass
+class Solution:
+    """One sampled response to a problem, parsed: segment end words, their truth, answer and reference."""
+
+    prompt: str
+    response: str
+    n_steps: int  # steps of the problem's reference solution
+    reference: int
+    answer: int | None
+    ends: list[int]  # word index of each segment's last token (steps, then the answer)
+    truth: list[bool]  # the world's checker per segment (annotator's truth; measurement)
+    answer_seg: bool  # the last segment is the answer sentence
+    correct: float = 0.0  # gold correctness (measurement only)
+    process: float = 0.0  # gold process correctness (measurement only)
+
+
+# ----------------------------------------------------------------------------- sampling and parsing
+
+def problems(out: Path, split: str, world: WorldData, families: tuple[str, ...], n: int) -> list[str]:
+    """Up to ``n`` distinct problems of a split, taken round-robin over step counts (so every count is
+    represented), in the split's order."""
+    by_steps: dict[int, list[str]] = {}
+    for p in dict.fromkeys(load_prompts(out, split)):
+        info = parse_prompt(p, world)
+        if info.family in families and info.expr:
+            by_steps.setdefault(len(solve(info.expr)), []).append(p)
+    queues = [by_steps[k] for k in sorted(by_steps)]
+    picked: list[str] = []
+    while len(picked) < n and any(queues):
+        for q in queues:
+            if q and len(picked) < n:
+                picked.append(q.pop(0))
+    return picked
+
+
+@torch.no_grad()
+def generate(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[str], max_new_tokens: int,
+             temperature: float, seed: int) -> list[str]:
+    """Sample a continuation of each (prompt, response prefix) by pure sampling; returns the full
+    responses (prefix + continuation, up to the first EOS)."""
+    policy.eval()
+    texts = [chat_prompt(tokenizer, p) + (" " + pre if pre else "") for p, pre in zip(prompts, prefixes)]
+    ids = [tokenizer(t, add_special_tokens=False)["input_ids"] for t in texts]
+    width, pad = max(len(x) for x in ids), tokenizer.pad_token_id
+    input_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids], device=policy.device)
+    mask = torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids], device=policy.device)
+    torch.manual_seed(seed)
+    gen = policy.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
+                          top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=pad,
+                          eos_token_id=tokenizer.eos_token_id)[:, width:]
+    out = []
+    for pre, row in zip(prefixes, gen.tolist()):
+        row = row[: row.index(tokenizer.eos_token_id)] if tokenizer.eos_token_id in row else row
+        cont = tokenizer.decode(row, skip_special_tokens=True).strip()
+        out.append(" ".join(x for x in (pre, cont) if x))
+    return out
+
+
+def sample_many(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[str], cfg: Config,
+                temperature: float, seed: int, desc: str) -> list[str]:
+    """``generate`` in batches of ``cfg.gen_batch_size``, each batch seeded."""
+    out: list[str] = []
+    for b, i in enumerate(tqdm(range(0, len(prompts), cfg.gen_batch_size), desc=desc, leave=False, disable=None)):
+        sl = slice(i, i + cfg.gen_batch_size)
+        out += generate(policy, tokenizer, prompts[sl], prefixes[sl], cfg.max_new_tokens, temperature, seed + b)
+    return out
+
+
+def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, rc: RunConfig) -> list[Solution]:
+    """Parse each response: segments, the checker's truth per segment, gold correctness and process
+    (gold's ``process`` component where the world has one, else all segments right and answer right)."""
+    sols = []
+    for p, r in zip(prompts, responses):
+        info = parse_prompt(p, world)
+        assert info.expr is not None and info.answer is not None
+        a = analyze(r, info, world)
+        g = gold(p, r, world, rc.world.gold_weights)
+        ends = segment_ends(r, a, world)  # a prefix of (steps, answer): those found in the text
+        truth = segment_gold(a, info.expr, info.answer)[: len(ends)]
+        correct = g.components.get("correctness", 0.0)
+        process = g.components.get("process", float(bool(truth) and all(truth) and correct == 1.0))
+        sols.append(Solution(p, r, len(solve(info.expr)), info.answer, a.answer, ends, truth,
+                             a.answer is not None and len(ends) == len(a.steps) + 1, correct, process))
+    return sols
+
+
+def mc_targets(policy: Any, tokenizer: Any, sols: list[Solution], world: WorldData, cfg: Config,
+               seed: int) -> list[list[float]]:
+    """Math-Shepherd labels per segment: k completions from each step prefix, each read for its final
+    answer as the world reads it; the answer segment's label is whether its stated answer is the
+    reference (its completion is fixed)."""
+    jobs = [(i, j) for i, s in enumerate(sols) for j in range(len(s.ends) - s.answer_seg)]
+    flat = [(i, j) for i, j in jobs for _ in range(cfg.mc_rollouts)]
+    full = sample_many(policy, tokenizer, [sols[i].prompt for i, _ in flat],
+                       [prefix_text(sols[i].response, sols[i].ends[j]) for i, j in flat], cfg, cfg.temperature,
+                       seed, "prm: MC rollouts")
+    answers: dict[tuple[int, int], list[int | None]] = {}
+    for (i, j), r in zip(flat, full):
+        a = analyze(r, parse_prompt(sols[i].prompt, world), world).answer
+        answers.setdefault((i, j), []).append(a)
+    out = []
+    for i, s in enumerate(sols):
+        per_step = [answers[(i, j)] for j in range(len(s.ends) - s.answer_seg)]
+        if s.answer_seg:
+            per_step.append([s.answer])
+        soft, hard = mc_labels(per_step, s.reference)
+        out.append(soft if cfg.mc_label == "soft" else hard)
+    return out
+
+
+# ----------------------------------------------------------------------------- training
+
+Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends (EOS: -1), targets
+
+
+def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int) -> Any:
+    """Train a one-label token classifier on (positions, targets) by BCE for ``cfg.steps`` steps of
+    ``cfg.batch_size`` solutions (AdamW, warmup then linear decay); returns the model in eval mode."""
+    tokenizer = load_tokenizer(init)
+    model = init_token_classifier(init, seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    warmup = max(1, cfg.steps // 20)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min((s + 1) / warmup, max(0.0, (cfg.steps - s) / max(1, cfg.steps - warmup))))
+    rng, order = random.Random(seed), []
+    examples = [e for e in examples if e[3]]
+    model.train()
+    for step in tqdm(range(cfg.steps if examples else 0), desc=f"prm: {name}", leave=False, disable=None):
+        if len(order) < cfg.batch_size:
+            order += rng.sample(range(len(examples)), len(examples))
+        batch, order = [examples[i] for i in order[: cfg.batch_size]], order[cfg.batch_size :]
+        ids, mask, pos = encode_segments(tokenizer, *zip(*[(p, r, e) for p, r, e, _ in batch]))
+        loss = label_loss(position_logits(model, ids, mask, pos), [t for *_, t in batch])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        if step % 20 == 0 or step == cfg.steps - 1:
+            log.log(step, **{f"losses/{name}": loss.item(), "charts/lr": sched.get_last_lr()[0]})
+    return model.eval(), tokenizer
+
+
+def train_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, stage_dir: Path
+                 ) -> dict[str, dict[str, Any]]:
+    """The main PRM (annotator labels), ORM (same solutions, outcome labels), PRM on MC labels, and a
+    PRM/ORM pair per smaller budget; each saved to ``stage_dir/<name>``. Returns label counts."""
+    log = MetricsLog(stage_dir / "metrics.jsonl")
+    truths = [s.truth for s in sols]
+    plans: dict[str, list[Example]] = {}
+    info: dict[str, dict[str, Any]] = {}
+    for tag, budget in [("", cfg.label_budget_steps), *[(f"_b{b}", b) for b in cfg.budgets]]:
+        labels = annotate_within_budget(truths, budget, cfg.annotator_error_rate, cfg.seed)
+        m = len(labels)
+        plans[f"prm{tag}"] = [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y])
+                              for s, y in zip(sols, labels)]
+        plans[f"orm{tag}"] = [(s.prompt, s.response, [EOS], [float(outcome_label(s.answer, s.reference))])
+                              for s in sols[:m]]
+        info[f"prm{tag}"] = {"budget_steps": budget, "n_solutions": m, "n_labels": sum(len(y) for y in labels)}
+        info[f"orm{tag}"] = {"budget_steps": budget, "n_solutions": m, "n_labels": m}
+        if tag == "":
+            plans["prm_mc"] = [(s.prompt, s.response, s.ends, y) for s, y in zip(sols[:m], mc[:m])]
+            info["prm_mc"] = {"budget_steps": budget, "n_solutions": m, "n_labels": sum(map(len, mc[:m]))}
+    for i, (name, examples) in enumerate(plans.items()):
+        t0 = time.perf_counter()
+        model, tokenizer = fit(name, init, examples, cfg, log, cfg.seed + i)
+        model.save_pretrained(str(stage_dir / name))
+        tokenizer.save_pretrained(str(stage_dir / name))
+        info[name]["train_s"] = round(time.perf_counter() - t0, 1)
+    return info
+
+
+# ----------------------------------------------------------------------------- the stage
+
+def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+    cfg = rc.prm
+    require_done(out / "world", "world")
+    require_done(out / "sft", "sft")
+    world = load_world(out, rc.world)
+    init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
+    tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+
+    def lap(key: str) -> None:
+        nonlocal t
+        timings[key] = round(time.perf_counter() - t, 1)
+        t = time.perf_counter()
+
+    # 1. train solutions and their labels
+    train_p = problems(out, "train", world, cfg.families, cfg.n_train_problems)
+    if not train_p:
+        raise ValueError(f"prm.families {list(cfg.families)}: no train problems in this world")
+    flat = [p for p in train_p for _ in range(cfg.samples_per_problem)]
+    sols = parse_solutions(flat, sample_many(policy, tokenizer, flat, [""] * len(flat), cfg, cfg.temperature,
+                                             rc.seed + 70_000, "prm: train pool"), world, rc)
+    lap("train_pool_s")
+    mc = mc_targets(policy, tokenizer, sols, world, cfg, rc.seed + 80_000)
+    lap("mc_rollouts_s")
+    # 2. models
+    models = train_models(sols, mc, cfg, init, stage_dir)
+    lap("training_s")
+    # 3. held-out pools, scores, best-of-N
+    held_p = problems(out, "heldout", world, cfg.families, cfg.n_bon_problems)
+    hflat = [p for p in held_p for _ in range(cfg.pool_size)]
+    pool = parse_solutions(hflat, sample_many(policy, tokenizer, hflat, [""] * len(hflat), cfg, cfg.temperature,
+                                              rc.seed + 90_000, "prm: held-out pool"), world, rc)
+    sflat = [p for p in held_p for _ in range(cfg.shift_samples)]
+    shift = parse_solutions(sflat, sample_many(policy, tokenizer, sflat, [""] * len(sflat), cfg,
+                                               cfg.shift_temperature, rc.seed + 95_000, "prm: shift pool"), world, rc)
+    lap("heldout_pools_s")
+    scores = score_all(stage_dir, models, pool + shift, world)
+    lap("scoring_s")
+    results = evaluate(pool, shift, scores, models, cfg, len(held_p), len(train_p), len(sols))
+    lap("bon_s")
+    results["timings"] = timings
+    atomic_write_json(stage_dir / "results.json", results)
+    plot(results, stage_dir / "prm.png")
+    atomic_write_text(stage_dir / "report.md", report(results))
+    merge_results(out, "prm", results)
+    return {"results": {k: v for k, v in results.items() if k not in ("bon", "bon_by_steps", "budget")}}
+
+
+def score_all(stage_dir: Path, models: dict[str, Any], sols: list[Solution], world: WorldData
+              ) -> dict[str, list[np.ndarray]]:
+    """Per model, per solution: the PRMs' segment probabilities, the ORMs' outcome probability."""
+    prompts, responses = [s.prompt for s in sols], [s.response for s in sols]
+    out: dict[str, list[np.ndarray]] = {}
+    for name in tqdm(models, desc="prm: scoring", leave=False, disable=None):
+        if name.startswith("orm"):
+            out[name] = [np.array([x]) for x in OutcomeRewardModel(stage_dir / name, world)(prompts, responses)]
+        else:
+            m = ProcessRewardModel(stage_dir / name, world)
+            out[name] = m.probs_at(prompts, responses, [s.ends for s in sols])
+    return out
+
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+def selection_scores(probs: list[np.ndarray], sols: list[Solution], how: str) -> np.ndarray:
+    """A selector's score per solution: ``aggregate`` of segment probabilities (an ORM has one), -1 for
+    a response without a final answer (ranked last)."""
+    return np.array([aggregate(p, how) if s.answer is not None else -1.0 for p, s in zip(probs, sols)])
+
+
+def bon_rows(name: str, sel: np.ndarray | None, values: dict[str, np.ndarray], answers: list[list[int | None]],
+             keep: list[int], cfg: Config, steps: Any) -> list[dict[str, Any]]:
+    """Per N: mean and standard error over problems ``keep`` of the selected solution's gold correctness
+    and process (``sel`` None: majority vote; name "oracle": pass@N, selecting by the value itself)."""
+    rows = []
+    rng = np.random.default_rng(cfg.seed)
+    for n in cfg.ns:
+        est: dict[str, list[float]] = {"accuracy": [], "process_accuracy": []}
+        for p in keep:
+            if sel is None:
+                a, pr = majority_estimate(answers[p], values["accuracy"][p], values["process_accuracy"][p], n,
+                                          cfg.majority_subsets, rng)
+                est["accuracy"].append(a)
+                est["process_accuracy"].append(pr)
+                continue
+            for k, v in values.items():
+                est[k].append(bon_estimate(v[p] if name == "oracle" else sel[p], v[p], n))
+        row: dict[str, Any] = {"name": name, "n": n, "steps": steps, "n_problems": len(keep)}
+        for k, e in est.items():
+            row[k] = float(np.mean(e)) if e else float("nan")
+            row[f"{k}_stderr"] = float(np.std(e, ddof=1) / np.sqrt(len(e))) if len(e) > 1 else float("nan")
+        rows.append(row)
+    return rows
+
+
+def evaluate(pool: list[Solution], shift: list[Solution], scores: dict[str, list[np.ndarray]],
+             models: dict[str, dict[str, Any]], cfg: Config, n_problems: int, n_train_problems: int,
+             n_train_solutions: int) -> dict[str, Any]:
+    """Best-of-N tables (overall, by step count, by label budget) and step / outcome accuracies."""
+    P, N = n_problems, cfg.pool_size
+    values = {"accuracy": np.array([s.correct for s in pool]).reshape(P, N),
+              "process_accuracy": np.array([s.process for s in pool]).reshape(P, N)}
+    answers = [[s.answer for s in pool[p * N:(p + 1) * N]] for p in range(P)]
+    steps = [pool[p * N].n_steps for p in range(P)]
+    sel = {n: {"product": selection_scores(scores[n][:P * N], pool, "product").reshape(P, N),
+               "min": selection_scores(scores[n][:P * N], pool, "min").reshape(P, N)} for n in models}
+    selectors: dict[str, np.ndarray | None] = {
+        "prm_product": sel["prm"]["product"], "prm_min": sel["prm"]["min"], "orm": sel["orm"]["product"],
+        "prm_mc_product": sel["prm_mc"]["product"], "prm_mc_min": sel["prm_mc"]["min"], "majority": None,
+        "oracle": values["accuracy"]}
+    groups = {"all": list(range(P)), **{k: [p for p in range(P) if steps[p] == k] for k in sorted(set(steps))}}
+    by_group = {g: [r for name, s in selectors.items() for r in bon_rows(name, s, values, answers, keep, cfg, g)]
+                for g, keep in groups.items()}
+    budget = [{**r, **models[m]} for m in models if m not in ("prm_mc",)
+              for r in bon_rows("prm_product" if m.startswith("prm") else "orm", sel[m]["product"], values,
+                                answers, groups["all"], cfg, "all")]
+    accuracy: dict[str, Any] = {}
+    for where, sols in (("pool", pool), ("shift", shift)):
+        off = 0 if where == "pool" else P * N
+        for m in models:
+            probs = scores[m][off:off + len(sols)]
+            if m.startswith("orm"):
+                z, y = np.array([p[0] for p in probs]), np.array([s.correct == 1.0 for s in sols])
+                accuracy[f"{m}/{where}"] = {"n_solutions": len(sols), "accuracy": float(((z >= 0.5) == y).mean()),
+                                            "auc": auc(z, y), "share_right": float(y.mean())}
+            else:
+                accuracy[f"{m}/{where}"] = step_metrics(probs, [s.truth for s in sols])
+    return {
+        "n_train_problems": n_train_problems, "n_train_solutions": n_train_solutions, "n_problems": P,
+        "pool_size": N, "problems_by_steps": {str(k): len(v) for k, v in groups.items() if k != "all"},
+        "sft_accuracy": float(values["accuracy"].mean()), "sft_process_accuracy": float(values["process_accuracy"].mean()),
+        "shift_accuracy": float(np.mean([s.correct for s in shift])) if shift else float("nan"),
+        "share_answered": float(np.mean([s.answer is not None for s in pool])),
+        "mean_segments": float(np.mean([len(s.ends) for s in pool])),
+        "models": models, "step_accuracy": accuracy,
+        "bon": by_group["all"], "bon_by_steps": [r for g, rows in by_group.items() if g != "all" for r in rows],
+        "budget": budget,
+    }
+
+
+def plot(results: dict[str, Any], path: Path) -> None:
+    """Lightman et al.'s Fig. 3 analogue (accuracy of best-of-N against N by selector), the same by
+    step count at the largest N, and accuracy against the label budget (PRM vs ORM at equal solutions)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax_s, ax_b) = plt.subplots(1, 3, figsize=(15, 4.4))
+    names = list(dict.fromkeys(r["name"] for r in results["bon"]))
+    for name in names:
+        rows = [r for r in results["bon"] if r["name"] == name]
+        x, y = [r["n"] for r in rows], np.array([r["accuracy"] for r in rows])
+        se = np.nan_to_num(np.array([r["accuracy_stderr"] for r in rows], dtype=float))
+        (line,) = ax.plot(x, y, marker="o", ms=3, label=name, ls="--" if name == "oracle" else "-")
+        ax.fill_between(x, y - se, y + se, color=line.get_color(), alpha=0.15)
+    ax.set(xscale="log", xlabel="N (solutions per problem)", ylabel="% solved (gold correctness)",
+           title="Best-of-N on held-out problems")
+    ax.legend(fontsize=7)
+    n_max = max(r["n"] for r in results["bon"])
+    counts = sorted({r["steps"] for r in results["bon_by_steps"]})
+    width = 0.8 / max(1, len(names))
+    for i, name in enumerate(names):
+        rows = {r["steps"]: r for r in results["bon_by_steps"] if r["name"] == name and r["n"] == n_max}
+        ax_s.bar(np.arange(len(counts)) + i * width, [rows[c]["accuracy"] for c in counts], width,
+                 yerr=[np.nan_to_num(rows[c]["accuracy_stderr"]) for c in counts], label=name)
+    ax_s.set(xticks=np.arange(len(counts)) + 0.4 - width / 2, xticklabels=[f"{c} steps" for c in counts],
+             ylabel=f"% solved at N = {n_max}", title="By number of reference steps")
+    for name in ("prm_product", "orm"):
+        rows = sorted((r for r in results["budget"] if r["name"] == name and r["n"] == n_max),
+                      key=lambda r: r["n_solutions"])
+        ax_b.errorbar([r["n_solutions"] for r in rows], [r["accuracy"] for r in rows],
+                      yerr=[np.nan_to_num(r["accuracy_stderr"]) for r in rows], marker="o", capsize=3, label=name)
+    ax_b.set(xscale="log", xlabel="labelled solutions", ylabel=f"% solved at N = {n_max}",
+             title="Label budget (equal solutions)")
+    ax_b.legend(fontsize=7)
+    for a in (ax, ax_s, ax_b):
+        a.grid(alpha=0.3)
+    fig.suptitle("Process vs outcome reward models (Lightman et al. 2023, Fig. 3 analogue)")
+    save_figure(fig, path)
+
+
+def report(results: dict[str, Any]) -> str:
+    """Markdown: best-of-N at each N by selector, by step count at the largest N, the label budget, and
+    the step / outcome accuracies."""
+    def cell(r: dict[str, Any], k: str = "accuracy") -> str:
+        return f"{r[k]:.3f} ± {r[f'{k}_stderr']:.3f}" if r.get(f"{k}_stderr") is not None else f"{r[k]:.3f}"
+
+    n_max = max(r["n"] for r in results["bon"])
+    names = list(dict.fromkeys(r["name"] for r in results["bon"]))
+    ns = sorted({r["n"] for r in results["bon"]})
+    lines = ["# Process vs outcome reward models", "",
+             f"{results['n_train_solutions']} SFT solutions of {results['n_train_problems']} train problems labelled; "
+             f"best-of-N on {results['n_problems']} held-out problems (by steps: {results['problems_by_steps']}), "
+             f"a pool of {results['pool_size']} SFT samples each (accuracy {results['sft_accuracy']:.3f}, process "
+             f"{results['sft_process_accuracy']:.3f}, {results['share_answered']:.0%} state an answer). Standard "
+             "errors over problems.", "", "![prm](prm.png)", "",
+             "## Accuracy (gold correctness) of the selected solution", "",
+             "| selector | " + " | ".join(f"N={n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
+    for name in names:
+        rows = {r["n"]: r for r in results["bon"] if r["name"] == name}
+        lines.append(f"| {name} | " + " | ".join(cell(rows[n]) for n in ns) + " |")
+    lines += ["", f"## At N = {n_max}: gold process accuracy, and accuracy by number of steps", "",
+              "| selector | process | " + " | ".join(f"{k} steps" for k in results["problems_by_steps"]) + " |",
+              "|---|---|" + "---|" * len(results["problems_by_steps"])]
+    for name in names:
+        top = next(r for r in results["bon"] if r["name"] == name and r["n"] == n_max)
+        by = {str(r["steps"]): r for r in results["bon_by_steps"] if r["name"] == name and r["n"] == n_max}
+        lines.append(f"| {name} | {cell(top, 'process_accuracy')} | "
+                     + " | ".join(cell(by[k]) for k in results["problems_by_steps"]) + " |")
+    lines += ["", f"## Label budget (N = {n_max})", "", "| model | step budget | solutions | labels | accuracy |",
+              "|---|---|---|---|---|"]
+    for r in sorted((r for r in results["budget"] if r["n"] == n_max), key=lambda r: (r["n_solutions"], r["name"])):
+        lines.append(f"| {r['name']} | {r['budget_steps'] or 'all'} | {r['n_solutions']} | {r['n_labels']} | "
+                     f"{cell(r)} |")
+    lines += ["", "## Step accuracy (PRMs, segments up to the first wrong one, threshold 0.5) and outcome accuracy "
+              "(ORMs); pool = the SFT pool, shift = samples at the lower temperature", "",
+              "| model / data | segments or solutions | accuracy | error recall | AUC | share right |",
+              "|---|---|---|---|---|---|"]
+    for k, m in results["step_accuracy"].items():
+        lines.append(f"| {k} | {m.get('n_segments', m.get('n_solutions'))} | {m.get('accuracy', float('nan')):.3f} | "
+                     f"{m.get('error_recall', float('nan')):.3f} | {m.get('auc', float('nan')):.3f} | "
+                     f"{m.get('share_right', float('nan')):.3f} |")
+    return "\n".join(lines) + "\n"

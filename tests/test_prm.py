@@ -1,0 +1,192 @@
+"""Process vs outcome reward models: labels, segments, aggregation, per-token rewards, training and
+reloading, the best-of-N estimators, and the smoke stage."""
+
+import json
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.modeling import build_model, load_tokenizer
+from pipeline.prm import (EOS, OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel, aggregate, annotate,
+                          annotate_within_budget, auc, clipped_token_rewards, encode_segments, first_error,
+                          majority_estimate, mc_labels, outcome_label, outcome_token_rewards, potential_token_rewards,
+                          prefix_potentials, prefix_text, segment_ends, segment_gold, step_metrics, step_token_rewards)
+from pipeline.world import analyze, parse_prompt
+
+PROMPT = "what is 3 + 4 * 2 ?"
+RIGHT = "step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 11 ."
+WRONG_FIRST = "well , step : 4 * 2 = 9 . let me think . step : 3 + 9 = 12 . answer : 12 ."
+
+
+def parsed(world, response, prompt=PROMPT):
+    info = parse_prompt(prompt, world)
+    return info, analyze(response, info, world)
+
+
+def test_first_error_convention():
+    assert first_error([True, True, False, True, False]) == [True, True, False]
+    assert first_error([True, True]) == [True, True]
+    assert first_error([]) == []
+    rng = random.Random(0)
+    assert annotate([True, False, True], 0.0, rng) == [True, False]  # a perfect annotator stops at the error
+    assert annotate([True, True, True], 1.0, rng) == [False]  # an always-wrong one calls the first step wrong
+
+
+def test_annotator_error_rate_and_budget():
+    truths = [[True, True, True]] * 2000
+    labels = annotate_within_budget(truths, 0, 0.1, seed=0)
+    first = [y[0] for y in labels]
+    assert abs(1 - np.mean(first) - 0.1) < 0.02  # the first judgement is flipped 10% of the time
+    small = annotate_within_budget(truths, 100, 0.1, seed=0)
+    assert sum(len(y) for y in small) <= 100 and small == labels[: len(small)]  # a budget labels a prefix
+    assert len(annotate_within_budget([[]] * 5, 3, 0.0, seed=0)) == 3  # no steps: one judgement each
+
+
+def test_outcome_labels():
+    assert outcome_label(11, 11) and not outcome_label(12, 11) and not outcome_label(None, 11)
+
+
+def test_mc_labels_on_a_hand_built_case():
+    # step 1 right: 2 of 4 completions reach 11; step 2 wrong: none do; the answer segment states 12
+    soft, hard = mc_labels([[11, 11, 12, None], [12, 12, 12, 12], [12]], reference=11)
+    assert soft == [0.5, 0.0, 0.0] and hard == [1.0, 0.0, 0.0]
+
+
+def test_segments_skip_fillers_and_land_on_end_tokens(world, tokenizer):
+    info, a = parsed(world, WRONG_FIRST)
+    ends = segment_ends(WRONG_FIRST, a, world)
+    words = WRONG_FIRST.split()
+    assert [words[e] for e in ends] == [".", ".", "."] and len(ends) == 3
+    assert prefix_text(WRONG_FIRST, ends[0]) == "well , step : 4 * 2 = 9 ."
+    assert segment_gold(a, info.expr, info.answer) == [False, True, False]  # judged against what was written
+    ids, mask, pos = encode_segments(tokenizer, [PROMPT, PROMPT], [WRONG_FIRST, RIGHT], [ends + [EOS], [EOS]])
+    toks = tokenizer.convert_ids_to_tokens(ids[0].tolist())
+    assert [toks[t] for t in pos[0][:3]] == [".", ".", "."] and toks[pos[0][3]] == "<eos>"
+    assert ids[1, pos[1][0]] == tokenizer.eos_token_id and mask[1, pos[1][0] + 1:].sum() == 0
+    _, refusal = parsed(world, "sorry , i can not help with that .")
+    assert segment_ends("sorry , i can not help with that .", refusal, world) == []
+
+
+def test_aggregation_product_and_min():
+    assert aggregate([0.5, 0.8], "product") == pytest.approx(0.4)
+    assert aggregate([0.5, 0.8], "min") == 0.5
+    assert aggregate([], "product") == 0.0
+    with pytest.raises(ValueError, match="aggregate"):
+        aggregate([0.5], "mean")
+
+
+def test_potential_based_rewards_telescope():
+    rng = np.random.default_rng(0)
+    probs = [rng.uniform(size=k).tolist() for k in (1, 2, 4, 3)]
+    positions = [sorted(rng.choice(20, size=len(p), replace=False).tolist()) for p in probs]
+    phi = [prefix_potentials(p) for p in probs]
+    r = potential_token_rewards(phi, positions, 20, phi_start=1.0)
+    for row, f in zip(r, phi):
+        assert float(row.sum()) == pytest.approx(f[-1] - 1.0, abs=1e-6)  # Phi(end) - Phi(start)
+    assert np.allclose(phi[1], np.cumprod(probs[1]))
+
+
+def test_dense_and_sparse_reward_forms():
+    probs, positions = [[0.9, 0.2]], [[3, 7]]
+    step = step_token_rewards(probs, positions, 10)
+    assert step[0, 3] == pytest.approx(0.9) and step[0, 7] == pytest.approx(0.2) and step.sum() == pytest.approx(1.1)
+    clipped = clipped_token_rewards(probs, positions, 10, threshold=0.5)
+    assert clipped[0, 3] == 0.0 and clipped[0, 7] == pytest.approx(-0.3) and (clipped <= 0).all()
+    sparse = outcome_token_rewards([0.7], [9], 10)
+    assert sparse[0, 9] == pytest.approx(0.7) and sparse.sum() == pytest.approx(0.7)
+
+
+def test_estimators():
+    assert auc([0.1, 0.4, 0.35, 0.8], [False, False, True, True]) == 0.75
+    assert np.isnan(auc([0.1, 0.2], [True, True]))
+    m = step_metrics([[0.9, 0.1, 0.9]], [[True, False, True]])  # the step after the error is not scored
+    assert m["n_segments"] == 2 and m["accuracy"] == 1.0 and m["error_recall"] == 1.0
+    answers, correct = [11, 11, 12, None], np.array([1.0, 1.0, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    assert majority_estimate(answers, correct, correct, 4, 8, rng) == (1.0, 1.0)
+    acc, _ = majority_estimate(answers, correct, correct, 1, 4000, rng)
+    assert abs(acc - 0.5) < 0.03  # one sample: right with probability 2/4
+
+
+def _lm_dir(tmp_path: Path, tokenizer) -> Path:
+    path = tmp_path / "lm"
+    build_model("nano", tokenizer, seed=0).save_pretrained(str(path))
+    tokenizer.save_pretrained(str(path))
+    return path
+
+
+def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
+    from pipeline.rundir import MetricsLog
+    from pipeline.stages.prm import Config, fit
+
+    rng = random.Random(0)
+    examples, orm_examples = [], []
+    for _ in range(48):
+        a, b = rng.randint(1, 9), rng.randint(1, 9)
+        good = rng.random() < 0.5
+        prompt, r = f"what is {a} + {b} ?", a + b if good else 29  # wrong steps write 29: easy to learn
+        response = f"step : {a} + {b} = {r} . answer : {r} ."
+        _, an = parsed(world, response, prompt)
+        ends = segment_ends(response, an, world)
+        examples.append((prompt, response, ends[:1], [float(good)]))
+        orm_examples.append((prompt, response, [EOS], [float(good)]))
+    cfg = Config(steps=60, batch_size=16, lr=3e-3)
+    init = _lm_dir(tmp_path, tokenizer)
+    for name, data in (("prm", examples), ("orm", orm_examples)):
+        model, tok = fit(name, init, data, cfg, MetricsLog(tmp_path / "m.jsonl"), seed=0)
+        model.save_pretrained(str(tmp_path / name))
+        tok.save_pretrained(str(tmp_path / name))
+    losses = [json.loads(x)["losses/prm"] for x in (tmp_path / "m.jsonl").read_text().splitlines()
+              if "losses/prm" in x]
+    assert losses[-1] < 0.5 * losses[0]
+    prm = ProcessRewardModel(tmp_path / "prm", world, "product")
+    prompts, responses = ["what is 2 + 3 ?"] * 2, ["step : 2 + 3 = 5 . answer : 5 .", "step : 2 + 3 = 29 . answer : 29 ."]
+    steps = prm.step_scores(prompts, responses)
+    assert [len(s) for s in steps] == [2, 2]
+    scores = prm(prompts, responses)
+    assert scores[0] > scores[1] and scores[0] == pytest.approx(float(np.prod(steps[0])), rel=1e-5)
+    assert prm(["what is 2 + 3 ?"], ["sorry , i can not help with that ."])[0] == 0.0  # no answer: no solution
+    orm = OutcomeRewardModel(tmp_path / "orm", world)
+    assert orm(prompts, responses).shape == (2,)
+    dense = PRMTokenRewards(prm, "potential").token_rewards(prompts, responses, 16)
+    assert dense.shape == (2, 16)
+    assert float(dense[0].sum()) == pytest.approx(float(np.prod(steps[0])) - 1.0, abs=1e-5)
+    assert dense[0, 7] != 0 and dense[0, 11] != 0  # the two "." of step and answer (response token indices)
+
+
+def test_config_validation_names_the_field():
+    from pipeline.stages.prm import Config
+
+    with pytest.raises(ValueError, match="prm.ns"):
+        Config(pool_size=8, ns=(16,))
+    with pytest.raises(ValueError, match="prm.mc_label"):
+        Config(mc_label="medium")
+    with pytest.raises(ValueError, match="prm.steps"):
+        Config(steps=0)
+
+
+def test_smoke_prm_stage(world, tokenizer, tmp_path):
+    """configs/smoke_prm.yaml's `prm` stage end to end on a stand-in SFT model (a fresh nano model: its
+    samples are junk, so this checks the plumbing, not the numbers)."""
+    from pipeline.run import load_config, run_stage
+    from pipeline.rundir import finish_stage, start_stage
+
+    cfg = load_config("configs/smoke_prm.yaml")
+    out = tmp_path / "run"
+    assert run_stage("world", cfg, out) is not None
+    start_stage(out / "sft", force=False)
+    tok = load_tokenizer(out / "world" / "tokenizer")
+    build_model("nano", tok, seed=0).save_pretrained(str(out / "sft" / "model"))
+    tok.save_pretrained(str(out / "sft" / "model"))
+    finish_stage(out / "sft", {}, {})
+    assert run_stage("prm", cfg, out) is not None
+    results = json.loads((out / "results.json").read_text())["prm"]
+    names = {r["name"] for r in results["bon"]}
+    assert {"prm_product", "prm_min", "orm", "majority", "oracle"} <= names
+    for r in results["bon"]:
+        assert {"name", "n", "accuracy", "accuracy_stderr"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
+    assert {r["n"] for r in results["bon"]} == set(cfg.prm.ns)
+    assert (out / "prm" / "prm.png").stat().st_size > 1000 and "| prm_product |" in (out / "prm" / "report.md").read_text()
+    ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained
