@@ -13,11 +13,11 @@ posterior samples ``w_i`` in the test MDP (both are run and reported side by sid
 
 * the lecture's equation, a worst case *per state*: plan with
   ``r(s) = min_i w_i^T phi(s)`` (:func:`per_state_worst_case_path`);
-* the project's trajectory form, after the paper's section 4:
+* the project's trajectory form, the paper's risk-averse trajectory optimisation:
   ``argmax_xi min_i w_i^T (phi(xi) - c)`` (:func:`risk_averse_path`), with ``c = 0``
   (reported as "plain") or, the default, ``c = phi~(w~)``.
 
-Deviations from the lecture, and why:
+Deviations from the lecture (1, 4) and from the paper (2, 3), and why:
 
 1. **Trajectory instead of per-state worst case, offset by ``c = phi~(w~)``.**  The
    per-state minimum takes every feature's posterior spread at face value: grass,
