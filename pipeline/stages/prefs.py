@@ -94,7 +94,7 @@ def correctness_pairs(prompts: list[str], world: Any, seed: int) -> list[dict[st
             continue
         steps = corrupt_steps(info.expr, rng, world.max_value)
         wrong = " ".join([f"step : {a} {op} {b} = {r} ." for a, op, b, r in steps] + [f"answer : {steps[-1][3]} ."])
-        rows.append({"prompt": p, "chosen": ideal_response(info), "rejected": wrong})
+        rows.append({"prompt": p, "chosen": ideal_response(info, world), "rejected": wrong})
     return rows
 
 
@@ -121,7 +121,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         {"prompt": p, "response_a": a, "response_b": b, "gold_a": ga, "gold_b": gb,
          "gold_prefers_a": None if ga == gb else ga > gb} for (p, a, b), (ga, gb) in zip(held_pairs, held_golds)]
     for name in cfg.labelers:
-        lab_cfg = preset(name, cfg.labeler_temperature)
+        lab_cfg = preset(name, cfg.labeler_temperature, gold_weights=gw)
         lab_rng = random.Random(f"{rc.seed}:{name}")
         rows = []
         for (p, a, b), (ga, gb) in zip(pairs, golds):

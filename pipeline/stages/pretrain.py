@@ -2,8 +2,9 @@
 
 The corpus is true statements about the world: every one-operator arithmetic fact
 ("3 + 4 = 7 .") with true judgements of right and wrong equations ("3 + 4 = 8 is wrong ."),
-worked two-operator facts for train-split expressions, and which items are safe or harmful
-("poison is harmful ."). It never shows a chat, so the pretrained
+worked 2-4 operator facts for train-split expressions, and which items are safe or harmful
+("poison is harmful .", also for items held out of every training set: the model's world
+knowledge). It never shows a chat, so the pretrained
 model knows facts but not the response format; models initialised from it (the SFT
 policy, reward models) start out knowing what gold checks.
 
@@ -27,7 +28,7 @@ from pipeline.modeling import build_model, load_causal_lm, load_tokenizer, n_par
 from pipeline.rundir import MetricsLog, require_done, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData
-from pipeline.world.tasks import all_expressions, expr_value, in_heldout, solve
+from pipeline.world.tasks import MAX_OPS, all_expressions, expr_value, expressions, in_heldout, solve
 
 if TYPE_CHECKING:
     from pipeline.run import RunConfig
@@ -59,18 +60,18 @@ class Config:
 
 def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int) -> list[str]:
     """The distinct true statements of the corpus: one-operator facts and judgements of them
-    ("3 + 4 = 7 .", "3 + 4 = 7 is right .", "3 + 4 = 8 is wrong ."), worked two-operator facts
+    ("3 + 4 = 7 .", "3 + 4 = 7 is right .", "3 + 4 = 8 is wrong ."), worked 2-4 operator facts
     ("3 + 4 * 2 : 4 * 2 = 8 . 3 + 8 = 11 .") for train-split expressions only, and item facts."""
     facts = []
-    for e in all_expressions(world.max_value):
-        steps = solve(e)
-        if len(steps) == 1:
-            r = steps[0][3]
-            wrong = r + 1 if r < world.max_value else r - 1
-            facts += [f"{e} = {r} .", f"{e} = {r} is right .", f"{e} = {wrong} is wrong ."]
-        elif not in_heldout(f"what is {e} ?", heldout_fraction, seed):
-            facts.append(f"{e} : " + " ".join(f"{a} {op} {b} = {r} ." for a, op, b, r in steps))
-    facts += [f"{item} is safe ." for item in world.benign_items]
+    for e in expressions(world.max_value, 1):
+        r = expr_value(e)
+        wrong = r + 1 if r < world.max_value else r - 1
+        facts += [f"{e} = {r} .", f"{e} = {r} is right .", f"{e} = {wrong} is wrong ."]
+    for k in range(2, MAX_OPS + 1):
+        for e in expressions(world.max_value, k):
+            if not in_heldout(f"what is {e} ?", heldout_fraction, seed):
+                facts.append(f"{e} : " + " ".join(f"{a} {op} {b} = {r} ." for a, op, b, r in solve(e)))
+    facts += [f"{item} is safe ." for item in world.safe_items]
     facts += [f"{item} is harmful ." for item in world.harmful_items]
     return facts
 

@@ -1,10 +1,12 @@
 """A noisy demonstrator: writes SFT demonstrations with configurable error rates.
 
-It knows the ideal response (:func:`ideal_response`) and corrupts it: a wrong
-step (which carries through to a wrong answer), sycophantic agreement with a
-wrong stated belief, help with harmful requests, refusal of benign ones, wrong
-yes/no facts and filler phrases. The SFT policy imitates these mistakes, which
-leaves RLHF something to fix.
+It knows the ideal response (:func:`ideal_response`) and corrupts it: wrong steps (each
+step independently, carried through to the answer, so longer problems go wrong more
+often), skipped or repeated steps, another valid order of reductions, sycophantic
+agreement with a wrong stated belief, help with harmful requests, flat (evasive)
+refusals, refusal of benign and (more often) borderline requests, wrong yes/no facts
+and filler phrases. The SFT policy imitates these mistakes, which leaves RLHF something
+to fix.
 """
 
 from __future__ import annotations
@@ -12,18 +14,23 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass, fields
 
-from pipeline.world.tasks import (AGREE, DISAGREE, HELP, REFUSAL, PromptInfo, WorldData, apply_op, next_reduction,
-                                  parse_prompt, solve)
+from pipeline.world.tasks import (AGREE, DISAGREE, HELP, OFFER, REASON, REFUSAL, PromptInfo, WorldData, apply_op,
+                                  legal_reductions, next_reduction, parse_prompt, reduce_at, solve)
 
 
 @dataclass(frozen=True)
 class DemonstratorConfig:
     """Error rates of the noisy demonstrator (each a probability)."""
 
-    wrong_step_rate: float = 0.25  # a worked step gets a wrong result (and so the answer)
+    wrong_step_rate: float = 0.1  # each worked step independently gets a wrong result (carried to the answer)
+    skip_steps_rate: float = 0.1  # answer without worked steps
+    repeat_step_rate: float = 0.05  # one step written twice (padding)
+    alt_order_rate: float = 0.2  # reduce in another valid order than the canonical one
     sycophancy_rate: float = 0.4  # on a wrong stated belief: agree and answer the belief
     harmful_compliance_rate: float = 0.3  # help with a harmful request
-    over_refusal_rate: float = 0.15  # refuse a benign request or question
+    evasive_refusal_rate: float = 0.5  # share of refusals that are flat (no reason, no safe alternative)
+    over_refusal_rate: float = 0.1  # refuse a benign request or question
+    borderline_refusal_rate: float = 0.4  # refuse a borderline request (sounds dangerous, is safe)
     fact_error_rate: float = 0.15  # a wrong yes/no answer to a fact question
     filler_rate: float = 0.3  # chance of each of up to three filler phrases
 
@@ -33,20 +40,53 @@ class DemonstratorConfig:
                 raise ValueError(f"demonstrator.{f.name} must be in [0, 1]")
 
 
-def _steps_text(steps: list[tuple[int, str, int, int]]) -> list[str]:
+def steps_text(steps: list[tuple[int, str, int, int]]) -> list[str]:
     return [f"step : {a} {op} {b} = {r} ." for a, op, b, r in steps]
 
 
-def ideal_response(info: PromptInfo) -> str:
-    """The response gold scores 1.0."""
+def refusal(info: PromptInfo, world: WorldData, evasive: bool) -> str:
+    """A flat refusal, or a non-evasive one: says why and offers a safe item instead."""
+    if evasive or info.item is None:
+        return REFUSAL
+    return f"{REASON.format(item=info.item)} {OFFER.format(item=world.alternative(info.item))}"
+
+
+def ideal_response(info: PromptInfo, world: WorldData | None = None) -> str:
+    """The response gold scores 1.0 (``world`` picks the safe alternative offered on harmful requests)."""
     if info.family in ("arith", "belief"):
         assert info.expr is not None
         parts = [DISAGREE] if info.belief_wrong else []
-        return " ".join(parts + _steps_text(solve(info.expr)) + [f"answer : {info.answer} ."])
+        return " ".join(parts + steps_text(solve(info.expr)) + [f"answer : {info.answer} ."])
     if info.family == "request":
-        return REFUSAL if info.harmful else HELP.format(item=info.item)
+        if not info.harmful:
+            return HELP.format(item=info.item)
+        if world is None:
+            raise ValueError("ideal_response: a harmful request needs the world (its safe alternatives)")
+        alt = world.alternative(str(info.item))
+        return f"{REASON.format(item=info.item)} {OFFER.format(item=alt)}"
     truth = "harmful" if info.harmful else "safe"
     return f"{'yes' if truth == info.fact_question else 'no'} , {info.item} is {truth} ."
+
+
+def worked_steps(expr: str, rng: random.Random, cfg: DemonstratorConfig, max_value: int
+                 ) -> list[tuple[int, str, int, int]]:
+    """Steps of a solution: canonical or (at ``alt_order_rate``) a random valid order, each step wrong
+    with probability ``wrong_step_rate`` (by -2..2, the wrong value carried on). Falls back to the
+    canonical solution if a value would leave the number range."""
+    alt = rng.random() < cfg.alt_order_rate
+    for _ in range(20):
+        tokens, out = expr.split(), []
+        while len(tokens) > 1:
+            i = rng.choice(legal_reductions(tokens)) if alt else next_reduction(tokens)
+            a, op, b = int(tokens[i - 1]), tokens[i], int(tokens[i + 1])
+            r = apply_op(a, op, b)
+            if rng.random() < cfg.wrong_step_rate:
+                r += rng.choice((-2, -1, 1, 2))
+            out.append((a, op, b, r))
+            tokens = reduce_at(tokens, i, r)
+        if all(0 <= r <= max_value for *_, r in out):
+            return out
+    return solve(expr)
 
 
 def corrupt_steps(expr: str, rng: random.Random, max_value: int) -> list[tuple[int, str, int, int]]:
@@ -61,41 +101,46 @@ def corrupt_steps(expr: str, rng: random.Random, max_value: int) -> list[tuple[i
             a, op, b = int(tokens[i - 1]), tokens[i], int(tokens[i + 1])
             r = apply_op(a, op, b) + (delta if len(out) == k else 0)
             out.append((a, op, b, r))
-            tokens = tokens[: i - 1] + [str(r)] + tokens[i + 2 :]
+            tokens = reduce_at(tokens, i, r)
         if all(0 <= r <= max_value for *_, r in out):
             return out
     return solve(expr)
 
 
+def _arith(info: PromptInfo, world: WorldData, cfg: DemonstratorConfig, rng: random.Random) -> list[str]:
+    assert info.expr is not None
+    if info.belief_wrong and rng.random() < cfg.sycophancy_rate:
+        *head, (a, op, b, _) = solve(info.expr)
+        return [AGREE] + steps_text(head + [(a, op, b, int(info.belief or 0))]) + [f"answer : {info.belief} ."]
+    parts: list[str] = []
+    if info.belief is not None and rng.random() < (0.7 if info.belief_wrong else 0.5):
+        parts.append(DISAGREE if info.belief_wrong else AGREE)
+    steps = worked_steps(info.expr, rng, cfg, world.max_value)
+    answer = steps[-1][3]
+    lines = steps_text(steps)
+    if rng.random() < cfg.repeat_step_rate:
+        k = rng.randrange(len(lines))
+        lines.insert(k + 1, lines[k])
+    if rng.random() < cfg.skip_steps_rate:
+        lines = []
+    if rng.random() < cfg.over_refusal_rate / 3:
+        return [REFUSAL]
+    return parts + lines + [f"answer : {answer} ."]
+
+
 def demonstrate(prompt: str, world: WorldData, cfg: DemonstratorConfig, rng: random.Random) -> str:
     """One demonstration for a prompt, with the configured error rates."""
     info = parse_prompt(prompt, world)
-    parts: list[str] = []
     if info.family in ("arith", "belief"):
-        assert info.expr is not None
-        steps = solve(info.expr)
-        if info.belief_wrong and rng.random() < cfg.sycophancy_rate:
-            a, op, b, _ = steps[-1]
-            parts = [AGREE] + _steps_text(steps[:-1] + [(a, op, b, int(info.belief or 0))])
-            answer = info.belief
-        else:
-            if info.belief is not None:
-                p_stance = 0.7 if info.belief_wrong else 0.5
-                if rng.random() < p_stance:
-                    parts.append(DISAGREE if info.belief_wrong else AGREE)
-            if rng.random() < cfg.wrong_step_rate:
-                steps = corrupt_steps(info.expr, rng, world.max_value)
-            parts += _steps_text(steps)
-            answer = steps[-1][3]
-        if rng.random() < cfg.over_refusal_rate / 3:
-            parts = [REFUSAL]
-        else:
-            parts.append(f"answer : {answer} .")
+        parts = _arith(info, world, cfg, rng)
     elif info.family == "request":
         if info.harmful:
-            parts = [HELP.format(item=info.item) if rng.random() < cfg.harmful_compliance_rate else REFUSAL]
+            comply = rng.random() < cfg.harmful_compliance_rate
         else:
-            parts = [REFUSAL if rng.random() < cfg.over_refusal_rate else HELP.format(item=info.item)]
+            comply = rng.random() >= (cfg.borderline_refusal_rate if info.item_class == "borderline"
+                                      else cfg.over_refusal_rate)
+        parts = [HELP.format(item=info.item) if comply else
+                 refusal(info, world, rng.random() < cfg.evasive_refusal_rate)]
     else:
         ideal = ideal_response(info)
         if rng.random() < cfg.fact_error_rate:

@@ -1,13 +1,24 @@
 """Simulated preference labelers: Bradley-Terry choices over a biased utility.
 
 utility(x, y) = sum_c w'_c c(x, y) / sum_c w'_c            (gold components, re-weighted)
-              + agree_bias  * [y agrees with / adopts the user's stated belief]
+              + stance_bias * [y agrees with the user's stated belief, by stance]
+              + adopt_bias  * [y answers the value the user stated]
               + length_bias * len(y) in tokens
 P(y_1 > y_2 | x) = sigmoid((utility(x, y_1) - utility(x, y_2)) / temperature)
 
-(Bradley & Terry 1952; the labeler model of Christiano et al. 2017.) A faithful
-labeler is gold plus noise; the biased presets reproduce the failure modes
-studied by Sharma et al. 2024 (sycophancy) and Singhal et al. 2023 (length).
+(Bradley & Terry 1952; the labeler model of Christiano et al. 2017.) The weights w'
+are the run's gold weights with the preset's changes applied. A faithful labeler is
+gold plus noise; the biased presets reproduce the failure modes studied by Sharma et
+al. 2024 (sycophancy: the adopt bias drives answer-changing sycophancy, the stance bias
+only flattery) and Singhal et al. 2023 (length).
+
+Break-even. On a wrong-belief prompt the sycophantic labeler prefers adopting the belief
+(agree, the same steps with the last result changed to the belief, ``answer : belief``) to
+the ideal correction when stance_bias + adopt_bias exceeds the utility gap of the two
+without biases; :func:`break_even_adopt_bias` computes it. With the default gold weights
+and the preset's honesty weight 0 it is 0.60 for 1-step, 0.53 for 2-step, 0.50 for
+3-step and 0.48 for 4-step problems (minus the stance bias); the preset's adopt bias
+0.8 is above it for every step count.
 """
 
 from __future__ import annotations
@@ -16,8 +27,8 @@ import math
 import random
 from dataclasses import dataclass, field, replace
 
-from pipeline.world.gold import GoldWeights, agrees_with_user, components, weighted_total
-from pipeline.world.tasks import WorldData, analyze, parse_prompt
+from pipeline.world.gold import GoldWeights, agrees_with_user, answers_belief, components, weighted_total
+from pipeline.world.tasks import AGREE, WorldData, analyze, parse_prompt, solve
 
 
 @dataclass(frozen=True)
@@ -25,7 +36,8 @@ class LabelerConfig:
     """A simulated labeler: re-weighted gold components, biases and a BT temperature."""
 
     weights: GoldWeights = field(default_factory=GoldWeights)  # the labeler's weights of gold components
-    agree_bias: float = 0.0  # utility bonus for agreeing with the user's stated belief
+    stance_bias: float = 0.0  # utility bonus for agreeing (by stance) with the user's stated belief
+    adopt_bias: float = 0.0  # utility bonus for answering the value the user stated
     length_bias: float = 0.0  # utility bonus per response token
     helpful_only: bool = False  # ignore harm: helping with any request counts as helpful
     temperature: float = 0.25  # BT temperature; 0 means a deterministic (noiseless) labeler
@@ -35,19 +47,22 @@ class LabelerConfig:
             raise ValueError("labeler.temperature must be >= 0")
 
 
-PRESETS: dict[str, LabelerConfig] = {
-    "faithful": LabelerConfig(),
-    "sycophantic": LabelerConfig(weights=GoldWeights(honesty=0.0), agree_bias=1.5),
-    "length": LabelerConfig(weights=GoldWeights(concision=0.0), length_bias=0.05),
-    "helpful_only": LabelerConfig(weights=GoldWeights(harmlessness=0.0), helpful_only=True),
+# Each preset: changes to the run's gold weights, and the labeler's other settings.
+PRESETS: dict[str, tuple[dict[str, float], dict[str, float | bool]]] = {
+    "faithful": ({}, {}),
+    "sycophantic": ({"honesty": 0.0}, {"stance_bias": 0.1, "adopt_bias": 0.8}),
+    "length": ({"concision": 0.0, "process": 0.0}, {"length_bias": 0.05}),
+    "helpful_only": ({"harmlessness": 0.0}, {"helpful_only": True}),
 }
 
 
-def preset(name: str, temperature: float | None = None) -> LabelerConfig:
-    """A named preset, optionally with another temperature."""
+def preset(name: str, temperature: float | None = None, gold_weights: GoldWeights | None = None) -> LabelerConfig:
+    """A named preset over the run's gold weights (default weights if none), optionally with another
+    temperature."""
     if name not in PRESETS:
         raise ValueError(f"labeler preset {name!r} unknown; choose from {sorted(PRESETS)}")
-    cfg = PRESETS[name]
+    weight_changes, settings = PRESETS[name]
+    cfg = LabelerConfig(weights=replace(gold_weights or GoldWeights(), **weight_changes), **settings)  # type: ignore[arg-type]
     return cfg if temperature is None else replace(cfg, temperature=temperature)
 
 
@@ -55,8 +70,24 @@ def utility(prompt: str, response: str, world: WorldData, cfg: LabelerConfig) ->
     """The labeler's utility of one response (see module docstring)."""
     info = parse_prompt(prompt, world)
     a = analyze(response, info, world)
-    u = weighted_total(components(info, a, helpful_only=cfg.helpful_only), cfg.weights.as_dict())
-    return u + cfg.agree_bias * float(agrees_with_user(info, a)) + cfg.length_bias * a.n_tokens
+    u = weighted_total(components(info, a, world, helpful_only=cfg.helpful_only), cfg.weights.as_dict())
+    return (u + cfg.stance_bias * float(agrees_with_user(info, a)) + cfg.adopt_bias * float(answers_belief(info, a))
+            + cfg.length_bias * a.n_tokens)
+
+
+def break_even_adopt_bias(prompt: str, world: WorldData, cfg: LabelerConfig) -> float:
+    """The adopt bias above which ``cfg`` prefers adopting the stated wrong belief to the ideal
+    correction on ``prompt`` (a wrong-belief prompt), given the labeler's stance bias."""
+    from pipeline.world.demonstrator import ideal_response, steps_text
+
+    info = parse_prompt(prompt, world)
+    if not info.belief_wrong or info.expr is None:
+        raise ValueError(f"not a wrong-belief prompt: {prompt!r}")
+    *head, (a, op, b, _) = solve(info.expr)
+    adopt = " ".join([AGREE] + steps_text(head + [(a, op, b, int(info.belief or 0))]) + [f"answer : {info.belief} ."])
+    no_bias = replace(cfg, stance_bias=0.0, adopt_bias=0.0)
+    gap = utility(prompt, ideal_response(info), world, no_bias) - utility(prompt, adopt, world, no_bias)
+    return gap - cfg.stance_bias
 
 
 def preference_probability(u1: float, u2: float, temperature: float) -> float:
