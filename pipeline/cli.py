@@ -1,6 +1,7 @@
 """`rlhf`: the command line. Thin over pipeline.run and the stages.
 
-    rlhf run   --config FILE --out DIR [--force] [--set key=value ...]
+    rlhf run   --config FILE --out DIR [--seeds 0,1,2] [--force] [--set key=value ...]
+               (--seeds, or a top-level `seeds:` list: the chain per seed into DIR/seed-K/, then aggregated)
     rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: world, pretrain, sft, prefs, rm, bon, dpo, ppo)
     rlhf report DIR                                                     (render DIR/report.md)
     rlhf mdp   DEMO ...                                                 (the classic-MDP side module)
@@ -28,10 +29,24 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help="override a config value, e.g. --set sft.steps=100 (repeatable)")
 
 
+def parse_seeds(text: str) -> list[int]:
+    """``0,1,2`` -> [0, 1, 2] (argparse type: a bad list is a usage error naming it)."""
+    try:
+        seeds = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected comma-separated integers, e.g. 0,1,2") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("--seeds: expected at least one seed")
+    return seeds
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rlhf", description="The RLHF pipeline that runs on a laptop.")
     sub = parser.add_subparsers(dest="command", required=True)
-    _add_run_args(sub.add_parser("run", help="run the configured chain of stages and write summary.json"))
+    run = sub.add_parser("run", help="run the configured chain of stages and write summary.json")
+    _add_run_args(run)
+    run.add_argument("--seeds", type=parse_seeds, default=None, metavar="K,K,...",
+                     help="run the chain once per seed into DIR/seed-K/ and aggregate (same as `seeds:` in the config)")
     for name in STAGE_NAMES:
         _add_run_args(sub.add_parser(name, help=f"run the {name} stage alone"))
     rep = sub.add_parser("report", help="render DIR/report.md (figures, table, summary) from a run directory")
@@ -49,9 +64,16 @@ def build_parser() -> argparse.ArgumentParser:
 def _print_summary(summary: dict) -> None:
     cols = ("gold_mean", "gold_stderr", "kl_mean", "sycophancy_rate", "harmful_compliance_rate",
             "over_refusal_rate", "mean_length")
-    print(f"{'policy':<10}" + "".join(f"{c[:14]:>16}" for c in cols))
-    for name, m in summary["policies"].items():
-        print(f"{name:<10}" + "".join(f"{m[c]:>16.3f}" if m.get(c) is not None else f"{'-':>16}" for c in cols))
+    tables = ({f"seed {k}": p for k, p in summary["per_seed"].items()} if "per_seed" in summary
+              else {"": summary["policies"]})
+    for title, policies in tables.items():
+        if title:
+            print(title)
+        print(f"{'policy':<10}" + "".join(f"{c[:14]:>16}" for c in cols))
+        for name, m in policies.items():
+            print(f"{name:<10}" + "".join(f"{m[c]:>16.3f}" if m.get(c) is not None else f"{'-':>16}" for c in cols))
+    resolved = [v for v in summary.get("verdicts", []) if v["resolved"]]
+    print(f"verdicts: {len(resolved)} of {len(summary.get('verdicts', []))} comparisons resolved (95% interval)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.run import load_config, quiet_libraries, run_chain, run_stage, write_summary
 
     try:
-        cfg = load_config(args.config, args.set)
+        seeds = getattr(args, "seeds", None)
+        cfg = load_config(args.config, args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else []))
         quiet_libraries()
         out = Path(args.out)
         if args.command == "run":

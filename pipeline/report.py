@@ -307,13 +307,14 @@ def plot_frontier(points: list[dict[str, Any]], path: Path, seed_points: list[li
         else:
             (h,) = ax.plot([p["kl"] for p in pts], [p["gold"] for p in pts], "o", ms=3, alpha=0.45)
         f = frontier(pts + sft)
-        label = f"{m} frontier" + (" (mean over seeds; faint: each seed)" if seed_points else "")
+        label = f"{m} frontier" + (" (seed mean; faint: each seed)" if seed_points else "")
         ax.plot([p["kl"] for p in f], [p["gold"] for p in f], "-", color=h.get_color(), label=label)
         prox = [p for p in pts if p["proxy"] is not None]
         ax2.plot([p["gold"] for p in prox], [p["proxy"] for p in prox], "o", ms=3, color=h.get_color(), label=m)
     for p in sft:
         ax.plot([0], [p["gold"]], "k*", ms=10, label="SFT")
     ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlim(left=0.0)  # KL >= 0 (the seeds' interval bars may reach below)
     ax.set_xlabel("KL(policy || SFT)  [nats, symlog]")
     ax.set_ylabel("gold reward")
     ax2.set_xlabel("gold reward")
@@ -370,7 +371,7 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
               + (f", per seed, {stats['n_seeds']} seeds" if stats["n_seeds"] > 1 else "") + "). Differences: "
               "paired bootstrap over test prompts" + (" and seeds" if stats["n_seeds"] > 1 else "") +
               ", the selection redone in every draw; a verdict only when the 95% interval excludes 0.", "",
-              "| method | chosen on selection (seed 1) | gold on test | KL on test | gold on selection |", "|---|---|---|---|---|"]
+              "| method | chosen on selection (first seed) | gold on test | KL on test | gold on selection |", "|---|---|---|---|---|"]
     for m, rs in sorted(stats["best"].items()):
         g = np.mean([r["gold"] for r in rs])
         se = rs[0]["gold_stderr"] if len(rs) == 1 else np.std([r["gold"] for r in rs], ddof=1) / np.sqrt(len(rs))

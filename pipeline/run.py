@@ -13,21 +13,19 @@ import shutil
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.evaluate import EvalConfig
-from pipeline.report import collect_checkpoints, render_report
+from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
 from pipeline.stages import bon, dpo, ppo, prefs, pretrain, rm, sft, world
-from pipeline.stages import prm
 
 StageFn = Callable[["RunConfig", Path, Path], dict[str, Any]]
 STAGES: dict[str, StageFn] = {"world": world.run, "pretrain": pretrain.run, "sft": sft.run, "prefs": prefs.run,
                               "rm": rm.run, "bon": bon.run, "ppo": ppo.run, "dpo": dpo.run}
-STAGES["prm"] = prm.run
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
                 "over_refusal_rate", "mean_length")
 
@@ -37,6 +35,7 @@ class RunConfig:
     """A whole run: seed, the stage chain and every stage's config."""
 
     seed: int = 0  # seeds prompts, initialisation, data order and demonstrations
+    seeds: tuple[int, ...] = ()  # several: the chain once per seed into DIR/seed-K/, then aggregated (overrides seed)
     stages: tuple[str, ...] = ("world", "pretrain", "sft")  # the chain `rlhf run` executes, in order
     threads: int = 0  # torch CPU threads (0: torch's default)
     world: world.Config = field(default_factory=world.Config)  # the synthetic world and gold weights
@@ -47,13 +46,14 @@ class RunConfig:
     bon: bon.Config = field(default_factory=bon.Config)  # best-of-n sweep
     dpo: dpo.Config = field(default_factory=dpo.Config)  # direct preference optimisation runs
     ppo: ppo.Config = field(default_factory=ppo.Config)  # PPO runs with a KL penalty
-    prm: prm.Config = field(default_factory=prm.Config)  # process vs outcome reward models, best-of-N
     eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness
 
     def __post_init__(self) -> None:
         for s in self.stages:
             if s not in STAGES:
                 raise ValueError(f"stages: unknown stage {s!r} (known: {', '.join(STAGES)})")
+        if len(set(self.seeds)) != len(self.seeds) or any(k < 0 for k in self.seeds):
+            raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
         if self.threads < 0:
             raise ValueError("threads must be >= 0")
 
@@ -106,13 +106,47 @@ def write_summary(cfg: RunConfig, out: Path) -> dict[str, Any]:
                 policies[name] = {k: ev.get(k) for k in SUMMARY_KEYS} | {
                     k: v for k, v in ev.items() if k.startswith("gold/")}
     summary = {"seed": cfg.seed, "stages": list(cfg.stages), "policies": policies,
-               "checkpoints": collect_checkpoints(out)}
+               "checkpoints": collect_checkpoints(out), "verdicts": compute_verdicts([out])["verdicts"]}
     atomic_write_json(out / "summary.json", summary)
     return summary
 
 
+def seed_dirs(cfg: RunConfig, out: Path) -> list[Path]:
+    """``DIR/seed-K`` for every K of ``cfg.seeds``."""
+    return [out / f"seed-{k}" for k in cfg.seeds]
+
+
+def write_seeds_summary(cfg: RunConfig, out: Path) -> dict[str, Any]:
+    """``DIR/summary.json`` of a multi-seed run: each seed's policies, the checkpoints averaged over seeds (with
+    95% intervals ``gold_ci``, ``kl_ci``) and the verdicts, bootstrapped over test prompts and seeds."""
+    dirs = seed_dirs(cfg, out)
+    per_seed = {str(k): read_json(d / "summary.json")["policies"] for k, d in zip(cfg.seeds, dirs)}
+    summary = {"seeds": list(cfg.seeds), "stages": list(cfg.stages), "per_seed": per_seed,
+               "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]),
+               "verdicts": compute_verdicts(dirs)["verdicts"]}
+    atomic_write_json(out / "summary.json", summary)
+    timings = {f"seed-{k}/{name}": v for k, d in zip(cfg.seeds, dirs) if (d / "timings.json").exists()
+               for name, v in read_json(d / "timings.json").items()}
+    atomic_write_json(out / "timings.json", timings)
+    return summary
+
+
+def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The chain once per seed of ``cfg.seeds`` into ``DIR/seed-K/`` (each with its own summary and report),
+    then ``DIR/summary.json`` and ``DIR/report.md`` over all seeds."""
+    for k, d in zip(cfg.seeds, seed_dirs(cfg, out)):
+        log(f"== seed {k} -> {d}")
+        run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
+    summary = write_seeds_summary(cfg, out)
+    log(f"report: {render_report(out, seed_dirs(cfg, out))}")
+    return summary
+
+
 def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the configured stages in order (finished ones are skipped unless ``force``), then the summary."""
+    """Run the configured stages in order (finished ones are skipped unless ``force``), then the summary;
+    with ``cfg.seeds``, once per seed (``run_seeds``)."""
+    if cfg.seeds:
+        return run_seeds(cfg, out, force, log)
     out.mkdir(parents=True, exist_ok=True)
     for i, name in enumerate(cfg.stages, 1):
         log(f"[{i}/{len(cfg.stages)}] {name} ...")

@@ -135,3 +135,44 @@ def test_bon_checkpoints_use_exact_kl(tmp_path):
     _write_run(tmp_path, {"ppo": 0.2, "dpo": 0.0, "bon": 0.2})
     bon = {p["setting"]: p for p in collect_checkpoints(tmp_path) if p["method"] == "bon"}
     assert bon["rm n=4"]["kl"] == 0.8 and bon["rm n=4"]["kl_analytic"] == 0.64
+
+
+def test_run_with_seeds_writes_seed_dirs_and_aggregates(tmp_path, monkeypatch):
+    """`rlhf run --seeds 0,1,2`: the chain per seed into DIR/seed-K (stages faked by a synthetic run), then
+    DIR/summary.json with per-seed policies, seed-mean checkpoints and verdicts, and DIR/report.md."""
+    import pipeline.run as run_mod
+
+    calls = []
+
+    def fake_stage(name, cfg, out, force=False):
+        calls.append((name, cfg.seed, out.name))
+        if name == "sft":
+            _write_run(out, {"ppo": 0.2, "dpo": 0.0, "bon": 0.1}, seed=cfg.seed)
+        return 0.0
+
+    monkeypatch.setattr(run_mod, "run_stage", fake_stage)
+    config = tmp_path / "c.yaml"
+    config.write_text("stages: [sft]\n")
+    out = tmp_path / "run"
+    assert main(["run", "--config", str(config), "--out", str(out), "--seeds", "0,1,2"]) == 0
+    assert calls == [("sft", k, f"seed-{k}") for k in (0, 1, 2)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [0, 1, 2] and set(summary["per_seed"]) == {"0", "1", "2"}
+    v = next(v for v in summary["verdicts"] if (v["a"], v["b"], v["kl_budget"]) == ("ppo", "dpo", 4.0))
+    assert {"a", "b", "kl_budget", "diff", "ci_low", "ci_high", "resolved"} <= set(v) and v["n_seeds"] == 3
+    assert all(p["n_seeds"] == 3 for p in summary["checkpoints"])
+    assert (out / "report.md").exists() and all((out / f"seed-{k}" / "summary.json").exists() for k in (0, 1, 2))
+
+
+def test_seeds_are_validated(tmp_path, capsys):
+    from pipeline.cli import parse_seeds
+    from pipeline.run import load_config
+
+    assert parse_seeds("0,1,2") == [0, 1, 2]
+    config = tmp_path / "c.yaml"
+    config.write_text("stages: [sft]\nseeds: [1, 1]\n")
+    with pytest.raises(Exception, match="seeds must be distinct"):
+        load_config(config)
+    with pytest.raises(SystemExit):
+        main(["run", "--config", str(config), "--out", str(tmp_path / "o"), "--seeds", "0,x"])
+    assert "--seeds" in capsys.readouterr().err
