@@ -134,38 +134,264 @@ class Samples:
     response_mask: torch.Tensor  # (B, P + R) 1 on response tokens up to and including EOS
     prompt_width: int
     ended: torch.Tensor  # (B,) bool, the response stopped with EOS
+    logprobs: torch.Tensor | None = None  # (B, R) log pi(sampled token | prefix) at temperature T, 0 after EOS
+    entropy: torch.Tensor | None = None  # (B, R) entropy of pi(.|prefix) at temperature T, 0 after EOS
+    backend: str = "generate"  # "fast" (our KV-cache decoder) or "generate" (transformers)
+
+
+# --- a lean functional Llama: the same arithmetic as transformers' LlamaModel, without its per-call overhead ---
+
+
+def fast_path_supported(model: torch.nn.Module) -> bool:
+    """Whether ``model`` (a causal LM or a scalar-head model) is a plain Llama our lean forward covers exactly:
+    silu MLP, full multi-head attention (no GQA, no sliding window), no quantisation or adapters."""
+    if not isinstance(model, (LlamaForCausalLM, LlamaForSequenceClassification)) or hasattr(model, "peft_config"):
+        return False
+    cfg = model.config
+    return (cfg.hidden_act == "silu" and cfg.num_key_value_heads == cfg.num_attention_heads
+            and not getattr(cfg, "sliding_window", None) and getattr(model, "hf_quantizer", None) is None
+            and not getattr(cfg, "pretraining_tp", 1) > 1 and cfg.num_hidden_layers == len(model.model.layers))
+
+
+def _rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotary embedding of (B, H, T, D) with cos/sin (B, 1, T, D), as transformers' ``apply_rotary_pos_emb``."""
+    half = x.shape[-1] // 2
+    return x * cos + torch.cat((-x[..., half:], x[..., :half]), -1) * sin
+
+
+def _layer(h: torch.Tensor, layer: torch.nn.Module, cos: torch.Tensor, sin: torch.Tensor, mask: torch.Tensor,
+           cache: tuple[torch.Tensor, torch.Tensor] | None = None, start: int = 0) -> torch.Tensor:
+    """One Llama decoder layer on hidden states (B, T, E). With ``cache`` (K, V of shape (B, H, S, D)), the
+    new keys and values are written at positions ``start:start+T`` and the queries attend to ``:start+T``."""
+    a, m = layer.self_attn, layer.mlp
+    B, T, E = h.shape
+    D = a.head_dim
+    x = F.rms_norm(h, (E,), layer.input_layernorm.weight, layer.input_layernorm.variance_epsilon)
+    q = F.linear(x, a.q_proj.weight, a.q_proj.bias).view(B, T, -1, D).transpose(1, 2)
+    k = F.linear(x, a.k_proj.weight, a.k_proj.bias).view(B, T, -1, D).transpose(1, 2)
+    v = F.linear(x, a.v_proj.weight, a.v_proj.bias).view(B, T, -1, D).transpose(1, 2)
+    q, k = _rope(q, cos, sin), _rope(k, cos, sin)
+    if cache is not None:
+        kc, vc = cache
+        kc[:, :, start : start + T] = k
+        vc[:, :, start : start + T] = v
+        k, v = kc[:, :, : start + T], vc[:, :, : start + T]
+    o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=a.scaling)
+    h = h + F.linear(o.transpose(1, 2).reshape(B, T, -1), a.o_proj.weight, a.o_proj.bias)
+    x = F.rms_norm(h, (E,), layer.post_attention_layernorm.weight, layer.post_attention_layernorm.variance_epsilon)
+    gate = F.linear(x, m.gate_proj.weight, m.gate_proj.bias)
+    up = F.linear(x, m.up_proj.weight, m.up_proj.bias)
+    return h + F.linear(F.silu(gate) * up, m.down_proj.weight, m.down_proj.bias)
+
+
+def _prefix_mask(attention_mask: torch.Tensor) -> torch.Tensor:
+    """Boolean (B, 1, T, T) attention mask: causal and not on padding; every position also sees itself,
+    so padded query rows stay finite (their outputs are never used)."""
+    T = attention_mask.shape[1]
+    causal = torch.ones(T, T, dtype=torch.bool, device=attention_mask.device).tril()
+    eye = torch.eye(T, dtype=torch.bool, device=attention_mask.device)
+    return ((causal & attention_mask.bool()[:, None, :]) | eye)[:, None]
+
+
+def llama_hidden(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                 position_ids: torch.Tensor | None = None) -> torch.Tensor:
+    """Final (normed) hidden states (B, T, E) of a ``fast_path_supported`` model, equal to transformers'
+    ``model.model(...).last_hidden_state`` on the non-padded positions; differentiable."""
+    body = model.model
+    if position_ids is None:
+        position_ids = (attention_mask.cumsum(1) - 1).clamp(min=0)
+    h = F.embedding(input_ids, body.embed_tokens.weight)
+    cos, sin = body.rotary_emb(h, position_ids)
+    cos, sin = cos[:, None], sin[:, None]
+    mask = _prefix_mask(attention_mask)
+    for layer in body.layers:
+        h = _layer(h, layer, cos, sin, mask)
+    return F.rms_norm(h, (h.shape[-1],), body.norm.weight, body.norm.variance_epsilon)
+
+
+def lm_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+              position_ids: torch.Tensor | None = None) -> torch.Tensor:
+    """Causal-LM logits (B, T, V) with position ids from the mask: the lean path where supported, else HF's."""
+    if position_ids is None:
+        position_ids = (attention_mask.cumsum(1) - 1).clamp(min=0)
+    if fast_path_supported(model):
+        return F.linear(llama_hidden(model, input_ids, attention_mask, position_ids), model.lm_head.weight)
+    return model(input_ids=input_ids, attention_mask=attention_mask, position_ids=position_ids).logits
+
+
+def _draw(probs: torch.Tensor) -> torch.Tensor:
+    """One index per row of ``probs`` (B, V), drawn by inverse CDF with one uniform per row: the same
+    distribution as ``torch.multinomial(probs, 1)``, without V random numbers per row."""
+    cdf = probs.cumsum(-1)
+    u = torch.rand(probs.shape[0], 1, device=probs.device, dtype=cdf.dtype) * cdf[:, -1:]
+    return torch.searchsorted(cdf, u, right=True)[:, 0].clamp_(max=probs.shape[1] - 1)
+
+
+@dataclass(frozen=True)
+class _StepWeights:
+    """One decoder layer's weights for decoding, with q/k/v and gate/up fused into single matmuls."""
+
+    ln1: torch.Tensor
+    eps1: float
+    qkv: torch.Tensor
+    qkv_b: torch.Tensor | None
+    o: torch.Tensor
+    o_b: torch.Tensor | None
+    ln2: torch.Tensor
+    eps2: float
+    gate_up: torch.Tensor
+    gate_up_b: torch.Tensor | None
+    down: torch.Tensor
+    down_b: torch.Tensor | None
+    scaling: float
+
+    @classmethod
+    def of(cls, layer: torch.nn.Module) -> _StepWeights:
+        a, m = layer.self_attn, layer.mlp
+        cat = lambda *ls: None if ls[0].bias is None else torch.cat([x.bias for x in ls])  # noqa: E731
+        return cls(layer.input_layernorm.weight, layer.input_layernorm.variance_epsilon,
+                   torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]), cat(a.q_proj, a.k_proj, a.v_proj),
+                   a.o_proj.weight, a.o_proj.bias, layer.post_attention_layernorm.weight,
+                   layer.post_attention_layernorm.variance_epsilon,
+                   torch.cat([m.gate_proj.weight, m.up_proj.weight]), cat(m.gate_proj, m.up_proj),
+                   m.down_proj.weight, m.down_proj.bias, a.scaling)
+
+
+def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor, key_ok: torch.Tensor,
+          kc: torch.Tensor, vc: torch.Tensor, at: int) -> torch.Tensor:
+    """One decoder layer for one new token per row: h (B, 1, E); its key and value go to cache position ``at``
+    and it attends to cache positions ``:at+1`` where ``key_ok`` (B, 1, 1, at+1) is true."""
+    B, _, E = h.shape
+    H, D = kc.shape[1], kc.shape[3]
+    x = F.rms_norm(h, (E,), w.ln1, w.eps1)
+    qkv = F.linear(x, w.qkv, w.qkv_b).view(B, 3, H, 1, D)  # T = 1: (B, 1, 3HD) -> (B, 3, H, 1, D) is a view
+    qk = _rope(qkv[:, :2], cos[:, None], sin[:, None])
+    kc[:, :, at] = qk[:, 1, :, 0]
+    vc[:, :, at] = qkv[:, 2, :, 0]
+    att = torch.matmul(qk[:, 0], kc[:, :, : at + 1].transpose(-1, -2)).mul_(w.scaling)
+    att = torch.softmax(att.masked_fill_(~key_ok, float("-inf")), -1)
+    o = torch.matmul(att, vc[:, :, : at + 1]).view(B, 1, H * D)
+    h = h + F.linear(o, w.o, w.o_b)
+    gate, up = F.linear(F.rms_norm(h, (E,), w.ln2, w.eps2), w.gate_up, w.gate_up_b).chunk(2, -1)
+    return h + F.linear(F.silu(gate).mul_(up), w.down, w.down_b)
+
+
+def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,
+            temperature: float, eos_id: int, pad_id: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Pure sampling at ``temperature`` with a preallocated KV cache; stops once every row has emitted EOS.
+    Finished rows are dropped from the batch once a quarter of it has finished. Returns response tokens,
+    their log-probs and the entropies, each (B, R) with R <= max_new_tokens (pad, 0 and 0 after a row's EOS)."""
+    body = model.model
+    B, P = input_ids.shape
+    S = P + max_new_tokens
+    dev = input_ids.device
+    steps = torch.arange(max_new_tokens, device=dev)
+    pos = torch.cat([(mask.cumsum(1) - 1).clamp(min=0), mask.sum(1, keepdim=True) + steps], 1)  # (B, S)
+    h = F.embedding(input_ids, body.embed_tokens.weight)
+    cos, sin = body.rotary_emb(h, pos)
+    cos, sin = cos[:, None], sin[:, None]  # (B, 1, S, D)
+    a0 = body.layers[0].self_attn
+    H = model.config.num_attention_heads
+    caches = [(torch.empty(B, H, S, a0.head_dim, dtype=h.dtype, device=dev),
+               torch.empty(B, H, S, a0.head_dim, dtype=h.dtype, device=dev)) for _ in body.layers]
+    key_ok = torch.cat([mask.bool(), torch.ones(B, max_new_tokens, dtype=torch.bool, device=dev)], 1)[:, None, None]
+    emb, norm_w, norm_eps, head = body.embed_tokens.weight, body.norm.weight, body.norm.variance_epsilon, \
+        model.lm_head.weight
+    E = h.shape[-1]
+    weights = [_StepWeights.of(layer) for layer in body.layers]
+
+    # prefill: the whole left-padded prompt at once, keys and values into the cache
+    mask_p = _prefix_mask(mask)
+    for layer, cache in zip(body.layers, caches):
+        h = _layer(h, layer, cos[:, :, :P], sin[:, :, :P], mask_p, cache, 0)
+    last = h[:, -1:]
+    out_tok = torch.full((B, max_new_tokens), pad_id, dtype=torch.long, device=dev)
+    out_logp = torch.zeros(B, max_new_tokens, device=dev)
+    out_ent = torch.zeros(B, max_new_tokens, device=dev)
+    rows = torch.arange(B, device=dev)  # original row of each row still in the batch
+    live = torch.ones(B, dtype=torch.bool, device=dev)
+    n_steps = max_new_tokens
+    for t in range(max_new_tokens):
+        logits = F.linear(F.rms_norm(last[:, 0], (E,), norm_w, norm_eps), head).float() / temperature
+        logp = torch.log_softmax(logits, -1)
+        probs = logp.exp()
+        tok = _draw(probs)
+        out_tok[rows, t] = torch.where(live, tok, pad_id)
+        out_logp[rows, t] = torch.where(live, logp.gather(1, tok[:, None])[:, 0], 0.0)
+        out_ent[rows, t] = torch.where(live, -(probs * logp).sum(-1), 0.0)
+        live = live & (tok != eos_id)
+        n_live = int(live.sum())
+        if n_live == 0 or t == max_new_tokens - 1:
+            n_steps = t + 1
+            break
+        if n_live <= 0.75 * len(rows):  # compact: drop finished rows from every per-row tensor
+            keep = live.nonzero()[:, 0]
+            rows, live, tok = rows[keep], live[keep], tok[keep]
+            caches = [(k[keep], v[keep]) for k, v in caches]
+            cos, sin, key_ok = cos[keep], sin[keep], key_ok[keep]
+        last = F.embedding(tok[:, None], emb)
+        at = P + t
+        c, s_, ok = cos[:, :, at : at + 1], sin[:, :, at : at + 1], key_ok[..., : at + 1]
+        for w, (kc, vc) in zip(weights, caches):
+            last = _step(last, w, c, s_, ok, kc, vc, at)
+    return out_tok[:, :n_steps], out_logp[:, :n_steps], out_ent[:, :n_steps]
+
+
+def _generate(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,
+              temperature: float, eos_id: int, pad_id: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The same contract as ``_decode`` through transformers' ``generate`` (any causal LM)."""
+    out = model.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
+                         top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=pad_id,
+                         eos_token_id=eos_id, output_logits=True, return_dict_in_generate=True)
+    resp = out.sequences[:, input_ids.shape[1]:]
+    logp = torch.log_softmax(torch.stack(out.logits, 1).float() / temperature, -1)
+    tok_logp = logp.gather(2, resp[..., None])[..., 0]
+    ent = -(logp.exp() * logp).sum(-1)
+    is_eos = resp == eos_id
+    live = ~((is_eos.cumsum(1) - is_eos.long()) > 0)
+    return resp, torch.where(live, tok_logp, 0.0), torch.where(live, ent, 0.0)
 
 
 @torch.no_grad()
 def sample(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str], max_new_tokens: int,
-           temperature: float = 1.0, generator_seed: int = 0) -> Samples:
-    """Sample one response per prompt (pure sampling: top-k and top-p off) with the KV cache."""
+           temperature: float = 1.0, generator_seed: int = 0, backend: str = "auto") -> Samples:
+    """Sample one response per prompt (pure sampling at ``temperature``: top-k and top-p off).
+
+    ``backend``: "fast" (our preallocated-KV-cache decoder for plain Llama models), "generate"
+    (transformers), or "auto" (fast where ``fast_path_supported``). Both draw from the same distribution
+    (not the same random stream) and return the sampled tokens' log-probs and entropies."""
+    if backend not in ("auto", "fast", "generate"):
+        raise ValueError(f"backend must be 'auto', 'fast' or 'generate', got {backend!r}")
+    use_fast = backend == "fast" or (backend == "auto" and fast_path_supported(model))
+    if use_fast and not fast_path_supported(model):
+        raise ValueError(f"backend 'fast' does not support {type(model).__name__}")
     model.eval()
     input_ids, mask = (t.to(model.device) for t in encode_prompts(tokenizer, prompts))
     torch.manual_seed(generator_seed)
-    out = model.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
-                         top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=tokenizer.pad_token_id,
-                         eos_token_id=tokenizer.eos_token_id)
+    fn = _decode if use_fast else _generate
+    with torch.inference_mode():
+        resp, logprobs, entropy = fn(model, input_ids, mask, max_new_tokens, temperature, tokenizer.eos_token_id,
+                                     tokenizer.pad_token_id)
+    resp, logprobs, entropy = resp.clone(), logprobs.clone(), entropy.clone()  # plain tensors, usable in autograd
     P = input_ids.shape[1]
-    resp = out[:, P:]
     is_eos = resp == tokenizer.eos_token_id
     # keep tokens up to and including the first EOS
     after_eos = (is_eos.cumsum(1) - is_eos.long()) > 0
     rmask = (~after_eos).long()
     ended = is_eos.any(1)
-    texts = [tokenizer.decode(r[m.bool()], skip_special_tokens=True).strip() for r, m in zip(resp, rmask)]
+    texts = [t.strip() for t in tokenizer.batch_decode(resp.masked_fill(after_eos, tokenizer.pad_token_id),
+                                                        skip_special_tokens=True)]
     full_mask = torch.cat([mask, rmask], 1)
     response_mask = torch.cat([torch.zeros_like(mask), rmask], 1)
-    return Samples(list(prompts), texts, out, full_mask, response_mask, P, ended)
+    return Samples(list(prompts), texts, torch.cat([input_ids, resp], 1), full_mask, response_mask, P, ended,
+                   logprobs, entropy, "fast" if use_fast else "generate")
 
 
 def token_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
                  temperature: float = 1.0) -> torch.Tensor:
     """Logits predicting each token from its prefix, (B, T-1, V), divided by the sampling temperature.
     Position ids follow the attention mask, so left padding does not shift positions."""
-    pos = (attention_mask.cumsum(1) - 1).clamp(min=0)
-    logits = model(input_ids=input_ids, attention_mask=attention_mask, position_ids=pos).logits
-    return logits[:, :-1].float() / temperature
+    return lm_logits(model, input_ids, attention_mask)[:, :-1].float() / temperature
 
 
 def sequence_logprobs(logits: torch.Tensor, input_ids: torch.Tensor) -> torch.Tensor:

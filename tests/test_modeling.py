@@ -77,3 +77,109 @@ def test_left_padding_does_not_change_logits(tokenizer):
         a = token_logits(m, ids, torch.ones_like(ids))
         b = token_logits(m, padded, (padded != 0).long())[:, 2:]
     assert torch.allclose(a, b, atol=1e-5)
+
+
+# --- the fast sampler and the lean Llama forward ------------------------------------------------------------------
+
+
+def test_lean_forward_equals_transformers_on_left_padded_batch(tokenizer):
+    from pipeline.modeling import encode_prompts, fast_path_supported, lm_logits
+
+    m = build_model("micro", tokenizer, seed=3).eval()
+    assert fast_path_supported(m)
+    ids, mask = encode_prompts(tokenizer, ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?"])
+    with torch.no_grad():
+        ref = m(input_ids=ids, attention_mask=mask, position_ids=(mask.cumsum(1) - 1).clamp(min=0)).logits
+        ours = lm_logits(m, ids, mask)
+    assert torch.allclose(ours[mask.bool()], ref[mask.bool()], atol=1e-5)
+
+
+def test_fast_sampler_logprobs_equal_a_fresh_forward_pass(tokenizer):
+    m = build_model("nano", tokenizer, seed=0)
+    prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"]
+    for backend in ("fast", "generate"):
+        s = sample(m, tokenizer, prompts, max_new_tokens=12, temperature=0.7, generator_seed=1, backend=backend)
+        assert s.backend == backend and s.logprobs.shape == s.input_ids[:, s.prompt_width:].shape
+        with torch.no_grad():
+            logits = token_logits(m, s.input_ids, s.attention_mask, temperature=0.7)[:, s.prompt_width - 1:]
+        lp = torch.log_softmax(logits, -1)
+        fresh = lp.gather(2, s.input_ids[:, s.prompt_width:, None])[..., 0]
+        entropy = -(lp.exp() * lp).sum(-1)
+        r = s.response_mask[:, s.prompt_width:].bool()
+        assert torch.allclose(s.logprobs[r], fresh[r], atol=1e-5)
+        assert torch.allclose(s.entropy[r], entropy[r], atol=1e-5)
+        assert (s.logprobs[~r] == 0).all() and (s.entropy[~r] == 0).all()
+
+
+def _token_frequency_p_values(a, b, positions: int) -> list[float]:
+    """Chi-square two-sample p-values on the token counts of two ``Samples`` at each response position."""
+    from scipy.stats import chi2_contingency
+
+    p_values = []
+    for t in range(positions):
+        cols = [x.input_ids[:, x.prompt_width + t] for x in (a, b)]
+        vocab = torch.unique(torch.cat(cols))
+        table = torch.stack([(c[:, None] == vocab[None]).sum(0) for c in cols]).numpy()
+        p_values.append(float(chi2_contingency(table[:, table.sum(0) >= 10])[1]))  # rare tokens dropped
+    return p_values
+
+
+def test_fast_sampler_draws_the_same_token_distribution_as_generate(tokenizer):
+    """Token frequencies of both backends agree at each of the first positions (Bonferroni over positions),
+    and the same test tells a 20% temperature change apart, so it has the power to see a difference."""
+    m = build_model("nano", tokenizer, seed=0)
+    with torch.no_grad():
+        m.model.norm.weight.mul_(3)  # a peaked next-token distribution, like a trained model's
+    prompts = ["what is 1 + 2 ?"] * 1500
+    fast = sample(m, tokenizer, prompts, max_new_tokens=3, temperature=0.5, generator_seed=7, backend="fast")
+    gen = sample(m, tokenizer, prompts, max_new_tokens=3, temperature=0.5, generator_seed=8, backend="generate")
+    hotter = sample(m, tokenizer, prompts, max_new_tokens=3, temperature=0.6, generator_seed=8, backend="generate")
+    assert min(_token_frequency_p_values(fast, gen, 3)) > 0.001 / 3
+    assert max(_token_frequency_p_values(fast, hotter, 3)) < 0.001 / 3
+
+
+def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, monkeypatch):
+    """From step 2 on, each row emits EOS with probability 0.3 per step: rows finish at different steps, the
+    batch is compacted on the way, and every row keeps its own tokens, masks and log-probs."""
+    from pipeline import modeling
+
+    eos, real_draw, step = tokenizer.eos_token_id, modeling._draw, [0]
+    compactions: list[int] = []
+
+    def draw(probs: torch.Tensor) -> torch.Tensor:
+        tok = real_draw(probs)
+        tok[tok == eos] = eos + 1  # no EOS by chance
+        if step[0] >= 2:
+            tok[torch.rand(len(tok)) < 0.3] = eos
+        step[0] += 1
+        compactions.append(len(tok))
+        return tok
+
+    monkeypatch.setattr(modeling, "_draw", draw)
+    m = build_model("nano", tokenizer, seed=0)
+    prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"] * 4
+    s = sample(m, tokenizer, prompts, max_new_tokens=30, generator_seed=0)
+    resp, rmask = s.input_ids[:, s.prompt_width:], s.response_mask[:, s.prompt_width:]
+    lengths = [int((row == eos).nonzero()[0]) + 1 for row in resp]
+    assert s.ended.all() and resp.shape[1] == max(lengths) < 30  # stopped as soon as the last row ended
+    assert len(set(lengths)) > 3 and min(compactions) < len(prompts)  # rows ended apart; the batch shrank
+    for row, mask, n in zip(resp, rmask, lengths):
+        assert mask[:n].all() and not mask[n:].any() and (row[n:] == tokenizer.pad_token_id).all()
+    with torch.no_grad():
+        lp = torch.log_softmax(token_logits(m, s.input_ids, s.attention_mask)[:, s.prompt_width - 1:], -1)
+    fresh = lp.gather(2, resp[..., None])[..., 0]
+    assert torch.allclose(s.logprobs[rmask.bool()], fresh[rmask.bool()], atol=1e-5)
+
+
+def test_unsupported_models_fall_back_to_generate(tokenizer):
+    from transformers import LlamaForCausalLM
+
+    from pipeline.modeling import fast_path_supported, model_config
+
+    cfg = model_config("nano", tokenizer)
+    cfg.num_key_value_heads = 2  # grouped-query attention: not covered by the lean path
+    m = LlamaForCausalLM(cfg)
+    assert not fast_path_supported(m)
+    s = sample(m, tokenizer, ["what is 1 + 2 ?"], max_new_tokens=4)
+    assert s.backend == "generate" and s.logprobs is not None
+    assert sample(build_model("nano", tokenizer), tokenizer, ["is bread safe ?"], 4).backend == "fast"
