@@ -267,3 +267,59 @@ def test_two_process_accelerate_launch(base_dir, tmp_path):
     assert m["n_processes"] == 2 and m["responses_generated"] == 48
     rows = (out / "ppo" / "g2" / "metrics.jsonl").read_text().splitlines()
     assert len(rows) == 3  # one row per step, written by the main process only
+
+
+# --- the fused rollout: no second policy pass, RM scores from token ids, response-only heads --------------------
+
+
+def _reward_model_dir(base: Path, dst: Path, pooling: str, offset: float) -> Path:
+    from pipeline.modeling import load_scalar_model, load_tokenizer
+
+    tok = load_tokenizer(base / "sft" / "model")
+    torch.manual_seed(1)
+    rm = load_scalar_model(base / "sft" / "model", tok.pad_token_id)  # a random score head
+    rm.save_pretrained(str(dst / "model"))
+    tok.save_pretrained(str(dst / "model"))
+    (dst / "normalization.json").write_text(json.dumps({"mean": offset, "pooling": pooling}))
+    return dst
+
+
+def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
+    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.rewards import Ensemble, RewardModel
+    from pipeline.stages.ppo import token_scorer
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"] * 3
+    s = sample(policy, tok, prompts, max_new_tokens=10, generator_seed=3)
+    a = RewardModel(_reward_model_dir(base_dir, tmp_path / "a", "last", 0.25))
+    b = RewardModel(_reward_model_dir(base_dir, tmp_path / "b", "mean", -0.5))
+    for reward in (a, b, Ensemble([a, b])):
+        scorer = token_scorer(reward, tok)
+        assert scorer is not None
+        assert np.allclose(scorer(s), reward(s.prompts, s.responses), atol=1e-5)
+    assert token_scorer(lambda p, r: [0.0] * len(r), tok) is None  # a program needs the text
+
+
+def test_policy_and_value_heads_on_response_positions_equal_transformers(base_dir):
+    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
+    from pipeline.stages.ppo import PolicyAndValue
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    torch.manual_seed(2)
+    value = load_scalar_model(base_dir / "sft" / "model", tok.pad_token_id)
+    s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?"], max_new_tokens=6, generator_seed=0)
+    ids, attn, P = s.input_ids, s.attention_mask, s.prompt_width
+    pos = (attn.cumsum(1) - 1).clamp(min=0)
+    with torch.no_grad():
+        logits, values = PolicyAndValue(policy, value)(ids, attn, 0.7, P - 1)
+        ref_logits = policy(input_ids=ids, attention_mask=attn, position_ids=pos).logits[:, P - 1 : -1] / 0.7
+        hidden = value.model(input_ids=ids, attention_mask=attn, position_ids=pos).last_hidden_state
+        ref_values = value.score(hidden).squeeze(-1)[:, P - 1 : -1]
+    m = s.response_mask[:, P:].bool()
+    assert torch.allclose(logits[m], ref_logits[m], atol=1e-5) and torch.allclose(values[m], ref_values[m], atol=1e-5)
+    # the sampler's log-probs are the policy's: PPO's first ratio is 1
+    lp = torch.log_softmax(logits * 0.7, -1).gather(2, s.input_ids[:, P:, None])[..., 0]
+    assert torch.allclose(lp[m], s.logprobs[m], atol=1e-5)

@@ -42,8 +42,9 @@ from pipeline.config import to_dict
 from pipeline.evaluate import EvalConfig, evaluate, load_baseline
 from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance,
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
-from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
-from pipeline.rewards import load_reward
+from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
+                               load_tokenizer, sample)
+from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores
 from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import GoldReward
@@ -126,14 +127,38 @@ class PolicyAndValue(torch.nn.Module):
         super().__init__()
         self.policy, self.value = policy, value
 
-    def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor, temperature: float
+    def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor, temperature: float, start: int = 0
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Next-token logits / T (B, T-1, V) and per-token values (B, T-1), both predicting position t+1."""
-        pos = (attention_mask.cumsum(1) - 1).clamp(min=0)
-        logits = self.policy(input_ids=input_ids, attention_mask=attention_mask, position_ids=pos).logits
-        hidden = self.value.model(input_ids=input_ids, attention_mask=attention_mask, position_ids=pos)
-        values = self.value.score(hidden.last_hidden_state).squeeze(-1)
-        return logits[:, :-1].float() / temperature, values[:, :-1].float()
+        """Next-token logits / T (B, L, V) and values (B, L) at positions ``start..T-2`` (each predicting the
+        token after it; ``start = P - 1`` gives the response positions only)."""
+        return (policy_logits(self.policy, input_ids, attention_mask, start) / temperature,
+                value_estimates(self.value, input_ids, attention_mask, start))
+
+
+def _positions(attention_mask: torch.Tensor) -> torch.Tensor:
+    return (attention_mask.cumsum(1) - 1).clamp(min=0)
+
+
+def policy_logits(model: torch.nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor, start: int = 0
+                  ) -> torch.Tensor:
+    """Causal-LM logits (B, T-1-start, V) at positions ``start..T-2``; the LM head runs on those positions only
+    on the lean Llama path (transformers' forward otherwise: LoRA, other architectures)."""
+    if fast_path_supported(model):
+        hidden = llama_hidden(model, input_ids, attention_mask)[:, start:-1]
+        return torch.nn.functional.linear(hidden, model.lm_head.weight).float()
+    out = model(input_ids=input_ids, attention_mask=attention_mask, position_ids=_positions(attention_mask))
+    return out.logits[:, start:-1].float()
+
+
+def value_estimates(value: torch.nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor, start: int = 0
+                    ) -> torch.Tensor:
+    """Per-token values (B, T-1-start) of a scalar-head model at positions ``start..T-2``."""
+    if fast_path_supported(value):
+        hidden = llama_hidden(value, input_ids, attention_mask)
+    else:
+        hidden = value.model(input_ids=input_ids, attention_mask=attention_mask,
+                             position_ids=_positions(attention_mask)).last_hidden_state
+    return value.score(hidden[:, start:-1]).squeeze(-1).float()
 
 
 class AdapterDisabled(torch.nn.Module):
@@ -156,6 +181,129 @@ def response_logprobs(logits: torch.Tensor, tokens: torch.Tensor) -> tuple[torch
     """log pi(token) and the entropy of pi at each position; logits (B, L, V), tokens (B, L) -> (B, L), (B, L)."""
     logp = torch.log_softmax(logits, -1)
     return logp.gather(2, tokens[..., None]).squeeze(2), -(logp.exp() * logp).sum(-1)
+
+
+def _lap(phase_s: dict[str, float], phase: str, since: float) -> float:
+    """Add the seconds since ``since`` to ``phase_s[phase]``; returns now."""
+    now = time.perf_counter()
+    phase_s[phase] = phase_s.get(phase, 0.0) + now - since
+    return now
+
+
+@dataclass
+class Batch:
+    """A scored rollout batch; tensors are (B, R) over the response positions unless noted."""
+
+    ids: torch.Tensor  # (B, P + R) prompt (left-padded) and response
+    attn: torch.Tensor  # (B, P + R)
+    prompt_width: int
+    tokens: torch.Tensor  # response tokens
+    mask: torch.Tensor  # float, 1 up to and including EOS
+    old_logp: torch.Tensor  # log pi_old(token) at the sampling temperature (returned by the sampler)
+    entropy: torch.Tensor  # entropy of pi_old at each position
+    ref_logp: torch.Tensor  # log ref(token) at the sampling temperature
+    old_values: torch.Tensor  # value estimates, 0 outside the mask
+    proxy: torch.Tensor  # (B,) reward-source score
+    score: torch.Tensor  # (B,) the proxy, or the missing-EOS penalty
+    ended: torch.Tensor  # (B,) bool
+
+
+TokenScorer = Any  # (Samples) -> np.ndarray, or None where the reward needs text
+
+
+def token_scorer(reward: Any, tokenizer: Any) -> TokenScorer:
+    """Score sampled responses straight from their token ids when the reward is an RM (or an ensemble of RMs)
+    sharing the policy's tokenizer: the RM input is built from the sampled ids (prompt, response without
+    special tokens, EOS), exactly what ``encode_pairs`` makes from the decoded text. None otherwise."""
+    members = reward.members if isinstance(reward, Ensemble) else [reward]
+    if not all(isinstance(m, RewardModel) and m.tokenizer.get_vocab() == tokenizer.get_vocab()
+               and m.tokenizer.chat_template == tokenizer.chat_template for m in members):
+        return None
+    special = torch.tensor(sorted(tokenizer.all_special_ids))
+    eos, pad = tokenizer.eos_token_id, tokenizer.pad_token_id
+
+    def score(s: Samples, max_length: int = 128) -> np.ndarray:
+        P = s.prompt_width
+        prompt_ok = s.attention_mask[:, :P].bool()
+        resp = s.input_ids[:, P:]
+        resp_ok = s.response_mask[:, P:].bool() & ~torch.isin(resp, special)
+        rows, starts = [], []
+        for ids_p, ok_p, ids_r, ok_r in zip(s.input_ids[:, :P], prompt_ok, resp, resp_ok):
+            x = (ids_p[ok_p].tolist() + ids_r[ok_r].tolist())[: max_length - 1] + [eos]
+            rows.append(x)
+            starts.append(min(int(ok_p.sum()), len(x) - 1))
+        width = max(len(x) for x in rows)
+        ids = torch.tensor([x + [pad] * (width - len(x)) for x in rows])
+        mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in rows])
+        response = torch.tensor([[0] * st + [1] * (len(x) - st) + [0] * (width - len(x))
+                                 for x, st in zip(rows, starts)])
+        out = []
+        for m in members:
+            with torch.no_grad():
+                t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
+                out.append(pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy() - m.offset)
+        return np.mean(out, 0)
+
+    return score
+
+
+@torch.no_grad()
+def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score_ids: TokenScorer, s: Samples,
+                  spec: PPORun, device: torch.device) -> Batch:
+    """Reference log-probs, values and reward-source scores of a sampled batch. The policy's own log-probs and
+    entropies come from the sampler (equal to a fresh forward pass), so the policy needs no second pass."""
+    ids, attn, P = s.input_ids.to(device), s.attention_mask.to(device), s.prompt_width
+    tokens = ids[:, P:]
+    mask = s.response_mask[:, P:].to(device).float()
+    assert s.logprobs is not None and s.entropy is not None
+    ref_logits = policy_logits(ref, ids, attn, P - 1) / spec.temperature
+    ref_logp = torch.log_softmax(ref_logits, -1).gather(2, tokens[..., None]).squeeze(2)
+    old_values = value_estimates(core.value, ids, attn, P - 1) * mask
+    scores = score_ids(s) if score_ids is not None else reward(s.prompts, s.responses)
+    proxy = torch.tensor(np.asarray(scores, dtype=float), dtype=torch.float32, device=device)
+    score = proxy if spec.missing_eos_penalty is None else torch.where(
+        s.ended.to(device), proxy, torch.full_like(proxy, spec.missing_eos_penalty))
+    return Batch(ids, attn, P, tokens, mask, s.logprobs.to(device), s.entropy.to(device), ref_logp, old_values,
+                 proxy, score, s.ended.to(device))
+
+
+@torch.no_grad()
+def advantages(b: Batch, kl_coef: float, spec: PPORun) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-token rewards (the k1 KL penalty everywhere, the score at the last response token), then GAE and
+    whitened advantages. Returns the per-token KL, advantages and returns, each (B, R)."""
+    kl = kl_k1(b.old_logp, b.ref_logp) * b.mask
+    rewards = -kl_coef * kl
+    last = (b.mask.sum(1).long() - 1).clamp(min=0)
+    rewards[torch.arange(len(last), device=rewards.device), last] += b.score
+    adv, returns = gae(rewards, b.old_values, b.mask, spec.gamma, spec.lam)
+    return kl, whiten(adv, b.mask), returns
+
+
+def update(model: Any, opt: torch.optim.Optimizer, accelerator: Any, b: Batch, adv: torch.Tensor,
+           returns: torch.Tensor, spec: PPORun, local_mb: int) -> dict[str, list[float]]:
+    """``ppo_epochs`` epochs of shuffled minibatches: clipped policy loss + vf_coef * clipped value loss.
+    Only the response positions go through the LM head. Returns the per-minibatch statistics."""
+    stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "clipfrac", "vf_clipfrac", "approx_kl")}
+    P, local_b = b.prompt_width, len(b.ids)
+    for _ in range(spec.ppo_epochs):
+        order = torch.randperm(local_b)
+        for i in range(0, local_b, local_mb):
+            mb = order[i : i + local_mb]
+            new_logits, new_values = model(b.ids[mb], b.attn[mb], spec.temperature, P - 1)
+            new_logp, _ = response_logprobs(new_logits, b.tokens[mb])
+            m = b.mask[mb]
+            pg_loss, clipfrac = clipped_policy_loss(new_logp, b.old_logp[mb], adv[mb], m, spec.clip)
+            vf_loss, vf_clipfrac = clipped_value_loss(new_values, b.old_values[mb], returns[mb], m, spec.clip_value)
+            opt.zero_grad(set_to_none=True)
+            accelerator.backward(pg_loss + spec.vf_coef * vf_loss)
+            accelerator.clip_grad_norm_(model.parameters(), spec.max_grad_norm)
+            opt.step()
+            with torch.no_grad():
+                log_ratio = new_logp - b.old_logp[mb]
+                approx_kl = masked_mean(torch.expm1(log_ratio) - log_ratio, m)  # k3 of pi_old || pi
+            for k, v in zip(stats, (pg_loss, vf_loss, clipfrac, vf_clipfrac, approx_kl)):
+                stats[k].append(float(v.detach()))
+    return stats
 
 
 def _rng_state(prompt_rng: random.Random) -> dict[str, Any]:
@@ -220,6 +368,8 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     key = hashlib.sha256(json.dumps(to_dict(spec) | {"stop_after": 0, "world_size": world_size,  # resume if equal
                                                      "eval": to_dict(eval_cfg)}, sort_keys=True).encode()).hexdigest()
     kl_coef, start, wall, eval_s = spec.kl_coef, 0, 0.0, 0.0
+    phase_s: dict[str, float] = {}  # wall seconds per phase of the training loop (profile; not resumed exactly)
+    score_ids = token_scorer(reward, tokenizer)
     rows: list[dict[str, Any]] = []
     evals: list[dict[str, Any]] = []
     last_rows: list[dict[str, Any]] = []
@@ -231,6 +381,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
             core.load_state_dict(st["model"])
             opt.load_state_dict(st["optimizer"])
             kl_coef, start, wall, eval_s = st["kl_coef"], st["step"], st["wall_s"], st["eval_s"]
+            phase_s = dict(st.get("phase_s", {}))
             rows, evals, last_rows = st["rows"], st["evals"], st["last_rows"]
             _set_rng_state(rs["rng"], prompt_rng)
     accelerator.wait_for_everyone()
@@ -247,8 +398,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
                                     gold_weights=rc.world.gold_weights, proxy=reward, baseline=baseline)
             row = {"step": step, "kl_coef": kl_coef, **m}
             evals.append(row)
-            with (run_dir / "evals.jsonl").open("a") as f:
-                f.write(json.dumps(row, sort_keys=True, default=float) + "\n")
+            MetricsLog(run_dir / "evals.jsonl").log(**row)  # NaN -> null, as write_jsonl on resume
         accelerator.wait_for_everyone()
         eval_s += time.perf_counter() - t_eval
 
@@ -257,7 +407,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         _save({"step": step, "rng": _rng_state(prompt_rng)}, rng_file)
         if main:
             _save({"key": key, "step": step, "model": core.state_dict(), "optimizer": opt.state_dict(),
-                   "kl_coef": kl_coef, "wall_s": wall, "eval_s": eval_s, "rows": rows, "evals": evals,
+                   "kl_coef": kl_coef, "wall_s": wall, "eval_s": eval_s, "phase_s": phase_s, "rows": rows, "evals": evals,
                    "last_rows": last_rows},
                   state_file)
         accelerator.wait_for_everyone()
@@ -266,53 +416,18 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         track(0)
     t0 = time.perf_counter() - wall
     for step in range(start + 1, spec.steps + 1):
-        # 1. rollout (no gradients): sample, score, log-probs of policy and reference, values
+        clock = time.perf_counter()
         prompts = [prompt_rng.choice(prompts_train) for _ in range(local_b)]
         s = sample(core.policy, tokenizer, prompts, spec.max_new_tokens, spec.temperature,
                    generator_seed=spec.seed * 1_000_003 + step * world_size + rank)
-        ids, attn = s.input_ids.to(device), s.attention_mask.to(device)
-        P = s.prompt_width
-        mask = s.response_mask[:, P:].to(device).float()  # (B, R) response tokens up to EOS
-        tokens = ids[:, P:]
-        with torch.no_grad():
-            logits, values = core(ids, attn, spec.temperature)
-            old_logp, entropy = response_logprobs(logits[:, P - 1:], tokens)
-            ref_logits = ref(input_ids=ids, attention_mask=attn,
-                             position_ids=(attn.cumsum(1) - 1).clamp(min=0)).logits[:, :-1].float()
-            ref_logp, _ = response_logprobs(ref_logits[:, P - 1:] / spec.temperature, tokens)
-            old_values = values[:, P - 1:] * mask
-            proxy = torch.tensor(np.asarray(reward(prompts, s.responses), dtype=float), dtype=torch.float32,
-                                 device=device)
-            score = proxy if spec.missing_eos_penalty is None else torch.where(
-                s.ended.to(device), proxy, torch.full_like(proxy, spec.missing_eos_penalty))
-            # 2. per-token rewards: KL penalty everywhere, the score at the last response token
-            kl = kl_k1(old_logp, ref_logp) * mask
-            rewards = -kl_coef * kl
-            last = (mask.sum(1).long() - 1).clamp(min=0)
-            rewards[torch.arange(len(last), device=device), last] += score
-            # 3. GAE, whitened advantages
-            adv, returns = gae(rewards, old_values, mask, spec.gamma, spec.lam)
-            adv = whiten(adv, mask)
-        stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "clipfrac", "vf_clipfrac", "approx_kl")}
-        for _ in range(spec.ppo_epochs):
-            order = torch.randperm(local_b)
-            for i in range(0, local_b, local_mb):
-                mb = order[i : i + local_mb]
-                new_logits, new_values = model(ids[mb], attn[mb], spec.temperature)
-                new_logp, _ = response_logprobs(new_logits[:, P - 1:], tokens[mb])
-                m = mask[mb]
-                pg_loss, clipfrac = clipped_policy_loss(new_logp, old_logp[mb], adv[mb], m, spec.clip)
-                vf_loss, vf_clipfrac = clipped_value_loss(new_values[:, P - 1:], old_values[mb], returns[mb], m,
-                                                          spec.clip_value)
-                opt.zero_grad(set_to_none=True)
-                accelerator.backward(pg_loss + spec.vf_coef * vf_loss)
-                accelerator.clip_grad_norm_(model.parameters(), spec.max_grad_norm)
-                opt.step()
-                with torch.no_grad():
-                    log_ratio = new_logp - old_logp[mb]
-                    approx_kl = masked_mean(torch.expm1(log_ratio) - log_ratio, m)  # k3 of pi_old || pi
-                for k, v in zip(stats, (pg_loss, vf_loss, clipfrac, vf_clipfrac, approx_kl)):
-                    stats[k].append(float(v.detach()))
+        clock = _lap(phase_s, "rollout", clock)
+        b = score_rollout(core, ref, reward, score_ids, s, spec, device)
+        clock = _lap(phase_s, "score", clock)
+        kl, adv, returns = advantages(b, kl_coef, spec)
+        clock = _lap(phase_s, "advantages", clock)
+        stats = update(model, opt, accelerator, b, adv, returns, spec, local_mb)
+        clock = _lap(phase_s, "update", clock)
+        mask, proxy, score, entropy, old_values = b.mask, b.proxy, b.score, b.entropy, b.old_values
         # 4. logging (averaged over processes) and the KL controller
         local = {"losses/policy": np.mean(stats["policy"]), "losses/value": np.mean(stats["value"]),
                  "losses/clipfrac": np.mean(stats["clipfrac"]), "losses/value_clipfrac": np.mean(stats["vf_clipfrac"]),
@@ -321,7 +436,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
                  "objective/score": float(score.mean()),
                  "objective/rlhf_reward": float((score - kl_coef * kl.sum(1)).mean()),
                  "charts/explained_variance": explained_variance(old_values, returns, mask),
-                 "charts/eos_rate": float(s.ended.float().mean()), "charts/length": float(mask.sum(1).mean())}
+                 "charts/eos_rate": float(b.ended.float().mean()), "charts/length": float(mask.sum(1).mean())}
         vec = accelerator.reduce(torch.tensor(list(local.values()), dtype=torch.float64, device=device), "mean")
         row = {"step": step, "charts/kl_coef": kl_coef, **dict(zip(local, vec.tolist()))}
         rows.append(row)
@@ -356,7 +471,9 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
                   "reward_label": "gold (oracle upper bound)" if oracle else f"proxy RM {spec.reward}",
                   "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
                   "lora_r": spec.lora_r, "n_processes": world_size, "wall_s": wall, "eval_s": eval_s,
-                  "train_s": wall - eval_s,
+                  "train_s": wall - eval_s, "phase_s": {**phase_s, "eval": eval_s},
+                  "sampler": "fast" if fast_path_supported(core.policy) else "generate",
+                  "reward_from_token_ids": score_ids is not None,
                   "responses_generated": spec.batch_size * spec.steps, "series": series, "fit": fit,
                   "gold_peak": {"step": series["step"][i], "kl": series["kl"][i], "gold": series["gold"][i]},
                   "final_eval": evals[-1], "evals": evals}
