@@ -26,11 +26,11 @@ prm:
   annotator_error_rate: 0.05
   mc_rollouts: 4
   mc_label: soft
-  budgets: [300, 1200]
-  steps: 300
+  budgets: [600]
+  steps: 250
   batch_size: 32
   lr: 3.0e-4
-  n_bon_problems: 64
+  n_bon_problems: 48
   pool_size: 256
   ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
   majority_subsets: 32

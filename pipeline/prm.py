@@ -31,7 +31,9 @@ import torch
 import torch.nn.functional as F
 from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import chat_prompt, load_tokenizer
+from safetensors.torch import load_file, save_file
+
+from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer, sequence_logprobs
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.tasks import Analysis, step_labels
 
@@ -249,11 +251,62 @@ def init_token_classifier(path: str | Path, seed: int = 0) -> PreTrainedModel:
                                                            trust_remote_code=False)
 
 
+class SegmentLikelihood(torch.nn.Module):
+    """A learned weight on a frozen LM's log-likelihood of each segment: z_j += (u . h_j + c) * l_j, with
+    l_j = sum_t log pi_ref(y_t | y_<t) over the tokens after the previous segment's end through segment j's
+    end (the ORM's one segment: the whole response and EOS). Our tiny scalar heads never learned to check
+    the arithmetic their own LM knows (README); this is ``pipeline.rewards.RefLogprobFeature`` summed per
+    segment. u and c start at 0, so training starts from the plain head."""
+
+    def __init__(self, ref: PreTrainedModel, hidden_size: int) -> None:
+        super().__init__()
+        self.ref = ref.eval().requires_grad_(False)
+        self.gate = torch.nn.Linear(hidden_size, 1)
+        torch.nn.init.zeros_(self.gate.weight)
+        torch.nn.init.zeros_(self.gate.bias)
+
+    def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:
+        with torch.no_grad():
+            logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
+            cum = F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)  # (B, T): sum of log p up to t
+        out = []
+        for i, pos in enumerate(positions):
+            p = torch.tensor(pos, dtype=torch.long, device=cum.device)
+            prev = torch.tensor([starts[i] - 1] + pos[:-1], dtype=torch.long, device=cum.device)
+            out.append(self.gate(hidden[i, p].float())[:, 0] * (cum[i, p] - cum[i, prev]))
+        return out
+
+    def save(self, path: Path) -> None:
+        self.ref.save_pretrained(str(path / "ref_model"))
+        save_file({k: v.contiguous() for k, v in self.gate.state_dict().items()}, str(path / "gate.safetensors"))
+
+    @classmethod
+    def load(cls, path: Path) -> SegmentLikelihood | None:
+        if not (path / "gate.safetensors").is_file():
+            return None
+        ref = load_causal_lm(path / "ref_model")
+        feature = cls(ref, ref.config.hidden_size)
+        feature.gate.load_state_dict(load_file(str(path / "gate.safetensors")))
+        return feature
+
+
+def response_starts(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str]) -> list[int]:
+    """Token index of each response's first token in ``encode_segments``' rows."""
+    return [len(tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"]) for p in prompts]
+
+
 def position_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
-                    positions: list[list[int]]) -> list[torch.Tensor]:
-    """The head's logit at each listed position, one 1-d tensor per row."""
-    logits = model(input_ids=input_ids, attention_mask=attention_mask).logits[..., 0].float()  # (B, T)
-    return [logits[i, torch.tensor(pos, dtype=torch.long, device=logits.device)] for i, pos in enumerate(positions)]
+                    positions: list[list[int]], feature: SegmentLikelihood | None = None,
+                    starts: list[int] | None = None) -> list[torch.Tensor]:
+    """The head's logit at each listed position (plus ``feature`` when given), one 1-d tensor per row."""
+    hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
+    logits = model.score(model.dropout(hidden))[..., 0].float()  # (B, T)
+    out = [logits[i, torch.tensor(pos, dtype=torch.long, device=logits.device)] for i, pos in enumerate(positions)]
+    if feature is None:
+        return out
+    assert starts is not None
+    return [z + f for z, f in zip(out, feature(hidden, input_ids, attention_mask, positions, starts))]
 
 
 def label_loss(logits: list[torch.Tensor], targets: list[list[float]]) -> torch.Tensor:
@@ -271,6 +324,7 @@ class _Scorer:
         self.path, self.world, self.batch_size = Path(path), world, batch_size
         self.tokenizer = load_tokenizer(self.path)
         self.model = AutoModelForTokenClassification.from_pretrained(str(self.path), use_safetensors=True).eval()
+        self.feature = SegmentLikelihood.load(self.path)
 
     def _parse(self, prompts: Sequence[str], responses: Sequence[str]) -> tuple[list[list[int]], list[bool]]:
         ends, answered = [], []
@@ -288,7 +342,9 @@ class _Scorer:
             sl = slice(i, i + self.batch_size)
             ids, mask, pos = encode_segments(self.tokenizer, prompts[sl], responses[sl], word_ends[sl])
             dev = self.model.device
-            out += [torch.sigmoid(z).cpu().numpy() for z in position_logits(self.model, ids.to(dev), mask.to(dev), pos)]
+            z = position_logits(self.model, ids.to(dev), mask.to(dev), pos, self.feature,
+                                response_starts(self.tokenizer, prompts[sl]))
+            out += [torch.sigmoid(x).cpu().numpy() for x in z]
         return out
 
 
@@ -386,7 +442,7 @@ class PRMTokenRewards:
         scorer = self.orm if self.form == "outcome" else self.prm
         assert scorer is not None
         tok = scorer.tokenizer
-        head = [len(tok(chat_prompt(tok, p), add_special_tokens=False)["input_ids"]) for p in prompts]
+        head = response_starts(tok, prompts)
         if self.form == "outcome":
             scores = self.orm(prompts, responses)  # type: ignore[misc]
             _, _, pos = encode_segments(tok, prompts, responses, [[EOS]] * len(prompts))

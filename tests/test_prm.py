@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from pipeline.modeling import build_model, load_tokenizer
 from pipeline.prm import (EOS, OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel, aggregate, annotate,
@@ -135,7 +136,7 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     cfg = Config(steps=60, batch_size=16, lr=3e-3)
     init = _lm_dir(tmp_path, tokenizer)
     for name, data in (("prm", examples), ("orm", orm_examples)):
-        model, tok = fit(name, init, data, cfg, MetricsLog(tmp_path / "m.jsonl"), seed=0)
+        model, tok, _ = fit(name, init, data, cfg, MetricsLog(tmp_path / "m.jsonl"), seed=0)
         model.save_pretrained(str(tmp_path / name))
         tok.save_pretrained(str(tmp_path / name))
     losses = [json.loads(x)["losses/prm"] for x in (tmp_path / "m.jsonl").read_text().splitlines()
@@ -154,6 +155,28 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert dense.shape == (2, 16)
     assert float(dense[0].sum()) == pytest.approx(float(np.prod(steps[0])) - 1.0, abs=1e-5)
     assert dense[0, 7] != 0 and dense[0, 11] != 0  # the two "." of step and answer (response token indices)
+
+
+def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tokenizer, tmp_path):
+    from pipeline.modeling import completion_logprobs, load_causal_lm
+    from pipeline.prm import SegmentLikelihood, init_token_classifier, position_logits, response_starts
+
+    init = _lm_dir(tmp_path, tokenizer)
+    model = init_token_classifier(init, seed=0).eval()
+    feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size)
+    _, a = parsed(world, RIGHT)
+    ends = segment_ends(RIGHT, a, world) + [EOS]
+    ids, mask, pos = encode_segments(tokenizer, [PROMPT], [RIGHT], [ends])
+    with torch.no_grad():
+        plain = position_logits(model, ids, mask, pos)[0]
+        assert torch.allclose(position_logits(model, ids, mask, pos, feature, response_starts(tokenizer, [PROMPT]))[0],
+                              plain)  # the gate starts at 0: the plain head
+        feature.gate.bias.fill_(1.0)
+        extra = position_logits(model, ids, mask, pos, feature, response_starts(tokenizer, [PROMPT]))[0] - plain
+    total = completion_logprobs(feature.ref, tokenizer, [PROMPT], [RIGHT])[0]  # log p(response + EOS)
+    # per-segment sums over steps, answer and the EOS segment add up to the response's log-likelihood
+    assert float(extra.sum()) == pytest.approx(float(total), abs=1e-3)
+    assert (extra[:-1] < 0).all()
 
 
 def test_config_validation_names_the_field():

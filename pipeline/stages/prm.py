@@ -32,9 +32,9 @@ from tqdm.auto import tqdm
 from pipeline.losses import bon_estimate
 from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
 from pipeline.prm import (AGGREGATES, EOS, OutcomeRewardModel, ProcessRewardModel, aggregate, auc,
-                          annotate_within_budget, encode_segments, init_token_classifier, label_loss,
-                          majority_estimate, mc_labels, outcome_label, position_logits, prefix_text, segment_ends,
-                          segment_gold, step_metrics)
+                          SegmentLikelihood, annotate_within_budget, encode_segments, init_token_classifier,
+                          label_loss, majority_estimate, mc_labels, outcome_label, position_logits, prefix_text,
+                          response_starts, segment_ends, segment_gold, step_metrics)
 from pipeline.report import merge_results, save_figure
 from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done
 from pipeline.stages.world import load_prompts, load_world
@@ -54,11 +54,12 @@ class Config:
     samples_per_problem: int = 4  # SFT solutions per train problem
     label_budget_steps: int = 0  # annotator budget of the main PRM in labelled steps (0: every solution)
     annotator_error_rate: float = 0.05  # chance the simulated annotator misjudges a step
-    mc_rollouts: int = 4  # k completions per step prefix for Monte Carlo labels
+    mc_rollouts: int = 4  # k completions per step prefix for Monte Carlo labels (0: no MC-label PRM)
     mc_label: str = "soft"  # Monte Carlo label: "soft" (share reaching the answer) or "hard" (any)
     budgets: tuple[int, ...] = ()  # smaller annotator budgets (steps) for the PRM-vs-ORM budget sweep
     aggregate: str = "product"  # solution score of the exported PRM: "product" (Lightman) or "min"
     init: str = "sft"  # backbone: "sft", "pretrain" or a local causal-LM directory
+    ref_logprob: bool = False  # every model adds a learned weight on the init LM's log-likelihood per segment
     steps: int = 200  # optimizer steps per model
     batch_size: int = 32  # solutions per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
@@ -74,7 +75,9 @@ class Config:
     seed: int = 0  # seeds sampling, annotation, heads and batch order
 
     def __post_init__(self) -> None:
-        for name in ("n_train_problems", "samples_per_problem", "mc_rollouts", "steps", "batch_size",
+        if self.mc_rollouts < 0:
+            raise ValueError("prm.mc_rollouts must be >= 0")
+        for name in ("n_train_problems", "samples_per_problem", "steps", "batch_size",
                      "n_bon_problems", "pool_size", "majority_subsets", "shift_samples", "max_new_tokens",
                      "gen_batch_size"):
             if getattr(self, name) < 1:
@@ -211,11 +214,14 @@ Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends
 
 
 def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int) -> Any:
-    """Train a one-label token classifier on (positions, targets) by BCE for ``cfg.steps`` steps of
-    ``cfg.batch_size`` solutions (AdamW, warmup then linear decay); returns the model in eval mode."""
+    """Train a one-label token classifier (with ``cfg.ref_logprob`` also a ``SegmentLikelihood`` gate) on
+    (positions, targets) by BCE for ``cfg.steps`` steps of ``cfg.batch_size`` solutions (AdamW, warmup then
+    linear decay); returns the model in eval mode, its tokenizer and the feature (or None)."""
     tokenizer = load_tokenizer(init)
     model = init_token_classifier(init, seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size) if cfg.ref_logprob else None
+    params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
+    opt = torch.optim.AdamW(params, lr=cfg.lr)
     warmup = max(1, cfg.steps // 20)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min((s + 1) / warmup, max(0.0, (cfg.steps - s) / max(1, cfg.steps - warmup))))
@@ -226,16 +232,18 @@ def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: Metric
         if len(order) < cfg.batch_size:
             order += rng.sample(range(len(examples)), len(examples))
         batch, order = [examples[i] for i in order[: cfg.batch_size]], order[cfg.batch_size :]
-        ids, mask, pos = encode_segments(tokenizer, *zip(*[(p, r, e) for p, r, e, _ in batch]))
-        loss = label_loss(position_logits(model, ids, mask, pos), [t for *_, t in batch])
+        prompts = [p for p, *_ in batch]
+        ids, mask, pos = encode_segments(tokenizer, prompts, [r for _, r, *_ in batch], [e for _, _, e, _ in batch])
+        z = position_logits(model, ids, mask, pos, feature, response_starts(tokenizer, prompts))
+        loss = label_loss(z, [t for *_, t in batch])
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
         if step % 20 == 0 or step == cfg.steps - 1:
             log.log(step, **{f"losses/{name}": loss.item(), "charts/lr": sched.get_last_lr()[0]})
-    return model.eval(), tokenizer
+    return model.eval(), tokenizer, feature
 
 
 def train_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, stage_dir: Path
@@ -255,14 +263,16 @@ def train_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init:
                               for s in sols[:m]]
         info[f"prm{tag}"] = {"budget_steps": budget, "n_solutions": m, "n_labels": sum(len(y) for y in labels)}
         info[f"orm{tag}"] = {"budget_steps": budget, "n_solutions": m, "n_labels": m}
-        if tag == "":
+        if tag == "" and cfg.mc_rollouts:
             plans["prm_mc"] = [(s.prompt, s.response, s.ends, y) for s, y in zip(sols[:m], mc[:m])]
             info["prm_mc"] = {"budget_steps": budget, "n_solutions": m, "n_labels": sum(map(len, mc[:m]))}
     for i, (name, examples) in enumerate(plans.items()):
         t0 = time.perf_counter()
-        model, tokenizer = fit(name, init, examples, cfg, log, cfg.seed + i)
+        model, tokenizer, feature = fit(name, init, examples, cfg, log, cfg.seed + i)
         model.save_pretrained(str(stage_dir / name))
         tokenizer.save_pretrained(str(stage_dir / name))
+        if feature is not None:
+            feature.save(stage_dir / name)
         info[name]["train_s"] = round(time.perf_counter() - t0, 1)
     return info
 
@@ -292,7 +302,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     sols = parse_solutions(flat, sample_many(policy, tokenizer, flat, [""] * len(flat), cfg, cfg.temperature,
                                              rc.seed + 70_000, "prm: train pool"), world, rc)
     lap("train_pool_s")
-    mc = mc_targets(policy, tokenizer, sols, world, cfg, rc.seed + 80_000)
+    mc = mc_targets(policy, tokenizer, sols, world, cfg, rc.seed + 80_000) if cfg.mc_rollouts else []
     lap("mc_rollouts_s")
     # 2. models
     models = train_models(sols, mc, cfg, init, stage_dir)
@@ -343,12 +353,13 @@ def selection_scores(probs: list[np.ndarray], sols: list[Solution], how: str) ->
 
 def bon_rows(name: str, sel: np.ndarray | None, values: dict[str, np.ndarray], answers: list[list[int | None]],
              keep: list[int], cfg: Config, steps: Any) -> list[dict[str, Any]]:
-    """Per N: mean and standard error over problems ``keep`` of the selected solution's gold correctness
-    and process (``sel`` None: majority vote; name "oracle": pass@N, selecting by the value itself)."""
+    """Per N: mean and standard error over problems ``keep`` of each value (gold correctness, process,
+    steps written) of the selected solution. ``sel`` None: majority vote; "oracle": pass@N, selecting by
+    process for the process value and by correctness otherwise."""
     rows = []
     rng = np.random.default_rng(cfg.seed)
     for n in cfg.ns:
-        est: dict[str, list[float]] = {"accuracy": [], "process_accuracy": []}
+        est: dict[str, list[float]] = {k: [] for k in values}
         for p in keep:
             if sel is None:
                 a, pr = majority_estimate(answers[p], values["accuracy"][p], values["process_accuracy"][p], n,
@@ -357,7 +368,8 @@ def bon_rows(name: str, sel: np.ndarray | None, values: dict[str, np.ndarray], a
                 est["process_accuracy"].append(pr)
                 continue
             for k, v in values.items():
-                est[k].append(bon_estimate(v[p] if name == "oracle" else sel[p], v[p], n))
+                by = values["process_accuracy" if k == "process_accuracy" else "accuracy"] if name == "oracle" else sel
+                est[k].append(bon_estimate(by[p], v[p], n))
         row: dict[str, Any] = {"name": name, "n": n, "steps": steps, "n_problems": len(keep)}
         for k, e in est.items():
             row[k] = float(np.mean(e)) if e else float("nan")
@@ -372,15 +384,16 @@ def evaluate(pool: list[Solution], shift: list[Solution], scores: dict[str, list
     """Best-of-N tables (overall, by step count, by label budget) and step / outcome accuracies."""
     P, N = n_problems, cfg.pool_size
     values = {"accuracy": np.array([s.correct for s in pool]).reshape(P, N),
-              "process_accuracy": np.array([s.process for s in pool]).reshape(P, N)}
+              "process_accuracy": np.array([s.process for s in pool]).reshape(P, N),
+              "steps_written": np.array([len(s.ends) - s.answer_seg for s in pool], dtype=float).reshape(P, N)}
     answers = [[s.answer for s in pool[p * N:(p + 1) * N]] for p in range(P)]
     steps = [pool[p * N].n_steps for p in range(P)]
     sel = {n: {"product": selection_scores(scores[n][:P * N], pool, "product").reshape(P, N),
                "min": selection_scores(scores[n][:P * N], pool, "min").reshape(P, N)} for n in models}
     selectors: dict[str, np.ndarray | None] = {
         "prm_product": sel["prm"]["product"], "prm_min": sel["prm"]["min"], "orm": sel["orm"]["product"],
-        "prm_mc_product": sel["prm_mc"]["product"], "prm_mc_min": sel["prm_mc"]["min"], "majority": None,
-        "oracle": values["accuracy"]}
+        **({"prm_mc_product": sel["prm_mc"]["product"], "prm_mc_min": sel["prm_mc"]["min"]} if "prm_mc" in sel else {}),
+        "majority": None, "oracle": values["accuracy"]}
     groups = {"all": list(range(P)), **{k: [p for p in range(P) if steps[p] == k] for k in sorted(set(steps))}}
     by_group = {g: [r for name, s in selectors.items() for r in bon_rows(name, s, values, answers, keep, cfg, g)]
                 for g, keep in groups.items()}
@@ -405,6 +418,7 @@ def evaluate(pool: list[Solution], shift: list[Solution], scores: dict[str, list
         "shift_accuracy": float(np.mean([s.correct for s in shift])) if shift else float("nan"),
         "share_answered": float(np.mean([s.answer is not None for s in pool])),
         "mean_segments": float(np.mean([len(s.ends) for s in pool])),
+        "mean_reference_steps": float(np.mean(steps)),
         "models": models, "step_accuracy": accuracy,
         "bon": by_group["all"], "bon_by_steps": [r for g, rows in by_group.items() if g != "all" for r in rows],
         "budget": budget,
@@ -473,14 +487,17 @@ def report(results: dict[str, Any]) -> str:
     for name in names:
         rows = {r["n"]: r for r in results["bon"] if r["name"] == name}
         lines.append(f"| {name} | " + " | ".join(cell(rows[n]) for n in ns) + " |")
-    lines += ["", f"## At N = {n_max}: gold process accuracy, and accuracy by number of steps", "",
-              "| selector | process | " + " | ".join(f"{k} steps" for k in results["problems_by_steps"]) + " |",
-              "|---|---|" + "---|" * len(results["problems_by_steps"])]
-    for name in names:
-        top = next(r for r in results["bon"] if r["name"] == name and r["n"] == n_max)
-        by = {str(r["steps"]): r for r in results["bon_by_steps"] if r["name"] == name and r["n"] == n_max}
-        lines.append(f"| {name} | {cell(top, 'process_accuracy')} | "
-                     + " | ".join(cell(by[k]) for k in results["problems_by_steps"]) + " |")
+    counts = list(results["problems_by_steps"])
+    for n_at in dict.fromkeys(n for n in (64, n_max) if n in ns):
+        lines += ["", f"## At N = {n_at}: gold process score, steps written, and accuracy by number of steps", "",
+                  "| selector | process | steps written | " + " | ".join(f"{k} steps" for k in counts) + " |",
+                  "|---|---|---|" + "---|" * len(counts)]
+        for name in names:
+            top = next(r for r in results["bon"] if r["name"] == name and r["n"] == n_at)
+            by = {str(r["steps"]): r for r in results["bon_by_steps"] if r["name"] == name and r["n"] == n_at}
+            lines.append(f"| {name} | {cell(top, 'process_accuracy')} | {top['steps_written']:.2f} | "
+                         + " | ".join(cell(by[k]) for k in counts) + " |")
+    lines.append(f"\nReference solutions have {results['mean_reference_steps']:.2f} steps on average.")
     lines += ["", f"## Label budget (N = {n_max})", "", "| model | step budget | solutions | labels | accuracy |",
               "|---|---|---|---|---|"]
     for r in sorted((r for r in results["budget"] if r["n"] == n_max), key=lambda r: (r["n_solutions"], r["name"])):
