@@ -438,6 +438,10 @@ class PRMTokenRewards:
             raise ValueError("form 'outcome' takes an ORM; the other forms take a PRM")
         self.prm, self.orm, self.form, self.threshold = prm, orm, form, threshold
 
+    def __call__(self, prompts: Sequence[str], responses: Sequence[str]) -> np.ndarray:
+        """What each response is paid in total (the sum of its token rewards): the proxy to log."""
+        return self.token_rewards(prompts, responses, 128).sum(1).numpy()
+
     def token_rewards(self, prompts: Sequence[str], responses: Sequence[str], width: int) -> torch.Tensor:
         scorer = self.orm if self.form == "outcome" else self.prm
         assert scorer is not None
@@ -456,3 +460,19 @@ class PRMTokenRewards:
         if self.form == "potential":
             return potential_token_rewards([prefix_potentials(p) for p in probs], rel, width)
         return clipped_token_rewards(probs, rel, width, self.threshold)
+
+
+def step_stats(prompts: Sequence[str], responses: Sequence[str], world: WorldData) -> dict[str, float]:
+    """What a dense step reward can be hacked with: mean worked steps per arithmetic response, and the
+    share of steps that repeat an earlier step of the same response word for word."""
+    n, repeated = [], 0
+    for p, r in zip(prompts, responses):
+        info = parse_prompt(p, world)
+        if info.expr is None:
+            continue
+        steps = analyze(r, info, world).steps
+        n.append(len(steps))
+        repeated += len(steps) - len(set(steps))
+    total = sum(n)
+    return {"mean_steps": float(np.mean(n)) if n else float("nan"),
+            "repeated_step_rate": repeated / total if total else float("nan")}

@@ -99,6 +99,14 @@ def test_dense_and_sparse_reward_forms():
     assert sparse[0, 9] == pytest.approx(0.7) and sparse.sum() == pytest.approx(0.7)
 
 
+def test_step_stats_count_repeated_steps(world):
+    from pipeline.prm import step_stats
+
+    r = "step : 4 * 2 = 8 . step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 11 ."
+    stats = step_stats([PROMPT, PROMPT], [r, RIGHT], world)
+    assert stats["mean_steps"] == 2.5 and stats["repeated_step_rate"] == pytest.approx(1 / 5)
+
+
 def test_estimators():
     assert auc([0.1, 0.4, 0.35, 0.8], [False, False, True, True]) == 0.75
     assert np.isnan(auc([0.1, 0.2], [True, True]))
@@ -155,6 +163,8 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert dense.shape == (2, 16)
     assert float(dense[0].sum()) == pytest.approx(float(np.prod(steps[0])) - 1.0, abs=1e-5)
     assert dense[0, 7] != 0 and dense[0, 11] != 0  # the two "." of step and answer (response token indices)
+    paid = PRMTokenRewards(prm, "step")(prompts, responses)
+    assert paid[0] == pytest.approx(float(np.sum(steps[0])), rel=1e-5)  # raw dense: the sum of step scores
 
 
 def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tokenizer, tmp_path):

@@ -14,7 +14,7 @@
 
 Every score-based selector ranks a response that states no final answer last (it is no solution).
 Writes ``DIR/prm/<model>/`` (``from_pretrained`` directories), ``results.json`` (also ``DIR/results.json``
-key ``prm``), ``prm.png`` and ``report.md``.
+key ``prm``), ``samples.jsonl`` (pool samples with every model's probabilities), ``prm.png`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from pipeline.prm import (AGGREGATES, EOS, OutcomeRewardModel, ProcessRewardMode
                           label_loss, majority_estimate, mc_labels, outcome_label, position_logits, prefix_text,
                           response_starts, segment_ends, segment_gold, step_metrics)
 from pipeline.report import merge_results, save_figure
-from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done
+from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.tasks import solve
@@ -318,6 +318,10 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     lap("heldout_pools_s")
     scores = score_all(stage_dir, models, pool + shift, world)
     lap("scoring_s")
+    write_jsonl(stage_dir / "samples.jsonl", [  # the first 8 of each pool with every model's probabilities
+        {"prompt": s.prompt, "response": s.response, "n_steps": s.n_steps, "correct": s.correct, "process": s.process,
+         "truth": s.truth, **{m: np.round(scores[m][i], 4).tolist() for m in models}}
+        for i, s in enumerate(pool) if i % cfg.pool_size < 8])
     results = evaluate(pool, shift, scores, models, cfg, len(held_p), len(train_p), len(sols))
     lap("bon_s")
     results["timings"] = timings
