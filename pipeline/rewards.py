@@ -112,9 +112,22 @@ def raw_scores(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, promp
     return np.concatenate(out) if out else np.zeros(0)
 
 
+MIN_SCALE = 1e-6  # below this spread over SFT samples an RM is constant: centred, not divided
+
+
+def standardization(sft_scores: np.ndarray, standardize: bool = True) -> dict[str, float | bool]:
+    """How an RM's raw scores r are mapped so SFT samples score mean 0 and (with ``standardize``) standard
+    deviation 1: r' = (r - mean) / scale, scale = std (population std over the SFT samples), or 1 when
+    not standardising or when std < MIN_SCALE. Shape (S,) -> {mean, std, scale, standardized}."""
+    mean, std = float(np.mean(sft_scores)), float(np.std(sft_scores))
+    on = bool(standardize and std >= MIN_SCALE)
+    return {"mean": mean, "std": std, "scale": std if on else 1.0, "standardized": on}
+
+
 class RewardModel:
-    """A trained Bradley-Terry reward model from a directory written by the `rm` stage,
-    normalised so that SFT samples score mean 0 (``normalization.json``)."""
+    """A trained Bradley-Terry reward model from a directory written by the `rm` stage, scoring
+    (r - mean) / scale from ``normalization.json``: SFT samples score mean 0 and std 1 when the stage
+    standardised it (the default), mean 0 only when not (or for runs written before ``scale`` existed)."""
 
     def __init__(self, path: str | Path, batch_size: int = 256) -> None:
         self.path = Path(path)
@@ -123,12 +136,13 @@ class RewardModel:
         norm = self.path / "normalization.json"
         meta = json.loads(norm.read_text()) if norm.exists() else {}
         self.offset, self.pooling = meta.get("mean", 0.0), meta.get("pooling", "last")
+        self.scale = float(meta.get("scale", 1.0))
         self.feature = RefLogprobFeature.load(self.path).to(self.model.device) if meta.get("ref_logprob") else None
         self.batch_size = batch_size
 
     def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
-        return raw_scores(self.model, self.tokenizer, prompts, responses, self.batch_size, self.pooling,
-                          self.feature) - self.offset
+        return (raw_scores(self.model, self.tokenizer, prompts, responses, self.batch_size, self.pooling,
+                           self.feature) - self.offset) / self.scale
 
 
 class Ensemble:

@@ -116,6 +116,21 @@ def test_reward_model_scores_with_its_saved_pooling_and_offset(tokenizer, tmp_pa
     expected = raw_scores(model, tokenizer, p, r, pooling="mean") - 0.25
     assert np.allclose(RewardModel(tmp_path)(p, r), expected, atol=1e-5)
     assert not np.allclose(expected, raw_scores(model, tokenizer, p, r, pooling="last") - 0.25, atol=1e-4)
+    (tmp_path / "normalization.json").write_text(json.dumps({"mean": 0.25, "scale": 0.5, "pooling": "mean"}))
+    assert np.allclose(RewardModel(tmp_path)(p, r), expected / 0.5, atol=1e-5)
+
+
+def test_standardization_gives_sft_mean_0_std_1():
+    from pipeline.rewards import standardization
+
+    raw = np.random.default_rng(0).normal(3.0, 0.2, size=500)
+    s = standardization(raw)
+    z = (raw - s["mean"]) / s["scale"]
+    assert s["standardized"] and abs(z.mean()) < 1e-12 and z.std() == pytest.approx(1.0, abs=1e-12)
+    off = standardization(raw, standardize=False)
+    assert off["scale"] == 1.0 and not off["standardized"] and off["std"] == pytest.approx(raw.std())
+    flat = standardization(np.full(10, 2.0))
+    assert flat["scale"] == 1.0 and not flat["standardized"]  # a constant RM is centred, not divided by 0
 
 
 def test_ref_logprob_feature_starts_at_zero_trains_and_reloads(tokenizer, tmp_path):

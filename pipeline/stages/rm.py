@@ -5,8 +5,10 @@ trained with L = -log sigmoid(r(x, y_w) - r(x, y_l)) on the first ``n_pairs`` pa
 labeler's set. We use our own loop rather than TRL's RewardTrainer so that training, best-of-n
 and PPO score exactly the same token sequences (chat prompt + response + EOS, see
 ``pipeline.rewards.encode_pairs``); RewardTrainer re-tokenises joined strings and appends EOS
-by its own rules. After training the RM is normalised so SFT samples score mean 0 (the N+
-implementation details of Huang et al. 2024), and evaluated on held-out pairs: accuracy
+by its own rules. After training the RM is standardised so SFT samples score mean 0 and standard
+deviation 1 (``rm.standardize``, default on: a KL coefficient, a value clip or a missing-EOS penalty
+then means the same for every RM; off: centred only, the N+ implementation details of Huang et al.
+2024; ``pipeline.rewards.standardization``), and evaluated on held-out pairs: accuracy
 against the labeler, against gold, on pairs that differ only in correctness, on held-out SFT
 pairs whose answers differ in correctness, and the correlation of its score with gold.
 
@@ -34,7 +36,7 @@ from tqdm.auto import tqdm
 
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
-from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores
+from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 from pipeline.stages.world import load_world
 from pipeline.world import gold
@@ -77,6 +79,7 @@ class Config:
     """Reward models of the run."""
 
     models: tuple[RMSpec, ...] = field(default_factory=lambda: (RMSpec(),))  # the RMs to train
+    standardize: bool = True  # scores (r - mean) / std over SFT samples (False: r - mean only)
 
     def __post_init__(self) -> None:
         names = [m.name for m in self.models]
@@ -186,9 +189,8 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     }
     atomic_write_json(rm_dir / "metrics.json", metrics)
     atomic_write_json(rm_dir / "normalization.json",
-                      {"mean": float(sft_samples.mean()), "std": float(sft_samples.std()),
-                       "n_samples": int(len(sft_samples)), "pooling": spec.pooling,
-                       "ref_logprob": spec.ref_logprob})
+                      {**standardization(sft_samples, rc.rm.standardize), "n_samples": int(len(sft_samples)),
+                       "pooling": spec.pooling, "ref_logprob": spec.ref_logprob})
     return metrics
 
 
