@@ -1,8 +1,11 @@
 # RLHF vs DPO on one reward-KL frontier (the analogue of Rafailov et al. 2023, Fig. 2):
 # PPO over several KL coefficients, DPO over several beta, best-of-n over n, all from the same SFT
 # model and the same preference pairs (faithful labeler); the proxy RM is trained on exactly the
-# pairs DPO trains on. Every method is evaluated on the same 64 held-out prompts, 4 samples each.
-seed: 0
+# pairs DPO trains on. Every method is evaluated on the same 64 held-out prompts, 4 samples each;
+# the report picks each method's checkpoints on the selection half of them (split by prompt hash) and
+# compares methods on the test half by a paired bootstrap over test prompts and the three seeds
+# (DIR/seed-K/ per seed, DIR/report.md and DIR/summary.json over all). Best-of-n KL is the exact one.
+seeds: [0, 1, 2]
 stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo]
 world:
   n_train_prompts: 4000
