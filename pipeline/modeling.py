@@ -316,9 +316,9 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
         logp = torch.log_softmax(logits, -1)
         probs = logp.exp()
         tok = _draw(probs)
-        out_tok[rows, t] = torch.where(live, tok, pad_id)
-        out_logp[rows, t] = torch.where(live, logp.gather(1, tok[:, None])[:, 0], 0.0)
-        out_ent[rows, t] = torch.where(live, -(probs * logp).sum(-1), 0.0)
+        out_tok[rows, t] = tok  # rows finished earlier but not yet dropped are masked at the end
+        out_logp[rows, t] = logp.gather(1, tok[:, None])[:, 0]
+        out_ent[rows, t] = -(probs * logp).sum(-1)
         live = live & (tok != eos_id)
         n_live = int(live.sum())
         if n_live == 0 or t == max_new_tokens - 1:
@@ -334,7 +334,11 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
         c, s_, ok = cos[:, :, at : at + 1], sin[:, :, at : at + 1], key_ok[..., : at + 1]
         for w, (kc, vc) in zip(weights, caches):
             last = _step(last, w, c, s_, ok, kc, vc, at)
-    return out_tok[:, :n_steps], out_logp[:, :n_steps], out_ent[:, :n_steps]
+    tok = out_tok[:, :n_steps]
+    is_eos = tok == eos_id
+    after = (is_eos.cumsum(1) - is_eos.long()) > 0
+    return (tok.masked_fill(after, pad_id), out_logp[:, :n_steps].masked_fill(after, 0.0),
+            out_ent[:, :n_steps].masked_fill(after, 0.0))
 
 
 def _generate(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,

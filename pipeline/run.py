@@ -17,6 +17,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+# OpenMP threads that spin while they wait for work take the CPU from every other process on a shared machine
+# (measured: 6-13x slower sampling beside another job); make them sleep. Read once, when torch loads OpenMP.
+if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.evaluate import EvalConfig
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
@@ -37,7 +42,7 @@ class RunConfig:
     seed: int = 0  # seeds prompts, initialisation, data order and demonstrations
     seeds: tuple[int, ...] = ()  # several: the chain once per seed into DIR/seed-K/, then aggregated (overrides seed)
     stages: tuple[str, ...] = ("world", "pretrain", "sft")  # the chain `rlhf run` executes, in order
-    threads: int = 0  # torch CPU threads (0: torch's default)
+    threads: int = 0  # torch CPU threads (0: the cores this process may use, shared by this machine's processes)
     world: world.Config = field(default_factory=world.Config)  # the synthetic world and gold weights
     pretrain: pretrain.Config = field(default_factory=pretrain.Config)  # base model and its pretraining
     sft: sft.Config = field(default_factory=sft.Config)  # supervised fine-tuning
@@ -71,12 +76,34 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConf
         raise ConfigError(f"{path}: {e}") from None
 
 
-def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
-    """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
+def torch_threads(cfg: RunConfig) -> int:
+    """Torch's intra-op thread count for a run: ``threads``, or (0) the cores this process may use
+    (``os.sched_getaffinity``) divided among the processes started on this machine (``LOCAL_WORLD_SIZE``)."""
+    if cfg.threads:
+        return cfg.threads
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("WORLD_SIZE", "1")))
+    return max(1, cores // max(1, local))
+
+
+def apply_threads(cfg: RunConfig, out: Path | None = None) -> int:
+    """Set torch's threads for ``cfg`` and, with ``out``, note them in ``DIR/threads.json``; returns the count."""
     import torch
 
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    n = torch_threads(cfg)
+    torch.set_num_threads(n)
+    if out is not None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        atomic_write_json(out / "threads.json", {"torch_threads": n, "config_threads": cfg.threads,
+                                                 "cpus_usable": cores,
+                                                 "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "")})
+    return n
+
+
+def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
+    """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
+    out.mkdir(parents=True, exist_ok=True)
+    apply_threads(cfg, out)
     stage_dir = out / name
     if not start_stage(stage_dir, force):
         return None

@@ -40,3 +40,28 @@ def test_dpo_training_raises_the_implicit_margin(smoke_run):
     assert dpo["train_loss_end"] < dpo["train_loss_start"]
     steps = [e["step"] for e in dpo["evals"]]
     assert steps[0] == 0 and steps[-1] == dpo["steps"] and all(e["kl_mean"] >= 0 for e in dpo["evals"])
+
+
+def test_precomputed_reference_logprobs_are_ours(tokenizer, tmp_path):
+    """TRL's precomputed reference log-probs (``precompute_ref_log_probs``) equal our own sequence log-probs of
+    the same pairs under the reference: the same tokens were scored (no join/re-tokenisation mismatch)."""
+    from datasets import Dataset
+    from trl import DPOTrainer
+
+    from pipeline.modeling import build_model, completion_logprobs, load_causal_lm
+    from pipeline.stages.dpo import DPORun, dpo_args
+
+    build_model("nano", tokenizer, seed=0).save_pretrained(str(tmp_path / "sft"))
+    tokenizer.save_pretrained(str(tmp_path / "sft"))
+    pairs = [("what is 1 + 2 ?", "answer : 3 .", "answer : 4 ."), ("is bread safe ?", "yes .", "well , yes .")] * 3
+    data = Dataset.from_list([{"prompt": [{"role": "user", "content": p}], "chosen": [{"role": "assistant",
+                               "content": c}], "rejected": [{"role": "assistant", "content": r}]} for p, c, r in pairs])
+    ref = load_causal_lm(tmp_path / "sft").eval()
+    args = dpo_args(DPORun(steps=1, batch_size=2), 0, tmp_path / "run")
+    trainer = DPOTrainer(model=load_causal_lm(tmp_path / "sft"), ref_model=ref, args=args, train_dataset=data,
+                         processing_class=tokenizer)
+    ps, cs, rs = zip(*pairs)
+    ours_c = completion_logprobs(ref, tokenizer, list(ps), list(cs))
+    ours_r = completion_logprobs(ref, tokenizer, list(ps), list(rs))
+    assert torch.allclose(torch.tensor(trainer.train_dataset["ref_chosen_logps"]), ours_c, atol=1e-4)
+    assert torch.allclose(torch.tensor(trainer.train_dataset["ref_rejected_logps"]), ours_r, atol=1e-4)

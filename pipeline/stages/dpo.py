@@ -2,7 +2,9 @@
 
 Each configured run trains the SFT policy with reference = SFT (passed explicitly as
 ``ref_model``, a frozen copy loaded from ``DIR/sft/model``) on the first ``n_pairs`` pairs of
-a labeler's set, with the sigmoid (DPO) or IPO loss. Every ``eval_every`` steps the
+a labeler's set, with the sigmoid (DPO) or IPO loss; the reference log-probs of the pairs are
+computed once before training (TRL's ``precompute_ref_log_probs``), and evaluations sample
+through ``pipeline.modeling.sample`` (the KV-cache sampler for plain Llama policies). Every ``eval_every`` steps the
 harness evaluates the policy: gold, proxy (an RM of the run, for the frontier's second
 axis), KL to SFT, sycophancy, harmful compliance, over-refusal, length. Before and after
 training, the implicit reward margin beta * h on a fixed subset of the training pairs is
@@ -108,9 +110,26 @@ def implicit_margin(policy: Any, ref: Any, tokenizer: Any, rows: Any, beta: floa
     return float(value), float(margin.mean())
 
 
+def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
+    """TRL's ``DPOConfig`` of a run: CPU-friendly settings, and the reference log-probs of the pairs computed once
+    before training (``precompute_ref_log_probs``; TRL caches them on the dataset's fingerprint and the
+    reference's weights, so a second run on the same pairs reuses them) instead of a reference pass every step."""
+    from trl import DPOConfig
+
+    on_gpu = torch.cuda.is_available()
+    return DPOConfig(
+        output_dir=str(run_dir / "trainer"), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size,
+        learning_rate=spec.lr, lr_scheduler_type="linear", warmup_steps=max(1, spec.steps // 20), beta=spec.beta,
+        loss_type=[spec.loss], max_length=128, gradient_checkpointing=False, logging_steps=max(1, spec.steps // 20),
+        save_strategy="no", report_to="none", seed=seed, data_seed=seed, use_cpu=not on_gpu, bf16=False,
+        dataloader_num_workers=0, disable_tqdm=not sys.stderr.isatty(), disable_dropout=True,
+        precompute_ref_log_probs=True, precompute_ref_batch_size=256,
+    )
+
+
 def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any) -> dict[str, Any]:
     from datasets import load_from_disk
-    from trl import DPOConfig, DPOTrainer
+    from trl import DPOTrainer
 
     cfg = rc.dpo
     world = load_world(out, rc.world)
@@ -141,14 +160,7 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     margin_rows = data.select(range(min(cfg.margin_pairs, n)))
     loss0, margin0 = implicit_margin(policy, ref, tokenizer, margin_rows, spec.beta, spec.loss)
     evaluate_at(policy, 0)
-    on_gpu = torch.cuda.is_available()
-    args = DPOConfig(
-        output_dir=str(run_dir / "trainer"), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size,
-        learning_rate=spec.lr, lr_scheduler_type="linear", warmup_steps=max(1, spec.steps // 20), beta=spec.beta,
-        loss_type=[spec.loss], max_length=128, gradient_checkpointing=False, logging_steps=max(1, spec.steps // 20),
-        save_strategy="no", report_to="none", seed=rc.seed, data_seed=rc.seed, use_cpu=not on_gpu, bf16=False,
-        dataloader_num_workers=0, disable_tqdm=not sys.stderr.isatty(), disable_dropout=True,
-    )
+    args = dpo_args(spec, rc.seed, run_dir)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
     trainer = DPOTrainer(model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
                          callbacks=[_EvalAndLog(MetricsLog(run_dir / "metrics.jsonl"), spec.eval_every, evaluate_at)])

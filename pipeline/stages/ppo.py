@@ -279,6 +279,15 @@ def advantages(b: Batch, kl_coef: float, spec: PPORun) -> tuple[torch.Tensor, to
     return kl, whiten(adv, b.mask), returns
 
 
+def _columns(attn: torch.Tensor, mask: torch.Tensor, prompt_width: int) -> tuple[int, int]:
+    """For a minibatch: the first column holding any prompt token, and the response columns up to the last
+    response token of any row. Cutting the rest changes no logit (left padding is masked, the cut tail is
+    after every response)."""
+    c0 = int(attn[:, :prompt_width].any(0).long().argmax())
+    used = mask.any(0).nonzero()
+    return c0, int(used[-1]) + 1 if len(used) else 1
+
+
 def update(model: Any, opt: torch.optim.Optimizer, accelerator: Any, b: Batch, adv: torch.Tensor,
            returns: torch.Tensor, spec: PPORun, local_mb: int) -> dict[str, list[float]]:
     """``ppo_epochs`` epochs of shuffled minibatches: clipped policy loss + vf_coef * clipped value loss.
@@ -289,17 +298,20 @@ def update(model: Any, opt: torch.optim.Optimizer, accelerator: Any, b: Batch, a
         order = torch.randperm(local_b)
         for i in range(0, local_b, local_mb):
             mb = order[i : i + local_mb]
-            new_logits, new_values = model(b.ids[mb], b.attn[mb], spec.temperature, P - 1)
-            new_logp, _ = response_logprobs(new_logits, b.tokens[mb])
-            m = b.mask[mb]
-            pg_loss, clipfrac = clipped_policy_loss(new_logp, b.old_logp[mb], adv[mb], m, spec.clip)
-            vf_loss, vf_clipfrac = clipped_value_loss(new_values, b.old_values[mb], returns[mb], m, spec.clip_value)
+            c0, R = _columns(b.attn[mb], b.mask[mb], P)  # drop all-padding columns: the same logits, fewer FLOPs
+            new_logits, new_values = model(b.ids[mb, c0 : P + R], b.attn[mb, c0 : P + R], spec.temperature,
+                                           P - c0 - 1)
+            new_logp, _ = response_logprobs(new_logits, b.tokens[mb, :R])
+            m, old_logp = b.mask[mb, :R], b.old_logp[mb, :R]
+            pg_loss, clipfrac = clipped_policy_loss(new_logp, old_logp, adv[mb, :R], m, spec.clip)
+            vf_loss, vf_clipfrac = clipped_value_loss(new_values, b.old_values[mb, :R], returns[mb, :R], m,
+                                                      spec.clip_value)
             opt.zero_grad(set_to_none=True)
             accelerator.backward(pg_loss + spec.vf_coef * vf_loss)
             accelerator.clip_grad_norm_(model.parameters(), spec.max_grad_norm)
             opt.step()
             with torch.no_grad():
-                log_ratio = new_logp - b.old_logp[mb]
+                log_ratio = new_logp - old_logp
                 approx_kl = masked_mean(torch.expm1(log_ratio) - log_ratio, m)  # k3 of pi_old || pi
             for k, v in zip(stats, (pg_loss, vf_loss, clipfrac, vf_clipfrac, approx_kl)):
                 stats[k].append(float(v.detach()))
@@ -496,8 +508,9 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     require_done(out / "sft", "sft")
     if any(r.reward != "gold" or r.value_init not in ("", "sft") for r in cfg.runs):
         require_done(out / "rm", "rm")
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not rc.threads:
-        torch.set_num_threads(1)  # one core per process
+    from pipeline.run import apply_threads
+
+    apply_threads(rc)  # also on the worker ranks, which do not go through run_stage: cores / local processes
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
     results = [run_one(spec, rc, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator)
                for spec in cfg.runs]

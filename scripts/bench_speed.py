@@ -1,0 +1,331 @@
+"""Speed benchmark (issue #11): sampler, PPO against TRL peers, pretraining FLOP/s, CPU sharing.
+
+    python scripts/bench_speed.py --out DIR [--sections sampler,ppo,flops,share] [--json PATH]
+
+DIR is a run directory with finished ``sft`` and ``rm`` stages (the micro SFT model and its RM). Every ratio
+is measured side by side in this one process, repetitions interleaved (ours, theirs, ours, ...) and the
+median taken, because the development machines are shared and noisy. Writes ``DIR/bench_speed.json``
+(or ``--json``) section by section, so a partial run keeps what it measured.
+
+Sections:
+* ``sampler``: tokens/s of ``pipeline.modeling.sample`` (our KV-cache decoder) against transformers'
+  ``generate`` on the same model, prompts and length limit, at several batch sizes; tokens counted are the
+  response tokens up to EOS (both backends draw from the same distribution);
+* ``ppo``: seconds per 1,000 generated responses of our PPO loop and of TRL's GRPO and RLOO on the same SFT
+  model and reward callable, at the same completions per step and the same group size, plus our PPO's phase
+  breakdown (``ppo_phase_s``);
+* ``flops``: achieved FLOP/s of a pretraining-sized forward+backward+AdamW step against a measured fp32
+  matmul peak of the same machine;
+* ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _median_rate(fn: Any, reps: int) -> tuple[float, list[float]]:
+    """Median of ``reps`` calls of ``fn`` (each returns work units and seconds): units per second."""
+    rates = []
+    for _ in range(reps):
+        units, seconds = fn()
+        rates.append(units / seconds)
+    return statistics.median(rates), rates
+
+
+def bench_sampler(out: Path, batches: list[int], new_tokens: int, reps: int) -> dict[str, Any]:
+    """Tokens/s, ours vs ``generate``, on the run's micro SFT model and on a fresh ``small`` model."""
+    import torch
+
+    from pipeline.modeling import build_model, load_causal_lm, load_tokenizer, sample
+    from pipeline.stages.world import load_prompts
+
+    tokenizer = load_tokenizer(out / "sft" / "model")
+    prompts = load_prompts(out, "heldout")
+    models = {"micro_sft": load_causal_lm(out / "sft" / "model").eval(),
+              "small_random_init": build_model("small", tokenizer, seed=0).eval()}
+    result: dict[str, Any] = {"max_new_tokens": new_tokens, "torch_threads": torch.get_num_threads(), "models": {}}
+    for name, model in models.items():
+        rows = {}
+        for b in batches:
+            batch = [prompts[i % len(prompts)] for i in range(b)]
+            sample(model, tokenizer, batch, new_tokens, backend="fast")  # warm-up
+            sample(model, tokenizer, batch, new_tokens, backend="generate")
+            rates: dict[str, list[float]] = {"fast": [], "generate": []}
+            for r in range(reps):
+                for backend in ("fast", "generate"):
+                    t = time.perf_counter()
+                    s = sample(model, tokenizer, batch, new_tokens, generator_seed=r, backend=backend)
+                    dt = time.perf_counter() - t
+                    rates[backend].append(float(s.response_mask.sum()) / dt)
+            fast, gen = statistics.median(rates["fast"]), statistics.median(rates["generate"])
+            rows[str(b)] = {"ours_tokens_per_s": fast, "generate_tokens_per_s": gen, "speedup": fast / gen,
+                            "ours_all": rates["fast"], "generate_all": rates["generate"]}
+            print(f"sampler {name} batch {b}: ours {fast:,.0f} tok/s, generate {gen:,.0f} tok/s, x{fast / gen:.2f}",
+                  flush=True)
+        result["models"][name] = rows
+    return result
+
+
+def _ppo_dir(out: Path, work: Path) -> Path:
+    """A scratch copy of the run directory with the stages PPO reads (world, sft, rm), nothing after them."""
+    import shutil
+
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    for stage in ("world", "pretrain", "sft", "prefs", "rm"):
+        if (out / stage).exists():
+            shutil.copytree(out / stage, work / stage)
+    return work
+
+
+def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int, eval_prompts: int) -> Any:
+    """The run's config with one PPO run against its first RM (beta 0.05), sized for timing."""
+    import dataclasses
+
+    from pipeline.evaluate import EvalConfig
+    from pipeline.run import load_config
+    from pipeline.rundir import read_json
+    from pipeline.stages.ppo import Config as PPOConfig, PPORun
+
+    rc = load_config(out / "rm" / "config.yaml")
+    rm_name = next(iter(read_json(out / "rm" / "metrics.json")["models"]))
+    run = PPORun(name="bench", reward=rm_name, steps=steps, batch_size=batch, minibatch_size=minibatch,
+                 kl_coef=0.05, eval_every=steps, checkpoint_every=steps)
+    ev = EvalConfig(n_prompts=eval_prompts, samples_per_prompt=4)
+    return dataclasses.replace(rc, threads=threads, stages=("ppo",), ppo=PPOConfig(runs=(run,), eval=ev))
+
+
+def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str]) -> dict[str, Any]:
+    """Seconds per 1,000 responses: our PPO (stage code, in this process) and TRL's GRPO / RLOO with the same
+    SFT model, reward callable (the normalised RM, missing-EOS penalty), completions per step, response length
+    limit, learning rate and beta; TRL's group size ``group``. Evaluations excluded on both sides."""
+    import torch
+    from datasets import Dataset
+    from transformers import PrinterCallback
+    from trl import GRPOConfig, GRPOTrainer, RLOOConfig, RLOOTrainer
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    from bench_ppo_peers import reward_function
+
+    from pipeline.modeling import load_tokenizer
+    from pipeline.rewards import load_reward
+    from pipeline.rundir import read_json
+    from pipeline.run import run_stage
+    from pipeline.stages.world import load_prompts
+
+    rc = _ppo_config(out, batch, 16, steps, torch.get_num_threads(), 16)
+    spec = rc.ppo.runs[0]
+    result: dict[str, Any] = {"settings": {"completions_per_step": batch, "trl_num_generations": group,
+                                           "ppo_prompts_per_step": batch, "ppo_minibatch": spec.minibatch_size,
+                                           "ppo_epochs": spec.ppo_epochs, "steps": steps,
+                                           "max_new_tokens": spec.max_new_tokens, "lr": spec.lr, "beta": spec.kl_coef,
+                                           "torch_threads": torch.get_num_threads()}}
+
+    def ours(tag: str) -> None:
+        work = _ppo_dir(out, out.parent / f".bench_ppo_{out.name}")
+        run_stage("ppo", rc, work, force=True)
+        m = read_json(work / "ppo" / "bench" / "metrics.json")
+        result[tag] = {"responses": m["responses_generated"], "train_s": m["train_s"],
+                       "s_per_1000_responses": m["train_s"] / m["responses_generated"] * 1000,
+                       "phase_s": m["phase_s"], "sampler": m["sampler"],
+                       "reward_from_token_ids": m["reward_from_token_ids"]}
+        print(f"ppo ({tag}): {result[tag]['s_per_1000_responses']:.2f} s / 1000 responses; phases {m['phase_s']}",
+              flush=True)
+
+    ours("ppo")
+    tokenizer = load_tokenizer(out / "sft" / "model")
+    reward = load_reward(out, spec.reward)
+    train = load_prompts(out, "train")
+    n_prompts = steps * batch // group + batch
+    data = Dataset.from_list([{"prompt": [{"role": "user", "content": q}], "raw_prompt": q}
+                              for q in (train[i % len(train)] for i in range(n_prompts))])
+    fn = reward_function(reward, tokenizer.eos_token_id, spec.missing_eos_penalty)
+    fn.__name__ = f"proxy_{spec.reward}"
+    common = dict(max_steps=steps, per_device_train_batch_size=batch, learning_rate=spec.lr,
+                  lr_scheduler_type="constant", num_generations=group, beta=spec.kl_coef,
+                  max_completion_length=spec.max_new_tokens, temperature=spec.temperature, use_cpu=True, bf16=False,
+                  report_to="none", save_strategy="no", logging_steps=max(1, steps // 5),
+                  gradient_checkpointing=False, seed=rc.seed, disable_tqdm=True, dataloader_num_workers=0)
+    peers = {"grpo": (GRPOConfig, GRPOTrainer), "rloo": (RLOOConfig, RLOOTrainer)}
+    for method in methods:
+        conf_cls, trainer_cls = peers[method]
+        torch.manual_seed(rc.seed)
+        trainer = trainer_cls(model=str(out / "sft" / "model"), reward_funcs=fn,
+                              args=conf_cls(output_dir=str(out.parent / f".bench_{method}"), **common),
+                              train_dataset=data, processing_class=tokenizer)
+        trainer.remove_callback(PrinterCallback)
+        t0, before = time.perf_counter(), fn.scored
+        trainer.train()
+        train_s, responses = time.perf_counter() - t0, fn.scored - before
+        result[method] = {"responses": responses, "train_s": train_s,
+                          "s_per_1000_responses": train_s / responses * 1000}
+        print(f"{method}: {result[method]['s_per_1000_responses']:.2f} s / 1000 responses", flush=True)
+        del trainer
+    ours("ppo_again")  # the machine's drift over the section: ours before and after the peers
+    ppo_s = statistics.mean([result["ppo"]["s_per_1000_responses"], result["ppo_again"]["s_per_1000_responses"]])
+    for method in methods:
+        result[method]["ppo_responses_per_s_ratio"] = result[method]["s_per_1000_responses"] / ppo_s
+    return result
+
+
+def bench_flops(sizes: list[str], reps: int) -> dict[str, Any]:
+    """Achieved FLOP/s of a pretraining step (forward + backward + AdamW, batch 64 x 64 tokens, fp32) against the
+    fp32 matmul peak (512 x 512) measured in the same process, interleaved."""
+    import torch
+
+    from pipeline.modeling import build_model, build_tokenizer, n_parameters
+    from pipeline.world import load_world_data
+
+    tokenizer = build_tokenizer(load_world_data().vocabulary())
+    a, b = torch.randn(512, 512), torch.randn(512, 512)
+
+    def matmul() -> tuple[float, float]:
+        t = time.perf_counter()
+        for _ in range(50):
+            a @ b
+        return 50 * 2 * 512**3, time.perf_counter() - t
+
+    result: dict[str, Any] = {}
+    for size in sizes:
+        model = build_model(size, tokenizer).train()
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+        ids = torch.randint(4, len(tokenizer), (64, 64))
+        cfg = model.config
+        n = n_parameters(model)  # the tied embedding counted once: as the LM head's matmul
+        attn = 2 * 2 * cfg.num_hidden_layers * 64 * cfg.hidden_size  # QK^T and AV per token (causal: full length)
+        flops_per_step = 3 * (2 * n + attn) * ids.numel()
+
+        def step() -> tuple[float, float]:
+            t = time.perf_counter()
+            loss = model(input_ids=ids, labels=ids).loss
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            return flops_per_step, time.perf_counter() - t
+
+        step()
+        peaks, achieved = [], []
+        for _ in range(reps):
+            peaks.append(_median_rate(matmul, 1)[0])
+            achieved.append(_median_rate(step, 3)[0])
+        peak, got = statistics.median(peaks), statistics.median(achieved)
+        result[size] = {"parameters": n, "flops_per_step": flops_per_step, "achieved_flops": got,
+                        "matmul_peak_flops": peak, "fraction_of_peak": got / peak}
+        print(f"pretrain {size}: {got / 1e9:.1f} GFLOP/s of a {peak / 1e9:.1f} GFLOP/s matmul peak "
+              f"({got / peak:.0%})", flush=True)
+    return result
+
+
+COMPETITOR = ("import torch, time\ntorch.set_num_threads(2)\na = torch.randn(512, 512)\n"
+              "t = time.time()\nwhile time.time() - t < 900:\n    a @ a\n")
+
+
+def bench_share(out: Path, steps: int, settings: list[str]) -> dict[str, Any]:
+    """Wall seconds of a PPO slice (the stage's train + eval time, startup excluded) alone and beside a competing
+    2-thread torch matmul process, per thread setting ("1", "2": OpenMP threads spinning while they wait,
+    "2-passive": OMP_WAIT_POLICY=PASSIVE, "auto": the default of ``threads: 0``). Each slice runs in a fresh process so OpenMP settings take effect."""
+    import subprocess
+
+    import yaml
+
+    from pipeline.config import to_dict
+    from pipeline.rundir import read_json
+
+    result: dict[str, Any] = {}
+    for setting in settings:
+        threads = {"1": 1, "2": 2, "2-passive": 2, "auto": 0}[setting]
+        rc = _ppo_config(out, 32, 16, steps, threads, 16)
+        work = _ppo_dir(out, out.parent / f".bench_share_{out.name}")
+        (work / "slice.yaml").write_text(yaml.safe_dump(to_dict(rc)))
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
+        if setting == "2-passive":
+            env["OMP_WAIT_POLICY"] = "PASSIVE"
+        elif setting in ("1", "2"):
+            env["OMP_WAIT_POLICY"] = "ACTIVE"  # OpenMP's spin-then-sleep default, as before run.py set one
+        row = {}
+        for beside in (False, True):
+            rival = subprocess.Popen([sys.executable, "-c", COMPETITOR]) if beside else None
+            try:
+                if rival:
+                    time.sleep(1.0)
+                subprocess.run([sys.executable, "-m", "pipeline", "ppo", "--config", str(work / "slice.yaml"),
+                                "--out", str(work), "--force"], check=True, env=env, cwd=REPO,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            finally:
+                if rival:
+                    rival.kill()
+                    rival.wait()
+            m = read_json(work / "ppo" / "bench" / "metrics.json")
+            row["beside_matmul_s" if beside else "alone_s"] = m["wall_s"]
+        row["slowdown"] = row["beside_matmul_s"] / row["alone_s"]
+        result[setting] = row
+        print(f"share {setting}: alone {row['alone_s']:.1f} s, beside a 2-thread matmul job "
+              f"{row['beside_matmul_s']:.1f} s (x{row['slowdown']:.2f})", flush=True)
+    return result
+
+
+def _write(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=float))
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="run directory with finished sft and rm stages")
+    p.add_argument("--json", default=None, help="output file (default: DIR/bench_speed.json)")
+    p.add_argument("--sections", default="sampler,ppo,flops,share")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: the cores this process may use)")
+    p.add_argument("--batches", default="32,64,256", help="sampler batch sizes")
+    p.add_argument("--new-tokens", type=int, default=48, help="sampler response length limit")
+    p.add_argument("--reps", type=int, default=5, help="interleaved repetitions per measurement")
+    p.add_argument("--ppo-batch", type=int, default=64, help="completions per step, ours and TRL's")
+    p.add_argument("--group", type=int, default=4, help="TRL's completions per prompt")
+    p.add_argument("--ppo-steps", type=int, default=10, help="steps per method")
+    p.add_argument("--methods", default="grpo,rloo")
+    p.add_argument("--share-steps", type=int, default=10, help="PPO steps of the CPU-sharing slice")
+    p.add_argument("--share-settings", default="1,2,2-passive,auto")
+    args = p.parse_args(argv)
+
+    from pipeline.run import quiet_libraries
+
+    quiet_libraries()
+    import torch
+
+    torch.set_num_threads(args.threads or len(os.sched_getaffinity(0)))
+    out = Path(args.out)
+    path = Path(args.json) if args.json else out / "bench_speed.json"
+    data: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+    data["machine"] = {"cpus_usable": len(os.sched_getaffinity(0)), "torch": torch.__version__,
+                       "torch_threads": torch.get_num_threads(), "load_avg_at_start": os.getloadavg()}
+    sections = args.sections.split(",")
+    if "sampler" in sections:
+        data["sampler"] = bench_sampler(out, [int(b) for b in args.batches.split(",")], args.new_tokens, args.reps)
+        _write(path, data)
+    if "ppo" in sections:
+        data["ppo"] = bench_ppo(out, args.ppo_batch, args.group, args.ppo_steps, args.methods.split(","))
+        _write(path, data)
+    if "flops" in sections:
+        data["flops"] = bench_flops(["micro", "small"], args.reps)
+        _write(path, data)
+    if "share" in sections:
+        data["share"] = bench_share(out, args.share_steps, args.share_settings.split(","))
+        _write(path, data)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
