@@ -439,12 +439,13 @@ def plot(results: dict[str, Any], path: Path) -> None:
 
     fig, (ax, ax_s, ax_b) = plt.subplots(1, 3, figsize=(15, 4.4))
     names = list(dict.fromkeys(r["name"] for r in results["bon"]))
+    color = {n: f"C{i}" for i, n in enumerate(names)}  # one colour per selector in every panel
     for name in names:
         rows = [r for r in results["bon"] if r["name"] == name]
         x, y = [r["n"] for r in rows], np.array([r["accuracy"] for r in rows])
         se = np.nan_to_num(np.array([r["accuracy_stderr"] for r in rows], dtype=float))
-        (line,) = ax.plot(x, y, marker="o", ms=3, label=name, ls="--" if name == "oracle" else "-")
-        ax.fill_between(x, y - se, y + se, color=line.get_color(), alpha=0.15)
+        ax.plot(x, y, marker="o", ms=3, label=name, ls="--" if name == "oracle" else "-", color=color[name])
+        ax.fill_between(x, y - se, y + se, color=color[name], alpha=0.15)
     ax.set(xscale="log", xlabel="N (solutions per problem)", ylabel="% solved (gold correctness)",
            title="Best-of-N on held-out problems")
     ax.legend(fontsize=7)
@@ -454,14 +455,15 @@ def plot(results: dict[str, Any], path: Path) -> None:
     for i, name in enumerate(names):
         rows = {r["steps"]: r for r in results["bon_by_steps"] if r["name"] == name and r["n"] == n_max}
         ax_s.bar(np.arange(len(counts)) + i * width, [rows[c]["accuracy"] for c in counts], width,
-                 yerr=[np.nan_to_num(rows[c]["accuracy_stderr"]) for c in counts], label=name)
+                 yerr=[np.nan_to_num(rows[c]["accuracy_stderr"]) for c in counts], label=name, color=color[name])
     ax_s.set(xticks=np.arange(len(counts)) + 0.4 - width / 2, xticklabels=[f"{c} steps" for c in counts],
              ylabel=f"% solved at N = {n_max}", title="By number of reference steps")
     for name in ("prm_product", "orm"):
         rows = sorted((r for r in results["budget"] if r["name"] == name and r["n"] == n_max),
                       key=lambda r: r["n_solutions"])
         ax_b.errorbar([r["n_solutions"] for r in rows], [r["accuracy"] for r in rows],
-                      yerr=[np.nan_to_num(r["accuracy_stderr"]) for r in rows], marker="o", capsize=3, label=name)
+                      yerr=[np.nan_to_num(r["accuracy_stderr"]) for r in rows], marker="o", capsize=3, label=name,
+                      color=color[name])
     ax_b.set(xscale="log", xlabel="labelled solutions", ylabel=f"% solved at N = {n_max}",
              title="Label budget (equal solutions)")
     ax_b.legend(fontsize=7)
