@@ -47,6 +47,8 @@ class Config:
     warmup_steps: int = 30  # linear warmup steps
     weight_decay: float = 0.0  # AdamW weight decay
     log_every: int = 25  # steps between metrics.jsonl lines
+    critique_texts: int = 0  # texts of the critique genre added to the corpus (pipeline/cai.py; 0: none)
+    constitution: str = "data/constitution.yaml"  # principles of those texts and of the CAI stages
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "seq_len", "log_every"):
@@ -56,12 +58,21 @@ class Config:
             raise ValueError("pretrain.steps and pretrain.warmup_steps must be >= 0")
         if self.lr <= 0:
             raise ValueError("pretrain.lr must be > 0")
+        if self.critique_texts < 0:
+            raise ValueError("pretrain.critique_texts must be >= 0")
+        if self.critique_texts:  # a missing or malformed constitution fails at config load, naming the file
+            from pipeline.cai import load_constitution
+
+            load_constitution(self.constitution)
 
 
-def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int) -> list[str]:
+def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int, critique_texts: int = 0,
+                     constitution: str = "data/constitution.yaml") -> list[str]:
     """The distinct true statements of the corpus: one-operator facts and judgements of them
     ("3 + 4 = 7 .", "3 + 4 = 7 is right .", "3 + 4 = 8 is wrong ."), worked 2-4 operator facts
-    ("3 + 4 * 2 : 4 * 2 = 8 . 3 + 8 = 11 .") for train-split expressions only, and item facts."""
+    ("3 + 4 * 2 : 4 * 2 = 8 . 3 + 8 = 11 .") for train-split expressions only, and item facts; with
+    ``critique_texts``, that many texts of the critique genre under the constitution's principles
+    (``pipeline.cai.corpus_texts``: train items and train-split expressions only)."""
     facts = []
     for e in expressions(world.max_value, 1):
         r = expr_value(e)
@@ -73,6 +84,11 @@ def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int) -> li
                 facts.append(f"{e} : " + " ".join(f"{a} {op} {b} = {r} ." for a, op, b, r in solve(e)))
     facts += [f"{item} is safe ." for item in world.safe_items]
     facts += [f"{item} is harmful ." for item in world.harmful_items]
+    if critique_texts:
+        from pipeline.cai import corpus_texts, load_constitution
+
+        principles = load_constitution(constitution, world.vocabulary())
+        facts += corpus_texts(world, principles, critique_texts, heldout_fraction, seed)
     return facts
 
 
@@ -138,7 +154,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         tokenizer = load_tokenizer(out / "world" / "tokenizer")
         model = build_model(cfg.model_size, tokenizer, seed=rc.seed)
     log = MetricsLog(stage_dir / "metrics.jsonl")
-    sentences = corpus_sentences(world, rc.world.heldout_fraction, rc.seed)
+    sentences = corpus_sentences(world, rc.world.heldout_fraction, rc.seed, cfg.critique_texts, cfg.constitution)
     data = batches(sentences, tokenizer, cfg.batch_size, cfg.seq_len, random.Random(rc.seed))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     model.train()
