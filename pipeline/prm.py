@@ -156,9 +156,9 @@ def aggregate(step_probs: Sequence[float], how: str = "product") -> float:
 def majority_estimate(answers: Sequence[int | None], correct: np.ndarray, process: np.ndarray, n: int,
                       subsets: int, rng: np.random.Generator) -> tuple[float, float]:
     """Majority vote over the final answers of a random n-subset of a pool (Wang et al. 2023,
-    self-consistency), averaged over ``subsets`` subsets: accuracy = the most common stated answer is
-    right (ties broken at random; no answer in the subset: wrong); process = the share of the subset's
-    responses with that answer that are process-correct. Returns (accuracy, process accuracy)."""
+    self-consistency), averaged over ``subsets`` subsets: the most common stated answer wins (ties broken
+    at random) and one of the subset's responses with that answer is returned at random, so accuracy and
+    process are their means over those responses (no answer in the subset: 0). Returns (accuracy, process)."""
     codes = np.array([-1 if a is None else a for a in answers])
     acc, proc = [], []
     for _ in range(subsets):
@@ -171,7 +171,7 @@ def majority_estimate(answers: Sequence[int | None], correct: np.ndarray, proces
         counts = np.bincount(votes)
         winner = rng.choice(np.flatnonzero(counts == counts.max()))
         chosen = sub[codes[sub] == winner]
-        acc.append(float(correct[chosen[0]]))
+        acc.append(float(correct[chosen].mean()))
         proc.append(float(process[chosen].mean()))
     return float(np.mean(acc)), float(np.mean(proc))
 
