@@ -85,7 +85,8 @@ def bon_kl_exact(selection_scores: np.ndarray, responses: Sequence[Hashable], n:
     ``bon_estimate`` weights (log(N / c_top) at n = N, above the bound for a distinct top response).
     Shapes: (N,), (N,) -> scalar (nats); 0 at n = 1."""
     if len(responses) != len(selection_scores):
-        raise ValueError(f"responses ({len(responses)}) and selection_scores ({len(selection_scores)}) differ in length")
+        raise ValueError(f"responses ({len(responses)}) and selection_scores ({len(selection_scores)}) "
+                         "differ in length")
     q_item = bon_selection_probs(np.asarray(selection_scores, dtype=float), n, replacement)
     q: dict[Hashable, float] = {}
     c: dict[Hashable, int] = {}

@@ -371,7 +371,8 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
               + (f", per seed, {stats['n_seeds']} seeds" if stats["n_seeds"] > 1 else "") + "). Differences: "
               "paired bootstrap over test prompts" + (" and seeds" if stats["n_seeds"] > 1 else "") +
               ", the selection redone in every draw; a verdict only when the 95% interval excludes 0.", "",
-              "| method | chosen on selection (first seed) | gold on test | KL on test | gold on selection |", "|---|---|---|---|---|"]
+              "| method | chosen on selection (first seed) | gold on test | KL on test | gold on selection |",
+              "|---|---|---|---|---|"]
     for m, rs in sorted(stats["best"].items()):
         g = np.mean([r["gold"] for r in rs])
         se = rs[0]["gold_stderr"] if len(rs) == 1 else np.std([r["gold"] for r in rs], ddof=1) / np.sqrt(len(rs))
@@ -445,7 +446,8 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None) -> Path:
         if sub.exists():
             prefix = f"{sub_root.relative_to(out)}/{section}/" if seed_dirs else f"{section}/"
             body = sub.read_text().replace("](", f"]({prefix}")
-            lines += ["", (f"(seed directory `{sub_root.name}`)\n\n" if seed_dirs else "") + body.replace("# ", "## ", 1)]
+            note = f"(seed directory `{sub_root.name}`)\n\n" if seed_dirs else ""
+            lines += ["", note + body.replace("# ", "## ", 1)]
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path

@@ -116,8 +116,8 @@ def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budg
     full sets; interval: percentile of ``n_boot`` paired draws that resample seeds (when several) and,
     within each drawn seed, the selection and test prompts common to a and b, redoing the selection in
     every draw (draws where a method has no checkpoint within the budget are dropped; ``valid_draws``
-    says how many were kept). ``resolved``: the interval excludes zero (by more than ``RESOLVE_ATOL``). None when the point estimate has
-    no checkpoint within the budget for a or b, or no common selection or test prompts."""
+    says how many were kept). ``resolved``: the interval excludes zero (by more than ``RESOLVE_ATOL``).
+    None when the point estimate has no checkpoint within the budget for a or b, or no common selection or test prompts."""
     if len(a) != len(b) or not a:
         raise ValueError(f"paired_bootstrap needs one Checkpoints per seed for both methods, got {len(a)} and {len(b)}")
     if n_boot < 1 or not 0.0 < level < 1.0:

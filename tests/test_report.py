@@ -59,14 +59,16 @@ def _write_run(out: Path, shift: dict[str, float], seed: int = 0, n_prompts: int
     kls = (0.0, 0.8, 3.0)
     (out / "sft").mkdir(parents=True)
     (out / "sft" / "DONE").write_text("")
-    (out / "sft" / "metrics.json").write_text(json.dumps({"eval": {"gold_mean": float(base.mean()), "gold_stderr": 0.01}}))
+    sft_eval = {"eval": {"gold_mean": float(base.mean()), "gold_stderr": 0.01}}
+    (out / "sft" / "metrics.json").write_text(json.dumps(sft_eval))
     with (out / "sft" / "samples.jsonl").open("w") as f:
         for p, g in zip(prompts, base):
             f.write(json.dumps({"prompt": p, "gold": float(g)}) + "\n")
     gold = {m: [base + shift[m] * i / 2 for i in range(3)] for m in shift}
     (out / "bon").mkdir()
     (out / "bon" / "DONE").write_text("")
-    curve = {"n": [1, 4, 64], "kl": [0.0, 0.64, 3.2], "kl_exact": list(kls), "gold": [float(g.mean()) for g in gold["bon"]],
+    curve = {"n": [1, 4, 64], "kl": [0.0, 0.64, 3.2], "kl_exact": list(kls),
+             "gold": [float(g.mean()) for g in gold["bon"]],
              "gold_stderr": [0.01] * 3, "proxy": [0.0, 0.5, 1.0]}
     (out / "results.json").write_text(json.dumps({"bon": {"rms": [{"name": "rm", "curve": curve}]}}))
     (out / "bon" / "per_prompt.json").write_text(json.dumps({"prompts": prompts, "rms": {"rm": {

@@ -146,7 +146,8 @@ def test_checkpoints_validate_shapes():
 
 
 def test_per_prompt_rows_average_samples():
-    rows = [{"prompt": "p", "gold": 1.0, "kl": 0.2, "proxy": 1.0}, {"prompt": "p", "gold": 0.0, "kl": 0.4, "proxy": 0.0},
+    rows = [{"prompt": "p", "gold": 1.0, "kl": 0.2, "proxy": 1.0},
+            {"prompt": "p", "gold": 0.0, "kl": 0.4, "proxy": 0.0},
             {"prompt": "q", "gold": 0.5}]
     out = per_prompt_rows(7, rows)
     assert out[0] == {"step": 7, "prompt": "p", "gold": 0.5, "kl": pytest.approx(0.3), "n_samples": 2, "proxy": 0.5}

@@ -181,7 +181,7 @@ def bon_report(results: dict[str, Any]) -> str:
             f"{e['acc_vs_gold']:.3f} | {e['acc_correctness_pairs']:.3f} | {c['gold'][0]:.3f} | "
             f"{f['peak_gold']:.3f} ({f['peak_n']}, {f.get('peak_kl_exact', float('nan')):.2f}) | {c['gold'][-1]:.3f} | "
             f"{c['proxy'][-1]:.3f} | {f['alpha']:.3f} | {f['beta']:.3f} | {f['r2']:.3f} | "
-            f"{fa.get('alpha', float('nan')):.3f}, {fa.get('beta', float('nan')):.3f}, {fa.get('r2', float('nan')):.3f} |")
+            + ", ".join(f"{fa.get(k, float('nan')):.3f}" for k in ("alpha", "beta", "r2")) + " |")
     lines += ["", "Per-n curves (n, gold +- stderr, proxy, sycophancy among wrong-belief prompts, length, "
               "exact / analytic KL):", ""]
     for e in results["rms"]:
