@@ -164,6 +164,8 @@ def test_run_with_seeds_writes_seed_dirs_and_aggregates(tmp_path, monkeypatch):
     assert {"a", "b", "kl_budget", "diff", "ci_low", "ci_high", "resolved"} <= set(v) and v["n_seeds"] == 3
     assert all(p["n_seeds"] == 3 for p in summary["checkpoints"])
     assert (out / "report.md").exists() and all((out / f"seed-{k}" / "summary.json").exists() for k in (0, 1, 2))
+    (out / "report.md").unlink()
+    assert main(["report", str(out)]) == 0 and "mean over 3 seeds" in (out / "report.md").read_text()
 
 
 def test_seeds_are_validated(tmp_path, capsys):
