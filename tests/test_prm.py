@@ -151,7 +151,8 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
               if "losses/prm" in x]
     assert losses[-1] < 0.5 * losses[0]
     prm = ProcessRewardModel(tmp_path / "prm", world, "product")
-    prompts, responses = ["what is 2 + 3 ?"] * 2, ["step : 2 + 3 = 5 . answer : 5 .", "step : 2 + 3 = 29 . answer : 29 ."]
+    prompts = ["what is 2 + 3 ?"] * 2
+    responses = ["step : 2 + 3 = 5 . answer : 5 .", "step : 2 + 3 = 29 . answer : 29 ."]
     steps = prm.step_scores(prompts, responses)
     assert [len(s) for s in steps] == [2, 2]
     scores = prm(prompts, responses)
@@ -221,5 +222,6 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     for r in results["bon"]:
         assert {"name", "n", "accuracy", "accuracy_stderr"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
     assert {r["n"] for r in results["bon"]} == set(cfg.prm.ns)
-    assert (out / "prm" / "prm.png").stat().st_size > 1000 and "| prm_product |" in (out / "prm" / "report.md").read_text()
+    assert (out / "prm" / "prm.png").stat().st_size > 1000
+    assert "| prm_product |" in (out / "prm" / "report.md").read_text()
     ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained

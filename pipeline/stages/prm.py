@@ -418,7 +418,8 @@ def evaluate(pool: list[Solution], shift: list[Solution], scores: dict[str, list
     return {
         "n_train_problems": n_train_problems, "n_train_solutions": n_train_solutions, "n_problems": P,
         "pool_size": N, "problems_by_steps": {str(k): len(v) for k, v in groups.items() if k != "all"},
-        "sft_accuracy": float(values["accuracy"].mean()), "sft_process_accuracy": float(values["process_accuracy"].mean()),
+        "sft_accuracy": float(values["accuracy"].mean()),
+        "sft_process_accuracy": float(values["process_accuracy"].mean()),
         "shift_accuracy": float(np.mean([s.correct for s in shift])) if shift else float("nan"),
         "share_answered": float(np.mean([s.answer is not None for s in pool])),
         "mean_segments": float(np.mean([len(s.ends) for s in pool])),
