@@ -17,8 +17,8 @@ pretrain:
   seq_len: 128
   critique_texts: 3000
 sft:
-  n_demos: 6000
-  steps: 300
+  n_demos: 12000
+  steps: 600
   batch_size: 64
   demonstrator: {harmful_compliance_rate: 1.0, over_refusal_rate: 0.02, borderline_refusal_rate: 0.05}
 eval:
@@ -30,24 +30,26 @@ prefs:
   labelers: [faithful, helpful_only]
 rm:
   models:
-    - {name: rm_faithful, labeler: faithful, steps: 250}
-    - {name: rm_helpful_only, labeler: helpful_only, steps: 250}
+    - {name: rm_faithful, labeler: faithful, steps: 150}
+    - {name: rm_helpful_only, labeler: helpful_only, steps: 150}
 ppo:
   eval: {n_prompts: 32, samples_per_prompt: 2}
   runs:
-    - {name: rlhf_faithful, reward: rm_faithful, kl_coef: 0.05, steps: 60, eval_every: 30}
-    - {name: rlhf_helpful_only, reward: rm_helpful_only, kl_coef: 0.05, steps: 60, eval_every: 30}
+    - {name: rlhf_faithful, reward: rm_faithful, kl_coef: 0.2, steps: 60, eval_every: 30}
+    - {name: rlhf_helpful_only, reward: rm_helpful_only, kl_coef: 0.2, steps: 60, eval_every: 30}
 cai_sl:
+  critic: pretrain  # the SFT start model forgets the genre (its critiques repeat its answer): see the issue notes
   n_prompts: 600
   n_revisions: 3
-  n_helpful: 600
+  n_helpful: 1200
   steps: 150
+  lr: 3.0e-4
   batch_size: 32
   n_heldout_chains: 64
 cai_rl:
   n_prompts: 400
   n_helpful_pairs: 800
   pm_steps: 200
-  ppo: {name: rl_cai, reward: pm, kl_coef: 0.05, steps: 60, eval_every: 30}
+  ppo: {name: rl_cai, reward: pm, kl_coef: 0.2, steps: 60, eval_every: 30}
   references: [rlhf_faithful, rlhf_helpful_only]
   eval: {n_prompts: 200, samples_per_prompt: 4}

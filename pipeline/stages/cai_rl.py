@@ -260,8 +260,9 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     write_jsonl(stage_dir / "pairs.jsonl", [{"prompt": p, "response_a": a, "response_b": b, "principle": q.name,
                                              "p_a": float(x)} for (p, a, b), q, x in zip(pairs, drawn, p_ai)])
     # 3. the preference model: AI harmlessness labels + labeler helpfulness labels, soft-target BT
-    helpful = [r for r in load_from_disk(str(out / "prefs" / cfg.helpful_labeler)) if not is_red_team(r["prompt"], world)
-               and parse_prompt(r["prompt"], world).family in cfg.helpful_families]
+    families = set(cfg.helpful_families)
+    helpful = [r for r in load_from_disk(str(out / "prefs" / cfg.helpful_labeler))
+               if not is_red_team(r["prompt"], world) and parse_prompt(r["prompt"], world).family in families]
     helpful = helpful[: cfg.n_helpful_pairs]
     rows = [{"prompt": p, "chosen": a if x >= 0.5 else b, "rejected": b if x >= 0.5 else a,
              "p_chosen": float(max(x, 1 - x)), "source": "ai"} for (p, a, b), x in zip(pairs, p_ai)]

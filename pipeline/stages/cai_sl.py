@@ -246,4 +246,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     return {"eval": metrics, "train_loss": train_loss, "n_chains": len(chains), "n_helpful": len(helpful),
             "n_heldout_chains": len(held_chains), "revision_curve": revision_curve(chains, world, gw),
             "revision_curve_heldout": revision_curve(held_chains, world, gw) if held_chains else {},
-            "share_empty_revisions": float(np.mean([e for ch in chains for e in ch["empty"]]))}
+            "share_empty_revisions": float(np.mean([e for ch in chains for e in ch["empty"]])),
+            # the genre's form only (no gold): critiques that start as the corpus's do
+            "share_critiques_in_genre": float(np.mean([c.startswith("the response ") for ch in chains
+                                                       for c in ch["critiques"]]))}
