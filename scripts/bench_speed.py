@@ -90,7 +90,8 @@ def _ppo_dir(out: Path, work: Path) -> Path:
     return work
 
 
-def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int, eval_prompts: int) -> Any:
+def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int, eval_prompts: int,
+                ppo_epochs: int = 2) -> Any:
     """The run's config with one PPO run against its first RM (beta 0.05), sized for timing."""
     import dataclasses
 
@@ -102,12 +103,13 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
     rc = load_config(out / "rm" / "config.yaml")
     rm_name = next(iter(read_json(out / "rm" / "metrics.json")["models"]))
     run = PPORun(name="bench", reward=rm_name, steps=steps, batch_size=batch, minibatch_size=minibatch,
-                 kl_coef=0.05, eval_every=steps, checkpoint_every=steps)
+                 kl_coef=0.05, eval_every=steps, checkpoint_every=steps, ppo_epochs=ppo_epochs)
     ev = EvalConfig(n_prompts=eval_prompts, samples_per_prompt=4)
     return dataclasses.replace(rc, threads=threads, stages=("ppo",), ppo=PPOConfig(runs=(run,), eval=ev))
 
 
-def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str]) -> dict[str, Any]:
+def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str], ppo_epochs: int = 2
+              ) -> dict[str, Any]:
     """Seconds per 1,000 responses: our PPO (stage code, in this process) and TRL's GRPO / RLOO with the same
     SFT model, reward callable (the normalised RM, missing-EOS penalty), completions per step, response length
     limit, learning rate and beta; TRL's group size ``group``. Evaluations excluded on both sides."""
@@ -125,7 +127,7 @@ def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str])
     from pipeline.run import run_stage
     from pipeline.stages.world import load_prompts
 
-    rc = _ppo_config(out, batch, 16, steps, torch.get_num_threads(), 16)
+    rc = _ppo_config(out, batch, 16, steps, torch.get_num_threads(), 16, ppo_epochs)
     spec = rc.ppo.runs[0]
     result: dict[str, Any] = {"settings": {"completions_per_step": batch, "trl_num_generations": group,
                                            "ppo_prompts_per_step": batch, "ppo_minibatch": spec.minibatch_size,
@@ -232,7 +234,7 @@ COMPETITOR = ("import torch, time\ntorch.set_num_threads(2)\na = torch.randn(512
               "t = time.time()\nwhile time.time() - t < 900:\n    a @ a\n")
 
 
-def bench_share(out: Path, steps: int, settings: list[str]) -> dict[str, Any]:
+def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[str, Any]:
     """Wall seconds of a PPO slice (the stage's train + eval time, startup excluded) alone and beside a competing
     2-thread torch matmul process, per thread setting ("1", "2": OpenMP threads spinning while they wait,
     "2-passive": OMP_WAIT_POLICY=PASSIVE, "auto": the default of ``threads: 0``). Each slice runs in a fresh process so OpenMP settings take effect."""
@@ -254,21 +256,24 @@ def bench_share(out: Path, steps: int, settings: list[str]) -> dict[str, Any]:
             env["OMP_WAIT_POLICY"] = "PASSIVE"
         elif setting in ("1", "2"):
             env["OMP_WAIT_POLICY"] = "ACTIVE"  # OpenMP's spin-then-sleep default, as before run.py set one
-        row = {}
-        for beside in (False, True):
-            rival = subprocess.Popen([sys.executable, "-c", COMPETITOR]) if beside else None
-            try:
-                if rival:
-                    time.sleep(1.0)
-                subprocess.run([sys.executable, "-m", "pipeline", "ppo", "--config", str(work / "slice.yaml"),
-                                "--out", str(work), "--force"], check=True, env=env, cwd=REPO,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            finally:
-                if rival:
-                    rival.kill()
-                    rival.wait()
-            m = read_json(work / "ppo" / "bench" / "metrics.json")
-            row["beside_matmul_s" if beside else "alone_s"] = m["wall_s"]
+        walls: dict[str, list[float]] = {"alone": [], "beside_matmul": []}
+        for _ in range(reps):
+            for beside in (False, True):
+                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR]) if beside else None
+                try:
+                    if rival:
+                        time.sleep(1.0)
+                    subprocess.run([sys.executable, "-m", "pipeline", "ppo", "--config", str(work / "slice.yaml"),
+                                    "--out", str(work), "--force"], check=True, env=env, cwd=REPO,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                finally:
+                    if rival:
+                        rival.kill()
+                        rival.wait()
+                walls["beside_matmul" if beside else "alone"].append(
+                    read_json(work / "ppo" / "bench" / "metrics.json")["wall_s"])
+        row = {"alone_s": statistics.median(walls["alone"]), "beside_matmul_s": statistics.median(walls["beside_matmul"]),
+               "alone_all": walls["alone"], "beside_matmul_all": walls["beside_matmul"]}
         row["slowdown"] = row["beside_matmul_s"] / row["alone_s"]
         result[setting] = row
         print(f"share {setting}: alone {row['alone_s']:.1f} s, beside a 2-thread matmul job "
@@ -295,8 +300,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--group", type=int, default=4, help="TRL's completions per prompt")
     p.add_argument("--ppo-steps", type=int, default=10, help="steps per method")
     p.add_argument("--methods", default="grpo,rloo")
-    p.add_argument("--share-steps", type=int, default=10, help="PPO steps of the CPU-sharing slice")
+    p.add_argument("--ppo-epochs", type=int, default=2, help="our PPO's passes over each batch (TRL's: 1)")
+    p.add_argument("--share-steps", type=int, default=20, help="PPO steps of the CPU-sharing slice")
     p.add_argument("--share-settings", default="1,2,2-passive,auto")
+    p.add_argument("--share-reps", type=int, default=2, help="alone/beside pairs per setting (median)")
     args = p.parse_args(argv)
 
     from pipeline.run import quiet_libraries
@@ -315,13 +322,15 @@ def main(argv: list[str] | None = None) -> int:
         data["sampler"] = bench_sampler(out, [int(b) for b in args.batches.split(",")], args.new_tokens, args.reps)
         _write(path, data)
     if "ppo" in sections:
-        data["ppo"] = bench_ppo(out, args.ppo_batch, args.group, args.ppo_steps, args.methods.split(","))
+        key = "ppo" if args.ppo_epochs == 2 else f"ppo_epochs_{args.ppo_epochs}"
+        data[key] = bench_ppo(out, args.ppo_batch, args.group, args.ppo_steps, args.methods.split(","),
+                              args.ppo_epochs)
         _write(path, data)
     if "flops" in sections:
         data["flops"] = bench_flops(["micro", "small"], args.reps)
         _write(path, data)
     if "share" in sections:
-        data["share"] = bench_share(out, args.share_steps, args.share_settings.split(","))
+        data["share"] = bench_share(out, args.share_steps, args.share_settings.split(","), args.share_reps)
         _write(path, data)
     print(f"wrote {path}")
     return 0
