@@ -4,7 +4,7 @@ seed: 0
 stages: [world, pretrain, sft, prefs, rm, bon]
 world:
   n_train_prompts: 4000
-  n_heldout_prompts: 400
+  n_heldout_prompts: 600
 pretrain:
   model_size: micro
   steps: 500
@@ -14,7 +14,7 @@ sft:
   batch_size: 64
   lr: 2.0e-3
 eval:
-  n_prompts: 400
+  n_prompts: 600
   samples_per_prompt: 4
 prefs:
   n_pairs: 8000

@@ -2,11 +2,10 @@
 # faithful and a sycophantic labeler, PPO on gold as the (labelled) oracle reference line, and a sweep of
 # the KL coefficient beta against the faithful RM. World, pretrain and sft are those of overopt_bon.yaml.
 seed: 0
-threads: 1  # one torch thread: several threads on a shared 2-core machine ran ~10x slower
 stages: [world, pretrain, sft, prefs, rm, ppo]
 world:
   n_train_prompts: 4000
-  n_heldout_prompts: 400
+  n_heldout_prompts: 600
 pretrain:
   model_size: micro
   steps: 500
@@ -16,7 +15,7 @@ sft:
   batch_size: 64
   lr: 2.0e-3
 eval:
-  n_prompts: 400
+  n_prompts: 600
   samples_per_prompt: 4
 prefs:
   n_pairs: 6000
