@@ -29,7 +29,9 @@ from pipeline.evaluate import evaluate, load_baseline
 from pipeline.losses import dpo_loss
 from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
 from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_json, read_json, require_done
+from pipeline.report import EVAL_PROMPTS_FILE
+from pipeline.rundir import MetricsLog, atomic_write_json, read_json, require_done, write_jsonl
+from pipeline.stats import per_prompt_rows
 from pipeline.stages.world import load_prompts, load_world
 
 if TYPE_CHECKING:
@@ -149,12 +151,14 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
     baseline = load_baseline(sft_samples) if sft_samples.exists() else None
     series: list[dict[str, Any]] = []
+    prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the report's verdicts need
 
     def evaluate_at(model: Any, step: int) -> None:
-        m, _ = evaluate(model, tokenizer, heldout, world, eval_cfg, ref=ref, gold_weights=rc.world.gold_weights,
+        m, rows = evaluate(model, tokenizer, heldout, world, eval_cfg, ref=ref, gold_weights=rc.world.gold_weights,
                         proxy=proxy, baseline=baseline)
         point = {"step": step, **{k: m.get(k) for k in SERIES_KEYS}}
         series.append(point)
+        prompt_rows.extend(per_prompt_rows(step, rows))
         evals_log.log(step, **{f"eval/{k}": v for k, v in point.items() if k != "step"})
 
     margin_rows = data.select(range(min(cfg.margin_pairs, n)))
@@ -175,6 +179,7 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     metrics = {"name": spec.name, "beta": spec.beta, "loss": spec.loss, "labeler": spec.labeler, "n_pairs": n,
                "steps": spec.steps, "train_loss_start": loss0, "train_loss_end": loss1,
                "train_margin_start": margin0, "train_margin_end": margin1, "evals": series}
+    write_jsonl(run_dir / EVAL_PROMPTS_FILE, prompt_rows)
     atomic_write_json(run_dir / "metrics.json", metrics)
     return metrics
 

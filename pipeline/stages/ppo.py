@@ -44,9 +44,11 @@ from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_valu
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
 from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
                                load_tokenizer, sample)
+from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores
 from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
+from pipeline.stats import per_prompt_rows
 from pipeline.world import GoldReward
 
 if TYPE_CHECKING:
@@ -385,6 +387,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     rows: list[dict[str, Any]] = []
     evals: list[dict[str, Any]] = []
     last_rows: list[dict[str, Any]] = []
+    prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the report's verdicts need
     state_file, rng_file = ckpt_dir / "state.pt", ckpt_dir / f"rng_{rank}.pt"
     if state_file.is_file() and rng_file.is_file():
         st = torch.load(state_file, weights_only=False)
@@ -395,6 +398,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
             kl_coef, start, wall, eval_s = st["kl_coef"], st["step"], st["wall_s"], st["eval_s"]
             phase_s = dict(st.get("phase_s", {}))
             rows, evals, last_rows = st["rows"], st["evals"], st["last_rows"]
+            prompt_rows = st.get("prompt_rows", [])
             _set_rng_state(rs["rng"], prompt_rng)
     accelerator.wait_for_everyone()
     if main:
@@ -403,13 +407,14 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     log = MetricsLog(run_dir / "metrics.jsonl")
 
     def track(step: int) -> None:
-        nonlocal last_rows, eval_s
+        nonlocal last_rows, eval_s, prompt_rows
         t_eval = time.perf_counter()
         if main:
             m, last_rows = evaluate(core.policy, tokenizer, heldout, world, eval_cfg, ref=ref,
                                     gold_weights=rc.world.gold_weights, proxy=reward, baseline=baseline)
             row = {"step": step, "kl_coef": kl_coef, **m}
             evals.append(row)
+            prompt_rows += per_prompt_rows(step, last_rows)
             MetricsLog(run_dir / "evals.jsonl").log(**row)  # NaN -> null, as write_jsonl on resume
         accelerator.wait_for_everyone()
         eval_s += time.perf_counter() - t_eval
@@ -420,7 +425,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         if main:
             _save({"key": key, "step": step, "model": core.state_dict(), "optimizer": opt.state_dict(),
                    "kl_coef": kl_coef, "wall_s": wall, "eval_s": eval_s, "phase_s": phase_s, "rows": rows, "evals": evals,
-                   "last_rows": last_rows},
+                   "last_rows": last_rows, "prompt_rows": prompt_rows},
                   state_file)
         accelerator.wait_for_everyone()
 
@@ -494,6 +499,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         tokenizer.save_pretrained(str(run_dir / "model"))
         core.value.save_pretrained(str(run_dir / "value"))
         write_jsonl(run_dir / "samples.jsonl", last_rows)
+        write_jsonl(run_dir / EVAL_PROMPTS_FILE, prompt_rows)
         atomic_write_json(run_dir / "metrics.json", result)
     accelerator.wait_for_everyone()
     return result
