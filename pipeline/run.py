@@ -27,11 +27,13 @@ from pipeline.evaluate import EvalConfig
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
 from pipeline.stages import bon, dpo, ppo, prefs, pretrain, rm, sft, world
+from pipeline.stages import prm
 from pipeline.stages import cai_rl, cai_sl
 
 StageFn = Callable[["RunConfig", Path, Path], dict[str, Any]]
 STAGES: dict[str, StageFn] = {"world": world.run, "pretrain": pretrain.run, "sft": sft.run, "prefs": prefs.run,
                               "rm": rm.run, "bon": bon.run, "ppo": ppo.run, "dpo": dpo.run}
+STAGES["prm"] = prm.run
 STAGES |= {"cai_sl": cai_sl.run, "cai_rl": cai_rl.run}
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
                 "over_refusal_rate", "mean_length")
@@ -53,6 +55,7 @@ class RunConfig:
     bon: bon.Config = field(default_factory=bon.Config)  # best-of-n sweep
     dpo: dpo.Config = field(default_factory=dpo.Config)  # direct preference optimisation runs
     ppo: ppo.Config = field(default_factory=ppo.Config)  # PPO runs with a KL penalty
+    prm: prm.Config = field(default_factory=prm.Config)  # process vs outcome reward models, best-of-N
     cai_sl: cai_sl.Config = field(default_factory=cai_sl.Config)  # SL-CAI: critique-revision chains, fine-tuning
     cai_rl: cai_rl.Config = field(default_factory=cai_rl.Config)  # RL-CAI: AI feedback, soft-label PM, PPO
     eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness
