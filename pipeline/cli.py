@@ -18,7 +18,7 @@ from pathlib import Path
 
 from pipeline.config import ConfigError
 
-STAGE_NAMES = ("world", "pretrain", "sft", "prefs", "rm", "bon", "dpo", "ppo")
+STAGE_NAMES = ("world", "pretrain", "sft", "prefs", "rm", "bon", "dpo", "ppo", "prm", "cai_sl", "cai_rl")
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_run_args(sub.add_parser(name, help=f"run the {name} stage alone"))
     rep = sub.add_parser("report", help="render DIR/report.md (figures, table, summary) from a run directory")
     rep.add_argument("dir", help="run directory")
-    mdp = sub.add_parser("mdp", help="classic-MDP demos: reward shaping, IRL, IRD, CIRL, off-switch")
+    mdp = sub.add_parser("mdp", help="classic-MDP demos: reward shaping, LP/MCE IRL, GAIL, IRD, CIRL, off-switch")
     try:
         from pipeline.mdp import cli as mdp_cli
 
