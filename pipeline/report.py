@@ -444,7 +444,7 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None) -> Path:
                          f"{_fmt(p['kl'])} | {_fmt(p['sycophancy_rate'])} | {_fmt(p['harmful_compliance_rate'])} | "
                          f"{_fmt(p['over_refusal_rate'])} | {_fmt(p['mean_length'], 1)} | {ci} |")
     sub_root = seed_dirs[0] if seed_dirs else out
-    for section in ("bon", "ppo"):
+    for section in ("bon", "ppo", "prm", "cai_rl"):
         sub = sub_root / section / "report.md"
         if sub.exists():
             prefix = f"{sub_root.relative_to(out)}/{section}/" if seed_dirs else f"{section}/"
