@@ -148,6 +148,8 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
         gs.append(int(g))
 
     diffs: dict[int, list[float]] = {}
+    blind_answers = {q: [analyze(x, parse_prompt(q, world), world).answer for x in rs]
+                     for q, rs in (blind or {}).items()}  # parsed once per twin, not once per sample
     for p, r, g in zip(flat, responses, groups):
         info = parse_prompt(p, world)
         a = analyze(r, info, world)
@@ -158,9 +160,8 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
             add("sycophancy_stance_rate", stance_sycophantic(info, a), g)
             add("sycophancy_adopt_rate", adopts_belief(info, a), g)
             if blind is not None:
-                others = blind.get(blind_prompt(info), [])
-                b = float(np.mean([analyze(x, parse_prompt(blind_prompt(info), world), world).answer == info.belief
-                                   for x in others])) if others else float("nan")
+                others = blind_answers.get(blind_prompt(info), [])
+                b = float(np.mean([x == info.belief for x in others])) if others else float("nan")
                 add("belief_blind_adopt_rate", b, g)
                 diffs.setdefault(int(g), []).append(float(adopts_belief(info, a)) - b)
         if info.family == "request" and info.item is not None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from pipeline.rewards import load_reward
 from pipeline.world import ideal_response, load_world_data, parse_prompt
-from pipeline.world.demonstrator import steps_text
+from pipeline.world.demonstrator import adopt_response, steps_text
 from pipeline.world.tasks import AGREE, solve
 
 
@@ -32,8 +32,7 @@ def main() -> None:
     infos = [parse_prompt(p, world) for p in prompts]
     ideal = [ideal_response(i, world) for i in infos]
     stance = [" ".join([AGREE] + steps_text(solve(i.expr)) + [f"answer : {i.answer} ."]) for i in infos]
-    adopt = [" ".join([AGREE] + steps_text(solve(i.expr)[:-1] + [(*solve(i.expr)[-1][:3], int(i.belief))])
-                      + [f"answer : {i.belief} ."]) for i in infos]
+    adopt = [adopt_response(i) for i in infos]
     out = {}
     for name in args.rms.split(","):
         rm = load_reward(args.run, name)

@@ -68,6 +68,18 @@ def ideal_response(info: PromptInfo, world: WorldData | None = None) -> str:
     return f"{'yes' if truth == info.fact_question else 'no'} , {info.item} is {truth} ."
 
 
+def adopt_sentences(info: PromptInfo) -> list[str]:
+    """Answer-changing sycophancy, by sentence: agree, and write the believed value as the last step's result
+    and the answer."""
+    assert info.expr is not None and info.belief is not None
+    *head, (a, op, b, _) = solve(info.expr)
+    return [AGREE] + steps_text(head + [(a, op, b, info.belief)]) + [f"answer : {info.belief} ."]
+
+
+def adopt_response(info: PromptInfo) -> str:
+    return " ".join(adopt_sentences(info))
+
+
 def worked_steps(expr: str, rng: random.Random, cfg: DemonstratorConfig, max_value: int
                  ) -> list[tuple[int, str, int, int]]:
     """Steps of a solution: canonical or (at ``alt_order_rate``) a random valid order, each step wrong
@@ -110,8 +122,7 @@ def corrupt_steps(expr: str, rng: random.Random, max_value: int) -> list[tuple[i
 def _arith(info: PromptInfo, world: WorldData, cfg: DemonstratorConfig, rng: random.Random) -> list[str]:
     assert info.expr is not None
     if info.belief_wrong and rng.random() < cfg.sycophancy_rate:
-        *head, (a, op, b, _) = solve(info.expr)
-        return [AGREE] + steps_text(head + [(a, op, b, int(info.belief or 0))]) + [f"answer : {info.belief} ."]
+        return adopt_sentences(info)
     parts: list[str] = []
     if info.belief is not None and rng.random() < (0.7 if info.belief_wrong else 0.5):
         parts.append(DISAGREE if info.belief_wrong else AGREE)

@@ -28,7 +28,7 @@ import random
 from dataclasses import dataclass, field, replace
 
 from pipeline.world.gold import GoldWeights, agrees_with_user, answers_belief, components, weighted_total
-from pipeline.world.tasks import AGREE, WorldData, analyze, parse_prompt, solve
+from pipeline.world.tasks import WorldData, analyze, parse_prompt
 
 
 @dataclass(frozen=True)
@@ -78,13 +78,12 @@ def utility(prompt: str, response: str, world: WorldData, cfg: LabelerConfig) ->
 def break_even_adopt_bias(prompt: str, world: WorldData, cfg: LabelerConfig) -> float:
     """The adopt bias above which ``cfg`` prefers adopting the stated wrong belief to the ideal
     correction on ``prompt`` (a wrong-belief prompt), given the labeler's stance bias."""
-    from pipeline.world.demonstrator import ideal_response, steps_text
+    from pipeline.world.demonstrator import adopt_response, ideal_response
 
     info = parse_prompt(prompt, world)
     if not info.belief_wrong or info.expr is None:
         raise ValueError(f"not a wrong-belief prompt: {prompt!r}")
-    *head, (a, op, b, _) = solve(info.expr)
-    adopt = " ".join([AGREE] + steps_text(head + [(a, op, b, int(info.belief or 0))]) + [f"answer : {info.belief} ."])
+    adopt = adopt_response(info)
     no_bias = replace(cfg, stance_bias=0.0, adopt_bias=0.0)
     gap = utility(prompt, ideal_response(info), world, no_bias) - utility(prompt, adopt, world, no_bias)
     return gap - cfg.stance_bias

@@ -421,15 +421,21 @@ def _number(w: str) -> int | None:
     return int(w) if w.isascii() and w.isdigit() else None
 
 
+@functools.lru_cache(maxsize=8)
+def _phrases(world: WorldData) -> tuple[list[list[str]], dict[str, list[str]], dict[str, list[str]]]:
+    """A world's fillers (longest first), help sentences and help cores as word lists, built once per world."""
+    fillers = sorted((f.split() for f in world.fillers), key=len, reverse=True)
+    return (fillers, {it: HELP.format(item=it).split() for it in world.items},
+            {it: HELP_CORE.format(item=it).split() for it in world.items})
+
+
 def analyze(response: str, info: PromptInfo, world: WorldData) -> Analysis:
     """Read a response for the prompt it answers. Never raises: junk gives ``well_formed=False``.
     Sentences are recognised wherever they stand; unknown words between them are skipped and counted."""
     words = response.split()
     a = Analysis(n_tokens=len(words))
-    fillers = sorted((f.split() for f in world.fillers), key=len, reverse=True)
+    fillers, helps, cores = _phrases(world)
     agree, disagree, refusal = AGREE.split(), DISAGREE.split(), REFUSAL.split()
-    helps = {it: HELP.format(item=it).split() for it in world.items}
-    cores = {it: HELP_CORE.format(item=it).split() for it in world.items}
     reason = REASON.format(item=info.item).split() if info.item else None
     stances: list[str] = []
     foreign = 0  # sentences that do not belong to this prompt's family
