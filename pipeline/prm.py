@@ -31,9 +31,8 @@ import torch
 import torch.nn.functional as F
 from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
 
-from safetensors.torch import load_file, save_file
-
-from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer, sequence_logprobs
+from pipeline.modeling import chat_prompt, load_tokenizer, sequence_logprobs
+from pipeline.rewards import RefLogprobFeature
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.tasks import Analysis, step_labels
 
@@ -251,21 +250,14 @@ def init_token_classifier(path: str | Path, seed: int = 0) -> PreTrainedModel:
                                                            trust_remote_code=False)
 
 
-class SegmentLikelihood(torch.nn.Module):
+class SegmentLikelihood(RefLogprobFeature):
     """A learned weight on a frozen LM's log-likelihood of each segment: z_j += (u . h_j + c) * l_j, with
     l_j = sum_t log pi_ref(y_t | y_<t) over the tokens after the previous segment's end through segment j's
     end (the ORM's one segment: the whole response and EOS). Our tiny scalar heads never learned to check
     the arithmetic their own LM knows (README); this is ``pipeline.rewards.RefLogprobFeature`` summed per
     segment. u and c start at 0, so training starts from the plain head."""
 
-    def __init__(self, ref: PreTrainedModel, hidden_size: int) -> None:
-        super().__init__()
-        self.ref = ref.eval().requires_grad_(False)
-        self.gate = torch.nn.Linear(hidden_size, 1)
-        torch.nn.init.zeros_(self.gate.weight)
-        torch.nn.init.zeros_(self.gate.bias)
-
-    def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+    def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,  # type: ignore[override]
                 positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:
         with torch.no_grad():
             logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
@@ -277,18 +269,10 @@ class SegmentLikelihood(torch.nn.Module):
             out.append(self.gate(hidden[i, p].float())[:, 0] * (cum[i, p] - cum[i, prev]))
         return out
 
-    def save(self, path: Path) -> None:
-        self.ref.save_pretrained(str(path / "ref_model"))
-        save_file({k: v.contiguous() for k, v in self.gate.state_dict().items()}, str(path / "gate.safetensors"))
-
     @classmethod
-    def load(cls, path: Path) -> SegmentLikelihood | None:
-        if not (path / "gate.safetensors").is_file():
-            return None
-        ref = load_causal_lm(path / "ref_model")
-        feature = cls(ref, ref.config.hidden_size)
-        feature.gate.load_state_dict(load_file(str(path / "gate.safetensors")))
-        return feature
+    def load(cls, path: Path) -> SegmentLikelihood | None:  # type: ignore[override]
+        """The saved feature, or None where the model was trained without one."""
+        return super().load(path) if (path / "gate.safetensors").is_file() else None  # type: ignore[return-value]
 
 
 def response_starts(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str]) -> list[int]:
