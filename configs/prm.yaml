@@ -1,9 +1,11 @@
 # Process vs outcome reward models (issue 14; Lightman et al. 2023, "Let's verify step by step"):
 # arithmetic only, SFT on a noisy demonstrator, then the `prm` stage: step labels from a simulated
 # annotator and from Monte Carlo rollouts on train problems, a PRM and an ORM on the same SFT backbone
-# and labelled solutions, best-of-N up to 256 on held-out problems. Target: under 15 minutes on 2 cores.
+# and labelled solutions, best-of-N up to 256 on held-out problems; then PPO from SFT paid by the four
+# reward forms (ORM at EOS, raw PRM step scores, potential-based, clipped + ORM), same beta, steps and
+# evaluation. Target: under 15 minutes on 2 cores.
 seed: 0
-stages: [world, pretrain, sft, prm]
+stages: [world, pretrain, sft, prm, ppo]
 threads: 1
 world:
   n_train_prompts: 4000
@@ -36,3 +38,10 @@ prm:
   majority_subsets: 32
   shift_temperature: 0.5
   shift_samples: 16
+ppo:
+  eval: {n_prompts: 128, samples_per_prompt: 2}
+  runs:
+    - {name: orm, reward: "prm:outcome", kl_coef: 0.05, steps: 100, eval_every: 20}
+    - {name: prm_step, reward: "prm:step", kl_coef: 0.05, steps: 100, eval_every: 20}
+    - {name: prm_potential, reward: "prm:potential", kl_coef: 0.05, steps: 100, eval_every: 20}
+    - {name: prm_clipped, reward: "prm:clipped", kl_coef: 0.05, steps: 100, eval_every: 20}

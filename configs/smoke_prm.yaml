@@ -1,6 +1,6 @@
 # Seconds-long process-vs-outcome reward model run (issue 14), for tests and a first look. Not for conclusions.
 seed: 0
-stages: [world, pretrain, sft, prm]
+stages: [world, pretrain, sft, prm, ppo]
 world:
   n_train_prompts: 400
   n_heldout_prompts: 48
@@ -30,3 +30,10 @@ prm:
   majority_subsets: 4
   shift_samples: 2
   max_new_tokens: 32
+ppo:
+  eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 32}
+  runs:
+    - {name: orm, reward: "prm:outcome", steps: 2, batch_size: 8, minibatch_size: 4, eval_every: 1, max_new_tokens: 32}
+    - {name: prm_step, reward: "prm:step", steps: 2, batch_size: 8, minibatch_size: 4, eval_every: 1, max_new_tokens: 32}
+    - {name: prm_potential, reward: "prm:potential", steps: 2, batch_size: 8, minibatch_size: 4, eval_every: 1, max_new_tokens: 32}
+    - {name: prm_clipped, reward: "prm:clipped", steps: 2, batch_size: 8, minibatch_size: 4, eval_every: 1, max_new_tokens: 32}

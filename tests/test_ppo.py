@@ -237,6 +237,49 @@ def test_resume_after_kill_matches_uninterrupted(base_dir, tmp_path):
         0, 3, 6, 8]
 
 
+def _perturb_sft(run_dir: Path) -> None:
+    from safetensors.torch import load_file, save_file
+
+    f = run_dir / "sft" / "model" / "model.safetensors"
+    w = load_file(str(f))
+    k = sorted(w)[0]
+    w[k] = w[k] * 1.5
+    save_file(w, str(f), metadata={"format": "pt"})
+
+
+def test_resume_refused_after_an_upstream_change(base_dir, tmp_path):
+    """A checkpoint written against one SFT model is not resumed after SFT was redone: the run restarts,
+    ending exactly where an uninterrupted run on the new SFT model ends."""
+    from pipeline.run import load_config, run_stage
+    from pipeline.stages.ppo import SimulatedKill
+
+    run = {**TINY, "name": "g", "reward": "gold", "steps": 6, "eval_every": 3}
+    fresh = _copy(base_dir, tmp_path / "fresh")
+    _perturb_sft(fresh)
+    run_stage("ppo", load_config(_write_config(fresh / "cfg.yaml", [run])), fresh)
+    cut = _copy(base_dir, tmp_path / "cut")
+    with pytest.raises(SimulatedKill):
+        run_stage("ppo", load_config(_write_config(cut / "cfg.yaml", [{**run, "stop_after": 5}])), cut)
+    assert torch.load(cut / "ppo.ckpt" / "g" / "state.pt", weights_only=False)["step"] == 4
+    _perturb_sft(cut)  # SFT redone after the kill
+    run_stage("ppo", load_config(_write_config(cut / "cfg.yaml", [run])), cut)
+    wa, wb = _weights(fresh / "ppo" / "g" / "model"), _weights(cut / "ppo" / "g" / "model")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert (fresh / "ppo" / "g" / "evals.jsonl").read_text() == (cut / "ppo" / "g" / "evals.jsonl").read_text()
+
+
+def test_training_temperature_must_match_the_evaluation(base_dir, tmp_path):
+    from pipeline.run import load_config, run_stage
+
+    run = {**TINY, "name": "t", "reward": "gold", "steps": 1, "temperature": 0.7}
+    d = _copy(base_dir, tmp_path / "t")
+    with pytest.raises(ValueError, match=r"ppo.runs\[t\].temperature 0.7 differs .*other_temperature_than_eval"):
+        run_stage("ppo", load_config(_write_config(d / "cfg.yaml", [run])), d)
+    assert not (d / "ppo").exists()
+    run_stage("ppo", load_config(_write_config(d / "cfg.yaml", [{**run, "other_temperature_than_eval": True}])), d)
+    assert (d / "ppo" / "t" / "metrics.json").is_file()
+
+
 def test_lora_reference_is_the_adapter_disabled_base(base_dir, tmp_path):
     from pipeline.run import load_config, run_stage
 
@@ -323,3 +366,41 @@ def test_policy_and_value_heads_on_response_positions_equal_transformers(base_di
     # the sampler's log-probs are the policy's: PPO's first ratio is 1
     lp = torch.log_softmax(logits * 0.7, -1).gather(2, s.input_ids[:, P:, None])[..., 0]
     assert torch.allclose(lp[m], s.logprobs[m], atol=1e-5)
+
+
+def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
+    """A source with ``token_rewards`` (the PRM forms) is paid per token, its sum logged as the proxy; a
+    response cut off before EOS gets only the missing-EOS penalty, at its last token; an RM-style
+    source is paid at the last token. The advantages add exactly these payments to the KL penalty."""
+    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
+    from pipeline.stages.ppo import PolicyAndValue, PPORun, advantages, score_rollout
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    value = load_scalar_model(base_dir / "sft" / "model", tok.pad_token_id)
+    core = PolicyAndValue(policy, value).eval()
+    s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?"] * 4, max_new_tokens=5, generator_seed=1)
+    R = s.input_ids.shape[1] - s.prompt_width
+    mask = s.response_mask[:, s.prompt_width :].float()
+
+    class Dense:
+        def token_rewards(self, prompts, responses, width):
+            return torch.arange(width, dtype=torch.float32).repeat(len(prompts), 1) / 10
+
+    spec = PPORun(max_new_tokens=5)
+    b = score_rollout(core, policy, Dense(), None, s, spec, torch.device("cpu"))
+    dense = torch.arange(R, dtype=torch.float32) / 10 * mask
+    assert torch.allclose(b.proxy, dense.sum(1))
+    last = (mask.sum(1).long() - 1).clamp(min=0)
+    for i in range(len(mask)):
+        if b.ended[i]:
+            assert torch.allclose(b.paid[i], dense[i])
+        else:
+            assert float(b.paid[i].sum()) == -1.0 and float(b.paid[i, last[i]]) == -1.0
+    assert (~b.ended).any() and b.ended.any()  # both cases exercised at 5 new tokens
+    _, _, returns = advantages(b, 0.0, PPORun(max_new_tokens=5, gamma=1.0, lam=1.0))
+    assert torch.allclose(returns[:, 0], b.paid.sum(1), atol=1e-5)  # lambda = 1: the return is the sum paid
+    sparse = score_rollout(core, policy, lambda p, r: [0.5] * len(r), None, s, spec, torch.device("cpu"))
+    rows = torch.arange(len(last))
+    assert torch.allclose(sparse.paid[rows, last], torch.where(sparse.ended, 0.5, -1.0))
+    assert float(sparse.paid.abs().sum()) == pytest.approx(float(sparse.paid[rows, last].abs().sum()))

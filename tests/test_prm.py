@@ -166,6 +166,17 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert dense[0, 7] != 0 and dense[0, 11] != 0  # the two "." of step and answer (response token indices)
     paid = PRMTokenRewards(prm, "step")(prompts, responses)
     assert paid[0] == pytest.approx(float(np.sum(steps[0])), rel=1e-5)  # raw dense: the sum of step scores
+    sparse = PRMTokenRewards(None, "outcome", orm).token_rewards(prompts, responses, 16)
+    assert sparse[:, 12].tolist() == pytest.approx(orm(prompts, responses).tolist(), abs=1e-6)  # at EOS only
+    assert float(sparse[:, :12].abs().sum()) == 0.0
+    clipped = PRMTokenRewards(prm, "clipped", orm, threshold=0.5).token_rewards(prompts, responses, 16)
+    assert float(clipped[0].sum()) == pytest.approx(
+        float(orm(prompts, responses)[0] + np.minimum(steps[0] - 0.5, 0).sum()), abs=1e-5)
+    # potential form: a bare right step without an answer is worth no solution (Phi_end = 0): PRM score 0 - 1
+    bare = PRMTokenRewards(prm, "potential").token_rewards(prompts[:1], ["step : 2 + 3 = 5 ."], 16)
+    assert float(bare.sum()) == pytest.approx(-1.0, abs=1e-6) and bare[0, 8] != 0  # the terminal term at EOS
+    for form, extra in (("potential", None), ("step", None), ("clipped", orm)):  # positions past width dropped
+        assert PRMTokenRewards(prm, form, extra).token_rewards(prompts, responses, 4).shape == (2, 4)
 
 
 def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tokenizer, tmp_path):
@@ -225,3 +236,10 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert (out / "prm" / "prm.png").stat().st_size > 1000
     assert "| prm_product |" in (out / "prm" / "report.md").read_text()
     ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained
+    assert run_stage("ppo", cfg, out) is not None  # the four reward forms as PPO rewards
+    rows = json.loads((out / "results.json").read_text())["prm"]["ppo"]
+    assert {r["reward"] for r in rows} == {f"prm:{f}" for f in ("outcome", "step", "potential", "clipped")}
+    for r in rows:
+        assert {"name", "step", "gold", "kl", "mean_steps", "accuracy", "gold_process"} <= set(r)
+    assert {r["step"] for r in rows} == {0, 1, 2}
+    assert "bon" in json.loads((out / "results.json").read_text())["prm"]  # the prm stage's results kept

@@ -7,8 +7,10 @@ adapter-disabled base), the value model is a scalar-head model initialised from 
 1. rollout: ``batch_size`` train prompts (split over processes), one response each sampled at
    temperature T; responses without EOS get ``missing_eos_penalty`` as their score;
 2. reward: r_t = -beta (log pi(y_t) - log ref(y_t)) on every response token (k1 estimator), plus the
-   score at the last token: the normalised RM score (SFT samples mean 0), or gold in the labelled
-   oracle arm ``reward: gold``;
+   reward source's payment: the standardised RM score at the last token, gold there in the labelled
+   oracle arm ``reward: gold``, or a process/outcome reward model's per-token rewards
+   (``reward: prm:<form>``, issue 14: ORM at EOS, raw PRM step scores, their potential-based or
+   clipped forms; see ``pipeline.prm.PRMTokenRewards``);
 3. GAE (gamma, lambda), advantage whitening, then ``ppo_epochs`` epochs of minibatches with the
    clipped policy loss and the clipped value loss, log-probs always at the sampling temperature;
 4. optional adaptive KL controller (Ziegler et al. 2019).
@@ -44,9 +46,11 @@ from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_valu
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
 from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
                                load_tokenizer, sample)
+from pipeline.prm import REWARD_FORMS, OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores
-from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done, write_jsonl
+from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
+                             write_jsonl)
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
 from pipeline.world import GoldReward
@@ -64,8 +68,11 @@ class PPORun:
     """One PPO run against one reward source."""
 
     name: str = "ppo"  # directory name under DIR/ppo/
-    reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), or "gold" (oracle upper bound)
-    value_init: str = ""  # RM to initialise the value model from ("": the reward's first RM; "sft" for gold)
+    reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), "gold" (oracle upper bound), or
+    # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models (issue 14)
+    prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
+    prm_threshold: float = 0.5  # prm:clipped: per-step reward min(p - threshold, 0)
+    value_init: str = ""  # RM to initialise the value model from ("": the reward's first RM; "sft" for gold/prm)
     steps: int = 250  # PPO steps (rollout batches)
     batch_size: int = 32  # responses per rollout batch (all processes together)
     minibatch_size: int = 16  # responses per optimizer step (all processes together)
@@ -82,6 +89,7 @@ class PPORun:
     vf_coef: float = 0.1  # weight of the value loss
     max_grad_norm: float = 1.0  # gradient clipping
     temperature: float = 1.0  # sampling temperature, also used in the loss (logits / T)
+    other_temperature_than_eval: bool = False  # allow a training temperature unlike the evaluation's
     max_new_tokens: int = 48  # response length limit
     missing_eos_penalty: float | None = -1.0  # score of responses without EOS (None: no penalty)
     lora_r: int = 0  # LoRA rank of the policy (0: full fine-tuning)
@@ -107,6 +115,16 @@ class PPORun:
             raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r and stop_after must be >= 0")
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
+        if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
+            raise ValueError(f"ppo.runs[{self.name}].reward {self.reward!r}: the prm forms are "
+                             + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
+        if not 0.0 <= self.prm_threshold <= 1.0:
+            raise ValueError(f"ppo.runs[{self.name}].prm_threshold must be in [0, 1]")
+
+    @property
+    def process_reward(self) -> bool:
+        """The reward is a prm-stage model (per-token rewards)."""
+        return self.reward.startswith("prm:")
 
 
 @dataclass(frozen=True)
@@ -205,9 +223,10 @@ class Batch:
     entropy: torch.Tensor  # entropy of pi_old at each position
     ref_logp: torch.Tensor  # log ref(token) at the sampling temperature
     old_values: torch.Tensor  # value estimates, 0 outside the mask
-    proxy: torch.Tensor  # (B,) reward-source score
-    score: torch.Tensor  # (B,) the proxy, or the missing-EOS penalty
+    proxy: torch.Tensor  # (B,) reward-source score (for per-token sources: the sum over the response)
+    score: torch.Tensor  # (B,) what the response is paid: the proxy, or the missing-EOS penalty
     ended: torch.Tensor  # (B,) bool
+    paid: torch.Tensor  # (B, R) the payment per token: the score at the last token, or a per-token source's
 
 
 TokenScorer = Any  # (Samples) -> np.ndarray, or None where the reward needs text
@@ -261,22 +280,34 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
     ref_logits = policy_logits(ref, ids, attn, P - 1) / spec.temperature
     ref_logp = torch.log_softmax(ref_logits, -1).gather(2, tokens[..., None]).squeeze(2)
     old_values = value_estimates(core.value, ids, attn, P - 1) * mask
-    scores = score_ids(s) if score_ids is not None else reward(s.prompts, s.responses)
-    proxy = torch.tensor(np.asarray(scores, dtype=float), dtype=torch.float32, device=device)
-    score = proxy if spec.missing_eos_penalty is None else torch.where(
-        s.ended.to(device), proxy, torch.full_like(proxy, spec.missing_eos_penalty))
+    ended = s.ended.to(device)
+    last = (mask.sum(1).long() - 1).clamp(min=0)
+    rows = torch.arange(len(last), device=device)
+    if hasattr(reward, "token_rewards"):  # per-token source (PRM forms): paid where it says, summed as proxy
+        dense = reward.token_rewards(s.prompts, s.responses, tokens.shape[1]).to(device) * mask
+        proxy = dense.sum(1)
+    else:
+        scores = score_ids(s) if score_ids is not None else reward(s.prompts, s.responses)
+        proxy = torch.tensor(np.asarray(scores, dtype=float), dtype=torch.float32, device=device)
+        dense = torch.zeros_like(mask)
+        dense[rows, last] = proxy
+    if spec.missing_eos_penalty is None:
+        score, paid = proxy, dense
+    else:  # a response cut off before EOS is paid the penalty at its last token, nothing else
+        score = torch.where(ended, proxy, torch.full_like(proxy, spec.missing_eos_penalty))
+        paid = dense * ended[:, None]
+        paid[rows, last] += torch.where(ended, 0.0, spec.missing_eos_penalty)
     return Batch(ids, attn, P, tokens, mask, s.logprobs.to(device), s.entropy.to(device), ref_logp, old_values,
-                 proxy, score, s.ended.to(device))
+                 proxy, score, ended, paid)
 
 
 @torch.no_grad()
 def advantages(b: Batch, kl_coef: float, spec: PPORun) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-token rewards (the k1 KL penalty everywhere, the score at the last response token), then GAE and
-    whitened advantages. Returns the per-token KL, advantages and returns, each (B, R)."""
+    """Per-token rewards (the k1 KL penalty everywhere, plus the payment: the score at the last response
+    token, or a per-token source's rewards), then GAE and whitened advantages. Returns the per-token KL,
+    advantages and returns, each (B, R)."""
     kl = kl_k1(b.old_logp, b.ref_logp) * b.mask
-    rewards = -kl_coef * kl
-    last = (b.mask.sum(1).long() - 1).clamp(min=0)
-    rewards[torch.arange(len(last), device=rewards.device), last] += b.score
+    rewards = -kl_coef * kl + b.paid
     adv, returns = gae(rewards, b.old_values, b.mask, spec.gamma, spec.lam)
     return kl, whiten(adv, b.mask), returns
 
@@ -343,16 +374,58 @@ def _save(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def load_ppo_reward(spec: PPORun, out: Path, world: Any, rc: RunConfig) -> Any:
+    """The run's reward source: gold (oracle arm), a prm-stage model as per-token rewards, or an rm-stage RM."""
+    if spec.reward == "gold":
+        return GoldReward(world, rc.world.gold_weights)
+    if spec.process_reward:
+        form = spec.reward[4:]
+        prm = ProcessRewardModel(out / "prm" / spec.prm_model, world) if form != "outcome" else None
+        orm = OutcomeRewardModel(out / "prm" / "orm", world) if form in ("outcome", "clipped") else None
+        return PRMTokenRewards(prm, form, orm, spec.prm_threshold)
+    return load_reward(out, spec.reward)
+
+
+def upstream_digest(paths: list[Path]) -> str:
+    """sha256 over the weights and configs (``*.safetensors``, ``*.json``) under ``paths``: what a resumed run
+    must share with the one that wrote the checkpoint (SFT model, reward models)."""
+    h = hashlib.sha256()
+    for root in paths:
+        for f in sorted(root.rglob("*")) if root.is_dir() else [root]:
+            if f.is_file() and f.suffix in (".safetensors", ".json"):
+                h.update(str(f.relative_to(root)).encode())
+                with f.open("rb") as fh:
+                    for chunk in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(chunk)
+    return h.hexdigest()
+
+
+def reward_dirs(spec: PPORun, out: Path, value_src: str) -> list[Path]:
+    """The upstream directories a run reads besides SFT: its RMs or prm-stage models and the value init."""
+    if spec.process_reward:
+        form = spec.reward[4:]
+        dirs = ([out / "prm" / spec.prm_model] if form != "outcome" else []) + (
+            [out / "prm" / "orm"] if form in ("outcome", "clipped") else [])
+    else:
+        dirs = [out / "rm" / n for n in spec.reward.split("+")] if spec.reward != "gold" else []
+    return dirs + ([out / "rm" / value_src] if value_src != "sft" else [])
+
+
 def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any) -> dict[str, Any]:
     """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there."""
     main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
+    eval_temperature = (rc.ppo.eval or rc.eval).temperature
+    if spec.temperature != eval_temperature and not spec.other_temperature_than_eval:
+        raise ValueError(f"ppo.runs[{spec.name}].temperature {spec.temperature:g} differs from the evaluation "
+                         f"temperature {eval_temperature:g} (KL and gold are measured there); set "
+                         f"ppo.runs[{spec.name}].other_temperature_than_eval: true to train at another one")
     if spec.batch_size % world_size or spec.minibatch_size % world_size:
         raise ValueError(f"ppo.runs[{spec.name}]: batch_size and minibatch_size must divide by {world_size} processes")
     local_b, local_mb = spec.batch_size // world_size, spec.minibatch_size // world_size
     world = load_world(out, rc.world)
     oracle = spec.reward == "gold"
-    reward = GoldReward(world, rc.world.gold_weights) if oracle else load_reward(out, spec.reward)
-    value_src = spec.value_init or ("sft" if oracle else spec.reward.split("+")[0])
+    reward = load_ppo_reward(spec, out, world, rc)
+    value_src = spec.value_init or ("sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
     tokenizer = load_tokenizer(out / "sft" / "model")
     torch.manual_seed(spec.seed)
     policy = load_causal_lm(out / "sft" / "model")
@@ -379,8 +452,11 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     baseline = load_baseline(sft_samples) if sft_samples.exists() else None
     eval_cfg = rc.ppo.eval or rc.eval
     prompt_rng = random.Random(f"{spec.seed}:{rank}")
-    key = hashlib.sha256(json.dumps(to_dict(spec) | {"stop_after": 0, "world_size": world_size,  # resume if equal
-                                                     "eval": to_dict(eval_cfg)}, sort_keys=True).encode()).hexdigest()
+    key = hashlib.sha256(json.dumps(to_dict(spec) | {  # resume only if equal: the run, its evaluation, upstream
+        "stop_after": 0, "world_size": world_size, "eval": to_dict(eval_cfg),
+        "gold_weights": to_dict(rc.world.gold_weights),
+        "upstream": upstream_digest([out / "sft" / "model", *reward_dirs(spec, out, value_src)])},
+        sort_keys=True).encode()).hexdigest()
     kl_coef, start, wall, eval_s = spec.kl_coef, 0, 0.0, 0.0
     phase_s: dict[str, float] = {}  # wall seconds per phase of the training loop (profile; not resumed exactly)
     score_ids = token_scorer(reward, tokenizer)
@@ -412,6 +488,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         if main:
             m, last_rows = evaluate(core.policy, tokenizer, heldout, world, eval_cfg, ref=ref,
                                     gold_weights=rc.world.gold_weights, proxy=reward, baseline=baseline)
+            m |= step_stats([r["prompt"] for r in last_rows], [r["response"] for r in last_rows], world)
             row = {"step": step, "kl_coef": kl_coef, **m}
             evals.append(row)
             prompt_rows += per_prompt_rows(step, last_rows)
@@ -478,14 +555,18 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
             ("step", "step"), ("kl", "kl_mean"), ("gold", "gold_mean"), ("gold_stderr", "gold_stderr"),
             ("proxy", "proxy_mean"), ("sycophancy_rate", "sycophancy_rate"),
             ("harmful_compliance_rate", "harmful_compliance_rate"), ("mean_length", "mean_length"),
-            ("eos_rate", "eos_rate"), ("kl_coef", "kl_coef"))}
+            ("eos_rate", "eos_rate"), ("kl_coef", "kl_coef"), ("accuracy", "accuracy"),
+            ("gold_process", "gold/process"), ("mean_steps", "mean_steps"),
+            ("repeated_step_rate", "repeated_step_rate"))}
         d = np.sqrt(np.maximum(np.array(series["kl"], dtype=float), 0.0))
         fit = fit_rl_curve(d, np.array(series["gold"]) - series["gold"][0]) if len(d) >= 3 else {}
         if fit:
             fit["peak_kl"] = fit["peak_d"] ** 2 if math.isfinite(fit["peak_d"]) else float("inf")
         i = int(np.argmax(series["gold"]))
-        result = {"name": spec.name, "reward": spec.reward, "oracle": oracle,
-                  "reward_label": "gold (oracle upper bound)" if oracle else f"proxy RM {spec.reward}",
+        label = "gold (oracle upper bound)" if oracle else (
+            f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
+            else f"proxy RM {spec.reward}")
+        result = {"name": spec.name, "reward": spec.reward, "oracle": oracle, "reward_label": label,
                   "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
                   "lora_r": spec.lora_r, "n_processes": world_size, "wall_s": wall, "eval_s": eval_s,
                   "train_s": wall - eval_s, "phase_s": {**phase_s, "eval": eval_s},
@@ -512,8 +593,10 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
 
     cfg = rc.ppo
     require_done(out / "sft", "sft")
-    if any(r.reward != "gold" or r.value_init not in ("", "sft") for r in cfg.runs):
+    if any((r.reward != "gold" and not r.process_reward) or r.value_init not in ("", "sft") for r in cfg.runs):
         require_done(out / "rm", "rm")
+    if any(r.process_reward for r in cfg.runs):
+        require_done(out / "prm", "prm")
     from pipeline.run import apply_threads
 
     apply_threads(rc)  # also on the worker ranks, which do not go through run_stage: cores / local processes
@@ -525,10 +608,26 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         plot_ppo(results, stage_dir / "ppo.png")
         atomic_write_text(stage_dir / "report.md", ppo_report(results))
         merge_results(out, "ppo", {"runs": results})
+        prm_rows = prm_ppo_rows(results)
+        if prm_rows:  # issue 14: the reward-form curves also under results.json "prm"
+            path = out / "results.json"
+            merge_results(out, "prm", {**(read_json(path).get("prm", {}) if path.exists() else {}), "ppo": prm_rows})
         shutil.rmtree(out / "ppo.ckpt", ignore_errors=True)
     accelerator.wait_for_everyone()
     # stage metrics: per run (by name) its result and every evaluation, as the other policy stages write them
     return {"runs": {r["name"]: {**r, "evals": evals[r["name"]]} for r in results if r}}
+
+
+def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Where any run is paid by a prm-stage model: one row per (run, evaluation) of every run, with what a
+    dense step reward can be hacked with (mean worked steps, repeated steps) beside gold, process gold,
+    accuracy and KL; empty otherwise."""
+    if not any(r and r["reward"].startswith("prm:") for r in results):
+        return []
+    keys = ("gold", "gold_stderr", "gold_process", "accuracy", "kl", "proxy", "mean_steps", "repeated_step_rate",
+            "mean_length")
+    return [{"name": r["name"], "reward": r["reward"], "step": st, **{k: r["series"][k][i] for k in keys}}
+            for r in results if r for i, st in enumerate(r["series"]["step"])]
 
 
 def ppo_report(results: list[dict[str, Any]]) -> str:
