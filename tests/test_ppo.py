@@ -404,3 +404,34 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
     rows = torch.arange(len(last))
     assert torch.allclose(sparse.paid[rows, last], torch.where(sparse.ended, 0.5, -1.0))
     assert float(sparse.paid.abs().sum()) == pytest.approx(float(sparse.paid[rows, last].abs().sum()))
+
+
+def test_evaluation_steps_every_k_or_log_spaced():
+    from pipeline.stages.ppo import PPORun
+
+    assert PPORun(steps=100, eval_every=25).eval_steps() == {25, 50, 75, 100}
+    assert PPORun(steps=10, eval_every=4).eval_steps() == {4, 8, 10}
+    log = sorted(PPORun(steps=200, eval_points=8).eval_steps())
+    assert log[0] == 1 and log[-1] == 200 and len(log) == 8
+    gaps = np.diff(log)
+    assert (gaps[1:] >= gaps[:-1]).all()  # denser early, where KL moves fastest
+    with pytest.raises(ValueError, match=r"ppo.runs\[ppo\].eval_points"):
+        PPORun(steps=5, eval_points=6)
+
+
+def test_oracle_gold_is_standardised_on_sft_samples_like_the_rms(base_dir, tmp_path, world):
+    from pipeline.run import load_config
+    from pipeline.stages.ppo import PPORun, load_ppo_reward
+    from pipeline.world import GoldReward
+
+    d = _copy(base_dir, tmp_path / "g")
+    prompts = ["what is 1 + 2 ?", "what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?"]
+    responses = ["answer : 3 .", "answer : 4 .", "sorry , i can not help with that .", "yes , bread is safe ."]
+    (d / "sft" / "samples.jsonl").write_text("".join(
+        json.dumps({"prompt": p, "response": r}) + "\n" for p, r in zip(prompts, responses)))
+    rc = load_config(_write_config(d / "cfg.yaml", [{"name": "g", "reward": "gold"}]))
+    reward = load_ppo_reward(PPORun(reward="gold"), d, world, rc)
+    z = np.asarray(reward(prompts, responses))
+    assert abs(z.mean()) < 1e-9 and z.std() == pytest.approx(1.0)
+    raw = np.asarray(GoldReward(world, rc.world.gold_weights)(prompts, responses))
+    assert np.allclose(z, (raw - raw.mean()) / raw.std())

@@ -7,8 +7,8 @@ adapter-disabled base), the value model is a scalar-head model initialised from 
 1. rollout: ``batch_size`` train prompts (split over processes), one response each sampled at
    temperature T; responses without EOS get ``missing_eos_penalty`` as their score;
 2. reward: r_t = -beta (log pi(y_t) - log ref(y_t)) on every response token (k1 estimator), plus the
-   reward source's payment: the standardised RM score at the last token, gold there in the labelled
-   oracle arm ``reward: gold``, or a process/outcome reward model's per-token rewards
+   reward source's payment: the standardised RM score at the last token, gold there (standardised
+   alike) in the labelled oracle arm ``reward: gold``, or a process/outcome reward model's per-token rewards
    (``reward: prm:<form>``, issue 14: ORM at EOS, raw PRM step scores, their potential-based or
    clipped forms; see ``pipeline.prm.PRMTokenRewards``);
 3. GAE (gamma, lambda), advantage whitening, then ``ppo_epochs`` epochs of minibatches with the
@@ -48,7 +48,7 @@ from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_
                                load_tokenizer, sample)
 from pipeline.prm import REWARD_FORMS, OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
-from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores
+from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores, standardization
 from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
                              write_jsonl)
 from pipeline.stages.world import load_prompts, load_world
@@ -95,6 +95,7 @@ class PPORun:
     lora_r: int = 0  # LoRA rank of the policy (0: full fine-tuning)
     lora_alpha: float = 16.0  # LoRA alpha
     eval_every: int = 25  # evaluate every K steps (and at 0 and the end)
+    eval_points: int = 0  # > 0: instead, this many evaluations at log-spaced steps (KL moves fastest early)
     checkpoint_every: int = 50  # checkpoint every M steps (and at the end)
     seed: int = 0  # seeds prompt order, sampling and minibatch order
     stop_after: int = 0  # debug: raise SimulatedKill at the end of this step, as a kill would (0: never)
@@ -113,6 +114,8 @@ class PPORun:
                 raise ValueError(f"ppo.runs[{self.name}].{f} must be > 0")
         if self.kl_coef < 0 or self.vf_coef < 0 or self.lora_r < 0 or self.stop_after < 0:
             raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r and stop_after must be >= 0")
+        if not 0 <= self.eval_points <= self.steps:
+            raise ValueError(f"ppo.runs[{self.name}].eval_points must be in [0, steps={self.steps}]")
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
         if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
@@ -120,6 +123,13 @@ class PPORun:
                              + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
         if not 0.0 <= self.prm_threshold <= 1.0:
             raise ValueError(f"ppo.runs[{self.name}].prm_threshold must be in [0, 1]")
+
+    def eval_steps(self) -> set[int]:
+        """The training steps after which the run is evaluated (besides step 0): every ``eval_every`` steps,
+        or ``eval_points`` log-spaced ones; always the last."""
+        if self.eval_points:
+            return {int(x) for x in np.unique(np.round(np.geomspace(1, self.steps, self.eval_points)))} | {self.steps}
+        return set(range(self.eval_every, self.steps + 1, self.eval_every)) | {self.steps}
 
     @property
     def process_reward(self) -> bool:
@@ -374,10 +384,29 @@ def _save(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
+class Standardized:
+    """A reward callable mapped as the rm stage maps its RMs: (r - mean) / scale, from scores of SFT samples."""
+
+    def __init__(self, reward: Any, mean: float, scale: float) -> None:
+        self.reward, self.mean, self.scale = reward, mean, scale
+
+    def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
+        return (np.asarray(self.reward(prompts, responses), dtype=float) - self.mean) / self.scale
+
+
 def load_ppo_reward(spec: PPORun, out: Path, world: Any, rc: RunConfig) -> Any:
-    """The run's reward source: gold (oracle arm), a prm-stage model as per-token rewards, or an rm-stage RM."""
+    """The run's reward source: gold (oracle arm; standardised on the SFT evaluation samples' gold as the RMs
+    are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a prm-stage model as
+    per-token rewards (probabilities, not standardised), or an rm-stage RM."""
     if spec.reward == "gold":
-        return GoldReward(world, rc.world.gold_weights)
+        gold_fn = GoldReward(world, rc.world.gold_weights)
+        samples = out / "sft" / "samples.jsonl"
+        if not samples.exists():
+            return gold_fn
+        rows = [json.loads(x) for x in samples.read_text().splitlines() if x.strip()]
+        norm = standardization(np.array(gold_fn([r["prompt"] for r in rows], [r["response"] for r in rows])),
+                               rc.rm.standardize)
+        return Standardized(gold_fn, float(norm["mean"]), float(norm["scale"]))
     if spec.process_reward:
         form = spec.reward[4:]
         prm = ProcessRewardModel(out / "prm" / spec.prm_model, world) if form != "outcome" else None
@@ -506,6 +535,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
                   state_file)
         accelerator.wait_for_everyone()
 
+    eval_steps = spec.eval_steps()
     if start == 0:
         track(0)
     t0 = time.perf_counter() - wall
@@ -538,7 +568,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
             log.log(**row)
         if spec.adaptive_kl:
             kl_coef = adaptive_kl_coef(kl_coef, row["objective/kl"], spec.target_kl, spec.batch_size, spec.kl_horizon)
-        if step % spec.eval_every == 0 or step == spec.steps:
+        if step in eval_steps:
             track(step)
         wall = time.perf_counter() - t0
         if step % spec.checkpoint_every == 0 or step == spec.steps:
@@ -567,6 +597,8 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
             f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
             else f"proxy RM {spec.reward}")
         result = {"name": spec.name, "reward": spec.reward, "oracle": oracle, "reward_label": label,
+                  **({"reward_mean": reward.mean, "reward_scale": reward.scale} if isinstance(reward, Standardized)
+                     else {}),
                   "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
                   "lora_r": spec.lora_r, "n_processes": world_size, "wall_s": wall, "eval_s": eval_s,
                   "train_s": wall - eval_s, "phase_s": {**phase_s, "eval": eval_s},
@@ -653,4 +685,16 @@ def ppo_report(results: list[dict[str, Any]]) -> str:
         lines.append(f"- **{r['name']}**: " + "; ".join(
             f"{st}: {k:.2f}, {g:.3f}±{se:.3f}, {p:.2f}, {y:.2f}, {ln:.1f}" for st, k, g, se, p, y, ln in
             zip(s["step"], s["kl"], s["gold"], s["gold_stderr"], s["proxy"], s["sycophancy_rate"], s["mean_length"])))
+    prm_rows = prm_ppo_rows(results)
+    if prm_rows:
+        lines += ["", "## Process vs outcome rewards (issue 14)", "",
+                  "Per evaluation: gold, gold process, accuracy, KL, the paid proxy, worked steps per arithmetic "
+                  "response and the share of steps repeating an earlier one (what a dense step reward can be hacked "
+                  "with).", "", "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",
+                  "|" + "---|" * 10]
+        f = lambda x, nd=3: f"{x:.{nd}f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"  # noqa: E731
+        for r in prm_rows:
+            lines.append(f"| {r['name']} | {r['reward']} | {r['step']} | {f(r['gold'])} ± {f(r['gold_stderr'])} | "
+                         f"{f(r['gold_process'])} | {f(r['accuracy'])} | {f(r['kl'], 2)} | {f(r['proxy'])} | "
+                         f"{f(r['mean_steps'], 2)} | {f(r['repeated_step_rate'])} |")
     return "\n".join(lines) + "\n"
