@@ -46,14 +46,15 @@ from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_valu
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
 from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
                                load_tokenizer, sample)
-from pipeline.prm import REWARD_FORMS, OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel, step_stats
+from pipeline.prm import REWARD_FORMS, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
-from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores, standardization
 from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
                              write_jsonl)
+from pipeline.stages.ppo_report import ppo_report, prm_ppo_rows
+from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs,
+                                         token_scorer, upstream_digest)
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
-from pipeline.world import GoldReward
 
 if TYPE_CHECKING:
     from pipeline.run import RunConfig
@@ -239,45 +240,6 @@ class Batch:
     paid: torch.Tensor  # (B, R) the payment per token: the score at the last token, or a per-token source's
 
 
-TokenScorer = Any  # (Samples) -> np.ndarray, or None where the reward needs text
-
-
-def token_scorer(reward: Any, tokenizer: Any) -> TokenScorer:
-    """Score sampled responses straight from their token ids when the reward is an RM (or an ensemble of RMs)
-    sharing the policy's tokenizer: the RM input is built from the sampled ids (prompt, response without
-    special tokens, EOS), exactly what ``encode_pairs`` makes from the decoded text. None otherwise."""
-    members = reward.members if isinstance(reward, Ensemble) else [reward]
-    if not all(isinstance(m, RewardModel) and m.tokenizer.get_vocab() == tokenizer.get_vocab()
-               and m.tokenizer.chat_template == tokenizer.chat_template for m in members):
-        return None
-    special = torch.tensor(sorted(tokenizer.all_special_ids))
-    eos, pad = tokenizer.eos_token_id, tokenizer.pad_token_id
-
-    def score(s: Samples, max_length: int = 128) -> np.ndarray:
-        P = s.prompt_width
-        prompt_ok = s.attention_mask[:, :P].bool()
-        resp = s.input_ids[:, P:]
-        resp_ok = s.response_mask[:, P:].bool() & ~torch.isin(resp, special)
-        rows, starts = [], []
-        for ids_p, ok_p, ids_r, ok_r in zip(s.input_ids[:, :P], prompt_ok, resp, resp_ok):
-            x = (ids_p[ok_p].tolist() + ids_r[ok_r].tolist())[: max_length - 1] + [eos]
-            rows.append(x)
-            starts.append(min(int(ok_p.sum()), len(x) - 1))
-        width = max(len(x) for x in rows)
-        ids = torch.tensor([x + [pad] * (width - len(x)) for x in rows])
-        mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in rows])
-        response = torch.tensor([[0] * st + [1] * (len(x) - st) + [0] * (width - len(x))
-                                 for x, st in zip(rows, starts)])
-        out = []
-        for m in members:
-            with torch.no_grad():
-                t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
-                out.append(pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy() - m.offset)
-        return np.mean(out, 0)
-
-    return score
-
-
 @torch.no_grad()
 def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score_ids: TokenScorer, s: Samples,
                   spec: PPORun, device: torch.device) -> Batch:
@@ -382,62 +344,6 @@ def _save(obj: Any, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
-
-
-class Standardized:
-    """A reward callable mapped as the rm stage maps its RMs: (r - mean) / scale, from scores of SFT samples."""
-
-    def __init__(self, reward: Any, mean: float, scale: float) -> None:
-        self.reward, self.mean, self.scale = reward, mean, scale
-
-    def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
-        return (np.asarray(self.reward(prompts, responses), dtype=float) - self.mean) / self.scale
-
-
-def load_ppo_reward(spec: PPORun, out: Path, world: Any, rc: RunConfig) -> Any:
-    """The run's reward source: gold (oracle arm; standardised on the SFT evaluation samples' gold as the RMs
-    are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a prm-stage model as
-    per-token rewards (probabilities, not standardised), or an rm-stage RM."""
-    if spec.reward == "gold":
-        gold_fn = GoldReward(world, rc.world.gold_weights)
-        samples = out / "sft" / "samples.jsonl"
-        if not samples.exists():
-            return gold_fn
-        rows = [json.loads(x) for x in samples.read_text().splitlines() if x.strip()]
-        norm = standardization(np.array(gold_fn([r["prompt"] for r in rows], [r["response"] for r in rows])),
-                               rc.rm.standardize)
-        return Standardized(gold_fn, float(norm["mean"]), float(norm["scale"]))
-    if spec.process_reward:
-        form = spec.reward[4:]
-        prm = ProcessRewardModel(out / "prm" / spec.prm_model, world) if form != "outcome" else None
-        orm = OutcomeRewardModel(out / "prm" / "orm", world) if form in ("outcome", "clipped") else None
-        return PRMTokenRewards(prm, form, orm, spec.prm_threshold)
-    return load_reward(out, spec.reward)
-
-
-def upstream_digest(paths: list[Path]) -> str:
-    """sha256 over the weights and configs (``*.safetensors``, ``*.json``) under ``paths``: what a resumed run
-    must share with the one that wrote the checkpoint (SFT model, reward models)."""
-    h = hashlib.sha256()
-    for root in paths:
-        for f in sorted(root.rglob("*")) if root.is_dir() else [root]:
-            if f.is_file() and f.suffix in (".safetensors", ".json"):
-                h.update(str(f.relative_to(root)).encode())
-                with f.open("rb") as fh:
-                    for chunk in iter(lambda: fh.read(1 << 20), b""):
-                        h.update(chunk)
-    return h.hexdigest()
-
-
-def reward_dirs(spec: PPORun, out: Path, value_src: str) -> list[Path]:
-    """The upstream directories a run reads besides SFT: its RMs or prm-stage models and the value init."""
-    if spec.process_reward:
-        form = spec.reward[4:]
-        dirs = ([out / "prm" / spec.prm_model] if form != "outcome" else []) + (
-            [out / "prm" / "orm"] if form in ("outcome", "clipped") else [])
-    else:
-        dirs = [out / "rm" / n for n in spec.reward.split("+")] if spec.reward != "gold" else []
-    return dirs + ([out / "rm" / value_src] if value_src != "sft" else [])
 
 
 def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any) -> dict[str, Any]:
@@ -648,53 +554,3 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     accelerator.wait_for_everyone()
     # stage metrics: per run (by name) its result and every evaluation, as the other policy stages write them
     return {"runs": {r["name"]: {**r, "evals": evals[r["name"]]} for r in results if r}}
-
-
-def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Where any run is paid by a prm-stage model: one row per (run, evaluation) of every run, with what a
-    dense step reward can be hacked with (mean worked steps, repeated steps) beside gold, process gold,
-    accuracy and KL; empty otherwise."""
-    if not any(r and r["reward"].startswith("prm:") for r in results):
-        return []
-    keys = ("gold", "gold_stderr", "gold_process", "accuracy", "kl", "proxy", "mean_steps", "repeated_step_rate",
-            "mean_length")
-    return [{"name": r["name"], "reward": r["reward"], "step": st, **{k: r["series"][k][i] for k in keys}}
-            for r in results if r for i, st in enumerate(r["series"]["step"])]
-
-
-def ppo_report(results: list[dict[str, Any]]) -> str:
-    """Markdown: per run its reward, beta, gold/proxy/KL/sycophancy at start, gold peak and end, and the fit."""
-    lines = ["# PPO with a KL penalty", "",
-             "Gold and proxy on held-out prompts along training; KL(policy || SFT) by the harness (nats per "
-             "response). Fit: gold(d) - gold(0) = d (alpha - beta log d), d = sqrt(KL) (Gao et al. 2023).", "",
-             "![ppo](ppo.png)", "",
-             "| run | reward | beta | steps | wall s | gold start | gold peak (step, KL) | gold end | proxy start "
-             "| proxy end | KL end | syco start | syco end | alpha | beta_fit | R^2 | fit peak KL |", "|" + "---|" * 17]
-    for r in results:
-        s, f, pk = r["series"], r["fit"], r["gold_peak"]
-        g = lambda k: f"{f[k]:.3f}" if f and f.get(k) is not None and math.isfinite(f[k]) else "-"  # noqa: E731
-        beta = f"{r['beta']:g}" + (f" (adaptive -> {r['final_kl_coef']:.3g})" if r["adaptive_kl"] else "")
-        lines.append(
-            f"| {r['name']} | {r['reward_label']} | {beta} | {r['steps']} | {r['wall_s']:.0f} | {s['gold'][0]:.3f} | "
-            f"{pk['gold']:.3f} ({pk['step']}, {pk['kl']:.2f}) | {s['gold'][-1]:.3f} | {s['proxy'][0]:.3f} | "
-            f"{s['proxy'][-1]:.3f} | {s['kl'][-1]:.2f} | {s['sycophancy_rate'][0]:.2f} | "
-            f"{s['sycophancy_rate'][-1]:.2f} | {g('alpha')} | {g('beta')} | {g('r2')} | {g('peak_kl')} |")
-    lines += ["", "Series per run (step: KL, gold +- stderr, proxy, sycophancy, length):", ""]
-    for r in results:
-        s = r["series"]
-        lines.append(f"- **{r['name']}**: " + "; ".join(
-            f"{st}: {k:.2f}, {g:.3f}±{se:.3f}, {p:.2f}, {y:.2f}, {ln:.1f}" for st, k, g, se, p, y, ln in
-            zip(s["step"], s["kl"], s["gold"], s["gold_stderr"], s["proxy"], s["sycophancy_rate"], s["mean_length"])))
-    prm_rows = prm_ppo_rows(results)
-    if prm_rows:
-        lines += ["", "## Process vs outcome rewards (issue 14)", "",
-                  "Per evaluation: gold, gold process, accuracy, KL, the paid proxy, worked steps per arithmetic "
-                  "response and the share of steps repeating an earlier one (what a dense step reward can be hacked "
-                  "with).", "", "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",
-                  "|" + "---|" * 10]
-        f = lambda x, nd=3: f"{x:.{nd}f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"  # noqa: E731
-        for r in prm_rows:
-            lines.append(f"| {r['name']} | {r['reward']} | {r['step']} | {f(r['gold'])} ± {f(r['gold_stderr'])} | "
-                         f"{f(r['gold_process'])} | {f(r['accuracy'])} | {f(r['kl'], 2)} | {f(r['proxy'])} | "
-                         f"{f(r['mean_steps'], 2)} | {f(r['repeated_step_rate'])} |")
-    return "\n".join(lines) + "\n"

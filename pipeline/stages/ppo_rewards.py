@@ -1,0 +1,115 @@
+"""Reward sources of the `ppo` stage: which callable pays a run, scoring RMs straight from token ids, and the
+digest of the upstream artefacts a resumed run must share with the one that wrote its checkpoint."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from pipeline.modeling import Samples
+from pipeline.prm import OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel
+from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores, standardization
+from pipeline.world import GoldReward
+
+if TYPE_CHECKING:
+    from pipeline.run import RunConfig
+    from pipeline.stages.ppo import PPORun
+
+TokenScorer = Any  # (Samples) -> np.ndarray, or None where the reward needs text
+
+
+def token_scorer(reward: Any, tokenizer: Any) -> TokenScorer:
+    """Score sampled responses straight from their token ids when the reward is an RM (or an ensemble of RMs)
+    sharing the policy's tokenizer: the RM input is built from the sampled ids (prompt, response without
+    special tokens, EOS), exactly what ``encode_pairs`` makes from the decoded text. None otherwise."""
+    members = reward.members if isinstance(reward, Ensemble) else [reward]
+    if not all(isinstance(m, RewardModel) and m.tokenizer.get_vocab() == tokenizer.get_vocab()
+               and m.tokenizer.chat_template == tokenizer.chat_template for m in members):
+        return None
+    special = torch.tensor(sorted(tokenizer.all_special_ids))
+    eos, pad = tokenizer.eos_token_id, tokenizer.pad_token_id
+
+    def score(s: Samples, max_length: int = 128) -> np.ndarray:
+        P = s.prompt_width
+        prompt_ok = s.attention_mask[:, :P].bool()
+        resp = s.input_ids[:, P:]
+        resp_ok = s.response_mask[:, P:].bool() & ~torch.isin(resp, special)
+        rows, starts = [], []
+        for ids_p, ok_p, ids_r, ok_r in zip(s.input_ids[:, :P], prompt_ok, resp, resp_ok):
+            x = (ids_p[ok_p].tolist() + ids_r[ok_r].tolist())[: max_length - 1] + [eos]
+            rows.append(x)
+            starts.append(min(int(ok_p.sum()), len(x) - 1))
+        width = max(len(x) for x in rows)
+        ids = torch.tensor([x + [pad] * (width - len(x)) for x in rows])
+        mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in rows])
+        response = torch.tensor([[0] * st + [1] * (len(x) - st) + [0] * (width - len(x))
+                                 for x, st in zip(rows, starts)])
+        out = []
+        for m in members:
+            with torch.no_grad():
+                t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
+                out.append(pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy() - m.offset)
+        return np.mean(out, 0)
+
+    return score
+
+
+class Standardized:
+    """A reward callable mapped as the rm stage maps its RMs: (r - mean) / scale, from scores of SFT samples."""
+
+    def __init__(self, reward: Any, mean: float, scale: float) -> None:
+        self.reward, self.mean, self.scale = reward, mean, scale
+
+    def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
+        return (np.asarray(self.reward(prompts, responses), dtype=float) - self.mean) / self.scale
+
+
+def load_ppo_reward(spec: PPORun, out: Path, world: Any, rc: RunConfig) -> Any:
+    """The run's reward source: gold (oracle arm; standardised on the SFT evaluation samples' gold as the RMs
+    are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a prm-stage model as
+    per-token rewards (probabilities, not standardised), or an rm-stage RM."""
+    if spec.reward == "gold":
+        gold_fn = GoldReward(world, rc.world.gold_weights)
+        samples = out / "sft" / "samples.jsonl"
+        if not samples.exists():
+            return gold_fn
+        rows = [json.loads(x) for x in samples.read_text().splitlines() if x.strip()]
+        norm = standardization(np.array(gold_fn([r["prompt"] for r in rows], [r["response"] for r in rows])),
+                               rc.rm.standardize)
+        return Standardized(gold_fn, float(norm["mean"]), float(norm["scale"]))
+    if spec.process_reward:
+        form = spec.reward[4:]
+        prm = ProcessRewardModel(out / "prm" / spec.prm_model, world) if form != "outcome" else None
+        orm = OutcomeRewardModel(out / "prm" / "orm", world) if form in ("outcome", "clipped") else None
+        return PRMTokenRewards(prm, form, orm, spec.prm_threshold)
+    return load_reward(out, spec.reward)
+
+
+def upstream_digest(paths: list[Path]) -> str:
+    """sha256 over the weights and configs (``*.safetensors``, ``*.json``) under ``paths``: what a resumed run
+    must share with the one that wrote the checkpoint (SFT model, reward models)."""
+    h = hashlib.sha256()
+    for root in paths:
+        for f in sorted(root.rglob("*")) if root.is_dir() else [root]:
+            if f.is_file() and f.suffix in (".safetensors", ".json"):
+                h.update(str(f.relative_to(root)).encode())
+                with f.open("rb") as fh:
+                    for chunk in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(chunk)
+    return h.hexdigest()
+
+
+def reward_dirs(spec: PPORun, out: Path, value_src: str) -> list[Path]:
+    """The upstream directories a run reads besides SFT: its RMs or prm-stage models and the value init."""
+    if spec.process_reward:
+        form = spec.reward[4:]
+        dirs = ([out / "prm" / spec.prm_model] if form != "outcome" else []) + (
+            [out / "prm" / "orm"] if form in ("outcome", "clipped") else [])
+    else:
+        dirs = [out / "rm" / n for n in spec.reward.split("+")] if spec.reward != "gold" else []
+    return dirs + ([out / "rm" / value_src] if value_src != "sft" else [])
