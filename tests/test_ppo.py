@@ -174,12 +174,12 @@ TINY = {"batch_size": 16, "minibatch_size": 8, "ppo_epochs": 2, "max_new_tokens"
 def test_ppo_learns_a_programmatic_reward(base_dir, tmp_path, monkeypatch):
     """Reward = share of response words that are 'answer': PPO must raise it within a few dozen steps."""
     from pipeline.run import load_config, run_stage
-    from pipeline.stages import ppo
+    from pipeline.stages import ppo_rewards
 
     def reward(prompts, responses):
         return [sum(w == "answer" for w in r.split()) / max(1, len(r.split())) for r in responses]
 
-    monkeypatch.setattr(ppo, "load_reward", lambda out, spec: reward)
+    monkeypatch.setattr(ppo_rewards, "load_reward", lambda out, spec: reward)
     out = _copy(base_dir, tmp_path / "learn")
     run = {**TINY, "name": "word", "reward": "word_count", "steps": 30, "lr": 3e-3, "kl_coef": 0.01,
            "eval_every": 30}
