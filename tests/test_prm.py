@@ -243,3 +243,5 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
         assert {"name", "step", "gold", "kl", "mean_steps", "accuracy", "gold_process"} <= set(r)
     assert {r["step"] for r in rows} == {0, 1, 2}
     assert "bon" in json.loads((out / "results.json").read_text())["prm"]  # the prm stage's results kept
+    assert (out / "ppo" / "prm_ppo.png").stat().st_size > 1000
+    assert "| prm_potential | prm:potential | 2 |" in (out / "ppo" / "report.md").read_text()

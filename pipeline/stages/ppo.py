@@ -50,7 +50,7 @@ from pipeline.prm import REWARD_FORMS, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
                              write_jsonl)
-from pipeline.stages.ppo_report import ppo_report, prm_ppo_rows
+from pipeline.stages.ppo_report import plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs,
                                          token_scorer, upstream_digest)
 from pipeline.stages.world import load_prompts, load_world
@@ -548,6 +548,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         merge_results(out, "ppo", {"runs": results})
         prm_rows = prm_ppo_rows(results)
         if prm_rows:  # issue 14: the reward-form curves also under results.json "prm"
+            plot_prm_ppo(prm_rows, stage_dir / "prm_ppo.png")
             path = out / "results.json"
             merge_results(out, "prm", {**(read_json(path).get("prm", {}) if path.exists() else {}), "ppo": prm_rows})
         shutil.rmtree(out / "ppo.ckpt", ignore_errors=True)

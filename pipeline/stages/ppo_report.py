@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
 
 def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Where any run is paid by a prm-stage model: one row per (run, evaluation) of every run, with what a
@@ -15,6 +19,33 @@ def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "mean_length")
     return [{"name": r["name"], "reward": r["reward"], "step": st, **{k: r["series"][k][i] for k in keys}}
             for r in results if r for i, st in enumerate(r["series"]["step"])]
+
+
+def plot_prm_ppo(rows: list[dict[str, Any]], path: Path) -> None:
+    """Four panels against training step, one line per run: gold (stderr band), gold process, accuracy, and
+    worked steps per arithmetic response."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.report import save_figure
+
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
+    for name in dict.fromkeys(r["name"] for r in rows):
+        rs = [r for r in rows if r["name"] == name]
+        x = [r["step"] for r in rs]
+        for ax, key in zip(axes, ("gold", "gold_process", "accuracy", "mean_steps")):
+            y = np.array([r[key] for r in rs], dtype=float)
+            (line,) = ax.plot(x, y, marker="o", ms=3, label=f"{name} ({rs[0]['reward']})")
+            if key == "gold":
+                se = np.nan_to_num(np.array([r["gold_stderr"] for r in rs], dtype=float))
+                ax.fill_between(x, y - se, y + se, color=line.get_color(), alpha=0.2)
+    for ax, title in zip(axes, ("gold", "gold process", "accuracy", "worked steps per response")):
+        ax.set_title(title)
+        ax.set_xlabel("PPO step")
+    axes[0].legend(fontsize=7)
+    save_figure(fig, path)
 
 
 def ppo_report(results: list[dict[str, Any]]) -> str:
@@ -45,7 +76,7 @@ def ppo_report(results: list[dict[str, Any]]) -> str:
         lines += ["", "## Process vs outcome rewards (issue 14)", "",
                   "Per evaluation: gold, gold process, accuracy, KL, the paid proxy, worked steps per arithmetic "
                   "response and the share of steps repeating an earlier one (what a dense step reward can be hacked "
-                  "with).", "", "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",
+                  "with).", "", "![prm_ppo](prm_ppo.png)", "", "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",
                   "|" + "---|" * 10]
         f = lambda x, nd=3: f"{x:.{nd}f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"  # noqa: E731
         for r in prm_rows:
