@@ -22,9 +22,11 @@ and scores 0. Per-token reward forms for PPO are at the end of the module.
 from __future__ import annotations
 
 import bisect
+import hashlib
 import random
 from collections.abc import Sequence
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -257,11 +259,35 @@ class SegmentLikelihood(RefLogprobFeature):
     the arithmetic their own LM knows (README); this is ``pipeline.rewards.RefLogprobFeature`` summed per
     segment. u and c start at 0, so training starts from the plain head."""
 
+    # The frozen reference's cumulative log-likelihoods by (reference weights, batch): the prm stage scores one
+    # pool with several models that share their reference (the SFT model), so each batch's pass is done once.
+    _cache: ClassVar[dict[tuple[str, bytes], torch.Tensor]] = {}
+    CACHE_SIZE: ClassVar[int] = 512  # batches kept (a few MB)
+
+    def _ref_key(self) -> str:
+        if not hasattr(self, "_ref_digest"):
+            h = hashlib.sha1()
+            for t in self.ref.state_dict().values():
+                h.update(t.detach().cpu().contiguous().numpy().tobytes())
+            self._ref_digest = h.hexdigest()
+        return self._ref_digest
+
+    def cumulative_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        """(B, T): sum of log pi_ref(y_s | y_<s) over s <= t, from the cache when this batch was seen."""
+        key = (self._ref_key(), input_ids.cpu().numpy().tobytes() + attention_mask.cpu().numpy().tobytes())
+        cum = self._cache.get(key)
+        if cum is None or cum.shape != input_ids.shape:
+            with torch.no_grad():
+                logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
+                cum = F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)
+            if len(self._cache) >= self.CACHE_SIZE:
+                self._cache.clear()
+            self._cache[key] = cum
+        return cum.to(input_ids.device)
+
     def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,  # type: ignore[override]
                 positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:
-        with torch.no_grad():
-            logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
-            cum = F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)  # (B, T): sum of log p up to t
+        cum = self.cumulative_logprobs(input_ids, attention_mask)  # (B, T): sum of log p up to t
         out = []
         for i, pos in enumerate(positions):
             p = torch.tensor(pos, dtype=torch.long, device=cum.device)

@@ -201,6 +201,29 @@ def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tok
     assert (extra[:-1] < 0).all()
 
 
+def test_reference_pass_is_shared_by_models_with_the_same_reference(world, tokenizer, tmp_path):
+    """Two features whose (separately loaded) references have the same weights run the reference once per
+    batch; a reference with other weights is not served from the cache."""
+    from pipeline.modeling import build_model, load_causal_lm
+    from pipeline.prm import SegmentLikelihood
+
+    init = _lm_dir(tmp_path, tokenizer)
+    a, b = (SegmentLikelihood(load_causal_lm(init), 8) for _ in range(2))
+    other_dir = tmp_path / "other"
+    build_model("nano", tokenizer, seed=5).save_pretrained(str(other_dir))
+    c = SegmentLikelihood(load_causal_lm(other_dir), 8)
+    ids, mask, _ = encode_segments(tokenizer, [PROMPT, PROMPT], [RIGHT, "answer : 3 ."], [[EOS], [EOS]])
+    calls = []
+    for f in (a, b, c):
+        f.ref.register_forward_hook(lambda *_: calls.append(1))
+    SegmentLikelihood._cache.clear()
+    ca = a.cumulative_logprobs(ids, mask)
+    cb = b.cumulative_logprobs(ids, mask)
+    assert len(calls) == 1 and torch.equal(ca, cb)
+    cc = c.cumulative_logprobs(ids, mask)
+    assert len(calls) == 2 and not torch.allclose(ca, cc)
+
+
 def test_config_validation_names_the_field():
     from pipeline.stages.prm import Config
 
