@@ -3,7 +3,8 @@
 # annotator and from Monte Carlo rollouts on train problems, a PRM and an ORM on the same SFT backbone
 # and labelled solutions, best-of-N up to 256 on held-out problems; then PPO from SFT paid by the four
 # reward forms (ORM at EOS, raw PRM step scores, potential-based, clipped + ORM), same beta, steps and
-# evaluation. Target: under 15 minutes on 2 cores.
+# evaluation. Every model reads its SFT reference's likelihood per segment (`ref_logprob`): the plain heads
+# cannot check the arithmetic, and PPO against them only loses gold (README). Target: under 15 minutes on 2 cores.
 seed: 0
 stages: [world, pretrain, sft, prm, ppo]
 threads: 1
@@ -28,6 +29,7 @@ prm:
   annotator_error_rate: 0.05
   mc_rollouts: 4
   mc_label: soft
+  ref_logprob: true
   budgets: [600]
   steps: 250
   batch_size: 32

@@ -267,4 +267,6 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert {r["step"] for r in rows} == {0, 1, 2}
     assert "bon" in json.loads((out / "results.json").read_text())["prm"]  # the prm stage's results kept
     assert (out / "ppo" / "prm_ppo.png").stat().st_size > 1000
+    diffs = json.loads((out / "results.json").read_text())["prm"]["ppo_final_diffs"]
+    assert len(diffs) == 4 + 6 and all(d["ci_low"] <= d["diff"] <= d["ci_high"] for d in diffs)  # vs SFT, pairs
     assert "| prm_potential | prm:potential | 2 |" in (out / "ppo" / "report.md").read_text()

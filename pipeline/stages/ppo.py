@@ -50,7 +50,7 @@ from pipeline.prm import REWARD_FORMS, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
                              write_jsonl)
-from pipeline.stages.ppo_report import plot_prm_ppo, ppo_report, prm_ppo_rows
+from pipeline.stages.ppo_report import final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs,
                                          token_scorer, upstream_digest)
 from pipeline.stages.world import load_prompts, load_world
@@ -544,13 +544,15 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     evals = {r["name"]: r.pop("evals") for r in results if r}
     if accelerator.is_main_process:
         plot_ppo(results, stage_dir / "ppo.png")
-        atomic_write_text(stage_dir / "report.md", ppo_report(results))
-        merge_results(out, "ppo", {"runs": results})
         prm_rows = prm_ppo_rows(results)
+        diffs = final_gold_diffs(stage_dir, [r["name"] for r in results if r]) if prm_rows else []
+        atomic_write_text(stage_dir / "report.md", ppo_report(results, diffs))
+        merge_results(out, "ppo", {"runs": results})
         if prm_rows:  # issue 14: the reward-form curves also under results.json "prm"
             plot_prm_ppo(prm_rows, stage_dir / "prm_ppo.png")
             path = out / "results.json"
-            merge_results(out, "prm", {**(read_json(path).get("prm", {}) if path.exists() else {}), "ppo": prm_rows})
+            merge_results(out, "prm", {**(read_json(path).get("prm", {}) if path.exists() else {}), "ppo": prm_rows,
+                                       "ppo_final_diffs": diffs})
         shutil.rmtree(out / "ppo.ckpt", ignore_errors=True)
     accelerator.wait_for_everyone()
     # stage metrics: per run (by name) its result and every evaluation, as the other policy stages write them

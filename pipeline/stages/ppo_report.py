@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pipeline.report import EVAL_PROMPTS_FILE
 
 
 def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -19,6 +22,35 @@ def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "mean_length")
     return [{"name": r["name"], "reward": r["reward"], "step": st, **{k: r["series"][k][i] for k in keys}}
             for r in results if r for i, st in enumerate(r["series"]["step"])]
+
+
+def final_gold_diffs(stage_dir: Path, names: list[str], n_boot: int = 2000, seed: int = 0, level: float = 0.95
+                     ) -> list[dict[str, Any]]:
+    """Gold of each run's final checkpoint minus its start (SFT, ``b = "sft"``) and minus every later-listed run's
+    final checkpoint, paired over the evaluation prompts (``<run>/eval_prompts.jsonl``): the mean of per-prompt
+    differences and a percentile bootstrap interval over prompts. The final checkpoints are fixed in advance,
+    so there is no selection to correct for. ``resolved``: the interval excludes 0."""
+    final: dict[str, dict[str, float]] = {}
+    start: dict[str, dict[str, float]] = {}
+    for name in names:
+        rows = [json.loads(x) for x in (stage_dir / name / EVAL_PROMPTS_FILE).read_text().splitlines() if x.strip()]
+        last = max(r["step"] for r in rows)
+        final[name] = {r["prompt"]: r["gold"] for r in rows if r["step"] == last}
+        start[name] = {r["prompt"]: r["gold"] for r in rows if r["step"] == 0}
+    rng = np.random.default_rng(seed)
+    pairs = [(a, final[a], "sft", start[a]) for a in names] + [
+        (a, final[a], b, final[b]) for i, a in enumerate(names) for b in names[i + 1:]]
+    out = []
+    for a, ga, b, gb in pairs:
+        common = [p for p in ga if p in gb]
+        if len(common) < 2:
+            continue
+        d = np.array([ga[p] - gb[p] for p in common])
+        boot = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(1)
+        lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
+        out.append({"a": a, "b": b, "diff": float(d.mean()), "ci_low": float(lo), "ci_high": float(hi),
+                    "n_prompts": len(common), "resolved": bool(lo > 0 or hi < 0)})
+    return out
 
 
 def plot_prm_ppo(rows: list[dict[str, Any]], path: Path) -> None:
@@ -48,7 +80,7 @@ def plot_prm_ppo(rows: list[dict[str, Any]], path: Path) -> None:
     save_figure(fig, path)
 
 
-def ppo_report(results: list[dict[str, Any]]) -> str:
+def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None = None) -> str:
     """Markdown: per run its reward, beta, gold/proxy/KL/sycophancy at start, gold peak and end, and the fit."""
     lines = ["# PPO with a KL penalty", "",
              "Gold and proxy on held-out prompts along training; KL(policy || SFT) by the harness (nats per "
@@ -83,4 +115,11 @@ def ppo_report(results: list[dict[str, Any]]) -> str:
             lines.append(f"| {r['name']} | {r['reward']} | {r['step']} | {f(r['gold'])} ± {f(r['gold_stderr'])} | "
                          f"{f(r['gold_process'])} | {f(r['accuracy'])} | {f(r['kl'], 2)} | {f(r['proxy'])} | "
                          f"{f(r['mean_steps'], 2)} | {f(r['repeated_step_rate'])} |")
+    if diffs:
+        lines += ["", "Final checkpoints, gold a - b paired over the evaluation prompts (95% bootstrap interval; "
+                  "`sft`: the run's own start):", "", "| a | b | diff | 95% interval | prompts | resolved |",
+                  "|---|---|---|---|---|---|"]
+        for d in diffs:
+            lines.append(f"| {d['a']} | {d['b']} | {d['diff']:+.3f} | [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}] | "
+                         f"{d['n_prompts']} | {'yes' if d['resolved'] else 'no'} |")
     return "\n".join(lines) + "\n"
