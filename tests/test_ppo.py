@@ -315,7 +315,7 @@ def test_two_process_accelerate_launch(base_dir, tmp_path):
 # --- the fused rollout: no second policy pass, RM scores from token ids, response-only heads --------------------
 
 
-def _reward_model_dir(base: Path, dst: Path, pooling: str, offset: float) -> Path:
+def _reward_model_dir(base: Path, dst: Path, pooling: str, offset: float, scale: float = 1.0) -> Path:
     from pipeline.modeling import load_scalar_model, load_tokenizer
 
     tok = load_tokenizer(base / "sft" / "model")
@@ -323,7 +323,7 @@ def _reward_model_dir(base: Path, dst: Path, pooling: str, offset: float) -> Pat
     rm = load_scalar_model(base / "sft" / "model", tok.pad_token_id)  # a random score head
     rm.save_pretrained(str(dst / "model"))
     tok.save_pretrained(str(dst / "model"))
-    (dst / "normalization.json").write_text(json.dumps({"mean": offset, "pooling": pooling}))
+    (dst / "normalization.json").write_text(json.dumps({"mean": offset, "pooling": pooling, "scale": scale}))
     return dst
 
 
@@ -337,7 +337,7 @@ def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
     prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"] * 3
     s = sample(policy, tok, prompts, max_new_tokens=10, generator_seed=3)
     a = RewardModel(_reward_model_dir(base_dir, tmp_path / "a", "last", 0.25))
-    b = RewardModel(_reward_model_dir(base_dir, tmp_path / "b", "mean", -0.5))
+    b = RewardModel(_reward_model_dir(base_dir, tmp_path / "b", "mean", -0.5, scale=0.3))  # standardised
     for reward in (a, b, Ensemble([a, b])):
         scorer = token_scorer(reward, tok)
         assert scorer is not None

@@ -53,7 +53,8 @@ def token_scorer(reward: Any, tokenizer: Any) -> TokenScorer:
         for m in members:
             with torch.no_grad():
                 t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
-                out.append(pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy() - m.offset)
+                out.append((pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy() - m.offset)
+                           / m.scale)
         return np.mean(out, 0)
 
     return score
