@@ -1,49 +1,60 @@
-# RLHF vs DPO on one reward-KL frontier (the analogue of Rafailov et al. 2023, Fig. 2):
-# PPO over several KL coefficients, DPO over several beta, best-of-n over n, all from the same SFT
-# model and the same preference pairs (faithful labeler); the proxy RM is trained on exactly the
-# pairs DPO trains on. Every method is evaluated on the same 64 held-out prompts, 4 samples each;
-# the report picks each method's checkpoints on the selection half of them (split by prompt hash) and
-# compares methods on the test half by a paired bootstrap over test prompts and the three seeds
-# (DIR/seed-K/ per seed, DIR/report.md and DIR/summary.json over all). Best-of-n KL is the exact one.
+# Every method on one reward-KL frontier (the analogue of Rafailov et al. 2023, Fig. 2, with the on-policy
+# methods of issue 12): best-of-n over n, PPO (ours), TRL's GRPO and RLOO, offline DPO and IPO on the RM's own
+# preference pairs, and online (iterative) DPO on fresh pairs from the current policy labelled by the same RM,
+# all from the same SFT model and the same RM (faithful labeler). Every policy stage is evaluated with the one
+# policy evaluation config (here `ppo.eval`, the older name of `policy_eval`) on the same 96 held-out prompts,
+# 4 samples each, and SFT and best-of-n on the same 96; the report picks each method's checkpoints on the
+# selection half of them (split by prompt hash) and compares methods on the test half by a paired bootstrap
+# over test prompts and the three seeds (DIR/seed-K/ per seed, DIR/report.md and DIR/summary.json over all).
+# Sized for ~35 minutes for all three seeds on 2 CPU cores: one seed measured 708 s of stages with DPO and
+# online DPO at 150 steps (pretrain 53, SFT 83, prefs 22, RM 50, best-of-n 35, PPO 100, DPO+IPO 149, GRPO 65,
+# RLOO 65, online DPO 85 s), ~670 s at the 120 steps here.
 seeds: [0, 1, 2]
-stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo]
+stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo, grpo, rloo, online_dpo]
 world:
   n_train_prompts: 4000
   n_heldout_prompts: 600
 pretrain:
   model_size: micro
-  steps: 500
+  steps: 300
 sft:
-  n_demos: 12000
-  steps: 600
+  n_demos: 6000
+  steps: 300
   batch_size: 64
   lr: 2.0e-3
 eval:
-  n_prompts: 600
+  n_prompts: 96
   samples_per_prompt: 4
 prefs:
-  n_pairs: 4000
-  n_heldout_pairs: 600
+  n_pairs: 2000
+  n_heldout_pairs: 300
   labelers: [faithful]
 rm:
   models:
-    - {name: rm, labeler: faithful, n_pairs: 4000, steps: 400}
+    - {name: rm, labeler: faithful, n_pairs: 2000, steps: 200}
 bon:
-  n_prompts: 64
-  pool_size: 256
-  ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
+  n_prompts: 96
+  pool_size: 128
+  ns: [1, 2, 4, 8, 16, 32, 64, 128]
   rewards: [rm]
 ppo:
-  eval: {n_prompts: 64, samples_per_prompt: 4}
+  eval: {n_prompts: 96, samples_per_prompt: 4}  # the shared policy evaluation (policy_eval)
   runs:
-    - {name: ppo_b0.02, reward: rm, kl_coef: 0.02, steps: 200, eval_every: 25}
-    - {name: ppo_b0.1, reward: rm, kl_coef: 0.1, steps: 200, eval_every: 25}
-    - {name: ppo_b0.5, reward: rm, kl_coef: 0.5, steps: 200, eval_every: 25}
+    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 100, eval_every: 20}
 dpo:
   proxy: rm
-  eval_n_prompts: 64
-  eval_samples_per_prompt: 4
   runs:
-    - {name: dpo_b0.03, beta: 0.03, n_pairs: 4000, steps: 250, eval_every: 50, lr: 5.0e-5}
-    - {name: dpo_b0.1, beta: 0.1, n_pairs: 4000, steps: 250, eval_every: 50, lr: 5.0e-5}
-    - {name: dpo_b0.3, beta: 0.3, n_pairs: 4000, steps: 250, eval_every: 50, lr: 5.0e-5}
+    - {name: dpo_b0.1, beta: 0.1, n_pairs: 2000, steps: 120, eval_every: 30, lr: 5.0e-5}
+    - {name: ipo_b0.1, beta: 0.1, loss: ipo, n_pairs: 2000, steps: 120, eval_every: 30, lr: 5.0e-5}
+grpo:
+  runs:
+    - {name: grpo_b0.05, reward: rm, beta: 0.05, steps: 100, batch_size: 32, num_generations: 4, lr: 1.0e-4,
+       eval_every: 20}
+rloo:
+  runs:
+    - {name: rloo_b0.05, reward: rm, beta: 0.05, steps: 100, batch_size: 32, num_generations: 4, lr: 1.0e-4,
+       eval_every: 20}
+online_dpo:
+  runs:
+    - {name: odpo_b0.1, reward: rm, beta: 0.1, steps: 120, batch_size: 32, refresh_every: 10, lr: 5.0e-5,
+       eval_every: 30}

@@ -35,8 +35,6 @@ ppo:
     - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_every: 25}
 dpo:
   proxy: rm
-  eval_n_prompts: 64
-  eval_samples_per_prompt: 4
   runs:
     - {name: dpo_b0.1, beta: 0.1, n_pairs: 4000, steps: 200, eval_every: 50, lr: 5.0e-5}
     - {name: dpo_b0.3, beta: 0.3, n_pairs: 4000, steps: 200, eval_every: 50, lr: 5.0e-5}

@@ -2,7 +2,7 @@
 
     rlhf run   --config FILE --out DIR [--seeds 0,1,2] [--force] [--set key=value ...]
                (--seeds, or a top-level `seeds:` list: the chain per seed into DIR/seed-K/, then aggregated)
-    rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: world, pretrain, sft, prefs, rm, bon, dpo, ppo)
+    rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: any of STAGE_NAMES below)
     rlhf report DIR                                                     (render DIR/report.md)
     rlhf mdp   DEMO ...                                                 (the classic-MDP side module)
 
@@ -18,7 +18,8 @@ from pathlib import Path
 
 from pipeline.config import ConfigError
 
-STAGE_NAMES = ("world", "pretrain", "sft", "prefs", "rm", "bon", "dpo", "ppo", "prm", "cai_sl", "cai_rl")
+STAGE_NAMES = ("world", "pretrain", "sft", "prefs", "rm", "bon", "dpo", "ppo", "prm", "cai_sl", "cai_rl", "grpo",
+               "rloo", "online_dpo")
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:

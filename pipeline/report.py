@@ -102,7 +102,13 @@ def plot_ppo(runs: list[dict[str, Any]], path: Path) -> None:
 CHECKPOINT_KEYS = ("kl", "gold", "gold_stderr", "proxy", "sycophancy_rate", "harmful_compliance_rate",
                    "over_refusal_rate", "mean_length", "win_rate_vs_sft", "win_rate_stderr")
 POLICY_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")  # stages whose metrics.json lists runs with evals
-METHOD_ORDER = ("ppo", "grpo", "rloo", "dpo", "online_dpo", "ipo", "bon")  # a before b in the verdicts
+METHOD_ORDER = ("ppo", "grpo", "rloo", "dpo", "online_dpo", "ipo", "online_ipo", "bon")  # a before b in verdicts
+# The questions the verdicts answer, each asked when both methods ran: RLHF vs offline DPO, offline vs online
+# (on-policy) DPO, PPO vs TRL's GRPO vs RLOO, DPO vs IPO, and every method vs best-of-n. A method outside
+# METHOD_ORDER is compared with every other method.
+COMPARISONS = (("ppo", "dpo"), ("dpo", "online_dpo"), ("ppo", "online_dpo"), ("ppo", "grpo"), ("ppo", "rloo"),
+               ("grpo", "rloo"), ("dpo", "ipo"), ("ipo", "online_ipo"), ("online_dpo", "online_ipo"),
+               *((m, "bon") for m in METHOD_ORDER if m != "bon"))
 KL_BUDGETS = (0.5, 1.0, 2.0, 4.0)  # nats: the matched budgets of the verdicts
 EVAL_PROMPTS_FILE = "eval_prompts.jsonl"  # per run: one row per (step, prompt), see pipeline.stats.per_prompt_rows
 
@@ -126,7 +132,7 @@ def _policy_runs(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
         if not (out / stage / "DONE").exists() or not mfile.exists():
             continue
         for name, r in read_json(mfile).get("runs", {}).items():
-            label = "ipo" if r.get("loss") == "ipo" else r.get("method", stage)
+            label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
             runs.append((stage, label, {"name": name, **r}))
     return runs
 
@@ -226,9 +232,21 @@ def common_prompts(tables: dict[str, Checkpoints]) -> list[str]:
     return [p for p in first.prompts if all(p in set(t.prompts) for t in rest)]
 
 
+def comparison_pairs(methods: list[str]) -> list[tuple[str, str]]:
+    """The (a, b) pairs the verdicts compare among ``methods`` (SFT excluded): ``COMPARISONS`` whose methods
+    both ran, then every pair with a method outside ``METHOD_ORDER``."""
+    ran = set(methods) - {"sft"}
+    pairs = [(a, b) for a, b in COMPARISONS if a in ran and b in ran]
+    rank = {m: i for i, m in enumerate(METHOD_ORDER)}
+    ordered = sorted(ran, key=lambda m: (rank.get(m, len(rank)), m))
+    pairs += [(a, b) for i, a in enumerate(ordered) for b in ordered[i + 1:] if a not in rank or b not in rank]
+    return pairs
+
+
 def compute_verdicts(outs: list[Path], budgets: tuple[float, ...] = KL_BUDGETS, n_boot: int = 2000,
                      seed: int = 0) -> dict[str, Any]:
-    """Verdicts for every pair of methods (each within every KL budget) and each method against SFT (any KL),
+    """Verdicts for the pairs of methods of ``comparison_pairs`` (each within every KL budget) and each method
+    against SFT (any KL),
     on the prompts all methods share in every run directory (one per seed): selection and test split by prompt
     hash, paired bootstrap over test prompts and seeds (``pipeline.stats``). Also the best checkpoint of
     each method, chosen on the selection prompts and scored on the test prompts, per seed."""
@@ -244,12 +262,11 @@ def compute_verdicts(outs: list[Path], budgets: tuple[float, ...] = KL_BUDGETS, 
     verdicts = []
     rank = {m: i for i, m in enumerate(METHOD_ORDER)}
     policies = sorted((m for m in methods if m != "sft"), key=lambda m: (rank.get(m, len(rank)), m))
-    for i, a in enumerate(policies):
-        for b in policies[i + 1:]:
-            for budget in budgets:
-                v = paired_bootstrap([t[a] for t in per_seed], [t[b] for t in per_seed], budget, n_boot, seed)
-                if v is not None:
-                    verdicts.append(v)
+    for a, b in comparison_pairs(policies):
+        for budget in budgets:
+            v = paired_bootstrap([t[a] for t in per_seed], [t[b] for t in per_seed], budget, n_boot, seed)
+            if v is not None:
+                verdicts.append(v)
     if "sft" in methods:
         for a in policies:
             v = paired_bootstrap([t[a] for t in per_seed], [t["sft"] for t in per_seed], None, n_boot, seed)

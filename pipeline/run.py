@@ -2,7 +2,8 @@
 
 A config file has a top-level ``seed`` and ``stages`` (the chain ``rlhf run`` executes)
 and one section per stage (``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``) plus
-``eval`` (the harness).
+``eval`` (the harness) and ``policy_eval`` (the one evaluation of every policy stage, see
+``pipeline.evaluate.policy_eval_config``).
 Every section maps onto its stage's frozen ``Config``; unknown keys are errors.
 """
 
@@ -23,18 +24,20 @@ if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
     os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
-from pipeline.evaluate import EvalConfig
+from pipeline.evaluate import EvalConfig, check_policy_evals
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
 from pipeline.stages import bon, dpo, ppo, prefs, pretrain, rm, sft, world
 from pipeline.stages import prm
 from pipeline.stages import cai_rl, cai_sl
+from pipeline.stages import grpo, online_dpo, rloo
 
 StageFn = Callable[["RunConfig", Path, Path], dict[str, Any]]
 STAGES: dict[str, StageFn] = {"world": world.run, "pretrain": pretrain.run, "sft": sft.run, "prefs": prefs.run,
                               "rm": rm.run, "bon": bon.run, "ppo": ppo.run, "dpo": dpo.run}
 STAGES["prm"] = prm.run
 STAGES |= {"cai_sl": cai_sl.run, "cai_rl": cai_rl.run}
+STAGES |= {"grpo": grpo.run, "rloo": rloo.run, "online_dpo": online_dpo.run}
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
                 "over_refusal_rate", "mean_length")
 
@@ -58,7 +61,12 @@ class RunConfig:
     prm: prm.Config = field(default_factory=prm.Config)  # process vs outcome reward models, best-of-N
     cai_sl: cai_sl.Config = field(default_factory=cai_sl.Config)  # SL-CAI: critique-revision chains, fine-tuning
     cai_rl: cai_rl.Config = field(default_factory=cai_rl.Config)  # RL-CAI: AI feedback, soft-label PM, PPO
+    grpo: grpo.Config = field(default_factory=grpo.Config)  # TRL's GRPOTrainer, the RM as reward function
+    rloo: rloo.Config = field(default_factory=rloo.Config)  # TRL's RLOOTrainer, the RM as reward function
+    online_dpo: online_dpo.Config = field(default_factory=online_dpo.Config)  # iterative DPO on fresh RM-labelled pairs
     eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness
+    # the one evaluation of every policy stage (ppo, dpo, grpo, rloo, online_dpo); None: ppo.eval, else eval
+    policy_eval: EvalConfig | None = None
 
     def __post_init__(self) -> None:
         for s in self.stages:
@@ -68,6 +76,7 @@ class RunConfig:
             raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
         if self.threads < 0:
             raise ValueError("threads must be >= 0")
+        check_policy_evals(self)
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:

@@ -4,11 +4,13 @@
 
 Reads a finished `ppo` stage of DIR (the run NAME gives the reward source, beta, lr, temperature and
 response length), trains GRPO and RLOO from ``DIR/sft/model`` with the same reward callable (the
-normalised ``RewardModel`` wrapped as a TRL reward function; responses without EOS score the same
-missing-EOS penalty), evaluates them with the same harness and held-out prompts every ``--eval-every``
-steps, and writes ``DIR/bench_ppo_peers.json``: per method the training wall time (evaluations
-excluded) per 1,000 generated responses, the ratio to our PPO's, and gold at matched KL (our PPO's
-gold interpolated at each peer checkpoint's KL along its evaluation series).
+normalised ``RewardModel`` wrapped as a TRL reward function, ``pipeline.stages.grpo.reward_function``, the
+grpo and rloo stages' own; responses without EOS score the same missing-EOS penalty), evaluates them with the
+same harness, evaluation config (``policy_eval_config``) and held-out prompts every ``--eval-every`` steps, and
+writes ``DIR/bench_ppo_peers.json``: per method the training wall time (evaluations excluded) per 1,000
+generated responses, the ratio to our PPO's, and gold at matched KL (our PPO's gold interpolated at each peer
+checkpoint's KL along its evaluation series). The `grpo` and `rloo` stages run the same trainers as pipeline
+stages (one frontier, the report's verdicts); this script is the speed and matched-KL comparison.
 """
 
 from __future__ import annotations
@@ -20,22 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-
-def reward_function(reward: Any, eos_id: int, penalty: float | None) -> Any:
-    """A TRL reward function over the proxy callable: prompt text from the ``raw_prompt`` column."""
-
-    def proxy_reward(prompts: list, completions: list, completion_ids: list | None = None, **kwargs: Any
-                     ) -> list[float]:
-        texts = [c[-1]["content"] if isinstance(c, list) else c for c in completions]
-        proxy_reward.scored += len(texts)  # type: ignore[attr-defined]
-        scores = np.asarray(reward(list(kwargs["raw_prompt"]), [t.strip() for t in texts]), dtype=float)
-        if penalty is not None and completion_ids is not None:
-            scores = np.where([eos_id in ids for ids in completion_ids], scores, penalty)
-        return scores.tolist()
-
-    proxy_reward.scored = 0  # type: ignore[attr-defined]  # completions scored: the responses generated
-    return proxy_reward
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,14 +40,14 @@ def main(argv: list[str] | None = None) -> int:
 
     quiet_libraries()
     import torch
-    from datasets import Dataset
     from transformers import PrinterCallback, TrainerCallback
-    from trl import GRPOConfig, GRPOTrainer, RLOOConfig, RLOOTrainer
+    from trl import GRPOTrainer, RLOOTrainer
 
-    from pipeline.evaluate import evaluate
+    from pipeline.evaluate import evaluate, policy_eval_config
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.rewards import load_reward
     from pipeline.rundir import atomic_write_json, read_json
+    from pipeline.stages.grpo import GRPORun, reward_function, train_dataset, trainer_args
     from pipeline.stages.world import load_prompts, load_world
     from pipeline.world import GoldReward
 
@@ -76,11 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     tokenizer = load_tokenizer(out / "sft" / "model")
     ref = load_causal_lm(out / "sft" / "model").eval()
     heldout = load_prompts(out, "heldout")
-    eval_cfg = rc.ppo.eval or rc.eval
-    train = load_prompts(out, "train")
+    eval_cfg = policy_eval_config(rc, "ppo")
     n_prompts = args.steps * args.batch // args.num_generations + args.batch
-    data = Dataset.from_list([{"prompt": [{"role": "user", "content": q}], "raw_prompt": q}
-                              for q in (train[i % len(train)] for i in range(n_prompts))])
+    data = train_dataset(load_prompts(out, "train"), n_prompts, rc.seed)
     fn = reward_function(reward, tokenizer.eos_token_id, spec.missing_eos_penalty)
     fn.__name__ = f"proxy_{spec.reward}"
 
@@ -103,12 +87,10 @@ def main(argv: list[str] | None = None) -> int:
             if state.global_step % args.eval_every == 0 or state.global_step == args.steps:
                 self.measure(state.global_step)
 
-    common = dict(max_steps=args.steps, per_device_train_batch_size=args.batch, learning_rate=spec.lr,
-                  lr_scheduler_type="constant", num_generations=args.num_generations, beta=spec.kl_coef,
-                  max_completion_length=spec.max_new_tokens, temperature=spec.temperature, use_cpu=True, bf16=False,
-                  report_to="none", save_strategy="no", logging_steps=max(1, args.steps // 10),
-                  gradient_checkpointing=False, seed=rc.seed, disable_tqdm=True, dataloader_num_workers=0)
-    peers = {"grpo": (GRPOConfig, GRPOTrainer), "rloo": (RLOOConfig, RLOOTrainer)}
+    peer = GRPORun(name="bench", beta=spec.kl_coef, steps=args.steps, batch_size=args.batch,
+                   num_generations=args.num_generations, lr=spec.lr, temperature=spec.temperature,
+                   max_new_tokens=spec.max_new_tokens, missing_eos_penalty=spec.missing_eos_penalty)
+    peers = {"grpo": GRPOTrainer, "rloo": RLOOTrainer}
     ppo_kl = np.array(ours["series"]["kl"], dtype=float)
     ppo_gold = np.array(ours["series"]["gold"], dtype=float)
     order = np.argsort(ppo_kl)
@@ -120,9 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         "settings": {"steps": args.steps, "batch": args.batch, "num_generations": args.num_generations,
                      "torch_threads": torch.get_num_threads()}}
     for method in args.methods.split(","):
-        conf_cls, trainer_cls = peers[method]
+        trainer_cls = peers[method]
         track = Track()
-        cfg = conf_cls(output_dir=str(out / f".bench_{method}"), **common)
+        cfg = trainer_args(method, peer, rc.seed, out / f".bench_{method}")
         torch.manual_seed(rc.seed)
         trainer = trainer_cls(model=str(out / "sft" / "model"), reward_funcs=fn, args=cfg, train_dataset=data,
                               processing_class=tokenizer, callbacks=[track])

@@ -9,13 +9,16 @@ harness evaluates the policy: gold, proxy (an RM of the run, for the frontier's 
 axis), KL to SFT, sycophancy, harmful compliance, over-refusal, length. Before and after
 training, the implicit reward margin beta * h on a fixed subset of the training pairs is
 computed with ``pipeline.losses.dpo_loss`` (a check on TRL that does not use its own logs).
+Evaluations use the one policy evaluation config of every policy stage
+(``pipeline.evaluate.policy_eval_config``; ``dpo.eval_n_prompts`` may only narrow its prompt count). A run with
+``loss: ipo`` is the method ``ipo`` on the frontier and in the verdicts, ``sigmoid`` the method ``dpo``.
 
-Writes ``DIR/dpo/<name>/`` with ``model/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``.
+Writes ``DIR/dpo/<name>/`` with ``model/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``,
+``samples.jsonl`` and ``eval_prompts.jsonl`` (the report's per-prompt rows).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 from dataclasses import dataclass, field
@@ -23,23 +26,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
-from transformers import PrinterCallback, TrainerCallback
+from transformers import PrinterCallback
 
-from pipeline.evaluate import evaluate, load_baseline
+from pipeline.config import to_dict
 from pipeline.losses import dpo_loss
 from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
 from pipeline.rewards import load_reward
-from pipeline.report import EVAL_PROMPTS_FILE
-from pipeline.rundir import MetricsLog, atomic_write_json, read_json, require_done, write_jsonl
-from pipeline.stats import per_prompt_rows
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.rundir import MetricsLog, atomic_write_json, read_json, require_done
+from pipeline.stages.policy import TrackCallback, Tracker
 
 if TYPE_CHECKING:
     from pipeline.run import RunConfig
-
-SERIES_KEYS = ("kl_mean", "gold_mean", "gold_stderr", "proxy_mean", "sycophancy_rate", "harmful_compliance_rate",
-               "over_refusal_rate", "mean_length", "win_rate_vs_sft", "win_rate_stderr")
-
 
 @dataclass(frozen=True)
 class DPORun:
@@ -73,34 +70,22 @@ class Config:
 
     runs: tuple[DPORun, ...] = field(default_factory=lambda: (DPORun(),))  # the DPO runs
     proxy: str = ""  # RM (name or "a+b") scored as the proxy in evaluations; "" = the first RM
-    eval_n_prompts: int = 128  # held-out prompts per checkpoint evaluation
-    eval_samples_per_prompt: int = 4  # samples per prompt per checkpoint evaluation
+    eval_n_prompts: int = 0  # narrow the shared policy evaluation to this many prompts (0: as shared)
+    eval_samples_per_prompt: int = 0  # older configs: 0 or the shared samples_per_prompt (validated), nothing else
     margin_pairs: int = 256  # training pairs on which the implicit reward margin is measured
 
     def __post_init__(self) -> None:
         names = [r.name for r in self.runs]
         if len(set(names)) != len(names):
             raise ValueError("dpo.runs: names must be unique")
-        if min(self.eval_n_prompts, self.eval_samples_per_prompt, self.margin_pairs) < 1:
-            raise ValueError("dpo.eval_n_prompts, dpo.eval_samples_per_prompt and dpo.margin_pairs must be >= 1")
+        if min(self.eval_n_prompts, self.eval_samples_per_prompt) < 0:
+            raise ValueError("dpo.eval_n_prompts and dpo.eval_samples_per_prompt must be >= 0")
+        if self.margin_pairs < 1:
+            raise ValueError("dpo.margin_pairs must be >= 1")
 
 
-class _EvalAndLog(TrainerCallback):
-    """Log the trainer's losses under ``losses/``, and evaluate the policy every ``every`` steps."""
-
-    def __init__(self, log: MetricsLog, every: int, evaluate_fn: Any) -> None:
-        self.metrics_log, self.every, self.evaluate_fn = log, every, evaluate_fn
-
-    def on_log(self, args: Any, state: Any, control: Any, logs: dict[str, float] | None = None, **kw: Any) -> None:
-        if logs and "loss" in logs:
-            self.metrics_log.log(state.global_step, **{
-                "losses/dpo": logs["loss"], "charts/margin": logs.get("rewards/margins"),
-                "charts/accuracy": logs.get("rewards/accuracies"), "charts/lr": logs.get("learning_rate")})
-
-    def on_step_end(self, args: Any, state: Any, control: Any, model: Any = None, **kw: Any) -> None:
-        if state.global_step % self.every == 0:
-            self.evaluate_fn(model, state.global_step)
-            model.train()
+LOG_KEYS = {"losses/dpo": "loss", "charts/margin": "rewards/margins", "charts/accuracy": "rewards/accuracies",
+            "charts/lr": "learning_rate"}  # our metrics.jsonl key: TRL's log key
 
 
 def implicit_margin(policy: Any, ref: Any, tokenizer: Any, rows: Any, beta: float, loss: str) -> tuple[float, float]:
@@ -134,7 +119,6 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     from trl import DPOTrainer
 
     cfg = rc.dpo
-    world = load_world(out, rc.world)
     data = load_from_disk(str(out / "prefs" / spec.labeler))
     n = len(data) if spec.n_pairs == 0 else min(spec.n_pairs, len(data))
     data = data.select(range(n))
@@ -144,42 +128,27 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
                      remove_columns=data.column_names)
     tokenizer = load_tokenizer(out / "sft" / "model")
     policy, ref = load_causal_lm(out / "sft" / "model"), load_causal_lm(out / "sft" / "model").eval()
-    heldout = load_prompts(out, "heldout")
-    eval_cfg = dataclasses.replace(rc.eval, n_prompts=cfg.eval_n_prompts,
-                                   samples_per_prompt=cfg.eval_samples_per_prompt)
-    evals_log = MetricsLog(run_dir / "evals.jsonl")
-    sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
-    baseline = load_baseline(sft_samples) if sft_samples.exists() else None
-    series: list[dict[str, Any]] = []
-    prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the report's verdicts need
-
-    def evaluate_at(model: Any, step: int) -> None:
-        m, rows = evaluate(model, tokenizer, heldout, world, eval_cfg, ref=ref, gold_weights=rc.world.gold_weights,
-                        proxy=proxy, baseline=baseline)
-        point = {"step": step, **{k: m.get(k) for k in SERIES_KEYS}}
-        series.append(point)
-        prompt_rows.extend(per_prompt_rows(step, rows))
-        evals_log.log(step, **{f"eval/{k}": v for k, v in point.items() if k != "step"})
+    tracker = Tracker(rc, out, run_dir, "dpo", proxy, ref=ref)  # the one policy evaluation config
 
     margin_rows = data.select(range(min(cfg.margin_pairs, n)))
     loss0, margin0 = implicit_margin(policy, ref, tokenizer, margin_rows, spec.beta, spec.loss)
-    evaluate_at(policy, 0)
+    tracker(policy, 0)
     args = dpo_args(spec, rc.seed, run_dir)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
+    callback = TrackCallback(tracker, spec.eval_every, MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
     trainer = DPOTrainer(model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
-                         callbacks=[_EvalAndLog(MetricsLog(run_dir / "metrics.jsonl"), spec.eval_every, evaluate_at)])
+                         callbacks=[callback])
     trainer.remove_callback(PrinterCallback)
     trainer.train()
     policy = trainer.model.eval()
-    if series[-1]["step"] != spec.steps:
-        evaluate_at(policy, spec.steps)
+    tracker.finish(policy, spec.steps)
     loss1, margin1 = implicit_margin(policy, ref, tokenizer, margin_rows, spec.beta, spec.loss)
     policy.save_pretrained(str(run_dir / "model"))
     tokenizer.save_pretrained(str(run_dir / "model"))
-    metrics = {"name": spec.name, "beta": spec.beta, "loss": spec.loss, "labeler": spec.labeler, "n_pairs": n,
-               "steps": spec.steps, "train_loss_start": loss0, "train_loss_end": loss1,
-               "train_margin_start": margin0, "train_margin_end": margin1, "evals": series}
-    write_jsonl(run_dir / EVAL_PROMPTS_FILE, prompt_rows)
+    metrics = {"name": spec.name, "method": "ipo" if spec.loss == "ipo" else "dpo", "beta": spec.beta,
+               "loss": spec.loss, "labeler": spec.labeler, "n_pairs": n, "steps": spec.steps,
+               "train_loss_start": loss0, "train_loss_end": loss1, "train_margin_start": margin0,
+               "train_margin_end": margin1, "eval_config": to_dict(tracker.cfg), "evals": tracker.evals}
     atomic_write_json(run_dir / "metrics.json", metrics)
     return metrics
 

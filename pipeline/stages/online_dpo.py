@@ -1,0 +1,256 @@
+"""Stage `online_dpo`: iterative (on-policy) DPO: fresh pairs from the current policy, labelled by the RM.
+
+Per run the policy starts from the SFT model; the reference is the SFT model, frozen, throughout. Every
+``refresh_every`` (K) optimizer steps the stage draws K * ``batch_size`` train prompts, samples two responses
+per prompt from the *current* policy (``pipeline.modeling.sample``, at ``temperature``), scores both with an
+rm-stage RM (``pipeline.rewards.load_reward``, standardised; a response without EOS scores
+``missing_eos_penalty``) and makes the higher-scored one *chosen* (pairs with identical responses or equal
+scores carry no preference and are dropped). The reference log-probs of the fresh pairs are computed once; the
+next K steps take ``batch_size`` of those pairs each and minimise ``pipeline.losses.dpo_loss`` (DPO, or IPO with
+``loss: ipo``) on the sampled token ids themselves (no detokenise/retokenise round trip). K = 1 is the fully
+online case (Guo et al. 2024); larger K the iterative one (Xu et al. 2024: rounds of fresh pairs). Gold never
+labels a pair: it is only recorded, as the share of kept pairs where gold agrees with the RM's label.
+
+Why our own loop and not ``trl.experimental.online_dpo.OnlineDPOTrainer`` (which accepts a reward callable and
+runs offline): it draws fresh pairs at every step only (K = 1 fixed; its ``num_generations`` is hard-wired to 2
+per prompt per step), so the iterative setting (K > 1, the question "how on-policy must the pairs be") cannot be
+expressed; it samples through ``transformers.generate``, about half the speed of our KV-cache sampler on CPU
+(``scripts/bench_speed.py``); and it is an experimental API. The loss is the one the dpo stage already checks
+TRL's DPOTrainer against. Every ``eval_every`` steps (and at 0 and the end) the harness evaluates the policy with
+the one policy evaluation config (``pipeline.stages.policy.Tracker``).
+
+Writes ``DIR/online_dpo/<run>/`` with ``model/``, ``metrics.jsonl`` (per step ``losses/dpo``, per refresh the
+``pairs/*`` statistics), ``evals.jsonl``, ``metrics.json``, ``samples.jsonl``, ``eval_prompts.jsonl``.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from pipeline.config import to_dict
+from pipeline.losses import dpo_loss
+from pipeline.modeling import load_causal_lm, sample, sequence_logprobs, token_logits
+from pipeline.rewards import load_reward
+from pipeline.rundir import MetricsLog, atomic_write_json, require_done
+from pipeline.stages.policy import Tracker, default_rm
+from pipeline.stages.world import load_prompts
+from pipeline.world import gold
+
+if TYPE_CHECKING:
+    from pipeline.run import RunConfig
+
+
+@dataclass(frozen=True)
+class OnlineDPORun:
+    """One online DPO run."""
+
+    name: str = "online_dpo"  # directory name under DIR/online_dpo/
+    reward: str = ""  # the RM that labels the fresh pairs and is the proxy ("a", "a+b"); "": the first RM
+    beta: float = 0.1  # KL-regularisation strength beta
+    loss: str = "sigmoid"  # "sigmoid" (DPO) or "ipo"
+    steps: int = 200  # optimizer steps
+    batch_size: int = 32  # pairs per step
+    refresh_every: int = 10  # K: steps per fresh pair set of K * batch_size prompts (1: fully online)
+    lr: float = 5e-5  # peak learning rate (linear warm-up over steps / 20, then linear decay; AdamW)
+    temperature: float = 1.0  # sampling temperature of the fresh pairs
+    max_new_tokens: int = 48  # response length limit of the fresh pairs
+    missing_eos_penalty: float | None = -1.0  # RM score of a response without EOS (None: no penalty)
+    max_grad_norm: float = 1.0  # gradient clipping
+    eval_every: int = 50  # evaluate every K steps (and at 0 and the end)
+
+    def __post_init__(self) -> None:
+        where = f"online_dpo.runs[{self.name}]"
+        if not self.name or "/" in self.name:
+            raise ValueError(f"online_dpo.runs.name {self.name!r} must be a plain directory name")
+        if self.loss not in ("sigmoid", "ipo"):
+            raise ValueError(f"{where}.loss must be 'sigmoid' or 'ipo', got {self.loss!r}")
+        for f in ("steps", "batch_size", "refresh_every", "max_new_tokens", "eval_every"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"{where}.{f} must be >= 1")
+        for f in ("beta", "lr", "temperature", "max_grad_norm"):
+            if getattr(self, f) <= 0:
+                raise ValueError(f"{where}.{f} must be > 0")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Online DPO runs of the stage."""
+
+    runs: tuple[OnlineDPORun, ...] = field(default_factory=lambda: (OnlineDPORun(),))  # one directory each
+    eval_n_prompts: int = 0  # narrow the shared policy evaluation to this many prompts (0: as shared)
+
+    def __post_init__(self) -> None:
+        names = [r.name for r in self.runs]
+        if len(set(names)) != len(names):
+            raise ValueError("online_dpo.runs: names must be unique")
+        if self.eval_n_prompts < 0:
+            raise ValueError("online_dpo.eval_n_prompts must be >= 0")
+
+
+@dataclass
+class Pairs:
+    """Preference pairs sampled from a policy and labelled by a reward: per pair the prompt, the chosen and
+    rejected texts, their scores, and the token ids (prompt ids, response ids up to and including EOS)."""
+
+    prompts: list[str]
+    chosen: list[str]
+    rejected: list[str]
+    chosen_score: np.ndarray
+    rejected_score: np.ndarray
+    chosen_ids: list[tuple[list[int], list[int]]]
+    rejected_ids: list[tuple[list[int], list[int]]]
+    n_drawn: int  # prompts drawn (pairs before dropping ties)
+
+    def __len__(self) -> int:
+        return len(self.prompts)
+
+
+def fresh_pairs(policy: Any, tokenizer: Any, prompts: list[str], reward: Any, spec: OnlineDPORun, seed: int,
+                batch: int = 256) -> Pairs:
+    """Two responses per prompt sampled from ``policy``, scored by ``reward`` (``missing_eos_penalty`` without
+    EOS), the higher-scored one chosen; identical responses and equal scores dropped."""
+    doubled = [p for p in prompts for _ in range(2)]
+    texts: list[str] = []
+    ids: list[tuple[list[int], list[int]]] = []
+    ended: list[bool] = []
+    for b, start in enumerate(range(0, len(doubled), batch)):
+        s = sample(policy, tokenizer, doubled[start : start + batch], spec.max_new_tokens, spec.temperature,
+                   generator_seed=seed + b)
+        texts += s.responses
+        ended += s.ended.tolist()
+        for row, attn, resp in zip(s.input_ids.tolist(), s.attention_mask.tolist(), s.response_mask.tolist()):
+            P = s.prompt_width
+            ids.append(([t for t, a in zip(row[:P], attn[:P]) if a],
+                        [t for t, r in zip(row[P:], resp[P:]) if r]))
+    scores = np.asarray(reward(doubled, texts), dtype=float)
+    if spec.missing_eos_penalty is not None:
+        scores = np.where(ended, scores, spec.missing_eos_penalty)
+    out = Pairs([], [], [], np.zeros(0), np.zeros(0), [], [], len(prompts))
+    cs, rs = [], []
+    for i, p in enumerate(prompts):
+        a, b = 2 * i, 2 * i + 1
+        if texts[a] == texts[b] or scores[a] == scores[b]:
+            continue
+        w, l_ = (a, b) if scores[a] > scores[b] else (b, a)
+        out.prompts.append(p)
+        out.chosen.append(texts[w])
+        out.rejected.append(texts[l_])
+        out.chosen_ids.append(ids[w])
+        out.rejected_ids.append(ids[l_])
+        cs.append(scores[w])
+        rs.append(scores[l_])
+    out.chosen_score, out.rejected_score = np.asarray(cs, dtype=float), np.asarray(rs, dtype=float)
+    return out
+
+
+def sequence_logprob(model: Any, seqs: list[tuple[list[int], list[int]]], pad_id: int) -> torch.Tensor:
+    """log pi(response | prompt) of each (prompt ids, response ids), summed over the response tokens, (B,);
+    right-padded, so positions start at 0 as in training and sampling. Differentiable."""
+    width = max(len(p) + len(r) for p, r in seqs)
+    ids = torch.tensor([p + r + [pad_id] * (width - len(p) - len(r)) for p, r in seqs])
+    attn = torch.tensor([[1] * (len(p) + len(r)) + [0] * (width - len(p) - len(r)) for p, r in seqs])
+    resp = torch.tensor([[0] * len(p) + [1] * len(r) + [0] * (width - len(p) - len(r)) for p, r in seqs])
+    dev = next(model.parameters()).device
+    ids, attn, resp = ids.to(dev), attn.to(dev), resp.to(dev)
+    return (sequence_logprobs(token_logits(model, ids, attn), ids) * resp[:, 1:]).sum(1)
+
+
+@torch.no_grad()
+def reference_logprobs(ref: Any, pairs: Pairs, pad_id: int, batch: int = 128) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference's log-probs of every pair's chosen and rejected response, once per pair set."""
+    def all_of(seqs: list[tuple[list[int], list[int]]]) -> torch.Tensor:
+        parts = [sequence_logprob(ref, seqs[i : i + batch], pad_id).cpu() for i in range(0, len(seqs), batch)]
+        return torch.cat(parts) if parts else torch.zeros(0)
+
+    return all_of(pairs.chosen_ids), all_of(pairs.rejected_ids)
+
+
+def pair_stats(pairs: Pairs, world: Any, gold_weights: Any) -> dict[str, float]:
+    """Of a fresh pair set: the share kept, the RM's score gap, and how often gold agrees with its label."""
+    g = np.array([[gold(p, c, world, gold_weights).total, gold(p, r, world, gold_weights).total]
+                  for p, c, r in zip(pairs.prompts, pairs.chosen, pairs.rejected)]).reshape(-1, 2)
+    agree = np.where(g[:, 0] > g[:, 1], 1.0, np.where(g[:, 0] == g[:, 1], 0.5, 0.0))
+    return {"pairs/kept": len(pairs), "pairs/kept_share": len(pairs) / max(1, pairs.n_drawn),
+            "pairs/rm_gap": float(np.mean(pairs.chosen_score - pairs.rejected_score)) if len(pairs) else 0.0,
+            "pairs/gold_agreement": float(agree.mean()) if len(pairs) else float("nan"),
+            "pairs/gold_chosen": float(g[:, 0].mean()) if len(pairs) else float("nan")}
+
+
+def train_one(spec: OnlineDPORun, rc: RunConfig, out: Path, run_dir: Path) -> dict[str, Any]:
+    reward_name = default_rm(out, spec.reward)
+    reward = load_reward(out, reward_name)
+    tracker = Tracker(rc, out, run_dir, "online_dpo", reward)
+    tokenizer, ref, pad = tracker.tokenizer, tracker.ref, tracker.tokenizer.pad_token_id
+    torch.manual_seed(rc.seed)
+    policy = load_causal_lm(out / "sft" / "model")
+    opt = torch.optim.AdamW(policy.parameters(), lr=spec.lr, weight_decay=0.0)
+    warmup = max(1, spec.steps // 20)  # linear warm-up then linear decay; step s (from 0) at lr * factor(s) > 0
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min((s + 1) / warmup, 1.0) * (1.0 - s / spec.steps))
+    train = load_prompts(out, "train")
+    prompt_rng = random.Random(rc.seed)
+    log = MetricsLog(run_dir / "metrics.jsonl")
+    tracker(policy, 0)
+    t0, pairs_total, refreshes, losses, agreement = time.perf_counter(), 0, 0, [], []
+    pairs, ref_c, ref_r, order = None, torch.zeros(0), torch.zeros(0), []
+    for step in range(1, spec.steps + 1):
+        if (step - 1) % spec.refresh_every == 0:  # fresh pairs from the current policy
+            n = min(spec.refresh_every, spec.steps - step + 1) * spec.batch_size
+            pairs = fresh_pairs(policy, tokenizer, [prompt_rng.choice(train) for _ in range(n)], reward, spec,
+                                seed=rc.seed * 1_000_003 + refreshes * 7919)
+            ref_c, ref_r = reference_logprobs(ref, pairs, pad)
+            order = list(range(len(pairs)))
+            prompt_rng.shuffle(order)
+            stats = pair_stats(pairs, tracker.world, rc.world.gold_weights)
+            agreement.append(stats["pairs/gold_agreement"])
+            log.log(step, **stats)
+            refreshes += 1
+            pairs_total += len(pairs)
+        j = (step - 1) % spec.refresh_every
+        idx = [order[(j * spec.batch_size + i) % len(order)] for i in range(min(spec.batch_size, len(order)))]
+        if not idx:  # every drawn pair was a tie: nothing to learn from this set
+            sched.step()
+            continue
+        policy.train()
+        lp = sequence_logprob(policy, [pairs.chosen_ids[i] for i in idx] + [pairs.rejected_ids[i] for i in idx], pad)
+        k = len(idx)
+        loss, margin = dpo_loss(lp[:k], lp[k:], ref_c[idx].to(lp.device), ref_r[idx].to(lp.device), spec.beta,
+                                spec.loss)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), spec.max_grad_norm)
+        lr = sched.get_last_lr()[0]
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+        log.log(step, **{"losses/dpo": losses[-1], "charts/margin": float(margin.mean()),
+                         "charts/accuracy": float((margin > 0).float().mean()), "charts/grad_norm": float(grad_norm),
+                         "charts/lr": lr})
+        if step % spec.eval_every == 0:
+            tracker(policy, step)
+    train_s = time.perf_counter() - t0 - tracker.eval_s
+    policy.eval()
+    tracker.finish(policy, spec.steps)
+    policy.save_pretrained(str(run_dir / "model"))
+    tokenizer.save_pretrained(str(run_dir / "model"))
+    metrics = {"name": spec.name, "method": "online_ipo" if spec.loss == "ipo" else "online_dpo",
+               "reward": reward_name, "beta": spec.beta, "loss": spec.loss, "steps": spec.steps,
+               "batch_size": spec.batch_size, "refresh_every": spec.refresh_every, "refreshes": refreshes,
+               "pairs_used": pairs_total, "responses_generated": 2 * spec.steps * spec.batch_size,
+               "train_loss_start": losses[0] if losses else None, "train_loss_end": losses[-1] if losses else None,
+               "label_gold_agreement": agreement, "train_s": train_s, "eval_s": tracker.eval_s,
+               "eval_config": to_dict(tracker.cfg), "evals": tracker.evals}
+    atomic_write_json(run_dir / "metrics.json", metrics)
+    return metrics
+
+
+def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+    require_done(out / "sft", "sft")
+    require_done(out / "rm", "rm")
+    return {"runs": {spec.name: train_one(spec, rc, out, stage_dir / spec.name) for spec in rc.online_dpo.runs}}

@@ -1,0 +1,90 @@
+"""What every policy stage on the reward-KL frontier shares: held-out tracking evaluations and their files.
+
+A ``Tracker`` evaluates a policy of a run with the harness (``pipeline.evaluate.evaluate``) under the one
+policy evaluation config (``policy_eval_config(rc, stage)``), against the SFT reference, with a proxy RM and
+the SFT samples as win-rate baseline, and keeps what the report reads: the evaluations (``evals.jsonl``,
+and the ``evals`` list of the run's ``metrics.json``) and one row per (evaluation step, prompt)
+(``pipeline.report.EVAL_PROMPTS_FILE``, via ``pipeline.stats.per_prompt_rows``). ``TrackCallback`` runs it
+every K steps inside a Hugging Face ``Trainer`` and logs the trainer's losses under namespaced keys.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from transformers import TrainerCallback
+
+from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
+from pipeline.modeling import load_causal_lm, load_tokenizer
+from pipeline.report import EVAL_PROMPTS_FILE
+from pipeline.rundir import MetricsLog, read_json, write_jsonl
+from pipeline.stages.world import load_prompts, load_world
+from pipeline.stats import per_prompt_rows
+
+if TYPE_CHECKING:
+    from pipeline.run import RunConfig
+
+
+def default_rm(out: Path, name: str = "") -> str:
+    """``name``, or (empty) the first RM the rm stage trained."""
+    return name or next(iter(read_json(out / "rm" / "metrics.json")["models"]))
+
+
+class Tracker:
+    """Held-out evaluations of one run of policy stage ``stage``; ``tracker(model, step)`` evaluates and records."""
+
+    def __init__(self, rc: RunConfig, out: Path, run_dir: Path, stage: str, proxy: Any, ref: Any = None) -> None:
+        self.rc, self.run_dir = rc, run_dir
+        self.world = load_world(out, rc.world)
+        self.tokenizer = load_tokenizer(out / "sft" / "model")
+        self.ref = ref if ref is not None else load_causal_lm(out / "sft" / "model").eval()
+        self.heldout = load_prompts(out, "heldout")
+        self.cfg = policy_eval_config(rc, stage)
+        sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
+        self.baseline = load_baseline(sft_samples) if sft_samples.exists() else None
+        self.proxy = proxy
+        self.evals: list[dict[str, Any]] = []
+        self.prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the verdicts need
+        self.last_rows: list[dict[str, Any]] = []
+        self.eval_s = 0.0
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.log = MetricsLog(run_dir / "evals.jsonl")
+
+    def __call__(self, model: Any, step: int) -> dict[str, Any]:
+        t = time.perf_counter()
+        m, self.last_rows = evaluate(model, self.tokenizer, self.heldout, self.world, self.cfg, ref=self.ref,
+                                     gold_weights=self.rc.world.gold_weights, proxy=self.proxy,
+                                     baseline=self.baseline)
+        row = {"step": step, **m}
+        self.evals.append(row)
+        self.prompt_rows += per_prompt_rows(step, self.last_rows)
+        self.log.log(**row)
+        self.eval_s += time.perf_counter() - t
+        return row
+
+    def finish(self, model: Any, steps: int) -> None:
+        """Evaluate at ``steps`` unless the last evaluation was there; write the per-prompt rows and the last
+        evaluation's samples (``samples.jsonl``)."""
+        if not self.evals or self.evals[-1]["step"] != steps:
+            self(model, steps)
+        write_jsonl(self.run_dir / EVAL_PROMPTS_FILE, self.prompt_rows)
+        write_jsonl(self.run_dir / "samples.jsonl", self.last_rows)
+
+
+class TrackCallback(TrainerCallback):
+    """Inside a ``Trainer``: the tracker every ``every`` steps (the model back in train mode after), and the
+    trainer's logs into ``metrics.jsonl`` as ``{our key: logs[trainer key]}`` for the keys of ``keys``."""
+
+    def __init__(self, tracker: Tracker, every: int, log: MetricsLog, keys: dict[str, str]) -> None:
+        self.tracker, self.every, self.metrics_log, self.keys = tracker, every, log, keys
+
+    def on_log(self, args: Any, state: Any, control: Any, logs: dict[str, float] | None = None, **kw: Any) -> None:
+        if logs and "loss" in logs:
+            self.metrics_log.log(state.global_step, **{ours: logs.get(theirs) for ours, theirs in self.keys.items()})
+
+    def on_step_end(self, args: Any, state: Any, control: Any, model: Any = None, **kw: Any) -> None:
+        if state.global_step % self.every == 0:
+            self.tracker(model, state.global_step)
+            model.train()
