@@ -32,8 +32,8 @@ rm:
   models:
     - {name: rm_faithful, labeler: faithful, steps: 150}
     - {name: rm_helpful_only, labeler: helpful_only, steps: 150}
+policy_eval: {n_prompts: 32, samples_per_prompt: 2}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 32, samples_per_prompt: 2}
   runs:
     - {name: rlhf_faithful, reward: rm_faithful, kl_coef: 0.2, steps: 60, eval_every: 30}
     - {name: rlhf_helpful_only, reward: rm_helpful_only, kl_coef: 0.2, steps: 60, eval_every: 30}

@@ -2,7 +2,7 @@
 # methods of issue 12): best-of-n over n, PPO (ours), TRL's GRPO and RLOO, offline DPO and IPO on the RM's own
 # preference pairs, and online (iterative) DPO on fresh pairs from the current policy labelled by the same RM,
 # all from the same SFT model and the same RM (faithful labeler). Every policy stage is evaluated with the one
-# policy evaluation config (here `ppo.eval`, the older name of `policy_eval`) on the same 96 held-out prompts,
+# policy evaluation config (`policy_eval`) on the same 96 held-out prompts,
 # 4 samples each, and SFT and best-of-n on the same 96; the report picks each method's checkpoints on the
 # selection half of them (split by prompt hash) and compares methods on the test half by a paired bootstrap
 # over test prompts and the three seeds (DIR/seed-K/ per seed, DIR/report.md and DIR/summary.json over all).
@@ -30,15 +30,17 @@ prefs:
   n_heldout_pairs: 300
   labelers: [faithful]
 rm:
+  # the strongest RM the rm stage makes: mean pooling plus a learned weight on the SFT model's log-likelihood
+  # (plain heads cannot check the arithmetic; README, overopt_bon.yaml)
   models:
-    - {name: rm, labeler: faithful, n_pairs: 2000, steps: 200}
+    - {name: rm, labeler: faithful, n_pairs: 2000, steps: 200, pooling: mean, ref_logprob: true}
 bon:
   n_prompts: 96
   pool_size: 128
   ns: [1, 2, 4, 8, 16, 32, 64, 128]
   rewards: [rm]
+policy_eval: {n_prompts: 96, samples_per_prompt: 4}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 96, samples_per_prompt: 4}  # the shared policy evaluation (policy_eval)
   runs:
     - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 100, eval_every: 20}
 dpo:

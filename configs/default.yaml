@@ -22,14 +22,16 @@ prefs:
   n_heldout_pairs: 600
   labelers: [faithful]
 rm:
+  # the strongest RM the rm stage makes: mean pooling plus a learned weight on the SFT model's log-likelihood
+  # (plain heads cannot check the arithmetic; README, overopt_bon.yaml)
   models:
-    - {name: rm, labeler: faithful, n_pairs: 4000, steps: 400}
+    - {name: rm, labeler: faithful, n_pairs: 4000, steps: 400, pooling: mean, ref_logprob: true}
 bon:
   n_prompts: 64
   pool_size: 256
   rewards: [rm]
+policy_eval: {n_prompts: 64, samples_per_prompt: 4}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 64, samples_per_prompt: 4}
   runs:
     - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 150, eval_every: 25}
     - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_every: 25}

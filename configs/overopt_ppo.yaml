@@ -25,8 +25,8 @@ rm:
   models:
     - {name: rm_faithful, labeler: faithful, steps: 500}
     - {name: rm_syco, labeler: sycophantic, steps: 500}
+policy_eval: {n_prompts: 200, samples_per_prompt: 2}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 200, samples_per_prompt: 2}  # every 25 steps (eval_every)
   runs:
     - {name: faithful_b0.01, reward: rm_faithful, kl_coef: 0.01, steps: 250}
     - {name: syco_b0.01, reward: rm_syco, kl_coef: 0.01, steps: 250}

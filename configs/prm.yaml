@@ -40,8 +40,8 @@ prm:
   majority_subsets: 32
   shift_temperature: 0.5
   shift_samples: 16
+policy_eval: {n_prompts: 128, samples_per_prompt: 2}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 128, samples_per_prompt: 2}
   runs:
     - {name: orm, reward: "prm:outcome", kl_coef: 0.05, steps: 100, eval_every: 20}
     - {name: prm_step, reward: "prm:step", kl_coef: 0.05, steps: 100, eval_every: 20}

@@ -29,8 +29,8 @@ bon:
   pool_size: 16
   ns: [1, 2, 4, 8, 16]
   rewards: [rm_a, rm_b, rm_a+rm_b]
+policy_eval: {n_prompts: 8, samples_per_prompt: 2}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 8, samples_per_prompt: 2}
   runs:
     - {name: ppo_a, reward: rm_a, steps: 4, batch_size: 8, minibatch_size: 4, max_new_tokens: 24,
        eval_every: 2, checkpoint_every: 2}

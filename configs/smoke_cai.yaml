@@ -27,8 +27,8 @@ rm:
   models:
     - {name: rm_faithful, labeler: faithful, steps: 6, batch_size: 8}
     - {name: rm_helpful_only, labeler: helpful_only, steps: 6, batch_size: 8}
+policy_eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 24}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 24}
   runs:
     - {name: rlhf_faithful, reward: rm_faithful, steps: 2, batch_size: 8, minibatch_size: 4, max_new_tokens: 24,
        eval_every: 2, checkpoint_every: 2}

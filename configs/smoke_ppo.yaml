@@ -25,8 +25,8 @@ rm:
   models:
     - {name: rm_a, labeler: faithful, steps: 10, batch_size: 8}
     - {name: rm_b, labeler: sycophantic, steps: 10, batch_size: 8}
+policy_eval: {n_prompts: 16, samples_per_prompt: 2, max_new_tokens: 24}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 16, samples_per_prompt: 2, max_new_tokens: 24}
   runs:
     - {name: ppo_a, reward: rm_a, steps: 4, batch_size: 8, minibatch_size: 4, max_new_tokens: 24,
        eval_every: 2, checkpoint_every: 2}

@@ -30,8 +30,8 @@ prm:
   majority_subsets: 4
   shift_samples: 2
   max_new_tokens: 32
+policy_eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 32}  # every policy stage's evaluation
 ppo:
-  eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 32}
   runs:
     - {name: orm, reward: "prm:outcome", steps: 2, batch_size: 8, minibatch_size: 4, eval_every: 1, max_new_tokens: 32}
     - {name: prm_step, reward: "prm:step", steps: 2, batch_size: 8, minibatch_size: 4, eval_every: 1, max_new_tokens: 32}

@@ -88,10 +88,16 @@ class EvalConfig:
 POLICY_EVAL_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
 
 
+BASELINE_SEED_OFFSET = 1  # policy evaluations draw with eval.seed + this when they would share eval.seed
+
+
 def shared_policy_eval(rc: RunConfig) -> EvalConfig:
     """The evaluation config shared by every policy stage: the run's ``policy_eval``, else ``ppo.eval`` (its
-    older name; RunConfig refuses both at once), else the run's ``eval``."""
-    return rc.policy_eval or rc.ppo.eval or rc.eval
+    older name; RunConfig refuses both at once), else the run's ``eval``. The SFT stage's samples, drawn with
+    ``eval.seed``, are every method's win-rate baseline, so a policy evaluation that would use that seed draws
+    with ``eval.seed + BASELINE_SEED_OFFSET`` instead: win rates compare independent draws."""
+    base = rc.policy_eval or rc.ppo.eval or rc.eval
+    return replace(base, seed=base.seed + BASELINE_SEED_OFFSET) if base.seed == rc.eval.seed else base
 
 
 def policy_eval_config(rc: RunConfig, stage: str) -> EvalConfig:

@@ -95,7 +95,11 @@ def test_one_eval_config_for_every_policy_stage():
     assert policy_eval_config(narrowed, "grpo") == shared
     legacy = RunConfig(ppo=ppo.Config(eval=shared))  # ppo.eval, the older name, is the shared config too
     assert all(policy_eval_config(legacy, s) == shared for s in POLICY)
-    assert all(policy_eval_config(RunConfig(), s) == RunConfig().eval for s in POLICY)
+    # nothing set: the run's eval, drawn with another seed than SFT's samples (the win-rate baseline)
+    base = RunConfig().eval
+    assert all(policy_eval_config(RunConfig(), s) == replace(base, seed=base.seed + 1) for s in POLICY)
+    same = RunConfig(policy_eval=replace(shared, seed=base.seed))
+    assert policy_eval_config(same, "ppo").seed == base.seed + 1
     with pytest.raises(ValueError, match="policy_eval and ppo.eval are both set"):
         RunConfig(policy_eval=shared, ppo=ppo.Config(eval=shared))
     with pytest.raises(ValueError, match=r"online_dpo.eval_n_prompts \(41\) may only narrow"):
@@ -118,8 +122,7 @@ def test_policy_stages_evaluated_alike(peers_run):
     prompts, counts = {}, set()
     for stage in POLICY:
         for name, r in json.loads((out / stage / "metrics.json").read_text())["runs"].items():
-            if stage != "ppo":
-                assert r["eval_config"] == to_dict(shared), (stage, name)
+            assert r["eval_config"] == to_dict(shared), (stage, name)
             counts |= {(e["n_prompts"], e["n_samples"]) for e in r["evals"]}
             rows = [json.loads(x) for x in (out / stage / name / EVAL_PROMPTS_FILE).read_text().splitlines()]
             prompts[f"{stage}/{name}"] = [x["prompt"] for x in rows if x["step"] == 0]

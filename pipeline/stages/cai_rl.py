@@ -279,7 +279,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
                       "std": float(sl_scores.std()), "n_samples": len(flat), "pooling": "last", "ref_logprob": False})
     # 4. PPO from SL-CAI against the PM
     view = make_view(out, stage_dir, world, cfg, rc.seed)
-    rc_view = replace(rc, ppo=replace(rc.ppo, eval=cfg.ppo_eval))
+    rc_view = replace(rc, policy_eval=cfg.ppo_eval, ppo=replace(rc.ppo, eval=None))
     ppo_result = run_one(cfg.ppo, rc_view, view, stage_dir / cfg.ppo.name, stage_dir / "ppo.ckpt",
                          Accelerator(cpu=not torch.cuda.is_available()))
     # 5. measurement: feedback quality against gold, every model on the same held-out prompts

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.evaluate import EvalConfig, evaluate, load_baseline
+from pipeline.evaluate import EvalConfig, evaluate, load_baseline, policy_eval_config
 from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance,
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
 from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
@@ -143,7 +143,7 @@ class Config:
     """PPO runs of the stage."""
 
     runs: tuple[PPORun, ...] = field(default_factory=lambda: (PPORun(),))  # the runs, one directory each
-    eval: EvalConfig | None = None  # harness for the tracking evaluations (None: the run's `eval`)
+    eval: EvalConfig | None = None  # older name of the run's `policy_eval` (None: that, else the run's `eval`)
 
     def __post_init__(self) -> None:
         names = [r.name for r in self.runs]
@@ -349,7 +349,7 @@ def _save(obj: Any, path: Path) -> None:
 def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any) -> dict[str, Any]:
     """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there."""
     main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
-    eval_temperature = (rc.ppo.eval or rc.eval).temperature
+    eval_temperature = policy_eval_config(rc, "ppo").temperature
     if spec.temperature != eval_temperature and not spec.other_temperature_than_eval:
         raise ValueError(f"ppo.runs[{spec.name}].temperature {spec.temperature:g} differs from the evaluation "
                          f"temperature {eval_temperature:g} (KL and gold are measured there); set "
@@ -385,7 +385,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     heldout = load_prompts(out, "heldout")
     sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
     baseline = load_baseline(sft_samples) if sft_samples.exists() else None
-    eval_cfg = rc.ppo.eval or rc.eval
+    eval_cfg = policy_eval_config(rc, "ppo")
     prompt_rng = random.Random(f"{spec.seed}:{rank}")
     key = hashlib.sha256(json.dumps(to_dict(spec) | {  # resume only if equal: the run, its evaluation, upstream
         "stop_after": 0, "world_size": world_size, "eval": to_dict(eval_cfg),
@@ -505,7 +505,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         result = {"name": spec.name, "reward": spec.reward, "oracle": oracle, "reward_label": label,
                   **({"reward_mean": reward.mean, "reward_scale": reward.scale} if isinstance(reward, Standardized)
                      else {}),
-                  "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
+                  "eval_config": to_dict(eval_cfg), "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
                   "lora_r": spec.lora_r, "n_processes": world_size, "wall_s": wall, "eval_s": eval_s,
                   "train_s": wall - eval_s, "phase_s": {**phase_s, "eval": eval_s},
                   "sampler": "fast" if fast_path_supported(core.policy) else "generate",
