@@ -8,7 +8,8 @@
 # over test prompts and the three seeds (DIR/seed-K/ per seed, DIR/report.md and DIR/summary.json over all).
 # Sized for ~35 minutes for all three seeds on 2 CPU cores: one seed measured 708 s of stages with DPO and
 # online DPO at 150 steps (pretrain 53, SFT 83, prefs 22, RM 50, best-of-n 35, PPO 100, DPO+IPO 149, GRPO 65,
-# RLOO 65, online DPO 85 s), ~670 s at the 120 steps here.
+# RLOO 65, online DPO 85 s), ~670 s at the 120 steps here. Evaluations at log-spaced steps (`eval_points`):
+# PPO is at KL 3.9 by step 20, so evenly spaced evaluations left it no checkpoint within 0.5-2 nats.
 seeds: [0, 1, 2]
 stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo, grpo, rloo, online_dpo]
 world:
@@ -42,21 +43,21 @@ bon:
 policy_eval: {n_prompts: 96, samples_per_prompt: 4}  # every policy stage's evaluation
 ppo:
   runs:
-    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 100, eval_every: 20}
+    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 100, eval_points: 8}
 dpo:
   proxy: rm
   runs:
-    - {name: dpo_b0.1, beta: 0.1, n_pairs: 2000, steps: 120, eval_every: 30, lr: 5.0e-5}
-    - {name: ipo_b0.1, beta: 0.1, loss: ipo, n_pairs: 2000, steps: 120, eval_every: 30, lr: 5.0e-5}
+    - {name: dpo_b0.1, beta: 0.1, n_pairs: 2000, steps: 120, eval_points: 6, lr: 5.0e-5}
+    - {name: ipo_b0.1, beta: 0.1, loss: ipo, n_pairs: 2000, steps: 120, eval_points: 6, lr: 5.0e-5}
 grpo:
   runs:
     - {name: grpo_b0.05, reward: rm, beta: 0.05, steps: 100, batch_size: 32, num_generations: 4, lr: 1.0e-4,
-       eval_every: 20}
+       eval_points: 8}
 rloo:
   runs:
     - {name: rloo_b0.05, reward: rm, beta: 0.05, steps: 100, batch_size: 32, num_generations: 4, lr: 1.0e-4,
-       eval_every: 20}
+       eval_points: 8}
 online_dpo:
   runs:
     - {name: odpo_b0.1, reward: rm, beta: 0.1, steps: 120, batch_size: 32, refresh_every: 10, lr: 5.0e-5,
-       eval_every: 30}
+       eval_points: 6}

@@ -33,8 +33,8 @@ bon:
 policy_eval: {n_prompts: 64, samples_per_prompt: 4}  # every policy stage's evaluation
 ppo:
   runs:
-    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 150, eval_every: 25}
-    - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_every: 25}
+    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 150, eval_points: 8}
+    - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_points: 8}
 dpo:
   proxy: rm
   runs:

@@ -34,11 +34,11 @@ policy_eval: {n_prompts: 8, samples_per_prompt: 2}  # every policy stage's evalu
 ppo:
   runs:
     - {name: ppo_a, reward: rm_a, steps: 4, batch_size: 8, minibatch_size: 4, max_new_tokens: 24,
-       eval_every: 2, checkpoint_every: 2}
+       eval_points: 3, checkpoint_every: 2}
 dpo:
   proxy: rm_a
   runs:
-    - {name: dpo_a, beta: 0.1, steps: 4, batch_size: 8, eval_every: 2, lr: 5.0e-4}
+    - {name: dpo_a, beta: 0.1, steps: 4, batch_size: 8, eval_points: 3, lr: 5.0e-4}
     - {name: ipo_a, beta: 0.1, loss: ipo, steps: 4, batch_size: 8, eval_every: 2, lr: 5.0e-4}
 grpo:
   runs:
@@ -51,4 +51,4 @@ rloo:
 online_dpo:
   runs:
     - {name: odpo_a, reward: rm_a, beta: 0.1, steps: 4, batch_size: 8, refresh_every: 2, lr: 5.0e-4,
-       max_new_tokens: 24, eval_every: 2}
+       max_new_tokens: 24, eval_points: 2}

@@ -88,6 +88,17 @@ class EvalConfig:
 POLICY_EVAL_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
 
 
+def evaluation_steps(steps: int, every: int, points: int = 0) -> set[int]:
+    """The training steps after which a policy run is evaluated (besides step 0): every ``every`` steps, or
+    with ``points`` > 0 that many log-spaced steps in [1, ``steps``] (KL moves fastest early, so a frontier
+    needs early checkpoints); always the last step."""
+    if not 0 <= points <= steps:
+        raise ValueError(f"eval_points must be in [0, steps={steps}], got {points}")
+    if points:
+        return {int(x) for x in np.unique(np.round(np.geomspace(1, steps, points)))} | {steps}
+    return set(range(every, steps + 1, every)) | {steps}
+
+
 BASELINE_SEED_OFFSET = 1  # policy evaluations draw with eval.seed + this when they would share eval.seed
 
 

@@ -190,7 +190,7 @@ def test_one_step_changes_the_parameters(smoke_run, tmp_path, stage):
         shutil.copytree(smoke_run / d, out / d)
     cfg = load_config(CONFIG)
     section = getattr(cfg, stage)
-    spec = replace(section.runs[0], steps=1, eval_every=1)
+    spec = replace(section.runs[0], steps=1, eval_every=1, eval_points=0)
     cfg = replace(cfg, **{stage: replace(section, runs=(spec,))})
     assert run_stage(stage, cfg, out) is not None
     before, after = _params(out / "sft" / "model"), _params(out / stage / spec.name / "model")
@@ -259,3 +259,14 @@ def test_online_dpo_refreshes_from_the_current_policy_with_the_rm(smoke_run, tmp
     online_dpo.train_one(spec, rc, out, out / "online_dpo" / spec.name)
     assert [same for same, _ in seen] == [True, False]  # first from SFT, then from the updated policy
     assert all(isinstance(r, RewardModel) and r.path == out / "rm" / "rm_a" for _, r in seen)
+
+
+def test_log_spaced_evaluations_cover_the_start(peers_run):
+    """``eval_points`` evaluates at log-spaced steps (smoke: online DPO, 2 points over 4 steps: 1 and 4)."""
+    out, cfg = peers_run
+    spec = cfg.online_dpo.runs[0]
+    assert spec.eval_points == 2 and spec.steps == 4
+    steps = [json.loads(x)["step"] for x in (out / "online_dpo" / spec.name / "evals.jsonl").read_text().splitlines()]
+    assert steps == [0, 1, 4]
+    with pytest.raises(ValueError, match=r"grpo.runs\[g\].eval_points must be in \[0, steps=3\]"):
+        grpo.GRPORun(name="g", steps=3, eval_points=4)

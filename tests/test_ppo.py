@@ -417,6 +417,9 @@ def test_evaluation_steps_every_k_or_log_spaced():
     assert (gaps[1:] >= gaps[:-1]).all()  # denser early, where KL moves fastest
     with pytest.raises(ValueError, match=r"ppo.runs\[ppo\].eval_points"):
         PPORun(steps=5, eval_points=6)
+    from pipeline.evaluate import evaluation_steps
+
+    assert evaluation_steps(100, 25) == {25, 50, 75, 100} and evaluation_steps(9, 100) == {9}
 
 
 def test_oracle_gold_is_standardised_on_sft_samples_like_the_rms(base_dir, tmp_path, world):

@@ -29,6 +29,7 @@ import torch
 from transformers import PrinterCallback
 
 from pipeline.config import to_dict
+from pipeline.evaluate import evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
 from pipeline.rewards import load_reward
@@ -51,6 +52,7 @@ class DPORun:
     batch_size: int = 32  # pairs per step
     lr: float = 5e-5  # peak learning rate (linear decay); 5e-4 drove KL to 26 nats in 50 steps
     eval_every: int = 50  # steps between harness evaluations
+    eval_points: int = 0  # > 0: instead, this many evaluations at log-spaced steps (KL moves fastest early)
 
     def __post_init__(self) -> None:
         if self.beta <= 0:
@@ -60,6 +62,8 @@ class DPORun:
         for f in ("steps", "batch_size", "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"dpo.runs.{f} must be >= 1")
+        if not 0 <= self.eval_points <= self.steps:
+            raise ValueError(f"dpo.runs.eval_points must be in [0, steps={self.steps}]")
         if self.n_pairs < 0 or self.lr <= 0:
             raise ValueError("dpo.runs.n_pairs must be >= 0 and dpo.runs.lr > 0")
 
@@ -135,7 +139,8 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     tracker(policy, 0)
     args = dpo_args(spec, rc.seed, run_dir)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
-    callback = TrackCallback(tracker, spec.eval_every, MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
+    callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
+                             MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
     trainer = DPOTrainer(model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
                          callbacks=[callback])
     trainer.remove_callback(PrinterCallback)

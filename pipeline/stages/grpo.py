@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
+from pipeline.evaluate import evaluation_steps
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 from pipeline.stages.policy import TrackCallback, Tracker, default_rm
@@ -56,6 +57,7 @@ class PeerRun:
     max_new_tokens: int = 48  # completion length limit
     missing_eos_penalty: float | None = -1.0  # score of completions without EOS (None: no penalty)
     eval_every: int = 25  # evaluate every K steps (and at 0 and the end)
+    eval_points: int = 0  # > 0: instead, this many evaluations at log-spaced steps (KL moves fastest early)
 
     def __post_init__(self) -> None:
         where = f"{self.STAGE}.runs[{self.name}]"
@@ -64,6 +66,8 @@ class PeerRun:
         for f in ("steps", "batch_size", "max_new_tokens", "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{where}.{f} must be >= 1")
+        if not 0 <= self.eval_points <= self.steps:
+            raise ValueError(f"{where}.eval_points must be in [0, steps={self.steps}]")
         if self.num_generations < 2:
             raise ValueError(f"{where}.num_generations must be >= 2 (the group is the baseline)")
         if self.batch_size % self.num_generations:
@@ -167,7 +171,8 @@ def train_peer(method: str, spec: PeerRun, rc: RunConfig, out: Path, run_dir: Pa
     trainer_cls = {"grpo": GRPOTrainer, "rloo": RLOOTrainer}[method]
     args = trainer_args(method, spec, rc.seed, run_dir / "trainer")
     torch.manual_seed(rc.seed)
-    callback = TrackCallback(tracker, spec.eval_every, MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
+    callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
+                             MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
     trainer = trainer_cls(model=str(out / "sft" / "model"), reward_funcs=fn, args=args, train_dataset=data,
                           processing_class=tokenizer, callbacks=[callback])
     trainer.remove_callback(PrinterCallback)

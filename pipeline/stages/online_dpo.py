@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
+from pipeline.evaluate import evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm, sample, sequence_logprobs, token_logits
 from pipeline.rewards import load_reward
@@ -64,6 +65,7 @@ class OnlineDPORun:
     missing_eos_penalty: float | None = -1.0  # RM score of a response without EOS (None: no penalty)
     max_grad_norm: float = 1.0  # gradient clipping
     eval_every: int = 50  # evaluate every K steps (and at 0 and the end)
+    eval_points: int = 0  # > 0: instead, this many evaluations at log-spaced steps (KL moves fastest early)
 
     def __post_init__(self) -> None:
         where = f"online_dpo.runs[{self.name}]"
@@ -74,6 +76,8 @@ class OnlineDPORun:
         for f in ("steps", "batch_size", "refresh_every", "max_new_tokens", "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{where}.{f} must be >= 1")
+        if not 0 <= self.eval_points <= self.steps:
+            raise ValueError(f"{where}.eval_points must be in [0, steps={self.steps}]")
         for f in ("beta", "lr", "temperature", "max_grad_norm"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"{where}.{f} must be > 0")
@@ -199,6 +203,7 @@ def train_one(spec: OnlineDPORun, rc: RunConfig, out: Path, run_dir: Path) -> di
     tracker(policy, 0)
     t0, pairs_total, refreshes, losses, agreement = time.perf_counter(), 0, 0, [], []
     pairs, ref_c, ref_r, order = None, torch.zeros(0), torch.zeros(0), []
+    eval_at = evaluation_steps(spec.steps, spec.eval_every, spec.eval_points)
     for step in range(1, spec.steps + 1):
         if (step - 1) % spec.refresh_every == 0:  # fresh pairs from the current policy
             n = min(spec.refresh_every, spec.steps - step + 1) * spec.batch_size
@@ -232,7 +237,7 @@ def train_one(spec: OnlineDPORun, rc: RunConfig, out: Path, run_dir: Path) -> di
         log.log(step, **{"losses/dpo": losses[-1], "charts/margin": float(margin.mean()),
                          "charts/accuracy": float((margin > 0).float().mean()), "charts/grad_norm": float(grad_norm),
                          "charts/lr": lr})
-        if step % spec.eval_every == 0:
+        if step in eval_at:
             tracker(policy, step)
     train_s = time.perf_counter() - t0 - tracker.eval_s
     policy.eval()

@@ -74,17 +74,17 @@ class Tracker:
 
 
 class TrackCallback(TrainerCallback):
-    """Inside a ``Trainer``: the tracker every ``every`` steps (the model back in train mode after), and the
-    trainer's logs into ``metrics.jsonl`` as ``{our key: logs[trainer key]}`` for the keys of ``keys``."""
+    """Inside a ``Trainer``: the tracker after each step of ``steps`` (the model back in train mode after), and
+    the trainer's logs into ``metrics.jsonl`` as ``{our key: logs[trainer key]}`` for the keys of ``keys``."""
 
-    def __init__(self, tracker: Tracker, every: int, log: MetricsLog, keys: dict[str, str]) -> None:
-        self.tracker, self.every, self.metrics_log, self.keys = tracker, every, log, keys
+    def __init__(self, tracker: Tracker, steps: set[int], log: MetricsLog, keys: dict[str, str]) -> None:
+        self.tracker, self.steps, self.metrics_log, self.keys = tracker, steps, log, keys
 
     def on_log(self, args: Any, state: Any, control: Any, logs: dict[str, float] | None = None, **kw: Any) -> None:
         if logs and "loss" in logs:
             self.metrics_log.log(state.global_step, **{ours: logs.get(theirs) for ours, theirs in self.keys.items()})
 
     def on_step_end(self, args: Any, state: Any, control: Any, model: Any = None, **kw: Any) -> None:
-        if state.global_step % self.every == 0:
+        if state.global_step in self.steps:
             self.tracker(model, state.global_step)
             model.train()

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.evaluate import EvalConfig, evaluate, load_baseline, policy_eval_config
+from pipeline.evaluate import EvalConfig, evaluate, evaluation_steps, load_baseline, policy_eval_config
 from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance,
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
 from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
@@ -126,11 +126,8 @@ class PPORun:
             raise ValueError(f"ppo.runs[{self.name}].prm_threshold must be in [0, 1]")
 
     def eval_steps(self) -> set[int]:
-        """The training steps after which the run is evaluated (besides step 0): every ``eval_every`` steps,
-        or ``eval_points`` log-spaced ones; always the last."""
-        if self.eval_points:
-            return {int(x) for x in np.unique(np.round(np.geomspace(1, self.steps, self.eval_points)))} | {self.steps}
-        return set(range(self.eval_every, self.steps + 1, self.eval_every)) | {self.steps}
+        """The training steps after which the run is evaluated (``pipeline.evaluate.evaluation_steps``)."""
+        return evaluation_steps(self.steps, self.eval_every, self.eval_points)
 
     @property
     def process_reward(self) -> bool:
