@@ -18,10 +18,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-# OpenMP threads that spin while they wait for work take the CPU from every other process on a shared machine
-# (measured: 6-13x slower sampling beside another job); make them sleep. Read once, when torch loads OpenMP.
-if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
-    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+from pipeline import threads as _threads
+
+_threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/threads.py)
 
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.evaluate import EvalConfig, check_policy_evals
@@ -49,7 +48,7 @@ class RunConfig:
     seed: int = 0  # seeds prompts, initialisation, data order and demonstrations
     seeds: tuple[int, ...] = ()  # several: the chain once per seed into DIR/seed-K/, then aggregated (overrides seed)
     stages: tuple[str, ...] = ("world", "pretrain", "sft")  # the chain `rlhf run` executes, in order
-    threads: int = 0  # torch CPU threads (0: the cores this process may use, shared by this machine's processes)
+    threads: int = 0  # torch CPU threads (0: the cores this process may use, fewer while other jobs load them)
     world: world.Config = field(default_factory=world.Config)  # the synthetic world and gold weights
     pretrain: pretrain.Config = field(default_factory=pretrain.Config)  # base model and its pretraining
     sft: sft.Config = field(default_factory=sft.Config)  # supervised fine-tuning
@@ -94,26 +93,41 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConf
 
 def torch_threads(cfg: RunConfig) -> int:
     """Torch's intra-op thread count for a run: ``threads``, or (0) the cores this process may use
-    (``os.sched_getaffinity``) divided among the processes started on this machine (``LOCAL_WORLD_SIZE``)."""
+    (``os.sched_getaffinity``) divided among the processes started on this machine (``LOCAL_WORLD_SIZE``),
+    the most that ``pipeline.threads`` then adapts to the load."""
     if cfg.threads:
         return cfg.threads
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("WORLD_SIZE", "1")))
-    return max(1, cores // max(1, local))
+    return max(1, _threads.usable_cores() // max(1, local))
 
 
 def apply_threads(cfg: RunConfig, out: Path | None = None) -> int:
-    """Set torch's threads for ``cfg`` and, with ``out``, note them in ``DIR/threads.json``; returns the count."""
-    import torch
-
+    """Set torch's threads for ``cfg`` (``threads: 0``: adapted to the load from now on, ``pipeline.threads``)
+    and, with ``out``, note them in ``DIR/threads.json``; returns the starting count."""
     n = torch_threads(cfg)
-    torch.set_num_threads(n)
+    if cfg.threads:
+        _threads.pin(n)
+    else:
+        _threads.govern(n)
     if out is not None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        atomic_write_json(out / "threads.json", {"torch_threads": n, "config_threads": cfg.threads,
-                                                 "cpus_usable": cores,
-                                                 "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "")})
+        path = out / "threads.json"
+        old = read_json(path) if path.exists() else {}
+        atomic_write_json(path, {**old, "torch_threads": n, "config_threads": cfg.threads,
+                                 "adaptive": not cfg.threads, "cpus_usable": _threads.usable_cores(),
+                                 "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
+                                 "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "")})
     return n
+
+
+def _note_thread_changes(out: Path, stage: str) -> None:
+    """Record in ``DIR/threads.json`` how the governor changed the thread count during ``stage``."""
+    gov = _threads.governor()
+    path = out / "threads.json"
+    if gov is None or not path.exists():
+        return
+    data = read_json(path)
+    data["changes"] = {**data.get("changes", {}), stage: gov.changes}
+    atomic_write_json(path, data)
 
 
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
@@ -131,6 +145,7 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> floa
         raise
     finish_stage(stage_dir, to_dict(cfg), metrics)
     seconds = time.perf_counter() - t0
+    _note_thread_changes(out, name)
     timings_file = out / "timings.json"  # wall times live apart from summary.json, which stays deterministic
     timings = read_json(timings_file) if timings_file.exists() else {}
     atomic_write_json(timings_file, {**timings, name: round(seconds, 2)})

@@ -1,0 +1,118 @@
+"""Torch threads that fit the machine: every usable core when the others are idle, fewer beside other jobs.
+
+Measured on the 2-core development machine (a PPO minibatch update of the micro policy and value models):
+
+* idle, 2 threads whose OpenMP workers spin while they wait: 70 ms; 1 thread: 122 ms;
+* idle, 2 threads with ``OMP_WAIT_POLICY=PASSIVE`` (workers sleep at once): 134 ms, no faster than 1 thread,
+  because waking a sleeping worker costs more than these tiny ops;
+* beside a 2-thread torch job: 2 threads 160-650 ms (every parallel region waits for whichever of our
+  threads the scheduler parked), 1 thread 117-133 ms.
+
+So OpenMP spins briefly (``GOMP_SPINCOUNT``, bounded: an unbounded spin took the CPU from the neighbour, 9-15x
+slowdowns) and ``threads: 0`` re-reads the load every second of training (an optimizer-step hook): the cores
+other processes keep busy are taken off this process's thread count, and given back when they go idle.
+A run beside another job may therefore use other thread counts, and so other float rounding, than a run
+alone; ``threads: N`` pins the count.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+SPIN_COUNT = "10000"  # OpenMP spin iterations before a waiting worker sleeps (~tens of microseconds)
+RECHECK_S = 1.0  # seconds between load readings
+BUSY_CORE = 0.75  # another process's load that counts as a whole busy core
+
+
+def configure_openmp() -> None:
+    """Bounded spinning for OpenMP workers, unless the user chose a policy. Must run before torch loads."""
+    if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+        os.environ["GOMP_SPINCOUNT"] = SPIN_COUNT
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (``os.sched_getaffinity``)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _busy_seconds() -> float | None:
+    """CPU seconds all processes have spent busy since boot (``/proc/stat``); None where it is unreadable."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [float(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+class Governor:
+    """Keeps torch's thread count at ``base`` minus the cores other processes keep busy (at least 1)."""
+
+    def __init__(self, base: int) -> None:
+        self.base = base
+        self.changes: list[dict[str, Any]] = []  # every change: wall time since start, others' load, threads
+        self._t0 = self._last_t = time.monotonic()
+        self._last_busy, self._last_self = _busy_seconds(), time.process_time()
+
+    def others_load(self) -> float | None:
+        """Cores busy with other processes since the last reading (None: unreadable or too soon)."""
+        now, busy, own = time.monotonic(), _busy_seconds(), time.process_time()
+        if busy is None or self._last_busy is None or now - self._last_t < 0.2:
+            return None
+        load = max(0.0, (busy - self._last_busy) - (own - self._last_self)) / (now - self._last_t)
+        self._last_t, self._last_busy, self._last_self = now, busy, own
+        return load
+
+    def threads_for(self, load: float) -> int:
+        """Thread count beside ``load`` cores of other work."""
+        busy = int(load / BUSY_CORE) if load >= BUSY_CORE else 0
+        return max(1, min(self.base, usable_cores() - busy))
+
+    def check(self) -> None:
+        """Re-read the load at most every ``RECHECK_S`` seconds and set torch's threads to fit."""
+        if time.monotonic() - self._last_t < RECHECK_S:
+            return
+        load = self.others_load()
+        if load is None:
+            return
+        import torch
+
+        n = self.threads_for(load)
+        if n != torch.get_num_threads():
+            torch.set_num_threads(n)
+            self.changes.append({"t_s": round(time.monotonic() - self._t0, 1), "others_load": round(load, 2),
+                                 "threads": n})
+
+
+_governor: Governor | None = None
+_hook: Any = None
+
+
+def govern(base: int) -> Governor:
+    """Adapt torch's threads to the load from now on (checked after optimizer steps); returns the governor."""
+    global _governor, _hook
+    import torch
+    from torch.optim.optimizer import register_optimizer_step_post_hook
+
+    _governor = Governor(base)
+    torch.set_num_threads(base)
+    if _hook is None:
+        _hook = register_optimizer_step_post_hook(lambda *_: _governor and _governor.check())
+    return _governor
+
+
+def pin(n: int) -> None:
+    """A fixed thread count: no adaptation."""
+    global _governor
+    import torch
+
+    _governor = None
+    torch.set_num_threads(n)
+
+
+def governor() -> Governor | None:
+    """The active governor (``threads: 0``), if any."""
+    return _governor

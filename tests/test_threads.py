@@ -1,0 +1,84 @@
+"""The thread governor of ``threads: 0``: fewer torch threads while other processes load the cores."""
+
+import torch
+
+from pipeline import threads
+
+
+class FakeClock:
+    """/proc/stat busy seconds, this process's CPU seconds and the wall clock, advanced by hand."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.busy, self.own, self.now = 100.0, 10.0, 1000.0
+        monkeypatch.setattr(threads, "_busy_seconds", lambda: self.busy)
+        monkeypatch.setattr(threads.time, "process_time", lambda: self.own)
+        monkeypatch.setattr(threads.time, "monotonic", lambda: self.now)
+        monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+
+    def advance(self, wall: float, own_cores: float, other_cores: float) -> None:
+        self.now += wall
+        self.own += own_cores * wall
+        self.busy += (own_cores + other_cores) * wall
+
+
+def test_others_load_excludes_this_process(monkeypatch):
+    clock = FakeClock(monkeypatch)
+    gov = threads.Governor(2)
+    clock.advance(2.0, own_cores=1.5, other_cores=0.5)
+    assert abs(gov.others_load() - 0.5) < 1e-9
+    clock.advance(0.1, 1.0, 1.0)
+    assert gov.others_load() is None  # too soon after the last reading
+
+
+def test_threads_for_load():
+    gov = threads.Governor(2)
+    cores = threads.usable_cores()
+    assert gov.threads_for(0.0) == min(2, cores)
+    assert gov.threads_for(0.5) == min(2, cores)  # background noise is not a busy core
+    assert gov.threads_for(1.3) == max(1, min(2, cores - 1))
+    assert gov.threads_for(5.0) == 1  # never below one thread
+    assert threads.Governor(1).threads_for(0.0) == 1  # never above the base (e.g. cores / local processes)
+
+
+def test_optimizer_steps_adapt_threads_to_the_load(monkeypatch):
+    clock = FakeClock(monkeypatch)
+    before = torch.get_num_threads()
+    try:
+        gov = threads.govern(2)
+        p = torch.nn.Parameter(torch.ones(3))
+        opt = torch.optim.SGD([p], lr=0.1)
+
+        def step() -> None:
+            opt.zero_grad()
+            (p ** 2).sum().backward()
+            opt.step()
+
+        clock.advance(1.5, own_cores=2.0, other_cores=0.0)
+        step()
+        assert torch.get_num_threads() == 2 and gov.changes == []
+        clock.advance(1.5, own_cores=0.8, other_cores=1.2)  # another job starts
+        step()
+        assert torch.get_num_threads() == 1
+        assert gov.changes[-1]["threads"] == 1 and gov.changes[-1]["others_load"] == 1.2
+        clock.advance(0.5, own_cores=1.0, other_cores=0.0)
+        step()
+        assert torch.get_num_threads() == 1  # not re-read within RECHECK_S
+        clock.advance(1.5, own_cores=1.0, other_cores=0.0)  # it ends
+        step()
+        assert torch.get_num_threads() == 2 and len(gov.changes) == 2
+        threads.pin(1)
+        clock.advance(2.0, own_cores=1.0, other_cores=0.0)
+        step()
+        assert torch.get_num_threads() == 1  # pinned: no adaptation
+    finally:
+        threads.pin(before)
+
+
+def test_configure_openmp_respects_the_users_choice(monkeypatch):
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")
+    monkeypatch.delenv("GOMP_SPINCOUNT", raising=False)
+    threads.configure_openmp()
+    assert "GOMP_SPINCOUNT" not in threads.os.environ
+    monkeypatch.delenv("OMP_WAIT_POLICY")
+    threads.configure_openmp()
+    assert threads.os.environ["GOMP_SPINCOUNT"] == threads.SPIN_COUNT
