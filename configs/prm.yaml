@@ -7,7 +7,6 @@
 # cannot check the arithmetic, and PPO against them only loses gold (README). Target: under 15 minutes on 2 cores.
 seed: 0
 stages: [world, pretrain, sft, prm, ppo]
-threads: 1
 world:
   n_train_prompts: 4000
   n_heldout_prompts: 400

@@ -88,12 +88,17 @@ class EvalConfig:
 POLICY_EVAL_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
 
 
+def check_eval_points(where: str, steps: int, points: int) -> None:
+    """Refuse an ``eval_points`` outside [0, steps]; ``where`` names the config entry (``ppo.runs[x]``)."""
+    if not 0 <= points <= steps:
+        raise ValueError(f"{where}.eval_points must be in [0, steps={steps}], got {points}")
+
+
 def evaluation_steps(steps: int, every: int, points: int = 0) -> set[int]:
     """The training steps after which a policy run is evaluated (besides step 0): every ``every`` steps, or
     with ``points`` > 0 that many log-spaced steps in [1, ``steps``] (KL moves fastest early, so a frontier
     needs early checkpoints); always the last step."""
-    if not 0 <= points <= steps:
-        raise ValueError(f"eval_points must be in [0, steps={steps}], got {points}")
+    check_eval_points("run", steps, points)
     if points:
         return {int(x) for x in np.unique(np.round(np.geomspace(1, steps, points)))} | {steps}
     return set(range(every, steps + 1, every)) | {steps}

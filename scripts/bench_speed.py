@@ -1,6 +1,6 @@
 """Speed benchmark (issue #11): sampler, PPO against TRL peers, pretraining FLOP/s, CPU sharing.
 
-    python scripts/bench_speed.py --out DIR [--sections sampler,ppo,flops,share] [--json PATH]
+    python scripts/bench_speed.py --out DIR [--sections sampler,ppo,flops,share,share_chain] [--json PATH]
 
 DIR is a run directory with finished ``sft`` and ``rm`` stages (the micro SFT model and its RM). Every ratio
 is measured side by side in this one process, repetitions interleaved (ours, theirs, ours, ...) and the
@@ -16,14 +16,14 @@ Sections:
   breakdown (``ppo_phase_s``);
 * ``flops``: achieved FLOP/s of a pretraining-sized forward+backward+AdamW step against a measured fp32
   matmul peak of the same machine;
-* ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process).
+* ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process);
+* ``share_chain``: the whole smoke chain (``rlhf run``) alone and beside that job, per thread setting.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import statistics
 import sys
@@ -237,7 +237,8 @@ COMPETITOR = ("import torch, time\ntorch.set_num_threads(2)\na = torch.randn(512
 def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[str, Any]:
     """Wall seconds of a PPO slice (the stage's train + eval time, startup excluded) alone and beside a competing
     2-thread torch matmul process, per thread setting ("1", "2": OpenMP threads spinning while they wait,
-    "2-passive": OMP_WAIT_POLICY=PASSIVE, "auto": the default of ``threads: 0``). Each slice runs in a fresh process so OpenMP settings take effect."""
+    "2-passive": OMP_WAIT_POLICY=PASSIVE, "auto": the default of ``threads: 0``: bounded spinning, threads adapted
+    to the load, ``pipeline/threads.py``). Each slice runs in a fresh process so OpenMP settings take effect."""
     import subprocess
 
     import yaml
@@ -251,7 +252,7 @@ def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[s
         rc = _ppo_config(out, 32, 16, steps, threads, 16)
         work = _ppo_dir(out, out.parent / f".bench_share_{out.name}")
         (work / "slice.yaml").write_text(yaml.safe_dump(to_dict(rc)))
-        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS", "GOMP_SPINCOUNT")}
         if setting == "2-passive":
             env["OMP_WAIT_POLICY"] = "PASSIVE"
         elif setting in ("1", "2"):
@@ -281,6 +282,50 @@ def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[s
     return result
 
 
+def bench_share_chain(config: str, settings: list[str], reps: int) -> dict[str, Any]:
+    """Wall seconds of a whole ``rlhf run`` chain (``configs/smoke.yaml``: imports, every stage) alone and beside
+    the competing 2-thread torch job, per setting: "auto" (the default, ``threads: 0``), "2-passive" (2 threads,
+    ``OMP_WAIT_POLICY=PASSIVE``: the previous default), "1" (``threads: 1``). Fresh processes and run directories."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    result: dict[str, Any] = {"config": config}
+    for setting in settings:
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS", "GOMP_SPINCOUNT")}
+        extra = {"auto": [], "2-passive": ["--set", "threads=2"], "1": ["--set", "threads=1"]}[setting]
+        if setting == "2-passive":
+            env["OMP_WAIT_POLICY"] = "PASSIVE"
+        walls: dict[str, list[float]] = {"alone": [], "beside_matmul": []}
+        for _ in range(reps):
+            for beside in (False, True):
+                work = Path(tempfile.mkdtemp(prefix="bench_chain_"))
+                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR]) if beside else None
+                try:
+                    if rival:
+                        time.sleep(1.0)
+                    t = time.perf_counter()
+                    subprocess.run([sys.executable, "-m", "pipeline", "run", "--config", config, "--out",
+                                    str(work / "run"), *extra], check=True, env=env, cwd=REPO,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    walls["beside_matmul" if beside else "alone"].append(time.perf_counter() - t)
+                finally:
+                    if rival:
+                        rival.kill()
+                        rival.wait()
+                    shutil.rmtree(work, ignore_errors=True)
+        row = {"alone_s": statistics.median(walls["alone"]), "beside_matmul_s": statistics.median(walls["beside_matmul"]),
+               "alone_all": walls["alone"], "beside_matmul_all": walls["beside_matmul"]}
+        row["slowdown"] = row["beside_matmul_s"] / row["alone_s"]
+        result[setting] = row
+        print(f"chain {setting}: alone {row['alone_s']:.1f} s, beside a 2-thread matmul job "
+              f"{row['beside_matmul_s']:.1f} s (x{row['slowdown']:.2f})", flush=True)
+    if "auto" in result:
+        idle = min(r["alone_s"] for r in result.values() if isinstance(r, dict))
+        result["auto_beside_over_fastest_alone"] = result["auto"]["beside_matmul_s"] / idle
+    return result
+
+
 def _write(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=float))
@@ -291,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="run directory with finished sft and rm stages")
     p.add_argument("--json", default=None, help="output file (default: DIR/bench_speed.json)")
-    p.add_argument("--sections", default="sampler,ppo,flops,share")
+    p.add_argument("--sections", default="sampler,ppo,flops,share,share_chain")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: the cores this process may use)")
     p.add_argument("--batches", default="32,64,256", help="sampler batch sizes")
     p.add_argument("--new-tokens", type=int, default=48, help="sampler response length limit")
@@ -304,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--share-steps", type=int, default=20, help="PPO steps of the CPU-sharing slice")
     p.add_argument("--share-settings", default="1,2,2-passive,auto")
     p.add_argument("--share-reps", type=int, default=2, help="alone/beside pairs per setting (median)")
+    p.add_argument("--chain-config", default="configs/smoke.yaml", help="the chain of the share_chain section")
+    p.add_argument("--chain-settings", default="auto,2-passive,1")
     args = p.parse_args(argv)
 
     from pipeline.run import quiet_libraries
@@ -331,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
         _write(path, data)
     if "share" in sections:
         data["share"] = bench_share(out, args.share_steps, args.share_settings.split(","), args.share_reps)
+        _write(path, data)
+    if "share_chain" in sections:
+        data["share_chain"] = bench_share_chain(args.chain_config, args.chain_settings.split(","), args.share_reps)
         _write(path, data)
     print(f"wrote {path}")
     return 0

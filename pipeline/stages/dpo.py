@@ -29,7 +29,7 @@ import torch
 from transformers import PrinterCallback
 
 from pipeline.config import to_dict
-from pipeline.evaluate import evaluation_steps
+from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
 from pipeline.rewards import load_reward
@@ -62,8 +62,7 @@ class DPORun:
         for f in ("steps", "batch_size", "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"dpo.runs.{f} must be >= 1")
-        if not 0 <= self.eval_points <= self.steps:
-            raise ValueError(f"dpo.runs.eval_points must be in [0, steps={self.steps}]")
+        check_eval_points("dpo.runs", self.steps, self.eval_points)
         if self.n_pairs < 0 or self.lr <= 0:
             raise ValueError("dpo.runs.n_pairs must be >= 0 and dpo.runs.lr > 0")
 

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.evaluate import evaluation_steps
+from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 from pipeline.stages.policy import TrackCallback, Tracker, default_rm
@@ -66,8 +66,7 @@ class PeerRun:
         for f in ("steps", "batch_size", "max_new_tokens", "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{where}.{f} must be >= 1")
-        if not 0 <= self.eval_points <= self.steps:
-            raise ValueError(f"{where}.eval_points must be in [0, steps={self.steps}]")
+        check_eval_points(where, self.steps, self.eval_points)
         if self.num_generations < 2:
             raise ValueError(f"{where}.num_generations must be >= 2 (the group is the baseline)")
         if self.batch_size % self.num_generations:

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.evaluate import evaluation_steps
+from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm, sample, sequence_logprobs, token_logits
 from pipeline.rewards import load_reward
@@ -76,8 +76,7 @@ class OnlineDPORun:
         for f in ("steps", "batch_size", "refresh_every", "max_new_tokens", "eval_every"):
             if getattr(self, f) < 1:
                 raise ValueError(f"{where}.{f} must be >= 1")
-        if not 0 <= self.eval_points <= self.steps:
-            raise ValueError(f"{where}.eval_points must be in [0, steps={self.steps}]")
+        check_eval_points(where, self.steps, self.eval_points)
         for f in ("beta", "lr", "temperature", "max_grad_norm"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"{where}.{f} must be > 0")

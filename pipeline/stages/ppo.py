@@ -41,7 +41,8 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.evaluate import EvalConfig, evaluate, evaluation_steps, load_baseline, policy_eval_config
+from pipeline.evaluate import (EvalConfig, check_eval_points, evaluate, evaluation_steps, load_baseline,
+                               policy_eval_config)
 from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance,
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
 from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
@@ -115,8 +116,7 @@ class PPORun:
                 raise ValueError(f"ppo.runs[{self.name}].{f} must be > 0")
         if self.kl_coef < 0 or self.vf_coef < 0 or self.lora_r < 0 or self.stop_after < 0:
             raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r and stop_after must be >= 0")
-        if not 0 <= self.eval_points <= self.steps:
-            raise ValueError(f"ppo.runs[{self.name}].eval_points must be in [0, steps={self.steps}]")
+        check_eval_points(f"ppo.runs[{self.name}]", self.steps, self.eval_points)
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
         if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
