@@ -259,10 +259,12 @@ class SegmentLikelihood(RefLogprobFeature):
     the arithmetic their own LM knows (README); this is ``pipeline.rewards.RefLogprobFeature`` summed per
     segment. u and c start at 0, so training starts from the plain head."""
 
-    # The frozen reference's cumulative log-likelihoods by (reference weights, batch): the prm stage scores one
-    # pool with several models that share their reference (the SFT model), so each batch's pass is done once.
+    # The frozen reference's cumulative log-likelihoods per (reference weights, row tokens): training draws the
+    # same solutions again and again, and the prm stage scores one pool with several models that share their
+    # reference (the SFT model), so each row's pass is done once. Rows are right-padded (``encode_segments``): a
+    # row's values depend on its own tokens only.
     _cache: ClassVar[dict[tuple[str, bytes], torch.Tensor]] = {}
-    CACHE_SIZE: ClassVar[int] = 512  # batches kept (a few MB)
+    CACHE_ROWS: ClassVar[int] = 200_000  # rows kept (~60 MB at worst)
 
     def _ref_key(self) -> str:
         if not hasattr(self, "_ref_digest"):
@@ -272,18 +274,37 @@ class SegmentLikelihood(RefLogprobFeature):
             self._ref_digest = h.hexdigest()
         return self._ref_digest
 
+    def _ref_cumulative(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
+            return F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)
+
     def cumulative_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
-        """(B, T): sum of log pi_ref(y_s | y_<s) over s <= t, from the cache when this batch was seen."""
-        key = (self._ref_key(), input_ids.cpu().numpy().tobytes() + attention_mask.cpu().numpy().tobytes())
-        cum = self._cache.get(key)
-        if cum is None or cum.shape != input_ids.shape:
-            with torch.no_grad():
-                logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
-                cum = F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)
-            if len(self._cache) >= self.CACHE_SIZE:
+        """(B, T): sum of log pi_ref(y_s | y_<s) over s <= t (constant after a row's last token); rows seen
+        before come from the cache, the others from one reference pass over just them."""
+        lengths = attention_mask.sum(1).tolist()
+        if not torch.equal(attention_mask.bool(), torch.arange(input_ids.shape[1], device=input_ids.device)[None]
+                           < attention_mask.sum(1, keepdim=True)):  # not right-padded: no per-row cache
+            return self._ref_cumulative(input_ids, attention_mask)
+        ref, ids = self._ref_key(), input_ids.cpu()
+        keys = [(ref, ids[i, :n].numpy().tobytes()) for i, n in enumerate(lengths)]
+        found = {k: self._cache[k] for k in keys if k in self._cache}
+        todo: dict[tuple[str, bytes], int] = {}  # the first row of each distinct row not in the cache
+        for i, k in enumerate(keys):
+            if k not in found:
+                todo.setdefault(k, i)
+        if todo:
+            rows = list(todo.values())
+            width = max(lengths[i] for i in rows)
+            sub = self._ref_cumulative(input_ids[rows, :width], attention_mask[rows, :width]).cpu()
+            new = {k: sub[r, : lengths[i]].clone() for r, (k, i) in enumerate(todo.items())}
+            if len(self._cache) + len(new) > self.CACHE_ROWS:
                 self._cache.clear()
-            self._cache[key] = cum
-        return cum.to(input_ids.device)
+            self._cache.update(new)
+            found |= new
+        T = input_ids.shape[1]
+        return torch.stack([F.pad(found[k], (0, T - len(found[k])), value=float(found[k][-1]) if len(found[k]) else 0.0)
+                            for k in keys]).to(input_ids.device)
 
     def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,  # type: ignore[override]
                 positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:

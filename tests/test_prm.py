@@ -224,6 +224,28 @@ def test_reference_pass_is_shared_by_models_with_the_same_reference(world, token
     assert len(calls) == 2 and not torch.allclose(ca, cc)
 
 
+def test_reference_cache_is_per_row(tmp_path, tokenizer):
+    """A batch mixing a row seen before with a new one runs the reference on the new row only, and every row
+    equals a fresh pass over the whole batch (up to float rounding of another batch shape)."""
+    from pipeline.modeling import load_causal_lm
+    from pipeline.prm import SegmentLikelihood
+
+    f = SegmentLikelihood(load_causal_lm(_lm_dir(tmp_path, tokenizer)), 8)
+    seen = []
+    f.ref.register_forward_hook(lambda _m, args, kw, out: seen.append(kw["input_ids"].shape), with_kwargs=True)
+    SegmentLikelihood._cache.clear()
+    one, m1, _ = encode_segments(tokenizer, [PROMPT], [RIGHT], [[EOS]])
+    f.cumulative_logprobs(one, m1)
+    ids, mask, _ = encode_segments(tokenizer, [PROMPT, PROMPT, PROMPT], [RIGHT, "answer : 3 .", RIGHT],
+                                   [[EOS], [EOS], [EOS]])
+    got = f.cumulative_logprobs(ids, mask)
+    assert len(seen) == 2 and seen[1][0] == 1  # the second pass: the one new row
+    fresh = f._ref_cumulative(ids, mask)
+    for i, n in enumerate(mask.sum(1).tolist()):
+        assert torch.allclose(got[i, :n], fresh[i, :n], atol=1e-5)
+        assert torch.all(got[i, n:] == got[i, n - 1])
+
+
 def test_config_validation_names_the_field():
     from pipeline.stages.prm import Config
 
