@@ -16,6 +16,8 @@ from transformers import (AutoModelForCausalLM, AutoModelForSequenceClassificati
                           LlamaForCausalLM, LlamaForSequenceClassification, PreTrainedModel,
                           PreTrainedTokenizerFast)
 
+from pipeline import threads
+
 SPECIALS = {"pad_token": "<pad>", "bos_token": "<bos>", "eos_token": "<eos>", "unk_token": "<unk>"}
 # The generation tags let TRL build assistant-token masks (assistant_only_loss=True).
 CHAT_TEMPLATE = (
@@ -373,17 +375,12 @@ def sample(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: 
     input_ids, mask = (t.to(model.device) for t in encode_prompts(tokenizer, prompts))
     torch.manual_seed(generator_seed)
     fn = _decode if use_fast else _generate
-    threads = torch.get_num_threads()
-    if use_fast and model.device.type == "cpu":
-        # decode steps are a few dozen tiny ops each: on one thread none waits at an OpenMP barrier, which on a
-        # shared machine costs more than the op (measured: 1 thread 1.1-3x faster than 2 under contention)
-        torch.set_num_threads(1)
-    try:
-        with torch.inference_mode():
-            resp, logprobs, entropy = fn(model, input_ids, mask, max_new_tokens, temperature, tokenizer.eos_token_id,
-                                         tokenizer.pad_token_id)
-    finally:
-        torch.set_num_threads(threads)
+    gov = threads.governor()
+    if gov is not None:  # decode steps are tiny ops: beside another job, fewer threads wait less at barriers
+        gov.check()
+    with torch.inference_mode():
+        resp, logprobs, entropy = fn(model, input_ids, mask, max_new_tokens, temperature, tokenizer.eos_token_id,
+                                     tokenizer.pad_token_id)
     resp, logprobs, entropy = resp.clone(), logprobs.clone(), entropy.clone()  # plain tensors, usable in autograd
     P = input_ids.shape[1]
     is_eos = resp == tokenizer.eos_token_id
