@@ -183,3 +183,19 @@ def test_unsupported_models_fall_back_to_generate(tokenizer):
     s = sample(m, tokenizer, ["what is 1 + 2 ?"], max_new_tokens=4)
     assert s.backend == "generate" and s.logprobs is not None
     assert sample(build_model("nano", tokenizer), tokenizer, ["is bread safe ?"], 4).backend == "fast"
+
+
+def test_packed_rows_attend_within_each_sequence(tokenizer):
+    """SFT packing (``sft.packing``) relies on transformers reading sequence boundaries from restarting position
+    ids when no attention mask is given: a row holding two sequences gives each the logits it has alone."""
+    from pipeline.modeling import build_model
+
+    model = build_model("nano", tokenizer).eval()
+    a = tokenizer("what is 3 + 4 ? step : 3 + 4 = 7 .", add_special_tokens=False)["input_ids"]
+    b = tokenizer("is bread safe ? yes .", add_special_tokens=False)["input_ids"]
+    with torch.no_grad():
+        alone = [model(input_ids=torch.tensor([x])).logits[0] for x in (a, b)]
+        packed = model(input_ids=torch.tensor([a + b]), use_cache=False,  # as in training
+                       position_ids=torch.tensor([list(range(len(a))) + list(range(len(b)))])).logits[0]
+    assert torch.allclose(packed[: len(a)], alone[0], atol=1e-5)
+    assert torch.allclose(packed[len(a):], alone[1], atol=1e-5)

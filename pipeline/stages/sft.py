@@ -38,7 +38,9 @@ class Config:
     batch_size: int = 64  # sequences per step
     lr: float = 2e-3  # peak learning rate (linear decay)
     warmup_ratio: float = 0.05  # share of steps for linear warmup
-    max_length: int = 96  # tokens per prompt+completion (longer ones are truncated)
+    max_length: int = 96  # tokens per prompt+completion (longer ones are truncated); with packing, per row
+    packing: bool = False  # pack demonstrations into rows of max_length tokens (TRL's best-fit decreasing; each
+    # attends to itself only): padded batches are ~45% padding here. batch_size then counts rows, not demonstrations
     demonstrator: DemonstratorConfig = field(default_factory=DemonstratorConfig)  # its error rates
 
     def __post_init__(self) -> None:
@@ -85,7 +87,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     args = SFTConfig(
         output_dir=str(stage_dir / "trainer"), max_steps=cfg.steps, per_device_train_batch_size=cfg.batch_size,
         learning_rate=cfg.lr, lr_scheduler_type="linear", warmup_steps=int(cfg.warmup_ratio * cfg.steps),
-        max_length=cfg.max_length, packing=False, completion_only_loss=True, gradient_checkpointing=False,
+        max_length=cfg.max_length, packing=cfg.packing, completion_only_loss=True, gradient_checkpointing=False,
         logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to="none", seed=rc.seed,
         data_seed=rc.seed, use_cpu=not on_gpu, bf16=False, dataloader_num_workers=0,
         disable_tqdm=not sys.stderr.isatty(), dataset_num_proc=None,
@@ -102,4 +104,6 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, rc.eval, ref=ref,
                              gold_weights=rc.world.gold_weights)
     write_jsonl(stage_dir / "samples.jsonl", rows)
-    return {"eval": metrics, "train_loss": result.training_loss, "n_demos": len(demos)}
+    rows_per_step = {"packed_rows": len(trainer.train_dataset),
+                     "demos_per_step": cfg.batch_size * len(demos) / len(trainer.train_dataset)} if cfg.packing else {}
+    return {"eval": metrics, "train_loss": result.training_loss, "n_demos": len(demos), **rows_per_step}
