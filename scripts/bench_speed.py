@@ -118,13 +118,11 @@ def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str],
     from transformers import PrinterCallback
     from trl import GRPOConfig, GRPOTrainer, RLOOConfig, RLOOTrainer
 
-    sys.path.insert(0, str(REPO / "scripts"))
-    from bench_ppo_peers import reward_function
-
     from pipeline.modeling import load_tokenizer
     from pipeline.rewards import load_reward
     from pipeline.rundir import read_json
     from pipeline.run import run_stage
+    from pipeline.stages.grpo import reward_function
     from pipeline.stages.world import load_prompts
 
     rc = _ppo_config(out, batch, 16, steps, torch.get_num_threads(), 16, ppo_epochs)
