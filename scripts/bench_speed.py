@@ -105,7 +105,7 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
     run = PPORun(name="bench", reward=rm_name, steps=steps, batch_size=batch, minibatch_size=minibatch,
                  kl_coef=0.05, eval_every=steps, checkpoint_every=steps, ppo_epochs=ppo_epochs)
     ev = EvalConfig(n_prompts=eval_prompts, samples_per_prompt=4)
-    return dataclasses.replace(rc, threads=threads, stages=("ppo",), ppo=PPOConfig(runs=(run,), eval=ev))
+    return dataclasses.replace(rc, threads=threads, stages=("ppo",), policy_eval=ev, ppo=PPOConfig(runs=(run,)))
 
 
 def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str], ppo_epochs: int = 2
