@@ -228,6 +228,8 @@ def bench_flops(sizes: list[str], reps: int) -> dict[str, Any]:
     return result
 
 
+# the neighbour is another user's torch job with OpenMP's defaults (its workers spin), not one of ours
+_RIVAL_ENV = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_NUM_THREADS")}
 COMPETITOR = ("import torch, time\ntorch.set_num_threads(2)\na = torch.randn(512, 512)\n"
               "t = time.time()\nwhile time.time() - t < 900:\n    a @ a\n")
 
@@ -258,7 +260,7 @@ def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[s
         walls: dict[str, list[float]] = {"alone": [], "beside_matmul": []}
         for _ in range(reps):
             for beside in (False, True):
-                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR]) if beside else None
+                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR], env=_RIVAL_ENV) if beside else None
                 try:
                     if rival:
                         time.sleep(1.0)
@@ -298,7 +300,7 @@ def bench_share_chain(config: str, settings: list[str], reps: int) -> dict[str, 
         for _ in range(reps):
             for beside in (False, True):
                 work = Path(tempfile.mkdtemp(prefix="bench_chain_"))
-                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR]) if beside else None
+                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR], env=_RIVAL_ENV) if beside else None
                 try:
                     if rival:
                         time.sleep(1.0)
