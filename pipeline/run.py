@@ -103,7 +103,7 @@ def torch_threads(cfg: RunConfig) -> int:
 
 def apply_threads(cfg: RunConfig, out: Path | None = None) -> int:
     """Set torch's threads for ``cfg`` (``threads: 0``: adapted to the load from now on, ``pipeline.threads``)
-    and, with ``out``, note them in ``DIR/threads.json``; returns the starting count."""
+    and, with ``out``, note them in ``DIR/threads.json``; returns the most threads the stage may use."""
     n = torch_threads(cfg)
     if cfg.threads:
         _threads.pin(n)
@@ -126,7 +126,7 @@ def _note_thread_changes(out: Path, stage: str) -> None:
     if gov is None or not path.exists():
         return
     data = read_json(path)
-    data["changes"] = {**data.get("changes", {}), stage: gov.changes}
+    data["changes"] = {**data.get("changes", {}), stage: gov.changes[gov.mark:]}
     atomic_write_json(path, data)
 
 

@@ -54,6 +54,7 @@ class Governor:
     def __init__(self, base: int) -> None:
         self.base = base
         self.changes: list[dict[str, Any]] = []  # every change: wall time since start, others' load, threads
+        self.mark = 0  # index in ``changes`` where the current stage began
         self._t0 = self._last_t = time.monotonic()
         self._last_busy, self._last_self = _busy_seconds(), time.process_time()
 
@@ -92,13 +93,17 @@ _hook: Any = None
 
 
 def govern(base: int) -> Governor:
-    """Adapt torch's threads to the load from now on (checked after optimizer steps); returns the governor."""
+    """Adapt torch's threads to the load from now on (checked after optimizer steps and before sampling);
+    returns the governor. The governor of an earlier stage with the same base is kept, with its thread count:
+    a neighbour found then is likely still there."""
     global _governor, _hook
     import torch
     from torch.optim.optimizer import register_optimizer_step_post_hook
 
-    _governor = Governor(base)
-    torch.set_num_threads(base)
+    if _governor is None or _governor.base != base:
+        _governor = Governor(base)
+        torch.set_num_threads(base)
+    _governor.mark = len(_governor.changes)
     if _hook is None:
         _hook = register_optimizer_step_post_hook(lambda *_: _governor and _governor.check())
     return _governor

@@ -43,6 +43,7 @@ def test_threads_for_load():
 def test_optimizer_steps_adapt_threads_to_the_load(monkeypatch):
     clock = FakeClock(monkeypatch)
     before = torch.get_num_threads()
+    threads.pin(before)  # no governor left from another test
     try:
         gov = threads.govern(2)
         p = torch.nn.Parameter(torch.ones(3))
@@ -66,6 +67,11 @@ def test_optimizer_steps_adapt_threads_to_the_load(monkeypatch):
         clock.advance(1.5, own_cores=1.0, other_cores=0.0)  # it ends
         step()
         assert torch.get_num_threads() == 2 and len(gov.changes) == 2
+        clock.advance(1.5, own_cores=0.8, other_cores=1.2)
+        step()
+        assert torch.get_num_threads() == 1
+        assert threads.govern(2) is gov and gov.mark == 3  # the next stage keeps it, and its thread count
+        assert torch.get_num_threads() == 1
         threads.pin(1)
         clock.advance(2.0, own_cores=1.0, other_cores=0.0)
         step()
