@@ -9,8 +9,9 @@ Measured on the 2-core development machine (a PPO minibatch update of the micro 
   threads the scheduler parked), 1 thread 117-133 ms.
 
 So OpenMP spins briefly (``GOMP_SPINCOUNT``, bounded: an unbounded spin took the CPU from the neighbour, 9-15x
-slowdowns) and ``threads: 0`` re-reads the load every second of training (an optimizer-step hook): the cores
-other processes keep busy are taken off this process's thread count, and given back when they go idle.
+slowdowns) and ``threads: 0`` re-reads the load at most every second, after optimizer steps (a global
+hook) and before sampling: the cores other processes keep busy are taken off this process's thread count, and
+given back when they go idle.
 A run beside another job may therefore use other thread counts, and so other float rounding, than a run
 alone; ``threads: N`` pins the count.
 """
@@ -38,14 +39,23 @@ def usable_cores() -> int:
 
 
 def _busy_seconds() -> float | None:
-    """CPU seconds all processes have spent busy since boot (``/proc/stat``); None where it is unreadable."""
+    """CPU seconds all processes have spent busy since boot on the cores this process may use (``/proc/stat``
+    per-core lines: the other cores of a large machine are not our neighbours' load); None where unreadable."""
+    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    busy = 0.0
     try:
         with open("/proc/stat") as f:
-            fields = [float(x) for x in f.readline().split()[1:]]
-    except (OSError, ValueError):
+            for line in f:
+                name, *values = line.split()
+                if not (name.startswith("cpu") and name[3:].isdigit()):
+                    continue
+                if mine is not None and int(name[3:]) not in mine:
+                    continue
+                fields = [float(x) for x in values[:8]]
+                busy += sum(fields) - fields[3] - (fields[4] if len(fields) > 4 else 0.0)  # minus idle, iowait
+    except (OSError, ValueError, IndexError):
         return None
-    idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)  # idle + iowait
-    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+    return busy / os.sysconf("SC_CLK_TCK")
 
 
 class Governor:
