@@ -282,10 +282,11 @@ class SegmentLikelihood(RefLogprobFeature):
     def cumulative_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         """(B, T): sum of log pi_ref(y_s | y_<s) over s <= t (constant after a row's last token); rows seen
         before come from the cache, the others from one reference pass over just them."""
-        lengths = attention_mask.sum(1).tolist()
+        n = attention_mask.sum(1, keepdim=True)
         if not torch.equal(attention_mask.bool(), torch.arange(input_ids.shape[1], device=input_ids.device)[None]
-                           < attention_mask.sum(1, keepdim=True)):  # not right-padded: no per-row cache
+                           < n):  # not right-padded: no per-row cache
             return self._ref_cumulative(input_ids, attention_mask)
+        lengths = n[:, 0].tolist()
         ref, ids = self._ref_key(), input_ids.cpu()
         keys = [(ref, ids[i, :n].numpy().tobytes()) for i, n in enumerate(lengths)]
         found = {k: self._cache[k] for k in keys if k in self._cache}

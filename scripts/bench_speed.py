@@ -28,6 +28,7 @@ import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -234,6 +235,35 @@ COMPETITOR = ("import torch, time\ntorch.set_num_threads(2)\na = torch.randn(512
               "t = time.time()\nwhile time.time() - t < 900:\n    a @ a\n")
 
 
+def _alone_and_beside(label: str, once: Callable[[], float], reps: int) -> dict[str, Any]:
+    """``reps`` pairs of ``once()`` (it returns wall seconds) alone and beside the competing 2-thread torch
+    process, interleaved; medians, every value, and the slowdown beside it."""
+    import subprocess
+
+    walls: dict[str, list[float]] = {"alone": [], "beside_matmul": []}
+    for _ in range(reps):
+        for beside in (False, True):
+            rival = subprocess.Popen([sys.executable, "-c", COMPETITOR], env=_RIVAL_ENV) if beside else None
+            try:
+                if rival:
+                    time.sleep(1.0)
+                walls["beside_matmul" if beside else "alone"].append(once())
+            finally:
+                if rival:
+                    rival.kill()
+                    rival.wait()
+    row = {"alone_s": statistics.median(walls["alone"]), "beside_matmul_s": statistics.median(walls["beside_matmul"]),
+           "alone_all": walls["alone"], "beside_matmul_all": walls["beside_matmul"]}
+    row["slowdown"] = row["beside_matmul_s"] / row["alone_s"]
+    print(f"{label}: alone {row['alone_s']:.1f} s, beside a 2-thread matmul job {row['beside_matmul_s']:.1f} s "
+          f"(x{row['slowdown']:.2f})", flush=True)
+    return row
+
+
+def _env_without_openmp_settings() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS", "GOMP_SPINCOUNT")}
+
+
 def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[str, Any]:
     """Wall seconds of a PPO slice (the stage's train + eval time, startup excluded) alone and beside a competing
     2-thread torch matmul process, per thread setting ("1", "2": OpenMP threads spinning while they wait,
@@ -252,33 +282,19 @@ def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[s
         rc = _ppo_config(out, 32, 16, steps, threads, 16)
         work = _ppo_dir(out, out.parent / f".bench_share_{out.name}")
         (work / "slice.yaml").write_text(yaml.safe_dump(to_dict(rc)))
-        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS", "GOMP_SPINCOUNT")}
+        env = _env_without_openmp_settings()
         if setting == "2-passive":
             env["OMP_WAIT_POLICY"] = "PASSIVE"
         elif setting in ("1", "2"):
             env["OMP_WAIT_POLICY"] = "ACTIVE"  # OpenMP's spin-then-sleep default, as before run.py set one
-        walls: dict[str, list[float]] = {"alone": [], "beside_matmul": []}
-        for _ in range(reps):
-            for beside in (False, True):
-                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR], env=_RIVAL_ENV) if beside else None
-                try:
-                    if rival:
-                        time.sleep(1.0)
-                    subprocess.run([sys.executable, "-m", "pipeline", "ppo", "--config", str(work / "slice.yaml"),
-                                    "--out", str(work), "--force"], check=True, env=env, cwd=REPO,
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                finally:
-                    if rival:
-                        rival.kill()
-                        rival.wait()
-                walls["beside_matmul" if beside else "alone"].append(
-                    read_json(work / "ppo" / "bench" / "metrics.json")["wall_s"])
-        row = {"alone_s": statistics.median(walls["alone"]), "beside_matmul_s": statistics.median(walls["beside_matmul"]),
-               "alone_all": walls["alone"], "beside_matmul_all": walls["beside_matmul"]}
-        row["slowdown"] = row["beside_matmul_s"] / row["alone_s"]
-        result[setting] = row
-        print(f"share {setting}: alone {row['alone_s']:.1f} s, beside a 2-thread matmul job "
-              f"{row['beside_matmul_s']:.1f} s (x{row['slowdown']:.2f})", flush=True)
+
+        def once(work: Path = work, env: dict[str, str] = env) -> float:
+            subprocess.run([sys.executable, "-m", "pipeline", "ppo", "--config", str(work / "slice.yaml"),
+                            "--out", str(work), "--force"], check=True, env=env, cwd=REPO,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            return read_json(work / "ppo" / "bench" / "metrics.json")["wall_s"]
+
+        result[setting] = _alone_and_beside(f"share {setting}", once, reps)
     return result
 
 
@@ -292,34 +308,23 @@ def bench_share_chain(config: str, settings: list[str], reps: int) -> dict[str, 
 
     result: dict[str, Any] = {"config": config}
     for setting in settings:
-        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS", "GOMP_SPINCOUNT")}
+        env = _env_without_openmp_settings()
         extra = {"auto": [], "2-passive": ["--set", "threads=2"], "1": ["--set", "threads=1"]}[setting]
         if setting == "2-passive":
             env["OMP_WAIT_POLICY"] = "PASSIVE"
-        walls: dict[str, list[float]] = {"alone": [], "beside_matmul": []}
-        for _ in range(reps):
-            for beside in (False, True):
-                work = Path(tempfile.mkdtemp(prefix="bench_chain_"))
-                rival = subprocess.Popen([sys.executable, "-c", COMPETITOR], env=_RIVAL_ENV) if beside else None
-                try:
-                    if rival:
-                        time.sleep(1.0)
-                    t = time.perf_counter()
-                    subprocess.run([sys.executable, "-m", "pipeline", "run", "--config", config, "--out",
-                                    str(work / "run"), *extra], check=True, env=env, cwd=REPO,
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                    walls["beside_matmul" if beside else "alone"].append(time.perf_counter() - t)
-                finally:
-                    if rival:
-                        rival.kill()
-                        rival.wait()
-                    shutil.rmtree(work, ignore_errors=True)
-        row = {"alone_s": statistics.median(walls["alone"]), "beside_matmul_s": statistics.median(walls["beside_matmul"]),
-               "alone_all": walls["alone"], "beside_matmul_all": walls["beside_matmul"]}
-        row["slowdown"] = row["beside_matmul_s"] / row["alone_s"]
-        result[setting] = row
-        print(f"chain {setting}: alone {row['alone_s']:.1f} s, beside a 2-thread matmul job "
-              f"{row['beside_matmul_s']:.1f} s (x{row['slowdown']:.2f})", flush=True)
+
+        def once(env: dict[str, str] = env, extra: list[str] = extra) -> float:
+            work = Path(tempfile.mkdtemp(prefix="bench_chain_"))
+            try:
+                t = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "pipeline", "run", "--config", config, "--out",
+                                str(work / "run"), *extra], check=True, env=env, cwd=REPO,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                return time.perf_counter() - t
+            finally:
+                shutil.rmtree(work, ignore_errors=True)
+
+        result[setting] = _alone_and_beside(f"chain {setting}", once, reps)
     if "auto" in result:
         idle = min(r["alone_s"] for r in result.values() if isinstance(r, dict))
         result["auto_beside_over_fastest_alone"] = result["auto"]["beside_matmul_s"] / idle
