@@ -14,6 +14,7 @@ sft:
   steps: 600
   batch_size: 64
   lr: 2.0e-3
+  packing: true  # rows of up to 96 tokens, as many demonstrations a step as padded batches of 64 (README: speed)
 eval:
   n_prompts: 600
   samples_per_prompt: 4

@@ -152,7 +152,8 @@ def fast_path_supported(model: torch.nn.Module) -> bool:
     cfg = model.config
     return (cfg.hidden_act == "silu" and cfg.num_key_value_heads == cfg.num_attention_heads
             and not getattr(cfg, "sliding_window", None) and getattr(model, "hf_quantizer", None) is None
-            and not getattr(cfg, "pretraining_tp", 1) > 1 and cfg.num_hidden_layers == len(model.model.layers))
+            and not getattr(cfg, "pretraining_tp", 1) > 1 and cfg.num_hidden_layers == len(model.model.layers)
+            and not getattr(cfg, "attention_dropout", 0.0))  # the lean forward has no dropout
 
 
 def _rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
@@ -229,13 +230,25 @@ def _draw(probs: torch.Tensor) -> torch.Tensor:
     return torch.searchsorted(cdf, u, right=True)[:, 0].clamp_(max=probs.shape[1] - 1)
 
 
+def _rotated_rows(w: torch.Tensor | None, heads: int) -> torch.Tensor | None:
+    """The rows of a q/k projection (H*D, E) (or its bias (H*D,)) that give ``rotate_half`` of its output per
+    head: rotate_half(x W^T) = x (R W)^T, since rotate_half only permutes and negates output features."""
+    if w is None:
+        return None
+    v = w.view(heads, -1, *w.shape[1:])
+    half = v.shape[1] // 2
+    return torch.cat([-v[:, half:], v[:, :half]], 1).reshape(w.shape)
+
+
 @dataclass(frozen=True)
 class _StepWeights:
-    """One decoder layer's weights for decoding, with q/k/v and gate/up fused into single matmuls."""
+    """One decoder layer's weights for decoding one token: q, k, v and the rotated q and k in one matmul (the
+    rotary embedding is then two multiplies and an add), q pre-scaled by the attention scaling, gate and up
+    fused."""
 
     ln1: torch.Tensor
     eps1: float
-    qkv: torch.Tensor
+    qkv: torch.Tensor  # (5 H D, E): q * scaling, k, v, rotate_half(q) * scaling, rotate_half(k)
     qkv_b: torch.Tensor | None
     o: torch.Tensor
     o_b: torch.Tensor | None
@@ -245,37 +258,43 @@ class _StepWeights:
     gate_up_b: torch.Tensor | None
     down: torch.Tensor
     down_b: torch.Tensor | None
-    scaling: float
 
     @classmethod
-    def of(cls, layer: torch.nn.Module) -> _StepWeights:
+    def of(cls, layer: torch.nn.Module, heads: int) -> _StepWeights:
         a, m = layer.self_attn, layer.mlp
+        q, k, v = a.q_proj, a.k_proj, a.v_proj
+        parts = [(q.weight * a.scaling, None if q.bias is None else q.bias * a.scaling), (k.weight, k.bias),
+                 (v.weight, v.bias)]
+        parts += [(_rotated_rows(w, heads), _rotated_rows(b, heads)) for w, b in parts[:2]]
         cat = lambda *ls: None if ls[0].bias is None else torch.cat([x.bias for x in ls])  # noqa: E731
         return cls(layer.input_layernorm.weight, layer.input_layernorm.variance_epsilon,
-                   torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]), cat(a.q_proj, a.k_proj, a.v_proj),
+                   torch.cat([w for w, _ in parts]), None if q.bias is None else torch.cat([b for _, b in parts]),
                    a.o_proj.weight, a.o_proj.bias, layer.post_attention_layernorm.weight,
                    layer.post_attention_layernorm.variance_epsilon,
                    torch.cat([m.gate_proj.weight, m.up_proj.weight]), cat(m.gate_proj, m.up_proj),
-                   m.down_proj.weight, m.down_proj.bias, a.scaling)
+                   m.down_proj.weight, m.down_proj.bias)
 
 
-def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor, key_ok: torch.Tensor,
+def _residual(h: torch.Tensor, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+    """h + x W^T (+ b) as one matmul-with-add; h (B, E), x (B, F), w (E, F)."""
+    return torch.addmm(h if b is None else h + b, x, w.t())
+
+
+def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor, key_bias: torch.Tensor,
           kc: torch.Tensor, vc: torch.Tensor, at: int) -> torch.Tensor:
-    """One decoder layer for one new token per row: h (B, 1, E); its key and value go to cache position ``at``
-    and it attends to cache positions ``:at+1`` where ``key_ok`` (B, 1, 1, at+1) is true."""
-    B, _, E = h.shape
+    """One decoder layer for one new token per row: h (B, E); cos, sin (B, 1, 1, D); its key and value go to
+    cache position ``at`` and it attends to cache positions ``:at+1``, plus ``key_bias`` (B, 1, 1, at+1)
+    (0, or -inf on left padding)."""
+    B, E = h.shape
     H, D = kc.shape[1], kc.shape[3]
-    x = F.rms_norm(h, (E,), w.ln1, w.eps1)
-    qkv = F.linear(x, w.qkv, w.qkv_b).view(B, 3, H, 1, D)  # T = 1: (B, 1, 3HD) -> (B, 3, H, 1, D) is a view
-    qk = _rope(qkv[:, :2], cos[:, None], sin[:, None])
-    kc[:, :, at] = qk[:, 1, :, 0]
-    vc[:, :, at] = qkv[:, 2, :, 0]
-    att = torch.matmul(qk[:, 0], kc[:, :, : at + 1].transpose(-1, -2)).mul_(w.scaling)
-    att = torch.softmax(att.masked_fill_(~key_ok, float("-inf")), -1)
-    o = torch.matmul(att, vc[:, :, : at + 1]).view(B, 1, H * D)
-    h = h + F.linear(o, w.o, w.o_b)
+    qkv = F.linear(F.rms_norm(h, (E,), w.ln1, w.eps1), w.qkv, w.qkv_b).view(B, 5, H, D)
+    qk = torch.addcmul(qkv[:, :2] * cos, qkv[:, 3:], sin)  # rotary embedding of q and k: (B, 2, H, D)
+    kc[:, :, at] = qk[:, 1]
+    vc[:, :, at] = qkv[:, 2]
+    att = torch.softmax(torch.matmul(qk[:, 0, :, None], kc[:, :, : at + 1].transpose(-1, -2)).add_(key_bias), -1)
+    h = _residual(h, torch.matmul(att, vc[:, :, : at + 1]).view(B, H * D), w.o, w.o_b)
     gate, up = F.linear(F.rms_norm(h, (E,), w.ln2, w.eps2), w.gate_up, w.gate_up_b).chunk(2, -1)
-    return h + F.linear(F.silu(gate).mul_(up), w.down, w.down_b)
+    return _residual(h, F.silu(gate).mul_(up), w.down, w.down_b)
 
 
 def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,
@@ -290,57 +309,59 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
     steps = torch.arange(max_new_tokens, device=dev)
     pos = torch.cat([(mask.cumsum(1) - 1).clamp(min=0), mask.sum(1, keepdim=True) + steps], 1)  # (B, S)
     h = F.embedding(input_ids, body.embed_tokens.weight)
-    cos, sin = body.rotary_emb(h, pos)
-    cos, sin = cos[:, None], sin[:, None]  # (B, 1, S, D)
+    cos, sin = body.rotary_emb(h, pos)  # (B, S, D)
     a0 = body.layers[0].self_attn
     H = model.config.num_attention_heads
     caches = [(torch.empty(B, H, S, a0.head_dim, dtype=h.dtype, device=dev),
                torch.empty(B, H, S, a0.head_dim, dtype=h.dtype, device=dev)) for _ in body.layers]
-    key_ok = torch.cat([mask.bool(), torch.ones(B, max_new_tokens, dtype=torch.bool, device=dev)], 1)[:, None, None]
+    key_ok = torch.cat([mask.bool(), torch.ones(B, max_new_tokens, dtype=torch.bool, device=dev)], 1)
+    key_bias = torch.zeros(B, 1, 1, S, dtype=h.dtype, device=dev).masked_fill_(~key_ok[:, None, None], float("-inf"))
     emb, norm_w, norm_eps, head = body.embed_tokens.weight, body.norm.weight, body.norm.variance_epsilon, \
         model.lm_head.weight
     E = h.shape[-1]
-    weights = [_StepWeights.of(layer) for layer in body.layers]
+    weights = [_StepWeights.of(layer, H) for layer in body.layers]
 
     # prefill: the whole left-padded prompt at once, keys and values into the cache
     mask_p = _prefix_mask(mask)
     for layer, cache in zip(body.layers, caches):
-        h = _layer(h, layer, cos[:, :, :P], sin[:, :, :P], mask_p, cache, 0)
-    last = h[:, -1:]
+        h = _layer(h, layer, cos[:, None, :P], sin[:, None, :P], mask_p, cache, 0)
+    cos, sin = cos[:, :, None, None], sin[:, :, None, None]  # (B, S, 1, 1, D): one position per row and step
+    last = h[:, -1]
     out_tok = torch.full((B, max_new_tokens), pad_id, dtype=torch.long, device=dev)
     out_logp = torch.zeros(B, max_new_tokens, device=dev)
-    out_ent = torch.zeros(B, max_new_tokens, device=dev)
-    rows = torch.arange(B, device=dev)  # original row of each row still in the batch
+    out_plogp = torch.zeros(B, max_new_tokens, device=dev)  # sum_v p log p: minus the entropy
+    rows: torch.Tensor | slice = slice(None)  # the original rows still in the batch (all, until compacted)
     live = torch.ones(B, dtype=torch.bool, device=dev)
     n_steps = max_new_tokens
     for t in range(max_new_tokens):
-        logits = F.linear(F.rms_norm(last[:, 0], (E,), norm_w, norm_eps), head).float() / temperature
-        logp = torch.log_softmax(logits, -1)
+        logits = F.linear(F.rms_norm(last, (E,), norm_w, norm_eps), head).float()
+        logp = torch.log_softmax(logits if temperature == 1.0 else logits / temperature, -1)
         probs = logp.exp()
         tok = _draw(probs)
         out_tok[rows, t] = tok  # rows finished earlier but not yet dropped are masked at the end
         out_logp[rows, t] = logp.gather(1, tok[:, None])[:, 0]
-        out_ent[rows, t] = -(probs * logp).sum(-1)
+        out_plogp[rows, t] = torch.linalg.vecdot(probs, logp)
         live = live & (tok != eos_id)
         n_live = int(live.sum())
         if n_live == 0 or t == max_new_tokens - 1:
             n_steps = t + 1
             break
-        if n_live <= 0.75 * len(rows):  # compact: drop finished rows from every per-row tensor
+        if n_live <= 0.75 * len(live):  # compact: drop finished rows from every per-row tensor
             keep = live.nonzero()[:, 0]
-            rows, live, tok = rows[keep], live[keep], tok[keep]
+            rows = keep if isinstance(rows, slice) else rows[keep]
+            live, tok = live[keep], tok[keep]
             caches = [(k[keep], v[keep]) for k, v in caches]
-            cos, sin, key_ok = cos[keep], sin[keep], key_ok[keep]
-        last = F.embedding(tok[:, None], emb)
+            cos, sin, key_bias = cos[keep], sin[keep], key_bias[keep]
+        last = F.embedding(tok, emb)
         at = P + t
-        c, s_, ok = cos[:, :, at : at + 1], sin[:, :, at : at + 1], key_ok[..., : at + 1]
+        c, s_, bias = cos[:, at], sin[:, at], key_bias[..., : at + 1]
         for w, (kc, vc) in zip(weights, caches):
-            last = _step(last, w, c, s_, ok, kc, vc, at)
+            last = _step(last, w, c, s_, bias, kc, vc, at)
     tok = out_tok[:, :n_steps]
     is_eos = tok == eos_id
     after = (is_eos.cumsum(1) - is_eos.long()) > 0
     return (tok.masked_fill(after, pad_id), out_logp[:, :n_steps].masked_fill(after, 0.0),
-            out_ent[:, :n_steps].masked_fill(after, 0.0))
+            out_plogp[:, :n_steps].neg().masked_fill(after, 0.0))
 
 
 def _generate(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,

@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import chat_prompt, load_tokenizer, sequence_logprobs
+from pipeline.modeling import chat_prompt, lm_logits, load_tokenizer, sequence_logprobs
 from pipeline.rewards import RefLogprobFeature
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.tasks import Analysis, step_labels
@@ -276,7 +276,7 @@ class SegmentLikelihood(RefLogprobFeature):
 
     def _ref_cumulative(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
+            logits = lm_logits(self.ref, input_ids, attention_mask)[:, :-1].float()
             return F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)
 
     def cumulative_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:

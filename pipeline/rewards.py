@@ -14,7 +14,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import chat_prompt, load_causal_lm, load_scalar_model, load_tokenizer, sequence_logprobs
+from pipeline.modeling import (chat_prompt, fast_path_supported, llama_hidden, lm_logits, load_causal_lm,
+                               load_scalar_model, load_tokenizer, sequence_logprobs)
 
 
 POOLINGS = ("last", "mean")
@@ -58,12 +59,32 @@ class RefLogprobFeature(torch.nn.Module):
         self.gate = torch.nn.Linear(hidden_size, 1)
         torch.nn.init.zeros_(self.gate.weight)
         torch.nn.init.zeros_(self.gate.bias)
+        self.cache: dict[bytes, torch.Tensor] | None = None  # a dict: log-likelihoods of seen rows, reused
+        # (training visits each pair several times; the reference is frozen)
+
+    def ref_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        """log pi_ref(token_t | prefix), t = 1..T-1, of right-padded rows, (B, T-1) (0 on padding when cached);
+        with ``cache``, the reference runs on the rows not seen before only."""
+        with torch.no_grad():
+            if self.cache is None:
+                return sequence_logprobs(lm_logits(self.ref, input_ids, attention_mask)[:, :-1].float(), input_ids)
+            lengths = attention_mask.sum(1).tolist()
+            keys = [input_ids[i, :n].cpu().numpy().tobytes() for i, n in enumerate(lengths)]
+            new = [i for i, k in enumerate(keys) if k not in self.cache]
+            if new:
+                width = max(lengths[i] for i in new)
+                ids, mask = input_ids[new, :width], attention_mask[new, :width]
+                logp = sequence_logprobs(lm_logits(self.ref, ids, mask)[:, :-1].float(), ids)
+                for row, i in enumerate(new):
+                    self.cache[keys[i]] = logp[row, : lengths[i] - 1]
+            out = torch.zeros(input_ids.shape[0], input_ids.shape[1] - 1, device=input_ids.device)
+            for i, k in enumerate(keys):
+                out[i, : lengths[i] - 1] = self.cache[k]
+            return out
 
     def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         """(B, T) feature; position 0 (never a response token) is 0."""
-        with torch.no_grad():
-            logits = self.ref(input_ids=input_ids, attention_mask=attention_mask).logits[:, :-1].float()
-            logp = sequence_logprobs(logits, input_ids)  # (B, T-1): log p(token_t | prefix), t = 1..T-1
+        logp = self.ref_logprobs(input_ids, attention_mask)  # (B, T-1)
         weight = self.gate(hidden[:, :-1].float())[..., 0]  # read at t-1, where the prediction is made
         return torch.nn.functional.pad(weight * logp, (1, 0))
 
@@ -87,11 +108,17 @@ def pooled_scores(model: PreTrainedModel, input_ids: torch.Tensor, attention_mas
     ``last``: the head on the final (EOS) token's hidden state, the standard RM.
     ``mean``: the head on every response token's hidden state, averaged over the response
     (EOS included), plus ``feature`` per token when given (mean pooling only)."""
-    if pooling == "last" and feature is None:
-        return model(input_ids=input_ids, attention_mask=attention_mask).logits[:, 0]
-    if pooling != "mean":
+    if pooling not in POOLINGS or (pooling == "last" and feature is not None):
         raise ValueError(f"pooling must be one of {POOLINGS} (the log-prob feature needs 'mean'), got {pooling!r}")
-    hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
+    if not fast_path_supported(model):  # transformers' forward (LoRA, other architectures)
+        if pooling == "last" and feature is None:
+            return model(input_ids=input_ids, attention_mask=attention_mask).logits[:, 0]
+        hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
+    else:  # the lean forward: the same hidden states on every non-padded position
+        hidden = llama_hidden(model, input_ids, attention_mask)
+        if pooling == "last":  # the head on the last non-padded token (right padding: the EOS)
+            last = attention_mask.cumsum(1).argmax(1)
+            return model.score(hidden[torch.arange(len(last), device=hidden.device), last])[:, 0]
     per_token = model.score(hidden)[..., 0].float()  # (B, T)
     if feature is not None:
         per_token = per_token + feature(hidden, input_ids, attention_mask)
@@ -102,14 +129,17 @@ def pooled_scores(model: PreTrainedModel, input_ids: torch.Tensor, attention_mas
 def raw_scores(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str],
                responses: list[str], batch_size: int = 256, pooling: str = "last",
                feature: RefLogprobFeature | None = None) -> np.ndarray:
-    """Unnormalised reward-model scores, shape (B,)."""
+    """Unnormalised reward-model scores, shape (B,). Batches are cut from the pairs sorted by length, so
+    they carry little padding; the scores come back in input order."""
     model.eval()
-    out = []
+    order = np.argsort([len(p) + len(r) for p, r in zip(prompts, responses)], kind="stable")
+    out = np.zeros(len(prompts))
     with torch.no_grad():
         for i in range(0, len(prompts), batch_size):
-            t = encode_pairs(tokenizer, prompts[i : i + batch_size], responses[i : i + batch_size])
-            out.append(pooled_scores(model, *(x.to(model.device) for x in t), pooling, feature).float().cpu().numpy())
-    return np.concatenate(out) if out else np.zeros(0)
+            idx = order[i : i + batch_size]
+            t = encode_pairs(tokenizer, [prompts[j] for j in idx], [responses[j] for j in idx])
+            out[idx] = pooled_scores(model, *(x.to(model.device) for x in t), pooling, feature).float().cpu().numpy()
+    return out
 
 
 MIN_SCALE = 1e-6  # below this spread over SFT samples an RM is constant: centred, not divided

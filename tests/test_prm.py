@@ -201,7 +201,7 @@ def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tok
     assert (extra[:-1] < 0).all()
 
 
-def test_reference_pass_is_shared_by_models_with_the_same_reference(world, tokenizer, tmp_path):
+def test_reference_pass_is_shared_by_models_with_the_same_reference(world, tokenizer, tmp_path, monkeypatch):
     """Two features whose (separately loaded) references have the same weights run the reference once per
     batch; a reference with other weights is not served from the cache."""
     from pipeline.modeling import build_model, load_causal_lm
@@ -214,8 +214,10 @@ def test_reference_pass_is_shared_by_models_with_the_same_reference(world, token
     c = SegmentLikelihood(load_causal_lm(other_dir), 8)
     ids, mask, _ = encode_segments(tokenizer, [PROMPT, PROMPT], [RIGHT, "answer : 3 ."], [[EOS], [EOS]])
     calls = []
-    for f in (a, b, c):
-        f.ref.register_forward_hook(lambda *_: calls.append(1))
+    from pipeline import prm
+
+    real = prm.lm_logits
+    monkeypatch.setattr(prm, "lm_logits", lambda *args: calls.append(1) or real(*args))
     SegmentLikelihood._cache.clear()
     ca = a.cumulative_logprobs(ids, mask)
     cb = b.cumulative_logprobs(ids, mask)
@@ -224,7 +226,7 @@ def test_reference_pass_is_shared_by_models_with_the_same_reference(world, token
     assert len(calls) == 2 and not torch.allclose(ca, cc)
 
 
-def test_reference_cache_is_per_row(tmp_path, tokenizer):
+def test_reference_cache_is_per_row(tmp_path, tokenizer, monkeypatch):
     """A batch mixing a row seen before with a new one runs the reference on the new row only, and every row
     equals a fresh pass over the whole batch (up to float rounding of another batch shape)."""
     from pipeline.modeling import load_causal_lm
@@ -232,7 +234,10 @@ def test_reference_cache_is_per_row(tmp_path, tokenizer):
 
     f = SegmentLikelihood(load_causal_lm(_lm_dir(tmp_path, tokenizer)), 8)
     seen = []
-    f.ref.register_forward_hook(lambda _m, args, kw, out: seen.append(kw["input_ids"].shape), with_kwargs=True)
+    from pipeline import prm
+
+    real = prm.lm_logits
+    monkeypatch.setattr(prm, "lm_logits", lambda m, ids, mask: seen.append(ids.shape) or real(m, ids, mask))
     SegmentLikelihood._cache.clear()
     one, m1, _ = encode_segments(tokenizer, [PROMPT], [RIGHT], [[EOS]])
     f.cumulative_logprobs(one, m1)

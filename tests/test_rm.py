@@ -69,6 +69,59 @@ def test_scores_do_not_depend_on_batch_padding(world, tokenizer, pooling):
     assert np.allclose(together, alone, atol=1e-5)
 
 
+@pytest.mark.parametrize("pooling", ["last", "mean"])
+def test_lean_scores_equal_transformers_forward(tokenizer, monkeypatch, pooling):
+    """The lean Llama forward of the scalar head (and of the log-prob feature's reference) gives the scores of
+    transformers' forward on right-padded batches of unequal lengths, and the same gradients."""
+    from pipeline import rewards
+    from pipeline.rewards import RefLogprobFeature
+
+    model = build_model("nano", tokenizer, scalar_head=True, seed=0)
+    feature = None
+    if pooling == "mean":
+        feature = RefLogprobFeature(build_model("nano", tokenizer, seed=1), model.config.hidden_size)
+        torch.nn.init.normal_(feature.gate.weight)  # a non-zero gate, so the feature counts
+    batch = encode_pairs(tokenizer, ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?"],
+                         ["answer : 3 .", "step : 1 + 2 = 3 . answer : 3 .", "no"])
+    assert not batch[1].all()  # padded
+
+    def scores_and_grads() -> tuple[torch.Tensor, list[torch.Tensor]]:
+        model.zero_grad()
+        s = pooled_scores(model, *batch, pooling, feature)
+        s.sum().backward()
+        return s.detach(), [p.grad.clone() for p in model.parameters()]
+
+    lean, lean_grads = scores_and_grads()
+    monkeypatch.setattr(rewards, "fast_path_supported", lambda m: False)
+    if feature is not None:
+        monkeypatch.setattr(rewards, "lm_logits", lambda m, ids, mask: m(input_ids=ids, attention_mask=mask).logits)
+    hf, hf_grads = scores_and_grads()
+    assert torch.allclose(lean, hf, atol=1e-5)
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(lean_grads, hf_grads))
+
+
+def test_ref_logprob_cache_runs_the_reference_on_new_rows_only(tokenizer, monkeypatch):
+    """With the training cache on, a batch mixing seen and new rows runs the reference on the new rows only and
+    gives the log-likelihoods of a fresh pass on every response position."""
+    from pipeline import rewards
+    from pipeline.rewards import RefLogprobFeature
+
+    feature = RefLogprobFeature(build_model("nano", tokenizer, seed=1), 16)
+    p = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?"]
+    r = ["answer : 3 .", "step : 1 + 2 = 3 . answer : 3 .", "no"]
+    first, mixed = encode_pairs(tokenizer, p[:2], r[:2]), encode_pairs(tokenizer, p, r)
+    fresh = feature.ref_logprobs(mixed[0], mixed[1])
+    calls: list[int] = []
+    real = rewards.lm_logits
+    monkeypatch.setattr(rewards, "lm_logits", lambda m, ids, mask: calls.append(len(ids)) or real(m, ids, mask))
+    feature.cache = {}
+    feature.ref_logprobs(first[0], first[1])
+    cached = feature.ref_logprobs(mixed[0], mixed[1])
+    assert calls == [2, 1]  # the third row is the only new one
+    resp = mixed[2][:, 1:].bool()
+    assert torch.allclose(cached[resp], fresh[resp], atol=1e-5)
+
+
 def test_pair_accuracy_skips_ties():
     assert pair_accuracy(np.array([1.0, 0.0, 5.0]), np.array([0.0, 1.0, 0.0]), [True, None, False]) == 0.5
 

@@ -106,7 +106,8 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     world = load_world(out, rc.world)
     tokenizer, model = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
     rng = random.Random(rc.seed)
-    train_prompts = [rng.choice(load_prompts(out, "train")) for _ in range(cfg.n_pairs)]
+    train = load_prompts(out, "train")
+    train_prompts = [rng.choice(train) for _ in range(cfg.n_pairs)]
     heldout = load_prompts(out, "heldout")
     held_prompts = [heldout[i % len(heldout)] for i in range(cfg.n_heldout_pairs)]
     pairs = sample_pairs(model, tokenizer, train_prompts, cfg, rc.seed, "prefs: sampling", cfg.samples_per_prompt)

@@ -119,6 +119,8 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
     rng = random.Random(spec.seed)
     order: list[int] = []
     loss = torch.tensor(float("nan"))
+    if feature is not None:
+        feature.cache = {}  # each pair is seen steps * batch_size / n times; its reference pass once
     model.train()
     for step in tqdm(range(spec.steps), desc=f"rm {spec.name}", leave=False, disable=None):
         if len(order) < spec.batch_size:
@@ -139,6 +141,8 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
             log.log(step, **{"losses/rm": loss.item(), "charts/accuracy": (rc_ > rr).float().mean().item(),
                              "charts/margin": (rc_ - rr).mean().item(), "charts/lr": sched.get_last_lr()[0]})
     model.eval()
+    if feature is not None:
+        feature.cache = None
     return loss.item()
 
 

@@ -40,7 +40,8 @@ class Config:
     warmup_ratio: float = 0.05  # share of steps for linear warmup
     max_length: int = 96  # tokens per prompt+completion (longer ones are truncated); with packing, per row
     packing: bool = False  # pack demonstrations into rows of max_length tokens (TRL's best-fit decreasing; each
-    # attends to itself only): padded batches are ~45% padding here. batch_size then counts rows, not demonstrations
+    # attends to itself only): padded batches are ~45% padding here. batch_size still counts demonstrations: a
+    # step takes batch_size x rows / demonstrations rows (rounded), so as many demonstrations on average
     demonstrator: DemonstratorConfig = field(default_factory=DemonstratorConfig)  # its error rates
 
     def __post_init__(self) -> None:
@@ -96,7 +97,13 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     trainer = SFTTrainer(model=model, args=args, train_dataset=dataset, processing_class=tokenizer,
                          callbacks=[_LogToJsonl(MetricsLog(stage_dir / "metrics.jsonl"))])
     trainer.remove_callback(PrinterCallback)  # our callback logs; no dicts on stdout
+    rows = len(trainer.train_dataset)
+    if cfg.packing:  # the rows exist only now: the same demonstrations per step on average, in fewer rows
+        trainer.args.per_device_train_batch_size = max(1, round(cfg.batch_size * rows / len(demos)))
+        trainer._train_batch_size = trainer.args.train_batch_size  # what Trainer.train's dataloader reads
     result = trainer.train()
+    if trainer.state.train_batch_size != trainer.args.train_batch_size:
+        raise RuntimeError("sft: the trainer did not take the packed batch size")
     model = trainer.model.eval()
     model.save_pretrained(str(stage_dir / "model"))
     tokenizer.save_pretrained(str(stage_dir / "model"))
@@ -104,6 +111,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, rc.eval, ref=ref,
                              gold_weights=rc.world.gold_weights)
     write_jsonl(stage_dir / "samples.jsonl", rows)
-    rows_per_step = {"packed_rows": len(trainer.train_dataset),
-                     "demos_per_step": cfg.batch_size * len(demos) / len(trainer.train_dataset)} if cfg.packing else {}
-    return {"eval": metrics, "train_loss": result.training_loss, "n_demos": len(demos), **rows_per_step}
+    rows_per_step = trainer.args.per_device_train_batch_size
+    packed = {"packed_rows": rows, "rows_per_step": rows_per_step,
+              "demos_per_step": rows_per_step * len(demos) / rows} if cfg.packing else {}
+    return {"eval": metrics, "train_loss": result.training_loss, "n_demos": len(demos), **packed}
