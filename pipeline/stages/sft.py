@@ -97,9 +97,9 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     trainer = SFTTrainer(model=model, args=args, train_dataset=dataset, processing_class=tokenizer,
                          callbacks=[_LogToJsonl(MetricsLog(stage_dir / "metrics.jsonl"))])
     trainer.remove_callback(PrinterCallback)  # our callback logs; no dicts on stdout
-    rows = len(trainer.train_dataset)
+    n_rows = len(trainer.train_dataset)
     if cfg.packing:  # the rows exist only now: the same demonstrations per step on average, in fewer rows
-        trainer.args.per_device_train_batch_size = max(1, round(cfg.batch_size * rows / len(demos)))
+        trainer.args.per_device_train_batch_size = max(1, round(cfg.batch_size * n_rows / len(demos)))
         trainer._train_batch_size = trainer.args.train_batch_size  # what Trainer.train's dataloader reads
     result = trainer.train()
     if trainer.state.train_batch_size != trainer.args.train_batch_size:
@@ -112,6 +112,6 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
                              gold_weights=rc.world.gold_weights)
     write_jsonl(stage_dir / "samples.jsonl", rows)
     rows_per_step = trainer.args.per_device_train_batch_size
-    packed = {"packed_rows": rows, "rows_per_step": rows_per_step,
-              "demos_per_step": rows_per_step * len(demos) / rows} if cfg.packing else {}
+    packed = {"packed_rows": n_rows, "rows_per_step": rows_per_step,
+              "demos_per_step": rows_per_step * len(demos) / n_rows} if cfg.packing else {}
     return {"eval": metrics, "train_loss": result.training_loss, "n_demos": len(demos), **packed}
