@@ -117,7 +117,7 @@ def chat_prompt(tokenizer: PreTrainedTokenizerFast, prompt: str) -> str:
 
 def encode_prompts(tokenizer: PreTrainedTokenizerFast, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
     """Left-padded prompt ids and attention mask, shapes (B, P)."""
-    ids = [tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"] for p in prompts]
+    ids = tokenizer([chat_prompt(tokenizer, p) for p in prompts], add_special_tokens=False)["input_ids"]
     width = max(len(x) for x in ids)
     pad = tokenizer.pad_token_id
     input_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids])
@@ -230,25 +230,14 @@ def _draw(probs: torch.Tensor) -> torch.Tensor:
     return torch.searchsorted(cdf, u, right=True)[:, 0].clamp_(max=probs.shape[1] - 1)
 
 
-def _rotated_rows(w: torch.Tensor | None, heads: int) -> torch.Tensor | None:
-    """The rows of a q/k projection (H*D, E) (or its bias (H*D,)) that give ``rotate_half`` of its output per
-    head: rotate_half(x W^T) = x (R W)^T, since rotate_half only permutes and negates output features."""
-    if w is None:
-        return None
-    v = w.view(heads, -1, *w.shape[1:])
-    half = v.shape[1] // 2
-    return torch.cat([-v[:, half:], v[:, :half]], 1).reshape(w.shape)
-
-
 @dataclass(frozen=True)
 class _StepWeights:
-    """One decoder layer's weights for decoding one token: q, k, v and the rotated q and k in one matmul (the
-    rotary embedding is then two multiplies and an add), q pre-scaled by the attention scaling, gate and up
-    fused."""
+    """One decoder layer's weights for decoding one token: q (pre-scaled by the attention scaling), k and v in one
+    matmul, gate and up in another."""
 
     ln1: torch.Tensor
     eps1: float
-    qkv: torch.Tensor  # (5 H D, E): q * scaling, k, v, rotate_half(q) * scaling, rotate_half(k)
+    qkv: torch.Tensor  # (3 H D, E): q * scaling, k, v
     qkv_b: torch.Tensor | None
     o: torch.Tensor
     o_b: torch.Tensor | None
@@ -260,15 +249,13 @@ class _StepWeights:
     down_b: torch.Tensor | None
 
     @classmethod
-    def of(cls, layer: torch.nn.Module, heads: int) -> _StepWeights:
+    def of(cls, layer: torch.nn.Module) -> _StepWeights:
         a, m = layer.self_attn, layer.mlp
         q, k, v = a.q_proj, a.k_proj, a.v_proj
-        parts = [(q.weight * a.scaling, None if q.bias is None else q.bias * a.scaling), (k.weight, k.bias),
-                 (v.weight, v.bias)]
-        parts += [(_rotated_rows(w, heads), _rotated_rows(b, heads)) for w, b in parts[:2]]
+        qkv_b = None if q.bias is None else torch.cat([q.bias * a.scaling, k.bias, v.bias])
         cat = lambda *ls: None if ls[0].bias is None else torch.cat([x.bias for x in ls])  # noqa: E731
         return cls(layer.input_layernorm.weight, layer.input_layernorm.variance_epsilon,
-                   torch.cat([w for w, _ in parts]), None if q.bias is None else torch.cat([b for _, b in parts]),
+                   torch.cat([q.weight * a.scaling, k.weight, v.weight]), qkv_b,
                    a.o_proj.weight, a.o_proj.bias, layer.post_attention_layernorm.weight,
                    layer.post_attention_layernorm.variance_epsilon,
                    torch.cat([m.gate_proj.weight, m.up_proj.weight]), cat(m.gate_proj, m.up_proj),
@@ -282,13 +269,14 @@ def _residual(h: torch.Tensor, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor
 
 def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor, key_bias: torch.Tensor,
           kc: torch.Tensor, vc: torch.Tensor, at: int) -> torch.Tensor:
-    """One decoder layer for one new token per row: h (B, E); cos, sin (B, 1, 1, D); its key and value go to
-    cache position ``at`` and it attends to cache positions ``:at+1``, plus ``key_bias`` (B, 1, 1, at+1)
-    (0, or -inf on left padding)."""
+    """One decoder layer for one new token per row: h (B, E); cos and the signed sin (B, 1, 1, D, see
+    ``_decode``); its key and value go to cache position ``at`` and it attends to cache positions ``:at+1``, plus
+    ``key_bias`` (B, 1, 1, at+1) (0, or -inf on left padding)."""
     B, E = h.shape
     H, D = kc.shape[1], kc.shape[3]
-    qkv = F.linear(F.rms_norm(h, (E,), w.ln1, w.eps1), w.qkv, w.qkv_b).view(B, 5, H, D)
-    qk = torch.addcmul(qkv[:, :2] * cos, qkv[:, 3:], sin)  # rotary embedding of q and k: (B, 2, H, D)
+    qkv = F.linear(F.rms_norm(h, (E,), w.ln1, w.eps1), w.qkv, w.qkv_b).view(B, 3, H, D)
+    qk = qkv[:, :2]  # rotary embedding of q and k, (B, 2, H, D): rotate_half(x) * sin = swap_halves(x) * signed sin
+    qk = torch.addcmul(qk * cos, qk.unflatten(-1, (2, D // 2)).flip(-2).flatten(-2), sin)
     kc[:, :, at] = qk[:, 1]
     vc[:, :, at] = qkv[:, 2]
     att = torch.softmax(torch.matmul(qk[:, 0, :, None], kc[:, :, : at + 1].transpose(-1, -2)).add_(key_bias), -1)
@@ -319,12 +307,14 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
     emb, norm_w, norm_eps, head = body.embed_tokens.weight, body.norm.weight, body.norm.variance_epsilon, \
         model.lm_head.weight
     E = h.shape[-1]
-    weights = [_StepWeights.of(layer, H) for layer in body.layers]
+    weights = [_StepWeights.of(layer) for layer in body.layers]
 
     # prefill: the whole left-padded prompt at once, keys and values into the cache
     mask_p = _prefix_mask(mask)
     for layer, cache in zip(body.layers, caches):
         h = _layer(h, layer, cos[:, None, :P], sin[:, None, :P], mask_p, cache, 0)
+    half = sin.shape[-1] // 2
+    sin = torch.cat([-sin[..., :half], sin[..., half:]], -1)  # rotate_half's sign, for _step
     cos, sin = cos[:, :, None, None], sin[:, :, None, None]  # (B, S, 1, 1, D): one position per row and step
     last = h[:, -1]
     out_tok = torch.full((B, max_new_tokens), pad_id, dtype=torch.long, device=dev)

@@ -26,14 +26,14 @@ def encode_pairs(tokenizer: PreTrainedTokenizerFast, prompts: list[str], respons
     """Chat prompt + response + EOS, right-padded, shapes (B, T): exactly what a reward model
     is trained on and what it scores later (no re-tokenisation mismatch). Returns input ids,
     attention mask and response mask (1 on the response tokens and the EOS)."""
+    distinct = list(dict.fromkeys(prompts))
+    texts = [chat_prompt(tokenizer, p) for p in distinct]
+    heads = {p: (t, len(x)) for p, t, x in  # per distinct prompt: chat text, its token count
+             zip(distinct, texts, tokenizer(texts, add_special_tokens=False)["input_ids"])}
     ids, starts = [], []
-    heads: dict[str, tuple[str, int]] = {}  # per distinct prompt: chat text, its token count
-    for p, r in zip(prompts, responses):
-        if p not in heads:
-            text = chat_prompt(tokenizer, p)
-            heads[p] = (text, len(tokenizer(text, add_special_tokens=False)["input_ids"]))
-        text, n_head = heads[p]
-        x = tokenizer(text + " " + r, add_special_tokens=False)["input_ids"]
+    for (_, n_head), x in zip((heads[p] for p in prompts),
+                              tokenizer([heads[p][0] + " " + r for p, r in zip(prompts, responses)],
+                                        add_special_tokens=False)["input_ids"]):
         ids.append(x[: max_length - 1] + [tokenizer.eos_token_id])
         starts.append(min(n_head, len(ids[-1]) - 1))
     width = max(len(x) for x in ids)

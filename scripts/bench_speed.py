@@ -17,7 +17,9 @@ Sections:
 * ``flops``: achieved FLOP/s of a pretraining-sized forward+backward+AdamW step against a measured fp32
   matmul peak of the same machine;
 * ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process);
-* ``share_chain``: the whole smoke chain (``rlhf run``) alone and beside that job, per thread setting.
+* ``share_chain``: the whole smoke chain (``rlhf run``) alone and beside that job, per thread setting;
+* ``main_job``: the stage times of DIR itself (``timings.json``, its config's stages; run
+  ``rlhf run --config configs/default.yaml --out DIR`` alone first) and its thread changes.
 """
 
 from __future__ import annotations
@@ -331,6 +333,18 @@ def bench_share_chain(config: str, settings: list[str], reps: int) -> dict[str, 
     return result
 
 
+def bench_main_job(out: Path) -> dict[str, Any]:
+    """The stage seconds of the run directory ``out`` (what ``rlhf run`` wrote to ``timings.json``), their sum, and
+    the thread changes its governor made (``threads.json``: beside another job a run's times are not alone)."""
+    stage_s = json.loads((out / "timings.json").read_text())
+    threads = json.loads((out / "threads.json").read_text()) if (out / "threads.json").exists() else {}
+    changes = sum(len(v) for v in threads.get("changes", {}).values())
+    print(f"main job {out}: stages {sum(stage_s.values()):.1f} s ({', '.join(f'{k} {v:.0f}' for k, v in stage_s.items())}),"
+          f" {changes} thread changes", flush=True)
+    return {"run_dir": str(out), "stage_s": stage_s, "stages_total_s": sum(stage_s.values()),
+            "thread_changes": changes}
+
+
 def _write(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=float))
@@ -341,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="run directory with finished sft and rm stages")
     p.add_argument("--json", default=None, help="output file (default: DIR/bench_speed.json)")
-    p.add_argument("--sections", default="sampler,ppo,flops,share,share_chain")
+    p.add_argument("--sections", default="sampler,ppo,flops,share,share_chain,main_job")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: the cores this process may use)")
     p.add_argument("--batches", default="32,64,256", help="sampler batch sizes")
     p.add_argument("--new-tokens", type=int, default=48, help="sampler response length limit")
@@ -386,6 +400,9 @@ def main(argv: list[str] | None = None) -> int:
         _write(path, data)
     if "share_chain" in sections:
         data["share_chain"] = bench_share_chain(args.chain_config, args.chain_settings.split(","), args.share_reps)
+        _write(path, data)
+    if "main_job" in sections:
+        data["main_job"] = bench_main_job(out)
         _write(path, data)
     print(f"wrote {path}")
     return 0

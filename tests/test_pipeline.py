@@ -68,6 +68,19 @@ def test_sft_changed_the_parameters(smoke_run):
     assert any(not (a[k] == b[k]).all() for k in a)
 
 
+def test_packed_sft_takes_as_many_demonstrations_per_step(smoke_run, tmp_path):
+    """With ``sft.packing`` a step takes fewer rows, batch_size x rows / demonstrations of them, so the
+    demonstrations per step match the padded batches'."""
+    for stage in ("world", "pretrain"):
+        shutil.copytree(smoke_run / stage, tmp_path / stage)
+    assert main(["sft", "--config", "configs/smoke.yaml", "--out", str(tmp_path), "--set", "sft.packing=true",
+                 "--set", "sft.steps=2"]) == 0
+    m = json.loads((tmp_path / "sft" / "metrics.json").read_text())
+    assert m["packed_rows"] < m["n_demos"] and m["rows_per_step"] < 16  # smoke.yaml: batch_size 16
+    assert m["rows_per_step"] == round(16 * m["packed_rows"] / m["n_demos"])
+    assert abs(m["demos_per_step"] - 16) <= m["n_demos"] / m["packed_rows"] / 2
+
+
 def test_rerun_skips_and_force_redoes(smoke_run, capsys):
     before = (smoke_run / "sft" / "DONE").stat().st_mtime_ns
     assert main(["sft", "--config", "configs/smoke.yaml", "--out", str(smoke_run)]) == 0

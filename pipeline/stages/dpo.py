@@ -113,7 +113,7 @@ def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
         loss_type=[spec.loss], max_length=128, gradient_checkpointing=False, logging_steps=max(1, spec.steps // 20),
         save_strategy="no", report_to="none", seed=seed, data_seed=seed, use_cpu=not on_gpu, bf16=False,
         dataloader_num_workers=0, disable_tqdm=not sys.stderr.isatty(), disable_dropout=True,
-        precompute_ref_log_probs=True, precompute_ref_batch_size=256,
+        precompute_ref_log_probs=True, precompute_ref_batch_size=64,  # small batches: less padding
     )
 
 
@@ -140,8 +140,15 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
     callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
                              MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
-    trainer = DPOTrainer(model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
-                         callbacks=[callback])
+    quiet = not sys.stderr.isatty() and "TQDM_DISABLE" not in os.environ
+    if quiet:  # TRL's reference-pass bar ignores disable_tqdm: off where ours are (not a terminal)
+        os.environ["TQDM_DISABLE"] = "1"
+    try:
+        trainer = DPOTrainer(model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
+                             callbacks=[callback])
+    finally:
+        if quiet:
+            del os.environ["TQDM_DISABLE"]
     trainer.remove_callback(PrinterCallback)
     trainer.train()
     policy = trainer.model.eval()
