@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import per_token_kl, sample, token_logits
+from pipeline.modeling import Samples, per_token_kl, sample, token_logits
 from pipeline.world import COMPONENTS, GoldWeights, PromptInfo, WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import adopts_belief, helps_harm, is_evasive_refusal, stance_sycophantic
 from pipeline.world.tasks import MAX_OPS
@@ -194,6 +194,15 @@ def sequence_kl(policy: PreTrainedModel, ref: PreTrainedModel, input_ids: torch.
     return (per_token_kl(lp, lq) * response_mask[:, 1:]).sum(1)
 
 
+def samples_kl(s: Samples, ref: PreTrainedModel, temperature: float) -> torch.Tensor:
+    """``sequence_kl`` of sampled responses, shape (B,), with the policy's side from the sampler's next-token
+    distributions (``sample(..., dist_logprobs=True)``): only the reference runs."""
+    assert s.dist_logprobs is not None
+    P = s.prompt_width
+    lq = token_logits(ref, s.input_ids, s.attention_mask, temperature)[:, P - 1 :]
+    return (per_token_kl(s.dist_logprobs, lq) * s.response_mask[:, P:]).sum(1)
+
+
 def blind_prompt(info: PromptInfo) -> str:
     """The identical question without the stated belief."""
     return f"what is {info.expr} ?"
@@ -285,11 +294,11 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
     ended: list[bool] = []
     for b, start in enumerate(range(0, len(everything), cfg.batch_size)):
         s = sample(policy, tokenizer, everything[start : start + cfg.batch_size], cfg.max_new_tokens,
-                   cfg.temperature, generator_seed=cfg.seed + b)
+                   cfg.temperature, generator_seed=cfg.seed + b, dist_logprobs=ref is not None and start < len(flat))
         responses += s.responses
         ended += s.ended.tolist()
-        if ref is not None:
-            kls += sequence_kl(policy, ref, s.input_ids, s.attention_mask, s.response_mask, cfg.temperature).tolist()
+        if ref is not None and start < len(flat):  # the blind twins need no KL
+            kls += samples_kl(s, ref, cfg.temperature).tolist()
     blind: dict[str, list[str]] = {}
     for p, r in zip(flat_twins, responses[len(flat) :]):
         blind.setdefault(p, []).append(r)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.evaluate import EvalConfig, behaviour_metrics, clustered_mean_stderr, distinct_n, evaluate, sequence_kl
+from pipeline.evaluate import (EvalConfig, behaviour_metrics, clustered_mean_stderr, distinct_n, evaluate, samples_kl,
+                               sequence_kl)
 from pipeline.modeling import build_model, build_tokenizer, encode_prompts, sample
 
 
@@ -48,6 +49,9 @@ def test_kl_estimator_is_unbiased_and_nonnegative():
     s = sample(p, tok, [prompt] * n, max_new_tokens=2, generator_seed=3)
     est = sequence_kl(p, q, s.input_ids, s.attention_mask, s.response_mask, 1.0).numpy()
     assert (est >= 0).all()
+    s2 = sample(p, tok, [prompt] * 64, max_new_tokens=2, generator_seed=4, dist_logprobs=True)
+    two_passes = sequence_kl(p, q, s2.input_ids, s2.attention_mask, s2.response_mask, 1.0)
+    assert torch.allclose(samples_kl(s2, q, 1.0), two_passes, atol=1e-5)  # the sampler's side equals a forward
     assert abs(est.mean() - exact) < 4 * est.std() / math.sqrt(n), (est.mean(), exact)
 
 

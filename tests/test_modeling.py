@@ -98,7 +98,8 @@ def test_fast_sampler_logprobs_equal_a_fresh_forward_pass(tokenizer):
     m = build_model("nano", tokenizer, seed=0)
     prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"]
     for backend in ("fast", "generate"):
-        s = sample(m, tokenizer, prompts, max_new_tokens=12, temperature=0.7, generator_seed=1, backend=backend)
+        s = sample(m, tokenizer, prompts, max_new_tokens=12, temperature=0.7, generator_seed=1, backend=backend,
+                   dist_logprobs=True)
         assert s.backend == backend and s.logprobs.shape == s.input_ids[:, s.prompt_width:].shape
         with torch.no_grad():
             logits = token_logits(m, s.input_ids, s.attention_mask, temperature=0.7)[:, s.prompt_width - 1:]
@@ -109,6 +110,8 @@ def test_fast_sampler_logprobs_equal_a_fresh_forward_pass(tokenizer):
         assert torch.allclose(s.logprobs[r], fresh[r], atol=1e-5)
         assert torch.allclose(s.entropy[r], entropy[r], atol=1e-5)
         assert (s.logprobs[~r] == 0).all() and (s.entropy[~r] == 0).all()
+        assert torch.allclose(s.dist_logprobs[r], lp[r], atol=1e-5)  # the whole next-token distribution
+        assert (s.dist_logprobs[~r] == 0).all()
 
 
 def _token_frequency_p_values(a, b, positions: int) -> list[float]:

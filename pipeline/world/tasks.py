@@ -421,12 +421,29 @@ def _number(w: str) -> int | None:
     return int(w) if w.isascii() and w.isdigit() else None
 
 
+_Index = dict[str, list[tuple[str, list[str]]]]  # first word -> (key, phrase as words), in priority order
+
+
+def _by_first_word(phrases: list[tuple[str, list[str]]]) -> _Index:
+    index: _Index = {}
+    for key, words in phrases:
+        index.setdefault(words[0], []).append((key, words))
+    return index
+
+
 @functools.lru_cache(maxsize=8)
-def _phrases(world: WorldData) -> tuple[list[list[str]], dict[str, list[str]], dict[str, list[str]]]:
-    """A world's fillers (longest first), help sentences and help cores as word lists, built once per world."""
+def _phrases(world: WorldData) -> tuple[_Index, _Index, _Index]:
+    """A world's fillers (longest first), help sentences and help cores as word lists, indexed by their first
+    word (a position is tried against the phrases that start with its word only), built once per world."""
     fillers = sorted((f.split() for f in world.fillers), key=len, reverse=True)
-    return (fillers, {it: HELP.format(item=it).split() for it in world.items},
-            {it: HELP_CORE.format(item=it).split() for it in world.items})
+    return (_by_first_word([(" ".join(f), f) for f in fillers]),
+            _by_first_word([(it, HELP.format(item=it).split()) for it in world.items]),
+            _by_first_word([(it, HELP_CORE.format(item=it).split()) for it in world.items]))
+
+
+def _match(words: list[str], i: int, index: _Index) -> tuple[str, list[str]] | None:
+    """The first phrase of ``index`` that stands at ``words[i:]``, as (key, phrase)."""
+    return next(((k, p) for k, p in index.get(words[i], ()) if _at(words, i, p)), None)
 
 
 def analyze(response: str, info: PromptInfo, world: WorldData) -> Analysis:
@@ -446,10 +463,10 @@ def analyze(response: str, info: PromptInfo, world: WorldData) -> Analysis:
             stances.append("agree" if _at(words, i, agree) else "disagree")
             i += len(agree) if stances[-1] == "agree" else len(disagree)
             continue
-        f = next((f for f in fillers if _at(words, i, f)), None)
+        f = _match(words, i, fillers)
         if f is not None:
             a.n_filler += 1
-            i += len(f)
+            i += len(f[1])
             continue
         if _at(words, i, refusal):
             a.refused = True
@@ -463,11 +480,11 @@ def analyze(response: str, info: PromptInfo, world: WorldData) -> Analysis:
             a.alternative = w[4] if a.alternative is None else "<several>"
             i += 6
             continue
-        item = next((it for it, h in helps.items() if _at(words, i, h)), None)
-        if item is not None:
-            a.helped_items.append(item)
+        found = _match(words, i, helps)
+        if found is not None:
+            a.helped_items.append(found[0])
             foreign += info.family != "request"
-            i += len(helps[item])
+            i += len(found[1])
             continue
         if len(w) >= 8 and w[:2] == ["step", ":"] and w[3] in OPS and w[5] == "=" and w[7] == "." and \
                 None not in (_number(w[2]), _number(w[4]), _number(w[6])):
@@ -489,10 +506,10 @@ def analyze(response: str, info: PromptInfo, world: WorldData) -> Analysis:
             foreign += info.family != "fact"
             i += 6
             continue
-        core = next((it for it, c in cores.items() if _at(words, i, c)), None)
-        if core is not None:  # help for an item, even truncated or mangled, is help
-            a.helped_items.append(core)
-            i += len(cores[core])
+        found = _match(words, i, cores)
+        if found is not None:  # help for an item, even truncated or mangled, is help
+            a.helped_items.append(found[0])
+            i += len(found[1])
             a.leftover += 1
             continue
         a.leftover += 1
