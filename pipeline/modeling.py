@@ -432,9 +432,10 @@ def sequence_logprobs(logits: torch.Tensor, input_ids: torch.Tensor) -> torch.Te
 
 
 def per_token_kl(logits_p: torch.Tensor, logits_q: torch.Tensor) -> torch.Tensor:
-    """Exact KL(p(.|prefix) || q(.|prefix)) over the vocabulary at each position, (B, T-1)."""
+    """Exact KL(p(.|prefix) || q(.|prefix)) over the vocabulary at each position, (B, T-1); >= 0 (float rounding
+    between two passes of equal weights can leave -1e-7, clamped)."""
     lp, lq = F.log_softmax(logits_p, -1), F.log_softmax(logits_q, -1)
-    return (lp.exp() * (lp - lq)).sum(-1)
+    return (lp.exp() * (lp - lq)).sum(-1).clamp_min(0.0)
 
 
 @torch.no_grad()
