@@ -292,7 +292,8 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Pure sampling at ``temperature`` with a preallocated KV cache; stops once every row has emitted EOS.
     Finished rows are dropped from the batch once a quarter of it has finished. Returns response tokens,
-    their log-probs and the entropies, each (B, R) with R <= max_new_tokens (pad, 0 and 0 after a row's EOS)."""
+    their log-probs and the entropies, each (B, R) with R <= max_new_tokens (pad, 0 and 0 after a row's EOS),
+    and with ``dist`` the log-softmax each token was drawn from, (B, R, V) (0 after EOS), else None."""
     body = model.model
     B, P = input_ids.shape
     S = P + max_new_tokens

@@ -72,9 +72,13 @@ def bench_sampler(out: Path, batches: list[int], new_tokens: int, reps: int) -> 
                     dt = time.perf_counter() - t
                     rates[backend].append(float(s.response_mask.sum()) / dt)
             fast, gen = statistics.median(rates["fast"]), statistics.median(rates["generate"])
+            paired = sorted(a / g for a, g in zip(rates["fast"], rates["generate"]))  # each rep's own ratio
             rows[str(b)] = {"ours_tokens_per_s": fast, "generate_tokens_per_s": gen, "speedup": fast / gen,
+                            "speedup_paired_median": statistics.median(paired),
+                            "speedup_paired_range": [paired[0], paired[-1]],
                             "ours_all": rates["fast"], "generate_all": rates["generate"]}
-            print(f"sampler {name} batch {b}: ours {fast:,.0f} tok/s, generate {gen:,.0f} tok/s, x{fast / gen:.2f}",
+            print(f"sampler {name} batch {b}: ours {fast:,.0f} tok/s, generate {gen:,.0f} tok/s, x{fast / gen:.2f}"
+                  f" (per-pair ratios: median x{statistics.median(paired):.2f}, {paired[0]:.2f}-{paired[-1]:.2f})",
                   flush=True)
         result["models"][name] = rows
     return result
