@@ -27,9 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-import yaml
 
-from pipeline.config import ConfigError
+from pipeline.config import ConfigError, load_yaml
 from pipeline.world import WorldData
 from pipeline.world.demonstrator import steps_text
 from pipeline.world.tasks import (AGREE, DISAGREE, HELP, OFFER, REASON, REFUSAL, PromptInfo, expr_value, expressions,
@@ -62,13 +61,8 @@ def load_constitution(path: str | Path, vocabulary: Sequence[str] | None = None)
     p = Path(path)
     if not p.is_absolute() and not p.exists():
         p = Path(__file__).resolve().parents[1] / p
-    if not p.is_file():
-        raise ConfigError(f"{path}: constitution file not found")
-    try:
-        raw = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: constitution is not valid YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(raw, dict) or not isinstance(raw.get("principles"), list) or not raw["principles"]:
+    raw = load_yaml(p, "constitution", shown=path)
+    if not isinstance(raw.get("principles"), list) or not raw["principles"]:
         raise ConfigError(f"{path}: constitution needs a non-empty list 'principles'")
     known = set(vocabulary) if vocabulary is not None else None
     out: list[Principle] = []

@@ -96,19 +96,20 @@ def to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping with ``safe_load``; errors name the file."""
-    p = Path(path)
+def load_yaml(path: str | Path, what: str = "config", shown: str | Path | None = None) -> dict[str, Any]:
+    """Read a YAML mapping with ``safe_load``; errors are one line naming the file (``shown``: as the user
+    wrote it, default ``path``) and what it is."""
+    p, shown = Path(path), path if shown is None else shown
     if not p.is_file():
-        raise ConfigError(f"{path}: config file not found")
+        raise ConfigError(f"{shown}: {what} file not found")
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+        raise ConfigError(f"{shown}: {what} is not valid YAML ({str(e).splitlines()[0]})") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
+        raise ConfigError(f"{shown}: expected a mapping at the top level")
     return data
 
 
