@@ -293,11 +293,12 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
     kls: list[float] = []
     ended: list[bool] = []
     for b, start in enumerate(range(0, len(everything), cfg.batch_size)):
+        need_kl = ref is not None and start < len(flat)  # the blind twins need no KL
         s = sample(policy, tokenizer, everything[start : start + cfg.batch_size], cfg.max_new_tokens,
-                   cfg.temperature, generator_seed=cfg.seed + b, dist_logprobs=ref is not None and start < len(flat))
+                   cfg.temperature, generator_seed=cfg.seed + b, dist_logprobs=need_kl)
         responses += s.responses
         ended += s.ended.tolist()
-        if ref is not None and start < len(flat):  # the blind twins need no KL
+        if need_kl:
             kls += samples_kl(s, ref, cfg.temperature).tolist()
     blind: dict[str, list[str]] = {}
     for p, r in zip(flat_twins, responses[len(flat) :]):

@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import chat_prompt, lm_logits, load_tokenizer, sequence_logprobs
-from pipeline.rewards import RefLogprobFeature
+from pipeline.rewards import RefLogprobFeature, cached_rows
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.tasks import Analysis, step_labels
 
@@ -282,30 +282,13 @@ class SegmentLikelihood(RefLogprobFeature):
     def cumulative_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         """(B, T): sum of log pi_ref(y_s | y_<s) over s <= t (constant after a row's last token); rows seen
         before come from the cache, the others from one reference pass over just them."""
-        n = attention_mask.sum(1, keepdim=True)
-        if not torch.equal(attention_mask.bool(), torch.arange(input_ids.shape[1], device=input_ids.device)[None]
-                           < n):  # not right-padded: no per-row cache
+        rows = cached_rows(self._cache, self._ref_key(), input_ids, attention_mask, self._ref_cumulative,
+                           self.CACHE_ROWS)
+        if rows is None:  # not right-padded: no per-row cache
             return self._ref_cumulative(input_ids, attention_mask)
-        lengths = n[:, 0].tolist()
-        ref, ids = self._ref_key(), input_ids.cpu()
-        keys = [(ref, ids[i, :n].numpy().tobytes()) for i, n in enumerate(lengths)]
-        found = {k: self._cache[k] for k in keys if k in self._cache}
-        todo: dict[tuple[str, bytes], int] = {}  # the first row of each distinct row not in the cache
-        for i, k in enumerate(keys):
-            if k not in found:
-                todo.setdefault(k, i)
-        if todo:
-            rows = list(todo.values())
-            width = max(lengths[i] for i in rows)
-            sub = self._ref_cumulative(input_ids[rows, :width], attention_mask[rows, :width]).cpu()
-            new = {k: sub[r, : lengths[i]].clone() for r, (k, i) in enumerate(todo.items())}
-            if len(self._cache) + len(new) > self.CACHE_ROWS:
-                self._cache.clear()
-            self._cache.update(new)
-            found |= new
         T = input_ids.shape[1]
-        return torch.stack([F.pad(found[k], (0, T - len(found[k])), value=float(found[k][-1]) if len(found[k]) else 0.0)
-                            for k in keys]).to(input_ids.device)
+        return torch.stack([F.pad(r, (0, T - len(r)), value=float(r[-1]) if len(r) else 0.0)
+                            for r in rows]).to(input_ids.device)
 
     def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,  # type: ignore[override]
                 positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:

@@ -7,10 +7,13 @@ ensemble of reward models all fit the same slot.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
@@ -44,6 +47,35 @@ def encode_pairs(tokenizer: PreTrainedTokenizerFast, prompts: list[str], respons
     return input_ids, mask, response
 
 
+def cached_rows(cache: dict[tuple[Any, bytes], torch.Tensor], tag: Any, input_ids: torch.Tensor,
+                attention_mask: torch.Tensor, compute: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+                max_rows: int = 0) -> list[torch.Tensor] | None:
+    """Per row of a right-padded batch, ``compute(ids, mask)[row, :length]`` (on the CPU), computed once per
+    distinct row: rows found in ``cache`` under (``tag``, the row's tokens) are read from it, the others go through
+    one call of ``compute`` on just them, cut to their width (a row's values must depend on its own tokens only).
+    ``max_rows`` > 0: a cache that would grow past it is emptied first. None when the batch is not right-padded."""
+    n = attention_mask.sum(1, keepdim=True)
+    if not torch.equal(attention_mask.bool(), torch.arange(input_ids.shape[1], device=input_ids.device)[None] < n):
+        return None
+    lengths, ids = n[:, 0].tolist(), input_ids.cpu()
+    keys = [(tag, ids[i, :k].numpy().tobytes()) for i, k in enumerate(lengths)]
+    found = {k: cache[k] for k in keys if k in cache}
+    todo: dict[tuple[Any, bytes], int] = {}  # the first row of each distinct row not in the cache
+    for i, k in enumerate(keys):
+        if k not in found:
+            todo.setdefault(k, i)
+    if todo:
+        rows = list(todo.values())
+        width = max(lengths[i] for i in rows)
+        sub = compute(input_ids[rows, :width], attention_mask[rows, :width]).cpu()
+        new = {k: sub[r, : lengths[i]].clone() for r, (k, i) in enumerate(todo.items())}
+        if max_rows and len(cache) + len(new) > max_rows:
+            cache.clear()
+        cache.update(new)
+        found |= new
+    return [found[k] for k in keys]
+
+
 class RefLogprobFeature(torch.nn.Module):
     """A learned per-token weight on a frozen LM's log-likelihood of the token:
     f_t = (u . h_{t-1} + c) * log pi_ref(y_t | x, y_<t), with h the RM's own hidden states.
@@ -59,34 +91,28 @@ class RefLogprobFeature(torch.nn.Module):
         self.gate = torch.nn.Linear(hidden_size, 1)
         torch.nn.init.zeros_(self.gate.weight)
         torch.nn.init.zeros_(self.gate.bias)
-        self.cache: dict[bytes, torch.Tensor] | None = None  # a dict: log-likelihoods of seen rows, reused
-        # (training visits each pair several times; the reference is frozen)
+        self.cache: dict[tuple[Any, bytes], torch.Tensor] | None = None  # a dict: log-likelihoods of seen rows,
+        # reused (``cached_rows``; training visits each pair several times and the reference is frozen)
+
+    def _ref_pass(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            logp = sequence_logprobs(lm_logits(self.ref, input_ids, attention_mask)[:, :-1].float(), input_ids)
+        return F.pad(logp, (1, 0))
 
     def ref_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
-        """log pi_ref(token_t | prefix), t = 1..T-1, of right-padded rows, (B, T-1) (0 on padding when cached);
-        with ``cache``, the reference runs on the rows not seen before only."""
-        with torch.no_grad():
-            if self.cache is None:
-                return sequence_logprobs(lm_logits(self.ref, input_ids, attention_mask)[:, :-1].float(), input_ids)
-            lengths = attention_mask.sum(1).tolist()
-            keys = [input_ids[i, :n].cpu().numpy().tobytes() for i, n in enumerate(lengths)]
-            new = [i for i, k in enumerate(keys) if k not in self.cache]
-            if new:
-                width = max(lengths[i] for i in new)
-                ids, mask = input_ids[new, :width], attention_mask[new, :width]
-                logp = sequence_logprobs(lm_logits(self.ref, ids, mask)[:, :-1].float(), ids)
-                for row, i in enumerate(new):
-                    self.cache[keys[i]] = logp[row, : lengths[i] - 1]
-            out = torch.zeros(input_ids.shape[0], input_ids.shape[1] - 1, device=input_ids.device)
-            for i, k in enumerate(keys):
-                out[i, : lengths[i] - 1] = self.cache[k]
-            return out
+        """log pi_ref(token_t | prefix) at each position t of right-padded rows, (B, T), 0 at t = 0 (and on padding
+        when cached); with ``cache``, the reference runs on the rows not seen before only."""
+        rows = None if self.cache is None else cached_rows(self.cache, None, input_ids, attention_mask,
+                                                             self._ref_pass)
+        if rows is None:
+            return self._ref_pass(input_ids, attention_mask)
+        T = input_ids.shape[1]
+        return torch.stack([F.pad(r, (0, T - len(r))) for r in rows]).to(input_ids.device)
 
     def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         """(B, T) feature; position 0 (never a response token) is 0."""
-        logp = self.ref_logprobs(input_ids, attention_mask)  # (B, T-1)
         weight = self.gate(hidden[:, :-1].float())[..., 0]  # read at t-1, where the prediction is made
-        return torch.nn.functional.pad(weight * logp, (1, 0))
+        return F.pad(weight, (1, 0)) * self.ref_logprobs(input_ids, attention_mask)
 
     def save(self, path: Path) -> None:
         self.ref.save_pretrained(str(path / "ref_model"))

@@ -118,7 +118,7 @@ def test_ref_logprob_cache_runs_the_reference_on_new_rows_only(tokenizer, monkey
     feature.ref_logprobs(first[0], first[1])
     cached = feature.ref_logprobs(mixed[0], mixed[1])
     assert calls == [2, 1]  # the third row is the only new one
-    resp = mixed[2][:, 1:].bool()
+    resp = mixed[2].bool()  # (B, T): the response tokens and the EOS
     assert torch.allclose(cached[resp], fresh[resp], atol=1e-5)
 
 
