@@ -141,6 +141,8 @@ class Samples:
     backend: str = "generate"  # "fast" (our KV-cache decoder) or "generate" (transformers)
     dist_logprobs: torch.Tensor | None = None  # (B, R, V) log pi(.|prefix) at temperature T at every response
     # position (``sample(..., dist_logprobs=True)``; 0 after EOS): the policy's side of an exact KL, no second pass
+    hidden: torch.Tensor | None = None  # (B, R, E) the final normed hidden state each response token was drawn
+    # from (``sample(..., hidden_states=True)``, fast backend only; 0 after EOS): what a value head on the trunk reads
 
 
 # --- a lean functional Llama: the same arithmetic as transformers' LlamaModel, without its per-call overhead ---
@@ -288,12 +290,13 @@ def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor
 
 
 def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,
-            temperature: float, eos_id: int, pad_id: int, dist: bool = False
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+            temperature: float, eos_id: int, pad_id: int, dist: bool = False, hidden: bool = False
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
     """Pure sampling at ``temperature`` with a preallocated KV cache; stops once every row has emitted EOS.
     Finished rows are dropped from the batch once a quarter of it has finished. Returns response tokens,
     their log-probs and the entropies, each (B, R) with R <= max_new_tokens (pad, 0 and 0 after a row's EOS),
-    and with ``dist`` the log-softmax each token was drawn from, (B, R, V) (0 after EOS), else None."""
+    with ``dist`` the log-softmax each token was drawn from, (B, R, V) (0 after EOS), else None, and with
+    ``hidden`` the final normed hidden state it was computed from, (B, R, E) (0 after EOS), else None."""
     body = model.model
     B, P = input_ids.shape
     S = P + max_new_tokens
@@ -325,11 +328,13 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
     out_logp = torch.zeros(B, max_new_tokens, device=dev)
     out_plogp = torch.zeros(B, max_new_tokens, device=dev)  # sum_v p log p: minus the entropy
     out_dist = torch.zeros(B, max_new_tokens, head.shape[0], device=dev) if dist else None
+    out_hidden = torch.zeros(B, max_new_tokens, E, dtype=h.dtype, device=dev) if hidden else None
     rows: torch.Tensor | slice = slice(None)  # the original rows still in the batch (all, until compacted)
     live = torch.ones(B, dtype=torch.bool, device=dev)
     n_steps = max_new_tokens
     for t in range(max_new_tokens):
-        logits = F.linear(F.rms_norm(last, (E,), norm_w, norm_eps), head).float()
+        normed = F.rms_norm(last, (E,), norm_w, norm_eps)
+        logits = F.linear(normed, head).float()
         logp = torch.log_softmax(logits if temperature == 1.0 else logits / temperature, -1)
         probs = logp.exp()
         tok = _draw(probs)
@@ -338,6 +343,8 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
         out_plogp[rows, t] = torch.linalg.vecdot(probs, logp)
         if out_dist is not None:
             out_dist[rows, t] = logp
+        if out_hidden is not None:
+            out_hidden[rows, t] = normed
         live = live & (tok != eos_id)
         n_live = int(live.sum())
         if n_live == 0 or t == max_new_tokens - 1:
@@ -359,13 +366,15 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
     after = (is_eos.cumsum(1) - is_eos.long()) > 0
     return (tok.masked_fill(after, pad_id), out_logp[:, :n_steps].masked_fill(after, 0.0),
             out_plogp[:, :n_steps].neg().masked_fill(after, 0.0),
-            None if out_dist is None else out_dist[:, :n_steps].masked_fill(after[..., None], 0.0))
+            None if out_dist is None else out_dist[:, :n_steps].masked_fill(after[..., None], 0.0),
+            None if out_hidden is None else out_hidden[:, :n_steps].masked_fill(after[..., None], 0.0))
 
 
 def _generate(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,
-              temperature: float, eos_id: int, pad_id: int, dist: bool = False
-              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """The same contract as ``_decode`` through transformers' ``generate`` (any causal LM)."""
+              temperature: float, eos_id: int, pad_id: int, dist: bool = False, hidden: bool = False
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, None]:
+    """The same contract as ``_decode`` through transformers' ``generate`` (any causal LM), without hidden
+    states (None: a caller that wants them runs a forward pass)."""
     out = model.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
                          top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=pad_id,
                          eos_token_id=eos_id, output_logits=True, return_dict_in_generate=True)
@@ -376,19 +385,20 @@ def _generate(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tenso
     is_eos = resp == eos_id
     live = ~((is_eos.cumsum(1) - is_eos.long()) > 0)
     return (resp, torch.where(live, tok_logp, 0.0), torch.where(live, ent, 0.0),
-            torch.where(live[..., None], logp, 0.0) if dist else None)
+            torch.where(live[..., None], logp, 0.0) if dist else None, None)
 
 
 @torch.no_grad()
 def sample(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str], max_new_tokens: int,
-           temperature: float = 1.0, generator_seed: int = 0, backend: str = "auto", dist_logprobs: bool = False
-           ) -> Samples:
+           temperature: float = 1.0, generator_seed: int = 0, backend: str = "auto", dist_logprobs: bool = False,
+           hidden_states: bool = False) -> Samples:
     """Sample one response per prompt (pure sampling at ``temperature``: top-k and top-p off).
 
     ``backend``: "fast" (our preallocated-KV-cache decoder for plain Llama models), "generate"
     (transformers), or "auto" (fast where ``fast_path_supported``). Both draw from the same distribution
     (not the same random stream) and return the sampled tokens' log-probs and entropies; with
-    ``dist_logprobs`` also the whole next-token distribution at each response position."""
+    ``dist_logprobs`` also the whole next-token distribution at each response position, and with
+    ``hidden_states`` (fast backend; None from ``generate``) the final hidden state behind it."""
     if backend not in ("auto", "fast", "generate"):
         raise ValueError(f"backend must be 'auto', 'fast' or 'generate', got {backend!r}")
     use_fast = backend == "fast" or (backend == "auto" and fast_path_supported(model))
@@ -402,10 +412,11 @@ def sample(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: 
     if gov is not None:  # decode steps are tiny ops: beside another job, fewer threads wait less at barriers
         gov.check()
     with torch.inference_mode():
-        resp, logprobs, entropy, dist = fn(model, input_ids, mask, max_new_tokens, temperature,
-                                           tokenizer.eos_token_id, tokenizer.pad_token_id, dist_logprobs)
+        resp, logprobs, entropy, dist, hidden = fn(model, input_ids, mask, max_new_tokens, temperature,
+                                                   tokenizer.eos_token_id, tokenizer.pad_token_id, dist_logprobs,
+                                                   hidden_states)
     resp, logprobs, entropy = resp.clone(), logprobs.clone(), entropy.clone()  # plain tensors, usable in autograd
-    dist = None if dist is None else dist.clone()
+    dist, hidden = (None if x is None else x.clone() for x in (dist, hidden))
     P = input_ids.shape[1]
     is_eos = resp == tokenizer.eos_token_id
     # keep tokens up to and including the first EOS
@@ -417,7 +428,7 @@ def sample(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: 
     full_mask = torch.cat([mask, rmask], 1)
     response_mask = torch.cat([torch.zeros_like(mask), rmask], 1)
     return Samples(list(prompts), texts, torch.cat([input_ids, resp], 1), full_mask, response_mask, P, ended,
-                   logprobs, entropy, "fast" if use_fast else "generate", dist)
+                   logprobs, entropy, "fast" if use_fast else "generate", dist, hidden)
 
 
 def token_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,

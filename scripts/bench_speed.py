@@ -11,9 +11,10 @@ Sections:
 * ``sampler``: tokens/s of ``pipeline.modeling.sample`` (our KV-cache decoder) against transformers'
   ``generate`` on the same model, prompts and length limit, at several batch sizes; tokens counted are the
   response tokens up to EOS (both backends draw from the same distribution);
-* ``ppo``: seconds per 1,000 generated responses of our PPO loop and of TRL's GRPO and RLOO on the same SFT
-  model and reward callable, at the same completions per step and the same group size, plus our PPO's phase
-  breakdown (``ppo_phase_s``);
+* ``ppo``: seconds per 1,000 generated responses of our PPO loop (each of ``--ppo-variants``: the defaults, a
+  value head on the policy's trunk, and that with TRL's one pass and one optimizer step per batch) and of
+  TRL's GRPO and RLOO on the same SFT model and reward callable, at the same completions per step and the
+  same group size, plus our PPO's phase breakdown (``phase_s``);
 * ``flops``: achieved FLOP/s of a pretraining-sized forward+backward+AdamW step against a measured fp32
   matmul peak of the same machine;
 * ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process);
@@ -98,7 +99,7 @@ def _ppo_dir(out: Path, work: Path) -> Path:
 
 
 def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int, eval_prompts: int,
-                ppo_epochs: int = 2) -> Any:
+                ppo_epochs: int = 2, value_model: str = "separate") -> Any:
     """The run's config with one PPO run against its first RM (beta 0.05), sized for timing."""
     import dataclasses
 
@@ -110,16 +111,26 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
     rc = load_config(out / "rm" / "config.yaml")
     rm_name = next(iter(read_json(out / "rm" / "metrics.json")["models"]))
     run = PPORun(name="bench", reward=rm_name, steps=steps, batch_size=batch, minibatch_size=minibatch,
-                 kl_coef=0.05, eval_every=steps, checkpoint_every=steps, ppo_epochs=ppo_epochs)
+                 kl_coef=0.05, eval_every=steps, checkpoint_every=steps, ppo_epochs=ppo_epochs,
+                 value_model=value_model)
     ev = EvalConfig(n_prompts=eval_prompts, samples_per_prompt=4)
     return dataclasses.replace(rc, threads=threads, stages=("ppo",), policy_eval=ev, ppo=PPOConfig(runs=(run,)))
 
 
-def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str], ppo_epochs: int = 2
+PPO_VARIANTS = {  # name -> (value_model, ppo_epochs, minibatch: None = the whole batch, one optimizer step)
+    "ppo": ("separate", 2, 16),  # the stage's defaults
+    "ppo_shared": ("shared", 2, 16),  # a value head on the policy's trunk
+    "ppo_shared_1epoch": ("shared", 1, None),  # and TRL's update schedule: one pass, one step per batch
+}
+
+
+def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str], variants: list[str]
               ) -> dict[str, Any]:
-    """Seconds per 1,000 responses: our PPO (stage code, in this process) and TRL's GRPO / RLOO with the same
-    SFT model, reward callable (the normalised RM, missing-EOS penalty), completions per step, response length
-    limit, learning rate and beta; TRL's group size ``group``. Evaluations excluded on both sides."""
+    """Seconds per 1,000 responses: our PPO (stage code, in this process; each of ``variants``, see
+    ``PPO_VARIANTS``) and TRL's GRPO / RLOO with the same SFT model, reward callable (the normalised RM,
+    missing-EOS penalty), completions per step, response length limit, learning rate and beta; TRL's group
+    size ``group`` and its one optimizer step per batch. Evaluations excluded on both sides. Ours run before
+    and after the peers; a ratio is the peer's time over the mean of the two."""
     import torch
     from datasets import Dataset
     from transformers import PrinterCallback
@@ -132,26 +143,30 @@ def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str],
     from pipeline.stages.grpo import reward_function
     from pipeline.stages.world import load_prompts
 
-    rc = _ppo_config(out, batch, 16, steps, torch.get_num_threads(), 16, ppo_epochs)
-    spec = rc.ppo.runs[0]
-    result: dict[str, Any] = {"settings": {"completions_per_step": batch, "trl_num_generations": group,
-                                           "ppo_prompts_per_step": batch, "ppo_minibatch": spec.minibatch_size,
-                                           "ppo_epochs": spec.ppo_epochs, "steps": steps,
-                                           "max_new_tokens": spec.max_new_tokens, "lr": spec.lr, "beta": spec.kl_coef,
-                                           "torch_threads": torch.get_num_threads()}}
+    configs = {v: _ppo_config(out, batch, PPO_VARIANTS[v][2] or batch, steps, torch.get_num_threads(), 16,
+                              PPO_VARIANTS[v][1], PPO_VARIANTS[v][0]) for v in variants}
+    spec = configs[variants[0]].ppo.runs[0]
+    rc = configs[variants[0]]
+    result: dict[str, Any] = {"settings": {
+        "completions_per_step": batch, "trl_num_generations": group, "ppo_prompts_per_step": batch,
+        "steps": steps, "max_new_tokens": spec.max_new_tokens, "lr": spec.lr, "beta": spec.kl_coef,
+        "torch_threads": torch.get_num_threads(),
+        "ppo_variants": {v: {"value_model": c.ppo.runs[0].value_model, "ppo_epochs": c.ppo.runs[0].ppo_epochs,
+                             "minibatch": c.ppo.runs[0].minibatch_size} for v, c in configs.items()}}}
 
-    def ours(tag: str) -> None:
+    def ours(tag: str, variant: str) -> None:
         work = _ppo_dir(out, out.parent / f".bench_ppo_{out.name}")
-        run_stage("ppo", rc, work, force=True)
+        run_stage("ppo", configs[variant], work, force=True)
         m = read_json(work / "ppo" / "bench" / "metrics.json")
-        result[tag] = {"responses": m["responses_generated"], "train_s": m["train_s"],
+        result[tag] = {"variant": variant, "responses": m["responses_generated"], "train_s": m["train_s"],
                        "s_per_1000_responses": m["train_s"] / m["responses_generated"] * 1000,
                        "phase_s": m["phase_s"], "sampler": m["sampler"],
                        "reward_from_token_ids": m["reward_from_token_ids"]}
-        print(f"ppo ({tag}): {result[tag]['s_per_1000_responses']:.2f} s / 1000 responses; phases {m['phase_s']}",
+        print(f"{tag}: {result[tag]['s_per_1000_responses']:.2f} s / 1000 responses; phases {m['phase_s']}",
               flush=True)
 
-    ours("ppo")
+    for v in variants:
+        ours(v, v)
     tokenizer = load_tokenizer(out / "sft" / "model")
     reward = load_reward(out, spec.reward)
     train = load_prompts(out, "train")
@@ -180,10 +195,14 @@ def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str],
                           "s_per_1000_responses": train_s / responses * 1000}
         print(f"{method}: {result[method]['s_per_1000_responses']:.2f} s / 1000 responses", flush=True)
         del trainer
-    ours("ppo_again")  # the machine's drift over the section: ours before and after the peers
-    ppo_s = statistics.mean([result["ppo"]["s_per_1000_responses"], result["ppo_again"]["s_per_1000_responses"]])
-    for method in methods:
-        result[method]["ppo_responses_per_s_ratio"] = result[method]["s_per_1000_responses"] / ppo_s
+    for v in variants:  # the machine's drift over the section: ours before and after the peers
+        ours(f"{v}_again", v)
+    for v in variants:
+        ours_s = statistics.mean([result[v]["s_per_1000_responses"], result[f"{v}_again"]["s_per_1000_responses"]])
+        for method in methods:
+            ratio = result[method]["s_per_1000_responses"] / ours_s
+            result[method][f"{v}_responses_per_s_ratio"] = ratio
+            print(f"{v} vs {method}: x{ratio:.2f} responses/s", flush=True)
     return result
 
 
@@ -368,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--group", type=int, default=4, help="TRL's completions per prompt")
     p.add_argument("--ppo-steps", type=int, default=10, help="steps per method")
     p.add_argument("--methods", default="grpo,rloo")
-    p.add_argument("--ppo-epochs", type=int, default=2, help="our PPO's passes over each batch (TRL's: 1)")
+    p.add_argument("--ppo-variants", default=",".join(PPO_VARIANTS),
+                   help=f"our PPO settings to time ({', '.join(PPO_VARIANTS)})")
     p.add_argument("--share-steps", type=int, default=20, help="PPO steps of the CPU-sharing slice")
     p.add_argument("--share-settings", default="1,2,2-passive,auto")
     p.add_argument("--share-reps", type=int, default=2, help="alone/beside pairs per setting (median)")
@@ -392,9 +412,11 @@ def main(argv: list[str] | None = None) -> int:
         data["sampler"] = bench_sampler(out, [int(b) for b in args.batches.split(",")], args.new_tokens, args.reps)
         _write(path, data)
     if "ppo" in sections:
-        key = "ppo" if args.ppo_epochs == 2 else f"ppo_epochs_{args.ppo_epochs}"
-        data[key] = bench_ppo(out, args.ppo_batch, args.group, args.ppo_steps, args.methods.split(","),
-                              args.ppo_epochs)
+        variants = args.ppo_variants.split(",")
+        if unknown := set(variants) - set(PPO_VARIANTS):
+            print(f"--ppo-variants: unknown {sorted(unknown)}; choose from {sorted(PPO_VARIANTS)}", file=sys.stderr)
+            return 2
+        data["ppo"] = bench_ppo(out, args.ppo_batch, args.group, args.ppo_steps, args.methods.split(","), variants)
         _write(path, data)
     if "flops" in sections:
         data["flops"] = bench_flops(["micro", "small"], args.reps)

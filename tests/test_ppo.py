@@ -171,8 +171,10 @@ TINY = {"batch_size": 16, "minibatch_size": 8, "ppo_epochs": 2, "max_new_tokens"
         "missing_eos_penalty": None, "eval_every": 10, "checkpoint_every": 4}
 
 
-def test_ppo_learns_a_programmatic_reward(base_dir, tmp_path, monkeypatch):
-    """Reward = share of response words that are 'answer': PPO must raise it within a few dozen steps."""
+@pytest.mark.parametrize("value_model", ["separate", "shared"])
+def test_ppo_learns_a_programmatic_reward(base_dir, tmp_path, monkeypatch, value_model):
+    """Reward = share of response words that are 'answer': PPO must raise it within a few dozen steps, with a
+    value model of its own or a value head on the policy's trunk."""
     from pipeline.run import load_config, run_stage
     from pipeline.stages import ppo_rewards
 
@@ -182,7 +184,9 @@ def test_ppo_learns_a_programmatic_reward(base_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(ppo_rewards, "load_reward", lambda out, spec: reward)
     out = _copy(base_dir, tmp_path / "learn")
     run = {**TINY, "name": "word", "reward": "word_count", "steps": 30, "lr": 3e-3, "kl_coef": 0.01,
-           "eval_every": 30}
+           "eval_every": 30, "value_model": value_model}
+    if value_model == "shared":
+        del run["value_init"]
     run_stage("ppo", load_config(_write_config(out / "cfg.yaml", [run])), out)
     rows = [json.loads(x) for x in (out / "ppo" / "word" / "metrics.jsonl").read_text().splitlines()]
     first = np.mean([r["objective/score"] for r in rows[:5]])
@@ -366,6 +370,70 @@ def test_policy_and_value_heads_on_response_positions_equal_transformers(base_di
     # the sampler's log-probs are the policy's: PPO's first ratio is 1
     lp = torch.log_softmax(logits * 0.7, -1).gather(2, s.input_ids[:, P:, None])[..., 0]
     assert torch.allclose(lp[m], s.logprobs[m], atol=1e-5)
+
+
+def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
+    """value_model: shared: one trunk pass gives the logits (equal to the separate path's) and the values; at
+    rollout the head reads the sampler's hidden states, equal to a fresh forward to 1e-5."""
+    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.stages.ppo import PolicyAndValue, ValueHead, policy_logits
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    head = ValueHead(policy.config.hidden_size)
+    assert float(head.score.weight.abs().sum()) == 0.0  # starts at 0
+    torch.manual_seed(3)
+    torch.nn.init.normal_(head.score.weight)
+    core = PolicyAndValue(policy, head).eval()
+    s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?", "tell me a fact", "what is 7 * 3 ?"] * 2,
+               max_new_tokens=12, generator_seed=0, hidden_states=True)  # rows finish early: compaction
+    ids, attn, P = s.input_ids, s.attention_mask, s.prompt_width
+    m = s.response_mask[:, P:].bool()
+    with torch.no_grad():
+        logits, values = core(ids, attn, 0.7, P - 1)
+        fresh = core.values(ids, attn, P - 1)
+        from_sampler = core.values(ids, attn, P - 1, s.hidden)
+        separate = policy_logits(policy, ids, attn, P - 1) / 0.7
+    assert s.hidden is not None and s.hidden.shape[:2] == m.shape
+    assert torch.allclose(logits[m], separate[m], atol=1e-5)
+    assert torch.allclose(values[m], fresh[m], atol=1e-5) and torch.allclose(from_sampler[m], fresh[m], atol=1e-5)
+    assert float(values[m].std()) > 0  # not a constant head
+    lengths = m.sum(1)
+    assert lengths.min() < lengths.max() and s.ended.any()  # rows of several lengths, so the sampler compacted
+    assert sample(policy, tok, ["hi"], 4, backend="generate", hidden_states=True).hidden is None
+
+
+def test_shared_value_one_step_moves_policy_and_head(base_dir):
+    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+
+    class NoAccel:
+        def backward(self, loss):
+            loss.backward()
+
+        def clip_grad_norm_(self, params, norm):
+            torch.nn.utils.clip_grad_norm_(params, norm)
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    ref = load_causal_lm(base_dir / "sft" / "model").requires_grad_(False)
+    core = PolicyAndValue(policy, ValueHead(policy.config.hidden_size)).eval()
+    spec = PPORun(value_model="shared", batch_size=8, minibatch_size=4, ppo_epochs=1, max_new_tokens=6)
+    s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?"] * 4, 6, generator_seed=1, hidden_states=True)
+    b = score_rollout(core, ref, lambda p, r: [float(len(x.split())) for x in r], None, s, spec, torch.device("cpu"))
+    assert float(b.old_values.abs().sum()) == 0.0  # the head starts at 0
+    _, adv, returns = advantages(b, 0.05, spec)
+    before = {k: v.clone() for k, v in core.state_dict().items()}
+    opt = torch.optim.Adam(core.parameters(), lr=1e-3)
+    update(core, opt, NoAccel(), b, adv, returns, spec, 4)
+    after = core.state_dict()
+    assert not torch.equal(before["value.score.weight"], after["value.score.weight"])
+    assert not torch.equal(before["policy.model.layers.0.mlp.up_proj.weight"],
+                           after["policy.model.layers.0.mlp.up_proj.weight"])
+    with pytest.raises(ValueError, match=r"ppo.runs\[ppo\].value_model"):
+        PPORun(value_model="tied")
+    with pytest.raises(ValueError, match=r"ppo.runs\[ppo\].value_init"):
+        PPORun(value_model="shared", value_init="sft")
 
 
 def test_per_token_reward_sources_are_paid_where_they_say(base_dir):

@@ -2,7 +2,8 @@
 
 Per run (``ppo.runs``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
 adapter-disabled base), the value model is a scalar-head model initialised from the reward model
-(Huang et al. 2024, "The N+ implementation details of RLHF with PPO"). Each step:
+(Huang et al. 2024, "The N+ implementation details of RLHF with PPO") or, with ``value_model: shared``, a
+linear head on the policy's own trunk (one forward pass for both; ``pipeline.stages.ppo_model``). Each step:
 
 1. rollout: ``batch_size`` train prompts (split over processes), one response each sampled at
    temperature T; responses without EOS get ``missing_eos_penalty`` as their score;
@@ -45,12 +46,13 @@ from pipeline.evaluate import (EvalConfig, check_eval_points, evaluate, evaluati
                                policy_eval_config)
 from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance,
                              fit_rl_curve, gae, kl_k1, masked_mean, whiten)
-from pipeline.modeling import (Samples, fast_path_supported, llama_hidden, load_causal_lm, load_scalar_model,
-                               load_tokenizer, sample)
+from pipeline.modeling import Samples, fast_path_supported, load_causal_lm, load_scalar_model, load_tokenizer, sample
 from pipeline.prm import REWARD_FORMS, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
                              write_jsonl)
+from pipeline.stages.ppo_model import (VALUE_MODELS, AdapterDisabled, PolicyAndValue, ValueHead, policy_logits,
+                                       response_logprobs)
 from pipeline.stages.ppo_report import final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs,
                                          token_scorer, upstream_digest)
@@ -74,7 +76,10 @@ class PPORun:
     # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models (issue 14)
     prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
     prm_threshold: float = 0.5  # prm:clipped: per-step reward min(p - threshold, 0)
-    value_init: str = ""  # RM to initialise the value model from ("": the reward's first RM; "sft" for gold/prm)
+    value_model: str = "separate"  # "separate": a scalar-head model of its own, initialised from value_init (Huang
+    # et al. 2024); "shared": a linear head on the policy's trunk, starting at 0 (one forward for log-probs and values)
+    value_init: str = ""  # separate: RM to initialise the value model from ("": the reward's first RM; "sft" for
+    # gold/prm)
     steps: int = 250  # PPO steps (rollout batches)
     batch_size: int = 32  # responses per rollout batch (all processes together)
     minibatch_size: int = 16  # responses per optimizer step (all processes together)
@@ -122,6 +127,11 @@ class PPORun:
         if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
             raise ValueError(f"ppo.runs[{self.name}].reward {self.reward!r}: the prm forms are "
                              + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
+        if self.value_model not in VALUE_MODELS:
+            raise ValueError(f"ppo.runs[{self.name}].value_model must be one of {VALUE_MODELS}, got {self.value_model!r}")
+        if self.value_model == "shared" and self.value_init:
+            raise ValueError(f"ppo.runs[{self.name}].value_init applies to value_model: separate only (a shared head "
+                             "starts at 0)")
         if not 0.0 <= self.prm_threshold <= 1.0:
             raise ValueError(f"ppo.runs[{self.name}].prm_threshold must be in [0, 1]")
 
@@ -146,69 +156,6 @@ class Config:
         names = [r.name for r in self.runs]
         if not names or len(set(names)) != len(names):
             raise ValueError("ppo.runs: at least one run, names unique")
-
-
-class PolicyAndValue(torch.nn.Module):
-    """Policy and value model in one module, so one optimizer and one DDP wrapper cover both."""
-
-    def __init__(self, policy: torch.nn.Module, value: torch.nn.Module) -> None:
-        super().__init__()
-        self.policy, self.value = policy, value
-
-    def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor, temperature: float, start: int = 0
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Next-token logits / T (B, L, V) and values (B, L) at positions ``start..T-2`` (each predicting the
-        token after it; ``start = P - 1`` gives the response positions only)."""
-        return (policy_logits(self.policy, input_ids, attention_mask, start) / temperature,
-                value_estimates(self.value, input_ids, attention_mask, start))
-
-
-def _positions(attention_mask: torch.Tensor) -> torch.Tensor:
-    return (attention_mask.cumsum(1) - 1).clamp(min=0)
-
-
-def policy_logits(model: torch.nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor, start: int = 0
-                  ) -> torch.Tensor:
-    """Causal-LM logits (B, T-1-start, V) at positions ``start..T-2``; the LM head runs on those positions only
-    on the lean Llama path (transformers' forward otherwise: LoRA, other architectures)."""
-    if fast_path_supported(model):
-        hidden = llama_hidden(model, input_ids, attention_mask)[:, start:-1]
-        return torch.nn.functional.linear(hidden, model.lm_head.weight).float()
-    out = model(input_ids=input_ids, attention_mask=attention_mask, position_ids=_positions(attention_mask))
-    return out.logits[:, start:-1].float()
-
-
-def value_estimates(value: torch.nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor, start: int = 0
-                    ) -> torch.Tensor:
-    """Per-token values (B, T-1-start) of a scalar-head model at positions ``start..T-2``."""
-    if fast_path_supported(value):
-        hidden = llama_hidden(value, input_ids, attention_mask)
-    else:
-        hidden = value.model(input_ids=input_ids, attention_mask=attention_mask,
-                             position_ids=_positions(attention_mask)).last_hidden_state
-    return value.score(hidden[:, start:-1]).squeeze(-1).float()
-
-
-class AdapterDisabled(torch.nn.Module):
-    """The LoRA policy with its adapter disabled: the frozen reference, without a copy of the weights."""
-
-    def __init__(self, peft_model: Any) -> None:
-        super().__init__()
-        object.__setattr__(self, "peft_model", peft_model)  # not a submodule: no parameters of its own
-
-    @property
-    def device(self) -> torch.device:
-        return self.peft_model.device
-
-    def forward(self, **kw: Any) -> Any:
-        with self.peft_model.disable_adapter():
-            return self.peft_model(**kw)
-
-
-def response_logprobs(logits: torch.Tensor, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """log pi(token) and the entropy of pi at each position; logits (B, L, V), tokens (B, L) -> (B, L), (B, L)."""
-    logp = torch.log_softmax(logits, -1)
-    return logp.gather(2, tokens[..., None]).squeeze(2), -(logp.exp() * logp).sum(-1)
 
 
 def _lap(phase_s: dict[str, float], phase: str, since: float) -> float:
@@ -241,14 +188,16 @@ class Batch:
 def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score_ids: TokenScorer, s: Samples,
                   spec: PPORun, device: torch.device) -> Batch:
     """Reference log-probs, values and reward-source scores of a sampled batch. The policy's own log-probs and
-    entropies come from the sampler (equal to a fresh forward pass), so the policy needs no second pass."""
+    entropies come from the sampler (equal to a fresh forward pass), so the policy needs no second pass; nor does
+    a shared value head, which reads the sampler's hidden states."""
     ids, attn, P = s.input_ids.to(device), s.attention_mask.to(device), s.prompt_width
     tokens = ids[:, P:]
     mask = s.response_mask[:, P:].to(device).float()
     assert s.logprobs is not None and s.entropy is not None
     ref_logits = policy_logits(ref, ids, attn, P - 1) / spec.temperature
     ref_logp = torch.log_softmax(ref_logits, -1).gather(2, tokens[..., None]).squeeze(2)
-    old_values = value_estimates(core.value, ids, attn, P - 1) * mask
+    hidden = None if s.hidden is None else s.hidden.to(device)
+    old_values = core.values(ids, attn, P - 1, hidden) * mask
     ended = s.ended.to(device)
     last = (mask.sum(1).long() - 1).clamp(min=0)
     rows = torch.arange(len(last), device=device)
@@ -357,12 +306,14 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     world = load_world(out, rc.world)
     oracle = spec.reward == "gold"
     reward = load_ppo_reward(spec, out, world, rc)
-    value_src = spec.value_init or ("sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
+    value_src = "sft" if spec.value_model == "shared" else spec.value_init or (
+        "sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
     tokenizer = load_tokenizer(out / "sft" / "model")
     torch.manual_seed(spec.seed)
     policy = load_causal_lm(out / "sft" / "model")
-    value = load_scalar_model(out / "sft" / "model" if value_src == "sft" else out / "rm" / value_src / "model",
-                              tokenizer.pad_token_id)
+    value: torch.nn.Module = ValueHead(policy.config.hidden_size) if spec.value_model == "shared" else \
+        load_scalar_model(out / "sft" / "model" if value_src == "sft" else out / "rm" / value_src / "model",
+                          tokenizer.pad_token_id)
     if spec.lora_r:
         from peft import LoraConfig, get_peft_model
 
@@ -446,7 +397,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         clock = time.perf_counter()
         prompts = [prompt_rng.choice(prompts_train) for _ in range(local_b)]
         s = sample(core.policy, tokenizer, prompts, spec.max_new_tokens, spec.temperature,
-                   generator_seed=spec.seed * 1_000_003 + step * world_size + rank)
+                   generator_seed=spec.seed * 1_000_003 + step * world_size + rank, hidden_states=core.shared)
         clock = _lap(phase_s, "rollout", clock)
         b = score_rollout(core, ref, reward, score_ids, s, spec, device)
         clock = _lap(phase_s, "score", clock)
