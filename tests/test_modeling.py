@@ -143,7 +143,7 @@ def test_fast_sampler_draws_the_same_token_distribution_as_generate(tokenizer):
 
 def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, monkeypatch):
     """From step 2 on, each row emits EOS with probability 0.3 per step: rows finish at different steps, the
-    batch is compacted on the way, and every row keeps its own tokens, masks and log-probs."""
+    batch is compacted on the way, and every row keeps its own tokens, masks, log-probs and hidden states."""
     from pipeline import modeling
 
     eos, real_draw, step = tokenizer.eos_token_id, modeling._draw, [0]
@@ -161,7 +161,7 @@ def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, m
     monkeypatch.setattr(modeling, "_draw", draw)
     m = build_model("nano", tokenizer, seed=0)
     prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"] * 4
-    s = sample(m, tokenizer, prompts, max_new_tokens=30, generator_seed=0)
+    s = sample(m, tokenizer, prompts, max_new_tokens=30, generator_seed=0, hidden_states=True)
     resp, rmask = s.input_ids[:, s.prompt_width:], s.response_mask[:, s.prompt_width:]
     lengths = [int((row == eos).nonzero()[0]) + 1 for row in resp]
     assert s.ended.all() and resp.shape[1] == max(lengths) < 30  # stopped as soon as the last row ended
@@ -172,6 +172,10 @@ def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, m
         lp = torch.log_softmax(token_logits(m, s.input_ids, s.attention_mask)[:, s.prompt_width - 1:], -1)
     fresh = lp.gather(2, resp[..., None])[..., 0]
     assert torch.allclose(s.logprobs[rmask.bool()], fresh[rmask.bool()], atol=1e-5)
+    with torch.no_grad():  # the hidden states each token was drawn from, kept per row across compactions
+        hidden = modeling.llama_hidden(m, s.input_ids, s.attention_mask)[:, s.prompt_width - 1 : -1]
+    assert torch.allclose(s.hidden[rmask.bool()], hidden[rmask.bool()], atol=1e-5)
+    assert not s.hidden[~rmask.bool()].any()
 
 
 def test_unsupported_models_fall_back_to_generate(tokenizer):

@@ -386,7 +386,7 @@ def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
     torch.nn.init.normal_(head.score.weight)
     core = PolicyAndValue(policy, head).eval()
     s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?", "tell me a fact", "what is 7 * 3 ?"] * 2,
-               max_new_tokens=12, generator_seed=0, hidden_states=True)  # rows finish early: compaction
+               max_new_tokens=12, generator_seed=0, hidden_states=True)
     ids, attn, P = s.input_ids, s.attention_mask, s.prompt_width
     m = s.response_mask[:, P:].bool()
     with torch.no_grad():
@@ -398,8 +398,6 @@ def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
     assert torch.allclose(logits[m], separate[m], atol=1e-5)
     assert torch.allclose(values[m], fresh[m], atol=1e-5) and torch.allclose(from_sampler[m], fresh[m], atol=1e-5)
     assert float(values[m].std()) > 0  # not a constant head
-    lengths = m.sum(1)
-    assert lengths.min() < lengths.max() and s.ended.any()  # rows of several lengths, so the sampler compacted
     assert sample(policy, tok, ["hi"], 4, backend="generate", hidden_states=True).hidden is None
 
 
