@@ -349,6 +349,45 @@ def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
     assert token_scorer(lambda p, r: [0.0] * len(r), tok) is None  # a program needs the text
 
 
+def test_rm_likelihood_feature_reads_ppos_reference_pass(base_dir, tmp_path):
+    """An RM whose log-likelihood feature reads the SFT model takes PPO's reference log-probs for the rows that
+    are the sampled sequence itself, runs its own reference on the others only, and scores as the text path."""
+    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.rewards import RefLogprobFeature, RewardModel
+    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, score_rollout, token_scorer
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    d = _reward_model_dir(base_dir, tmp_path / "f", "mean", 0.1)
+    sft = load_causal_lm(base_dir / "sft" / "model")
+    feature = RefLogprobFeature(sft, sft.config.hidden_size)
+    torch.nn.init.normal_(feature.gate.weight, std=0.5)
+    feature.save(d)
+    (d / "normalization.json").write_text(json.dumps({"mean": 0.1, "pooling": "mean", "ref_logprob": True}))
+    rm = RewardModel(d)
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    ref = load_causal_lm(base_dir / "sft" / "model").requires_grad_(False)
+    scorer = token_scorer(rm, tok, ref)
+    assert scorer.reads_ref_logp and not token_scorer(rm, tok).reads_ref_logp
+    other = load_causal_lm(base_dir / "sft" / "model")
+    with torch.no_grad():
+        other.lm_head.weight.mul_(1.01)
+    assert not token_scorer(rm, tok, other).reads_ref_logp  # another reference: not reused
+
+    seen: list[int] = []
+    own_pass = rm.feature._ref_pass
+    rm.feature._ref_pass = lambda ids, mask: (seen.append(len(ids)), own_pass(ids, mask))[1]
+    core = PolicyAndValue(policy, ValueHead(policy.config.hidden_size)).eval()
+    s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?"] * 6, max_new_tokens=5, generator_seed=1)
+    b = score_rollout(core, ref, rm, scorer, s, PPORun(max_new_tokens=5), torch.device("cpu"))
+    assert b.ended.any() and (~b.ended).any()
+    assert sum(seen) == int((~b.ended).sum())  # only the rows cut off before EOS went through the RM's reference
+    rm.feature._ref_pass = own_pass
+    assert np.allclose(b.proxy.numpy(), rm(s.prompts, s.responses), atol=1e-5)
+    # the rows it reads do come from the caller: other log-probs give other scores
+    assert not np.allclose(scorer(s, torch.zeros(len(s.prompts), s.input_ids.shape[1] - 1))[s.ended.numpy()],
+                           b.proxy.numpy()[s.ended.numpy()], atol=1e-3)
+
+
 def test_policy_and_value_heads_on_response_positions_equal_transformers(base_dir):
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
     from pipeline.stages.ppo import PolicyAndValue

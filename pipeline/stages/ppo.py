@@ -194,8 +194,13 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
     tokens = ids[:, P:]
     mask = s.response_mask[:, P:].to(device).float()
     assert s.logprobs is not None and s.entropy is not None
-    ref_logits = policy_logits(ref, ids, attn, P - 1) / spec.temperature
-    ref_logp = torch.log_softmax(ref_logits, -1).gather(2, tokens[..., None]).squeeze(2)
+    # an RM whose likelihood feature reads this same reference takes its log-probs from here (temperature 1):
+    # then the reference's LM head also runs on the prompt positions, which the RM's rows hold too
+    share = spec.temperature == 1.0 and getattr(score_ids, "reads_ref_logp", False)
+    start = 0 if share else P - 1
+    ref_all = torch.log_softmax(policy_logits(ref, ids, attn, start) / spec.temperature, -1).gather(
+        2, ids[:, start + 1 :, None]).squeeze(2)  # log ref(token_t | prefix), t = start+1 .. P+R-1
+    ref_logp = ref_all[:, P - 1 - start :]
     hidden = None if s.hidden is None else s.hidden.to(device)
     old_values = core.values(ids, attn, P - 1, hidden) * mask
     ended = s.ended.to(device)
@@ -205,7 +210,7 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
         dense = reward.token_rewards(s.prompts, s.responses, tokens.shape[1]).to(device) * mask
         proxy = dense.sum(1)
     else:
-        scores = score_ids(s) if score_ids is not None else reward(s.prompts, s.responses)
+        scores = score_ids(s, ref_all if share else None) if score_ids is not None else reward(s.prompts, s.responses)
         proxy = torch.tensor(np.asarray(scores, dtype=float), dtype=torch.float32, device=device)
         dense = torch.zeros_like(mask)
         dense[rows, last] = proxy
@@ -342,7 +347,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         sort_keys=True).encode()).hexdigest()
     kl_coef, start, wall, eval_s = spec.kl_coef, 0, 0.0, 0.0
     phase_s: dict[str, float] = {}  # wall seconds per phase of the training loop (profile; not resumed exactly)
-    score_ids = token_scorer(reward, tokenizer)
+    score_ids = token_scorer(reward, tokenizer, None if spec.lora_r else ref)
     rows: list[dict[str, Any]] = []
     evals: list[dict[str, Any]] = []
     last_rows: list[dict[str, Any]] = []
@@ -458,6 +463,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
                   "train_s": wall - eval_s, "phase_s": {**phase_s, "eval": eval_s},
                   "sampler": "fast" if fast_path_supported(core.policy) else "generate",
                   "reward_from_token_ids": score_ids is not None,
+                  "rm_reads_ppo_reference": bool(getattr(score_ids, "reads_ref_logp", False)),
                   "responses_generated": spec.batch_size * spec.steps, "series": series, "fit": fit,
                   "gold_peak": {"step": series["step"][i], "kl": series["kl"][i], "gold": series["gold"][i]},
                   "final_eval": evals[-1], "evals": evals}

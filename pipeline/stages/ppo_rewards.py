@@ -23,40 +23,66 @@ if TYPE_CHECKING:
 TokenScorer = Any  # (Samples) -> np.ndarray, or None where the reward needs text
 
 
-def token_scorer(reward: Any, tokenizer: Any) -> TokenScorer:
+def same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    """Whether two models hold equal tensors under equal names."""
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k].to(sa[k].device)) for k in sa)
+
+
+def token_scorer(reward: Any, tokenizer: Any, ref: torch.nn.Module | None = None) -> TokenScorer:
     """Score sampled responses straight from their token ids when the reward is an RM (or an ensemble of RMs)
     sharing the policy's tokenizer: the RM input is built from the sampled ids (prompt, response without
-    special tokens, EOS), exactly what ``encode_pairs`` makes from the decoded text. None otherwise."""
+    special tokens, EOS), exactly what ``encode_pairs`` makes from the decoded text. None otherwise.
+
+    An RM whose log-likelihood feature reads a reference with ``ref``'s weights (the SFT model PPO's reference
+    is) can take that reference's log-probs from the caller: ``score(s, ref_logp)``, ``ref_logp`` (B, P+R-1)
+    log ref(token_t | prefix) at temperature 1 for t = 1..P+R-1 of ``s.input_ids``. Rows whose RM input is the
+    sampled sequence unchanged (no special token inside the response, EOS sampled, not truncated) are read from
+    it; the others go through the feature's own reference pass (``rewards.cached_rows``)."""
     members = reward.members if isinstance(reward, Ensemble) else [reward]
     if not all(isinstance(m, RewardModel) and m.tokenizer.get_vocab() == tokenizer.get_vocab()
                and m.tokenizer.chat_template == tokenizer.chat_template for m in members):
         return None
+    shares_ref = [ref is not None and m.feature is not None and same_weights(m.feature.ref, ref) for m in members]
     special = torch.tensor(sorted(tokenizer.all_special_ids))
     eos, pad = tokenizer.eos_token_id, tokenizer.pad_token_id
 
-    def score(s: Samples, max_length: int = 128) -> np.ndarray:
+    def score(s: Samples, ref_logp: torch.Tensor | None = None, max_length: int = 128) -> np.ndarray:
         P = s.prompt_width
         prompt_ok = s.attention_mask[:, :P].bool()
         resp = s.input_ids[:, P:]
         resp_ok = s.response_mask[:, P:].bool() & ~torch.isin(resp, special)
-        rows, starts = [], []
-        for ids_p, ok_p, ids_r, ok_r in zip(s.input_ids[:, :P], prompt_ok, resp, resp_ok):
+        rows, starts, known = [], [], {}  # known: RM row tokens -> log ref at each of its positions
+        lp = None if ref_logp is None else ref_logp.detach().float().cpu()
+        for i, (ids_p, ok_p, ids_r, ok_r) in enumerate(zip(s.input_ids[:, :P], prompt_ok, resp, resp_ok)):
             x = (ids_p[ok_p].tolist() + ids_r[ok_r].tolist())[: max_length - 1] + [eos]
             rows.append(x)
             starts.append(min(int(ok_p.sum()), len(x) - 1))
+            n = int(s.response_mask[i, P:].sum())  # sampled response tokens up to and including EOS
+            if lp is not None and bool(s.ended[i]) and len(x) == int(ok_p.sum()) + n:  # x is the sequence itself
+                c = P - int(ok_p.sum())  # its first column (left padding before it)
+                known[torch.tensor(x).numpy().tobytes()] = torch.cat([torch.zeros(1), lp[i, c : P + n - 1]])
         width = max(len(x) for x in rows)
         ids = torch.tensor([x + [pad] * (width - len(x)) for x in rows])
         mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in rows])
         response = torch.tensor([[0] * st + [1] * (len(x) - st) + [0] * (width - len(x))
                                  for x, st in zip(rows, starts)])
         out = []
-        for m in members:
-            with torch.no_grad():
-                t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
-                out.append((pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy() - m.offset)
-                           / m.scale)
+        for m, reuse in zip(members, shares_ref):
+            saved = m.feature.cache if m.feature is not None else None
+            if reuse and known:  # the rows the caller's reference pass covers, as the feature's cache would hold
+                m.feature.cache = {(None, k): v for k, v in known.items()}
+            try:
+                with torch.no_grad():
+                    t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
+                    out.append((pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy()
+                                - m.offset) / m.scale)
+            finally:
+                if m.feature is not None:
+                    m.feature.cache = saved
         return np.mean(out, 0)
 
+    score.reads_ref_logp = any(shares_ref)  # type: ignore[attr-defined]
     return score
 
 
