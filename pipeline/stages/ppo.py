@@ -72,6 +72,7 @@ class PPORun:
     """One PPO run against one reward source."""
 
     name: str = "ppo"  # directory name under DIR/ppo/
+    method: str = "ppo"  # the report's method label: runs labelled apart are compared as methods of their own
     reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), "gold" (oracle upper bound), or
     # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models (issue 14)
     prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
@@ -110,6 +111,8 @@ class PPORun:
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
             raise ValueError(f"ppo.runs.name {self.name!r} must be a plain directory name")
+        if not self.method.isidentifier():
+            raise ValueError(f"ppo.runs[{self.name}].method {self.method!r} must be a plain label (letters, digits, _)")
         for f in ("steps", "batch_size", "minibatch_size", "ppo_epochs", "max_new_tokens", "eval_every",
                   "checkpoint_every", "kl_horizon"):
             if getattr(self, f) < 1:
@@ -455,7 +458,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         label = "gold (oracle upper bound)" if oracle else (
             f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
             else f"proxy RM {spec.reward}")
-        result = {"name": spec.name, "reward": spec.reward, "oracle": oracle, "reward_label": label,
+        result = {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": oracle, "reward_label": label,
                   **({"reward_mean": reward.mean, "reward_scale": reward.scale} if isinstance(reward, Standardized)
                      else {}),
                   "eval_config": to_dict(eval_cfg), "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
