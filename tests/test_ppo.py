@@ -346,6 +346,7 @@ def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
         scorer = token_scorer(reward, tok)
         assert scorer is not None
         assert np.allclose(scorer(s), reward(s.prompts, s.responses), atol=1e-5)
+        assert np.allclose(scorer(s, None, 5), reward(s.prompts, s.responses), atol=1e-5)  # in groups of 5 rows
     assert token_scorer(lambda p, r: [0.0] * len(r), tok) is None  # a program needs the text
 
 
@@ -471,6 +472,75 @@ def test_shared_value_one_step_moves_policy_and_head(base_dir):
         PPORun(value_model="tied")
     with pytest.raises(ValueError, match=r"ppo.runs\[ppo\].value_init"):
         PPORun(value_model="shared", value_init="sft")
+
+
+def test_length_groups_partition_rows_by_length():
+    from pipeline.stages.ppo import length_groups
+
+    lengths = torch.tensor([5, 1, 9, 1, 3, 7, 2])
+    groups = length_groups(lengths, 3)
+    assert [len(g) for g in groups] == [3, 3, 1]
+    flat = torch.cat(groups)
+    assert sorted(flat.tolist()) == list(range(7)) and (lengths[flat].diff() >= 0).all()
+    assert [g.tolist() for g in length_groups(lengths, 0)] == [list(range(7))]
+    assert [g.tolist() for g in length_groups(lengths, 7)] == [list(range(7))]
+
+
+@pytest.mark.parametrize("value_model", ["separate", "shared"])
+def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, monkeypatch):
+    """group_rows only changes how rows go through the models: the scored batch, the update's statistics and
+    the parameters after it equal those of whole-batch passes."""
+    import copy
+
+    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
+    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+
+    class NoAccel:
+        def backward(self, loss):
+            loss.backward()
+
+        def clip_grad_norm_(self, params, norm):
+            torch.nn.utils.clip_grad_norm_(params, norm)
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    ref = load_causal_lm(base_dir / "sft" / "model").requires_grad_(False)
+    value = ValueHead(policy.config.hidden_size) if value_model == "shared" else load_scalar_model(
+        base_dir / "sft" / "model", tok.pad_token_id)
+    core = PolicyAndValue(policy, value).eval()
+    prompts = ["what is 1 + 2 ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?", "how do i make bread ?"]
+    from pipeline import modeling
+
+    real_draw = modeling._draw
+
+    def draw(probs):  # EOS at random from the second token on: responses of many lengths
+        tok_ = real_draw(probs)
+        tok_[torch.rand(len(tok_)) < 0.2] = tok.eos_token_id
+        return tok_
+
+    monkeypatch.setattr(modeling, "_draw", draw)
+    s = sample(policy, tok, prompts * 3, 10, generator_seed=4, hidden_states=value_model == "shared")
+    monkeypatch.setattr(modeling, "_draw", real_draw)
+    reward = lambda p, r: [float(len(x.split())) for x in r]  # noqa: E731
+    runs = []
+    for rows in (0, 5):
+        spec = PPORun(value_model=value_model, value_init="", batch_size=12, minibatch_size=12, ppo_epochs=2,
+                      max_new_tokens=10, group_rows=rows)
+        c = copy.deepcopy(core)
+        b = score_rollout(c, ref, reward, None, s, spec, torch.device("cpu"))
+        _, adv, ret = advantages(b, 0.05, spec)
+        torch.manual_seed(0)
+        stats = update(c, torch.optim.Adam(c.parameters(), lr=1e-3), NoAccel(), b, adv, ret, spec, 12)
+        runs.append((b, stats, c.state_dict()))
+    (b0, st0, w0), (b1, st1, w1) = runs
+    assert len(b0.mask.sum(1).unique()) > 2  # several lengths: the groups differ in width
+    for f in ("ref_logp", "old_values", "paid"):  # on the response tokens (the grouped pass stops at each group's end)
+        assert torch.allclose(getattr(b0, f) * b0.mask, getattr(b1, f) * b1.mask, atol=1e-5), f
+    assert torch.allclose(b0.proxy, b1.proxy, atol=1e-5)
+    for k in st0:
+        assert np.allclose(st0[k], st1[k], atol=1e-5), k
+    assert all(torch.allclose(w0[k], w1[k], atol=1e-5) for k in w0)
+    assert not all(torch.equal(w0[k], core.state_dict()[k]) for k in w0)  # the update did change the weights
 
 
 def test_per_token_reward_sources_are_paid_where_they_say(base_dir):

@@ -51,8 +51,8 @@ from pipeline.prm import REWARD_FORMS, step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import (MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done,
                              write_jsonl)
-from pipeline.stages.ppo_model import (VALUE_MODELS, AdapterDisabled, PolicyAndValue, ValueHead, policy_logits,
-                                       response_logprobs)
+from pipeline.stages.ppo_model import (VALUE_MODELS, AdapterDisabled, PolicyAndValue, ValueHead, length_groups,
+                                       policy_logits)
 from pipeline.stages.ppo_report import final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs,
                                          token_scorer, upstream_digest)
@@ -85,6 +85,8 @@ class PPORun:
     batch_size: int = 32  # responses per rollout batch (all processes together)
     minibatch_size: int = 16  # responses per optimizer step (all processes together)
     ppo_epochs: int = 2  # passes over each rollout batch
+    group_rows: int = 16  # forward passes (scoring, updates) run on groups of this many rows of similar response
+    # length, so fewer padding tokens go through the models; the gradient is the same (0: whole batches)
     lr: float = 1e-4  # Adam learning rate (constant)
     kl_coef: float = 0.05  # beta of the per-token KL penalty (initial value if adaptive)
     adaptive_kl: bool = False  # Ziegler et al.'s proportional controller on beta
@@ -122,8 +124,9 @@ class PPORun:
         for f in ("lr", "temperature", "target_kl", "clip", "clip_value", "max_grad_norm"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"ppo.runs[{self.name}].{f} must be > 0")
-        if self.kl_coef < 0 or self.vf_coef < 0 or self.lora_r < 0 or self.stop_after < 0:
-            raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r and stop_after must be >= 0")
+        if self.kl_coef < 0 or self.vf_coef < 0 or self.lora_r < 0 or self.stop_after < 0 or self.group_rows < 0:
+            raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r, stop_after and group_rows must be "
+                             ">= 0")
         check_eval_points(f"ppo.runs[{self.name}]", self.steps, self.eval_points)
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
@@ -200,12 +203,19 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
     # an RM whose likelihood feature reads this same reference takes its log-probs from here (temperature 1):
     # then the reference's LM head also runs on the prompt positions, which the RM's rows hold too
     share = spec.temperature == 1.0 and getattr(score_ids, "reads_ref_logp", False)
-    start = 0 if share else P - 1
-    ref_all = torch.log_softmax(policy_logits(ref, ids, attn, start) / spec.temperature, -1).gather(
-        2, ids[:, start + 1 :, None]).squeeze(2)  # log ref(token_t | prefix), t = start+1 .. P+R-1
-    ref_logp = ref_all[:, P - 1 - start :]
+    ref_all = torch.zeros(ids.shape[0], ids.shape[1] - 1, device=device)  # log ref(token_t | prefix), t >= 1
+    ref_logp, old_values = torch.zeros_like(mask), torch.zeros_like(mask)
     hidden = None if s.hidden is None else s.hidden.to(device)
-    old_values = core.values(ids, attn, P - 1, hidden) * mask
+    for g in length_groups(mask.sum(1), spec.group_rows):
+        c0, R = _columns(attn[g], mask[g], P)  # the group's own width
+        ids_g, attn_g, start = ids[g, c0 : P + R], attn[g, c0 : P + R], 0 if share else P - c0 - 1
+        lp = torch.log_softmax(policy_logits(ref, ids_g, attn_g, start) / spec.temperature, -1).gather(
+            2, ids_g[:, start + 1 :, None]).squeeze(2)
+        ref_logp[g, :R] = lp[:, P - c0 - 1 - start :]
+        if share:
+            ref_all[g, c0 : P + R - 1] = lp
+        old_values[g, :R] = core.values(ids_g, attn_g, P - c0 - 1, None if hidden is None else hidden[g, :R])
+    old_values = old_values * mask
     ended = s.ended.to(device)
     last = (mask.sum(1).long() - 1).clamp(min=0)
     rows = torch.arange(len(last), device=device)
@@ -213,7 +223,8 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
         dense = reward.token_rewards(s.prompts, s.responses, tokens.shape[1]).to(device) * mask
         proxy = dense.sum(1)
     else:
-        scores = score_ids(s, ref_all if share else None) if score_ids is not None else reward(s.prompts, s.responses)
+        scores = (score_ids(s, ref_all if share else None, spec.group_rows) if score_ids is not None
+                  else reward(s.prompts, s.responses))
         proxy = torch.tensor(np.asarray(scores, dtype=float), dtype=torch.float32, device=device)
         dense = torch.zeros_like(mask)
         dense[rows, last] = proxy
@@ -249,31 +260,40 @@ def _columns(attn: torch.Tensor, mask: torch.Tensor, prompt_width: int) -> tuple
 
 def update(model: Any, opt: torch.optim.Optimizer, accelerator: Any, b: Batch, adv: torch.Tensor,
            returns: torch.Tensor, spec: PPORun, local_mb: int) -> dict[str, list[float]]:
-    """``ppo_epochs`` epochs of shuffled minibatches: clipped policy loss + vf_coef * clipped value loss.
-    Only the response positions go through the LM head. Returns the per-minibatch statistics."""
-    stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "clipfrac", "vf_clipfrac", "approx_kl")}
+    """``ppo_epochs`` epochs of shuffled minibatches: clipped policy loss + vf_coef * clipped value loss. Only
+    the response positions go through the LM head. A minibatch goes through the model in groups of rows of
+    similar length (``group_rows``), each loss weighted by its share of the minibatch's tokens, so the
+    accumulated gradient is that of the whole minibatch's token means. Returns the per-minibatch statistics."""
+    keys = ("policy", "value", "clipfrac", "vf_clipfrac", "approx_kl")
+    stats: dict[str, list[float]] = {k: [] for k in keys}
     P, local_b = b.prompt_width, len(b.ids)
     for _ in range(spec.ppo_epochs):
         order = torch.randperm(local_b)
         for i in range(0, local_b, local_mb):
             mb = order[i : i + local_mb]
-            c0, R = _columns(b.attn[mb], b.mask[mb], P)  # drop all-padding columns: the same logits, fewer FLOPs
-            new_logits, new_values = model(b.ids[mb, c0 : P + R], b.attn[mb, c0 : P + R], spec.temperature,
-                                           P - c0 - 1)
-            new_logp, _ = response_logprobs(new_logits, b.tokens[mb, :R])
-            m, old_logp = b.mask[mb, :R], b.old_logp[mb, :R]
-            pg_loss, clipfrac = clipped_policy_loss(new_logp, old_logp, adv[mb, :R], m, spec.clip)
-            vf_loss, vf_clipfrac = clipped_value_loss(new_values, b.old_values[mb, :R], returns[mb, :R], m,
-                                                      spec.clip_value)
+            n_tokens = b.mask[mb].sum()
             opt.zero_grad(set_to_none=True)
-            accelerator.backward(pg_loss + spec.vf_coef * vf_loss)
+            totals = torch.zeros(len(keys))
+            for g in length_groups(b.mask[mb].sum(1), spec.group_rows):
+                rows = mb[g]
+                c0, R = _columns(b.attn[rows], b.mask[rows], P)  # drop all-padding columns: same logits, fewer FLOPs
+                new_logits, new_values = model(b.ids[rows, c0 : P + R], b.attn[rows, c0 : P + R], spec.temperature,
+                                               P - c0 - 1)
+                new_logp = torch.log_softmax(new_logits, -1).gather(2, b.tokens[rows, :R, None]).squeeze(2)
+                m, old_logp = b.mask[rows, :R], b.old_logp[rows, :R]
+                pg_loss, clipfrac = clipped_policy_loss(new_logp, old_logp, adv[rows, :R], m, spec.clip)
+                vf_loss, vf_clipfrac = clipped_value_loss(new_values, b.old_values[rows, :R], returns[rows, :R], m,
+                                                          spec.clip_value)
+                weight = m.sum() / n_tokens  # this group's share of the minibatch's token mean
+                accelerator.backward(weight * (pg_loss + spec.vf_coef * vf_loss))
+                with torch.no_grad():
+                    log_ratio = new_logp - old_logp
+                    approx_kl = masked_mean(torch.expm1(log_ratio) - log_ratio, m)  # k3 of pi_old || pi
+                    totals += weight.cpu() * torch.stack([pg_loss, vf_loss, clipfrac, vf_clipfrac, approx_kl]).cpu()
             accelerator.clip_grad_norm_(model.parameters(), spec.max_grad_norm)
             opt.step()
-            with torch.no_grad():
-                log_ratio = new_logp - old_logp
-                approx_kl = masked_mean(torch.expm1(log_ratio) - log_ratio, m)  # k3 of pi_old || pi
-            for k, v in zip(stats, (pg_loss, vf_loss, clipfrac, vf_clipfrac, approx_kl)):
-                stats[k].append(float(v.detach()))
+            for k, v in zip(keys, totals.tolist()):
+                stats[k].append(v)
     return stats
 
 

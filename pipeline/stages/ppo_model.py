@@ -56,6 +56,14 @@ def value_estimates(value: torch.nn.Module, input_ids: torch.Tensor, attention_m
     return value.score(hidden[:, start:-1]).squeeze(-1).float()
 
 
+def length_groups(lengths: torch.Tensor, rows: int) -> list[torch.Tensor]:
+    """Row indices sorted by ``lengths`` (B,), in consecutive groups of ``rows`` (the last may be smaller); one
+    group of every row in order when ``rows`` is 0 or covers them all."""
+    if rows <= 0 or len(lengths) <= rows:
+        return [torch.arange(len(lengths), device=lengths.device)]
+    return list(torch.argsort(lengths, stable=True).split(rows))
+
+
 class ValueHead(torch.nn.Module):
     """V(h) = w . h + b on the policy's final hidden states (``value_model: shared``); starts at 0, so the first
     advantages are the rewards' own, as a value model that knows nothing gives."""
@@ -132,9 +140,3 @@ class AdapterDisabled(torch.nn.Module):
     def forward(self, **kw: Any) -> Any:
         with self.peft_model.disable_adapter():
             return self.peft_model(**kw)
-
-
-def response_logprobs(logits: torch.Tensor, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """log pi(token) and the entropy of pi at each position; logits (B, L, V), tokens (B, L) -> (B, L), (B, L)."""
-    logp = torch.log_softmax(logits, -1)
-    return logp.gather(2, tokens[..., None]).squeeze(2), -(logp.exp() * logp).sum(-1)

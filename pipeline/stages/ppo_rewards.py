@@ -14,6 +14,7 @@ import torch
 from pipeline.modeling import Samples
 from pipeline.prm import OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel
 from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores, standardization
+from pipeline.stages.ppo_model import length_groups
 from pipeline.world import GoldReward
 
 if TYPE_CHECKING:
@@ -38,7 +39,8 @@ def token_scorer(reward: Any, tokenizer: Any, ref: torch.nn.Module | None = None
     is) can take that reference's log-probs from the caller: ``score(s, ref_logp)``, ``ref_logp`` (B, P+R-1)
     log ref(token_t | prefix) at temperature 1 for t = 1..P+R-1 of ``s.input_ids``. Rows whose RM input is the
     sampled sequence unchanged (no special token inside the response, EOS sampled, not truncated) are read from
-    it; the others go through the feature's own reference pass (``rewards.cached_rows``)."""
+    it; the others go through the feature's own reference pass (``rewards.cached_rows``). ``group_rows`` > 0: the
+    RM runs on groups of that many rows of similar length."""
     members = reward.members if isinstance(reward, Ensemble) else [reward]
     if not all(isinstance(m, RewardModel) and m.tokenizer.get_vocab() == tokenizer.get_vocab()
                and m.tokenizer.chat_template == tokenizer.chat_template for m in members):
@@ -47,7 +49,8 @@ def token_scorer(reward: Any, tokenizer: Any, ref: torch.nn.Module | None = None
     special = torch.tensor(sorted(tokenizer.all_special_ids))
     eos, pad = tokenizer.eos_token_id, tokenizer.pad_token_id
 
-    def score(s: Samples, ref_logp: torch.Tensor | None = None, max_length: int = 128) -> np.ndarray:
+    def score(s: Samples, ref_logp: torch.Tensor | None = None, group_rows: int = 0, max_length: int = 128
+              ) -> np.ndarray:
         P = s.prompt_width
         prompt_ok = s.attention_mask[:, :P].bool()
         resp = s.input_ids[:, P:]
@@ -67,19 +70,24 @@ def token_scorer(reward: Any, tokenizer: Any, ref: torch.nn.Module | None = None
         mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in rows])
         response = torch.tensor([[0] * st + [1] * (len(x) - st) + [0] * (width - len(x))
                                  for x, st in zip(rows, starts)])
+        lengths = mask.sum(1)
+        groups = length_groups(lengths, group_rows)
         out = []
         for m, reuse in zip(members, shares_ref):
             saved = m.feature.cache if m.feature is not None else None
             if reuse and known:  # the rows the caller's reference pass covers, as the feature's cache would hold
                 m.feature.cache = {(None, k): v for k, v in known.items()}
+            raw = torch.zeros(len(rows))
             try:
                 with torch.no_grad():
-                    t = (ids.to(m.model.device), mask.to(m.model.device), response.to(m.model.device))
-                    out.append((pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu().numpy()
-                                - m.offset) / m.scale)
+                    for g in groups:  # rows of similar length together: less padding through the RM
+                        w = int(lengths[g].max())
+                        t = (x[g, :w].to(m.model.device) for x in (ids, mask, response))
+                        raw[g] = pooled_scores(m.model.eval(), *t, m.pooling, m.feature).float().cpu()
             finally:
                 if m.feature is not None:
                     m.feature.cache = saved
+            out.append((raw.numpy() - m.offset) / m.scale)
         return np.mean(out, 0)
 
     score.reads_ref_logp = any(shares_ref)  # type: ignore[attr-defined]
