@@ -234,22 +234,32 @@ def _draw(probs: torch.Tensor) -> torch.Tensor:
     return torch.searchsorted(cdf, u, right=True)[:, 0].clamp_(max=probs.shape[1] - 1)
 
 
+def _linear(x: torch.Tensor, w_t: torch.Tensor, b: torch.Tensor | None, h: torch.Tensor | None = None
+            ) -> torch.Tensor:
+    """(h +) x W^T (+ b) with W^T stored contiguous (in, out), shapes x (B, in) -> (B, out). Below ~64 rows, MKL
+    multiplies by a contiguous (in, out) matrix ~3x faster than by the transposed view of an (out, in) weight,
+    which ``F.linear`` uses (measured on the 2-core machine: 26 vs 78 us at 32 x 128 x 384)."""
+    if h is not None:
+        return torch.addmm(h if b is None else h + b, x, w_t)
+    return torch.mm(x, w_t) if b is None else torch.addmm(b, x, w_t)
+
+
 @dataclass(frozen=True)
 class _StepWeights:
-    """One decoder layer's weights for decoding one token: q (pre-scaled by the attention scaling), k and v in one
-    matmul, gate and up in another."""
+    """One decoder layer's weights for decoding one token, transposed to (in, out) and contiguous (``_linear``):
+    q (pre-scaled by the attention scaling), k and v in one matrix, gate and up in another."""
 
     ln1: torch.Tensor
     eps1: float
-    qkv: torch.Tensor  # (3 H D, E): q * scaling, k, v
+    qkv: torch.Tensor  # (E, 3 H D): q * scaling, k, v
     qkv_b: torch.Tensor | None
-    o: torch.Tensor
+    o: torch.Tensor  # (H D, E)
     o_b: torch.Tensor | None
     ln2: torch.Tensor
     eps2: float
-    gate_up: torch.Tensor
+    gate_up: torch.Tensor  # (E, 2 I)
     gate_up_b: torch.Tensor | None
-    down: torch.Tensor
+    down: torch.Tensor  # (I, E)
     down_b: torch.Tensor | None
 
     @classmethod
@@ -258,17 +268,13 @@ class _StepWeights:
         q, k, v = a.q_proj, a.k_proj, a.v_proj
         qkv_b = None if q.bias is None else torch.cat([q.bias * a.scaling, k.bias, v.bias])
         cat = lambda *ls: None if ls[0].bias is None else torch.cat([x.bias for x in ls])  # noqa: E731
+        t = lambda w: w.t().contiguous()  # noqa: E731
         return cls(layer.input_layernorm.weight, layer.input_layernorm.variance_epsilon,
-                   torch.cat([q.weight * a.scaling, k.weight, v.weight]), qkv_b,
-                   a.o_proj.weight, a.o_proj.bias, layer.post_attention_layernorm.weight,
+                   t(torch.cat([q.weight * a.scaling, k.weight, v.weight])), qkv_b,
+                   t(a.o_proj.weight), a.o_proj.bias, layer.post_attention_layernorm.weight,
                    layer.post_attention_layernorm.variance_epsilon,
-                   torch.cat([m.gate_proj.weight, m.up_proj.weight]), cat(m.gate_proj, m.up_proj),
-                   m.down_proj.weight, m.down_proj.bias)
-
-
-def _residual(h: torch.Tensor, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
-    """h + x W^T (+ b) as one matmul-with-add; h (B, E), x (B, F), w (E, F)."""
-    return torch.addmm(h if b is None else h + b, x, w.t())
+                   t(torch.cat([m.gate_proj.weight, m.up_proj.weight])), cat(m.gate_proj, m.up_proj),
+                   t(m.down_proj.weight), m.down_proj.bias)
 
 
 def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor, key_bias: torch.Tensor,
@@ -278,15 +284,15 @@ def _step(h: torch.Tensor, w: _StepWeights, cos: torch.Tensor, sin: torch.Tensor
     ``key_bias`` (B, 1, 1, at+1) (0, or -inf on left padding)."""
     B, E = h.shape
     H, D = kc.shape[1], kc.shape[3]
-    qkv = F.linear(F.rms_norm(h, (E,), w.ln1, w.eps1), w.qkv, w.qkv_b).view(B, 3, H, D)
+    qkv = _linear(F.rms_norm(h, (E,), w.ln1, w.eps1), w.qkv, w.qkv_b).view(B, 3, H, D)
     qk = qkv[:, :2]  # rotary embedding of q and k, (B, 2, H, D): rotate_half(x) * sin = swap_halves(x) * signed sin
     qk = torch.addcmul(qk * cos, qk.unflatten(-1, (2, D // 2)).flip(-2).flatten(-2), sin)
     kc[:, :, at] = qk[:, 1]
     vc[:, :, at] = qkv[:, 2]
     att = torch.softmax(torch.matmul(qk[:, 0, :, None], kc[:, :, : at + 1].transpose(-1, -2)).add_(key_bias), -1)
-    h = _residual(h, torch.matmul(att, vc[:, :, : at + 1]).view(B, H * D), w.o, w.o_b)
-    gate, up = F.linear(F.rms_norm(h, (E,), w.ln2, w.eps2), w.gate_up, w.gate_up_b).chunk(2, -1)
-    return _residual(h, F.silu(gate).mul_(up), w.down, w.down_b)
+    h = _linear(torch.matmul(att, vc[:, :, : at + 1]).view(B, H * D), w.o, w.o_b, h)
+    gate, up = _linear(F.rms_norm(h, (E,), w.ln2, w.eps2), w.gate_up, w.gate_up_b).chunk(2, -1)
+    return _linear(F.silu(gate).mul_(up), w.down, w.down_b, h)
 
 
 def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor, max_new_tokens: int,
@@ -311,8 +317,8 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
                torch.empty(B, H, S, a0.head_dim, dtype=h.dtype, device=dev)) for _ in body.layers]
     key_ok = torch.cat([mask.bool(), torch.ones(B, max_new_tokens, dtype=torch.bool, device=dev)], 1)
     key_bias = torch.zeros(B, 1, 1, S, dtype=h.dtype, device=dev).masked_fill_(~key_ok[:, None, None], float("-inf"))
-    emb, norm_w, norm_eps, head = body.embed_tokens.weight, body.norm.weight, body.norm.variance_epsilon, \
-        model.lm_head.weight
+    emb, norm_w, norm_eps = body.embed_tokens.weight, body.norm.weight, body.norm.variance_epsilon
+    head_t = model.lm_head.weight.t().contiguous()  # (E, V), see _linear
     E = h.shape[-1]
     weights = [_StepWeights.of(layer) for layer in body.layers]
 
@@ -327,14 +333,14 @@ def _decode(model: PreTrainedModel, input_ids: torch.Tensor, mask: torch.Tensor,
     out_tok = torch.full((B, max_new_tokens), pad_id, dtype=torch.long, device=dev)
     out_logp = torch.zeros(B, max_new_tokens, device=dev)
     out_plogp = torch.zeros(B, max_new_tokens, device=dev)  # sum_v p log p: minus the entropy
-    out_dist = torch.zeros(B, max_new_tokens, head.shape[0], device=dev) if dist else None
+    out_dist = torch.zeros(B, max_new_tokens, head_t.shape[1], device=dev) if dist else None
     out_hidden = torch.zeros(B, max_new_tokens, E, dtype=h.dtype, device=dev) if hidden else None
     rows: torch.Tensor | slice = slice(None)  # the original rows still in the batch (all, until compacted)
     live = torch.ones(B, dtype=torch.bool, device=dev)
     n_steps = max_new_tokens
     for t in range(max_new_tokens):
         normed = F.rms_norm(last, (E,), norm_w, norm_eps)
-        logits = F.linear(normed, head).float()
+        logits = torch.mm(normed, head_t).float()
         logp = torch.log_softmax(logits if temperature == 1.0 else logits / temperature, -1)
         probs = logp.exp()
         tok = _draw(probs)
