@@ -474,6 +474,44 @@ def test_shared_value_one_step_moves_policy_and_head(base_dir):
         PPORun(value_model="shared", value_init="sft")
 
 
+def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
+    """value_model: probe trains its head on detached hidden states: the policy after an update is the same
+    whatever the value loss's weight; with shared it is not (the value loss reaches the trunk)."""
+    import copy
+
+    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+
+    class NoAccel:
+        def backward(self, loss):
+            loss.backward()
+
+        def clip_grad_norm_(self, params, norm):
+            pass  # clipping would couple the two losses through the norm
+
+    tok = load_tokenizer(base_dir / "sft" / "model")
+    policy = load_causal_lm(base_dir / "sft" / "model")
+    ref = load_causal_lm(base_dir / "sft" / "model").requires_grad_(False)
+    s = sample(policy, tok, ["what is 1 + 2 ?", "is bread safe ?"] * 4, 6, generator_seed=1, hidden_states=True)
+    policies = {}
+    for detach in (True, False):
+        for vf_coef in (0.0, 10.0):
+            head = ValueHead(policy.config.hidden_size, detach)
+            torch.manual_seed(5)
+            torch.nn.init.normal_(head.score.weight)  # a zero head would pass no gradient to the trunk either way
+            core = PolicyAndValue(copy.deepcopy(policy), head).eval()
+            spec = PPORun(value_model="probe" if detach else "shared", batch_size=8, minibatch_size=8, ppo_epochs=1,
+                          max_new_tokens=6, vf_coef=vf_coef)
+            b = score_rollout(core, ref, lambda p, r: [float(len(x.split())) for x in r], None, s, spec,
+                              torch.device("cpu"))
+            _, adv, ret = advantages(b, 0.05, spec)
+            update(core, torch.optim.SGD(core.parameters(), lr=0.1), NoAccel(), b, adv, ret, spec, 8)
+            policies[detach, vf_coef] = core.policy.state_dict()
+    w = "model.layers.0.mlp.up_proj.weight"
+    assert torch.allclose(policies[True, 0.0][w], policies[True, 10.0][w], atol=1e-7)
+    assert not torch.allclose(policies[False, 0.0][w], policies[False, 10.0][w], atol=1e-5)
+
+
 def test_length_groups_partition_rows_by_length():
     from pipeline.stages.ppo import length_groups
 

@@ -2,8 +2,9 @@
 
 Per run (``ppo.runs``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
 adapter-disabled base), the value model is a scalar-head model initialised from the reward model
-(Huang et al. 2024, "The N+ implementation details of RLHF with PPO") or, with ``value_model: shared``, a
-linear head on the policy's own trunk (one forward pass for both; ``pipeline.stages.ppo_model``). Each step:
+(Huang et al. 2024, "The N+ implementation details of RLHF with PPO") or, with ``value_model: shared`` or
+``probe``, a linear head on the policy's own trunk (one forward pass for both; ``probe``: on its detached hidden
+states; ``pipeline.stages.ppo_model``). Each step:
 
 1. rollout: ``batch_size`` train prompts (split over processes), one response each sampled at
    temperature T; responses without EOS get ``missing_eos_penalty`` as their score;
@@ -78,7 +79,8 @@ class PPORun:
     prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
     prm_threshold: float = 0.5  # prm:clipped: per-step reward min(p - threshold, 0)
     value_model: str = "separate"  # "separate": a scalar-head model of its own, initialised from value_init (Huang
-    # et al. 2024); "shared": a linear head on the policy's trunk, starting at 0 (one forward for log-probs and values)
+    # et al. 2024); "shared": a linear head on the policy's trunk, starting at 0 (one forward for log-probs and
+    # values; the value loss also trains the trunk); "probe": that head on the trunk's detached hidden states
     value_init: str = ""  # separate: RM to initialise the value model from ("": the reward's first RM; "sft" for
     # gold/prm)
     steps: int = 250  # PPO steps (rollout batches)
@@ -135,9 +137,9 @@ class PPORun:
                              + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
         if self.value_model not in VALUE_MODELS:
             raise ValueError(f"ppo.runs[{self.name}].value_model must be one of {VALUE_MODELS}, got {self.value_model!r}")
-        if self.value_model == "shared" and self.value_init:
-            raise ValueError(f"ppo.runs[{self.name}].value_init applies to value_model: separate only (a shared head "
-                             "starts at 0)")
+        if self.value_model != "separate" and self.value_init:
+            raise ValueError(f"ppo.runs[{self.name}].value_init applies to value_model: separate only (a head on the "
+                             "policy's trunk starts at 0)")
         if not 0.0 <= self.prm_threshold <= 1.0:
             raise ValueError(f"ppo.runs[{self.name}].prm_threshold must be in [0, 1]")
 
@@ -334,14 +336,16 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     world = load_world(out, rc.world)
     oracle = spec.reward == "gold"
     reward = load_ppo_reward(spec, out, world, rc)
-    value_src = "sft" if spec.value_model == "shared" else spec.value_init or (
+    value_src = "sft" if spec.value_model != "separate" else spec.value_init or (
         "sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
     tokenizer = load_tokenizer(out / "sft" / "model")
     torch.manual_seed(spec.seed)
     policy = load_causal_lm(out / "sft" / "model")
-    value: torch.nn.Module = ValueHead(policy.config.hidden_size) if spec.value_model == "shared" else \
-        load_scalar_model(out / "sft" / "model" if value_src == "sft" else out / "rm" / value_src / "model",
-                          tokenizer.pad_token_id)
+    if spec.value_model == "separate":
+        value: torch.nn.Module = load_scalar_model(
+            out / "sft" / "model" if value_src == "sft" else out / "rm" / value_src / "model", tokenizer.pad_token_id)
+    else:
+        value = ValueHead(policy.config.hidden_size, detach=spec.value_model == "probe")
     if spec.lora_r:
         from peft import LoraConfig, get_peft_model
 

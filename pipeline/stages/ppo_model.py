@@ -11,7 +11,7 @@ from safetensors.torch import load_file, save_file
 
 from pipeline.modeling import fast_path_supported, llama_hidden
 
-VALUE_MODELS = ("separate", "shared")
+VALUE_MODELS = ("separate", "shared", "probe")
 
 
 def _positions(attention_mask: torch.Tensor) -> torch.Tensor:
@@ -65,37 +65,39 @@ def length_groups(lengths: torch.Tensor, rows: int) -> list[torch.Tensor]:
 
 
 class ValueHead(torch.nn.Module):
-    """V(h) = w . h + b on the policy's final hidden states (``value_model: shared``); starts at 0, so the first
-    advantages are the rewards' own, as a value model that knows nothing gives."""
+    """V(h) = w . h + b on the policy's final hidden states (``value_model: shared``, or ``probe`` with ``detach``:
+    the value loss trains the head only, not the policy's trunk); starts at 0, so the first advantages are the
+    rewards' own, as a value model that knows nothing gives."""
 
     FILE = "value_head.safetensors"
 
-    def __init__(self, hidden_size: int) -> None:
+    def __init__(self, hidden_size: int, detach: bool = False) -> None:
         super().__init__()
+        self.detach = detach
         self.score = torch.nn.Linear(hidden_size, 1)
         torch.nn.init.zeros_(self.score.weight)
         torch.nn.init.zeros_(self.score.bias)
 
     def forward(self, hidden: torch.Tensor) -> torch.Tensor:
         """(B, L, E) -> (B, L) float."""
-        return self.score(hidden).squeeze(-1).float()
+        return self.score(hidden.detach() if self.detach else hidden).squeeze(-1).float()
 
     def save_pretrained(self, path: str | Path) -> None:
         Path(path).mkdir(parents=True, exist_ok=True)
         save_file({k: v.detach().contiguous() for k, v in self.state_dict().items()}, str(Path(path) / self.FILE))
 
     @classmethod
-    def load(cls, path: str | Path) -> ValueHead:
+    def load(cls, path: str | Path, detach: bool = False) -> ValueHead:
         state = load_file(str(Path(path) / cls.FILE))
-        head = cls(state["score.weight"].shape[1])
+        head = cls(state["score.weight"].shape[1], detach)
         head.load_state_dict(state)
         return head
 
 
 class PolicyAndValue(torch.nn.Module):
     """Policy and value function in one module, so one optimizer and one DDP wrapper cover both. ``value`` is a
-    scalar-head model of its own (``separate``: a second trunk) or a ``ValueHead`` on the policy's trunk
-    (``shared``: one forward gives both, and the value loss's gradient reaches the policy's trunk)."""
+    scalar-head model of its own (``separate``: a second trunk) or a ``ValueHead`` on the policy's trunk (one
+    forward gives both; ``shared``: the value loss's gradient reaches the trunk, ``probe``: it does not)."""
 
     def __init__(self, policy: torch.nn.Module, value: torch.nn.Module) -> None:
         super().__init__()
