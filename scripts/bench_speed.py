@@ -11,8 +11,8 @@ Sections:
 * ``sampler``: tokens/s of ``pipeline.modeling.sample`` (our KV-cache decoder) against transformers'
   ``generate`` on the same model, prompts and length limit, at several batch sizes; tokens counted are the
   response tokens up to EOS (both backends draw from the same distribution);
-* ``ppo``: seconds per 1,000 generated responses of our PPO loop (each of ``--ppo-variants``: the defaults, a
-  value head on the policy's trunk, and that with TRL's one pass and one optimizer step per batch) and of
+* ``ppo``: seconds per 1,000 generated responses of our PPO loop (each of ``--ppo-variants``: the defaults, TRL's
+  one pass and one optimizer step per batch, and that with a value head on the policy's trunk) and of
   TRL's GRPO and RLOO on the same SFT model and reward callable, at the same completions per step and the
   same group size, plus our PPO's phase breakdown (``phase_s``);
 * ``flops``: achieved FLOP/s of a pretraining-sized forward+backward+AdamW step against a measured fp32
@@ -119,8 +119,9 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
 
 PPO_VARIANTS = {  # name -> (value_model, ppo_epochs, minibatch: None = the whole batch, one optimizer step)
     "ppo": ("separate", 2, 16),  # the stage's defaults
-    "ppo_shared": ("shared", 2, 16),  # a value head on the policy's trunk
-    "ppo_shared_1epoch": ("shared", 1, None),  # and TRL's update schedule: one pass, one step per batch
+    "ppo_1epoch": ("separate", 1, None),  # TRL's update schedule: one pass, one optimizer step per batch
+    "ppo_probe_1epoch": ("probe", 1, None),  # and a value head on the policy's detached trunk
+    "ppo_shared_1epoch": ("shared", 1, None),  # and a value head on the policy's trunk
 }
 
 

@@ -90,6 +90,8 @@ class PPORun:
     group_rows: int = 16  # forward passes (scoring, updates) run on groups of this many rows of similar response
     # length, so fewer padding tokens go through the models; the gradient is the same (0: whole batches)
     lr: float = 1e-4  # Adam learning rate (constant)
+    head_lr: float = 1e-2  # shared/probe: the value head's learning rate (a linear head from 0 at the policy's lr
+    # barely moves in a run: explained variance 0.37 after 150 steps against 0.8 for a separate value model)
     kl_coef: float = 0.05  # beta of the per-token KL penalty (initial value if adaptive)
     adaptive_kl: bool = False  # Ziegler et al.'s proportional controller on beta
     target_kl: float = 6.0  # adaptive: target KL per response (nats)
@@ -123,7 +125,7 @@ class PPORun:
                 raise ValueError(f"ppo.runs[{self.name}].{f} must be >= 1")
         if self.batch_size % self.minibatch_size:
             raise ValueError(f"ppo.runs[{self.name}].batch_size must be a multiple of minibatch_size")
-        for f in ("lr", "temperature", "target_kl", "clip", "clip_value", "max_grad_norm"):
+        for f in ("lr", "head_lr", "temperature", "target_kl", "clip", "clip_value", "max_grad_norm"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"ppo.runs[{self.name}].{f} must be > 0")
         if self.kl_coef < 0 or self.vf_coef < 0 or self.lora_r < 0 or self.stop_after < 0 or self.group_rows < 0:
@@ -355,7 +357,10 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     else:
         ref = load_causal_lm(out / "sft" / "model").requires_grad_(False)
     model = PolicyAndValue(policy, value).eval()  # eval mode throughout: dropout off
-    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=spec.lr, eps=1e-5)
+    head = list(value.parameters()) if isinstance(value, ValueHead) else []
+    rest = [p for p in model.parameters() if p.requires_grad and all(p is not h for h in head)]
+    opt = torch.optim.Adam([{"params": rest}] + ([{"params": head, "lr": spec.head_lr}] if head else []), lr=spec.lr,
+                           eps=1e-5)
     model, opt = accelerator.prepare(model, opt)
     core: PolicyAndValue = accelerator.unwrap_model(model)
     device = accelerator.device
