@@ -14,8 +14,10 @@ def write(tmp_path, text):
 
 
 def test_defaults_and_shipped_configs():
-    assert isinstance(load_config("configs/smoke.yaml"), RunConfig)
-    assert isinstance(load_config("configs/default.yaml"), RunConfig)
+    from pathlib import Path
+
+    shipped = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+    assert len(shipped) >= 12 and all(isinstance(load_config(f), RunConfig) for f in shipped)
 
 
 @pytest.mark.parametrize("text,needle", [
