@@ -199,7 +199,7 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
                   spec: PPORun, device: torch.device) -> Batch:
     """Reference log-probs, values and reward-source scores of a sampled batch. The policy's own log-probs and
     entropies come from the sampler (equal to a fresh forward pass), so the policy needs no second pass; nor does
-    a shared value head, which reads the sampler's hidden states."""
+    a value head on the trunk, which reads the sampler's hidden states."""
     ids, attn, P = s.input_ids.to(device), s.attention_mask.to(device), s.prompt_width
     tokens = ids[:, P:]
     mask = s.response_mask[:, P:].to(device).float()
@@ -279,7 +279,7 @@ def update(model: Any, opt: torch.optim.Optimizer, accelerator: Any, b: Batch, a
             opt.zero_grad(set_to_none=True)
             totals = torch.zeros(len(keys))
             for g in length_groups(b.mask[mb].sum(1), spec.group_rows):
-                rows = mb[g]
+                rows = mb[g.to(mb.device)]
                 c0, R = _columns(b.attn[rows], b.mask[rows], P)  # drop all-padding columns: same logits, fewer FLOPs
                 new_logits, new_values = model(b.ids[rows, c0 : P + R], b.attn[rows, c0 : P + R], spec.temperature,
                                                P - c0 - 1)
@@ -434,7 +434,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         clock = time.perf_counter()
         prompts = [prompt_rng.choice(prompts_train) for _ in range(local_b)]
         s = sample(core.policy, tokenizer, prompts, spec.max_new_tokens, spec.temperature,
-                   generator_seed=spec.seed * 1_000_003 + step * world_size + rank, hidden_states=core.shared)
+                   generator_seed=spec.seed * 1_000_003 + step * world_size + rank, hidden_states=core.on_trunk)
         clock = _lap(phase_s, "rollout", clock)
         b = score_rollout(core, ref, reward, score_ids, s, spec, device)
         clock = _lap(phase_s, "score", clock)
@@ -487,7 +487,8 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         label = "gold (oracle upper bound)" if oracle else (
             f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
             else f"proxy RM {spec.reward}")
-        result = {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": oracle, "reward_label": label,
+        result = {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": oracle,
+                  "reward_label": label,
                   **({"reward_mean": reward.mean, "reward_scale": reward.scale} if isinstance(reward, Standardized)
                      else {}),
                   "eval_config": to_dict(eval_cfg), "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,

@@ -104,14 +104,15 @@ class PolicyAndValue(torch.nn.Module):
         self.policy, self.value = policy, value
 
     @property
-    def shared(self) -> bool:
+    def on_trunk(self) -> bool:
+        """The value is a head on the policy's trunk (``shared`` or ``probe``)."""
         return isinstance(self.value, ValueHead)
 
     def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor, temperature: float, start: int = 0
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-token logits / T (B, L, V) and values (B, L) at positions ``start..T-2`` (each predicting the
         token after it; ``start = P - 1`` gives the response positions only)."""
-        if self.shared:
+        if self.on_trunk:
             hidden = lm_hidden(self.policy, input_ids, attention_mask)[:, start:-1]
             return lm_head(self.policy, hidden) / temperature, self.value(hidden)
         return (policy_logits(self.policy, input_ids, attention_mask, start) / temperature,
@@ -119,9 +120,9 @@ class PolicyAndValue(torch.nn.Module):
 
     def values(self, input_ids: torch.Tensor, attention_mask: torch.Tensor, start: int,
                hidden: torch.Tensor | None = None) -> torch.Tensor:
-        """Values (B, L) at positions ``start..T-2``; a shared head reads ``hidden`` (B, L, E) when given (the
+        """Values (B, L) at positions ``start..T-2``; a head on the trunk reads ``hidden`` (B, L, E) when given (the
         sampler's, ``sample(..., hidden_states=True)``), so it needs no forward pass."""
-        if not self.shared:
+        if not self.on_trunk:
             return value_estimates(self.value, input_ids, attention_mask, start)
         if hidden is None:
             hidden = lm_hidden(self.policy, input_ids, attention_mask)[:, start:-1]
