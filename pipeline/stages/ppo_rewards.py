@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from pipeline.run import RunConfig
     from pipeline.stages.ppo import PPORun
 
-TokenScorer = Any  # (Samples) -> np.ndarray, or None where the reward needs text
+TokenScorer = Any  # (Samples, ref_logp=None, group_rows=0) -> np.ndarray, or None where the reward needs text
 
 
 def same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
