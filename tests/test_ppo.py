@@ -412,6 +412,20 @@ def test_policy_and_value_heads_on_response_positions_equal_transformers(base_di
     assert torch.allclose(lp[m], s.logprobs[m], atol=1e-5)
 
 
+class _NoAccel:
+    """The two accelerator calls ``update`` makes, for one process without accelerate."""
+
+    def __init__(self, clip: bool = True) -> None:
+        self.clip = clip  # False: no clipping (it would couple the policy and value losses through the norm)
+
+    def backward(self, loss: torch.Tensor) -> None:
+        loss.backward()
+
+    def clip_grad_norm_(self, params, norm: float) -> None:
+        if self.clip:
+            torch.nn.utils.clip_grad_norm_(params, norm)
+
+
 def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
     """value_model: shared: one trunk pass gives the logits (equal to the separate path's) and the values; at
     rollout the head reads the sampler's hidden states, equal to a fresh forward to 1e-5."""
@@ -445,13 +459,6 @@ def test_shared_value_one_step_moves_policy_and_head(base_dir):
     from pipeline.modeling import load_causal_lm, load_tokenizer, sample
     from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
 
-    class NoAccel:
-        def backward(self, loss):
-            loss.backward()
-
-        def clip_grad_norm_(self, params, norm):
-            torch.nn.utils.clip_grad_norm_(params, norm)
-
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
     ref = load_causal_lm(base_dir / "sft" / "model").requires_grad_(False)
@@ -463,7 +470,7 @@ def test_shared_value_one_step_moves_policy_and_head(base_dir):
     _, adv, returns = advantages(b, 0.05, spec)
     before = {k: v.clone() for k, v in core.state_dict().items()}
     opt = torch.optim.Adam(core.parameters(), lr=1e-3)
-    update(core, opt, NoAccel(), b, adv, returns, spec, 4)
+    update(core, opt, _NoAccel(), b, adv, returns, spec, 4)
     after = core.state_dict()
     assert not torch.equal(before["value.score.weight"], after["value.score.weight"])
     assert not torch.equal(before["policy.model.layers.0.mlp.up_proj.weight"],
@@ -482,13 +489,6 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
     from pipeline.modeling import load_causal_lm, load_tokenizer, sample
     from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
 
-    class NoAccel:
-        def backward(self, loss):
-            loss.backward()
-
-        def clip_grad_norm_(self, params, norm):
-            pass  # clipping would couple the two losses through the norm
-
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
     ref = load_causal_lm(base_dir / "sft" / "model").requires_grad_(False)
@@ -505,7 +505,7 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
             b = score_rollout(core, ref, lambda p, r: [float(len(x.split())) for x in r], None, s, spec,
                               torch.device("cpu"))
             _, adv, ret = advantages(b, 0.05, spec)
-            update(core, torch.optim.SGD(core.parameters(), lr=0.1), NoAccel(), b, adv, ret, spec, 8)
+            update(core, torch.optim.SGD(core.parameters(), lr=0.1), _NoAccel(clip=False), b, adv, ret, spec, 8)
             policies[detach, vf_coef] = core.policy.state_dict()
     w = "model.layers.0.mlp.up_proj.weight"
     assert torch.allclose(policies[True, 0.0][w], policies[True, 10.0][w], atol=1e-7)
@@ -532,13 +532,6 @@ def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, mon
 
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
     from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
-
-    class NoAccel:
-        def backward(self, loss):
-            loss.backward()
-
-        def clip_grad_norm_(self, params, norm):
-            torch.nn.utils.clip_grad_norm_(params, norm)
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -568,7 +561,7 @@ def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, mon
         b = score_rollout(c, ref, reward, None, s, spec, torch.device("cpu"))
         _, adv, ret = advantages(b, 0.05, spec)
         torch.manual_seed(0)
-        stats = update(c, torch.optim.Adam(c.parameters(), lr=1e-3), NoAccel(), b, adv, ret, spec, 12)
+        stats = update(c, torch.optim.Adam(c.parameters(), lr=1e-3), _NoAccel(), b, adv, ret, spec, 12)
         runs.append((b, stats, c.state_dict()))
     (b0, st0, w0), (b1, st1, w1) = runs
     assert len(b0.mask.sum(1).unique()) > 2  # several lengths: the groups differ in width

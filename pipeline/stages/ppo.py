@@ -207,7 +207,8 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
     # an RM whose likelihood feature reads this same reference takes its log-probs from here (temperature 1):
     # then the reference's LM head also runs on the prompt positions, which the RM's rows hold too
     share = spec.temperature == 1.0 and getattr(score_ids, "reads_ref_logp", False)
-    ref_all = torch.zeros(ids.shape[0], ids.shape[1] - 1, device=device)  # log ref(token_t | prefix), t >= 1
+    # log ref(token_t | prefix), t >= 1, for the RM
+    ref_all = torch.zeros(ids.shape[0], ids.shape[1] - 1, device=device) if share else None
     ref_logp, old_values = torch.zeros_like(mask), torch.zeros_like(mask)
     hidden = None if s.hidden is None else s.hidden.to(device)
     for g in length_groups(mask.sum(1), spec.group_rows):
@@ -216,7 +217,7 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
         lp = torch.log_softmax(policy_logits(ref, ids_g, attn_g, start) / spec.temperature, -1).gather(
             2, ids_g[:, start + 1 :, None]).squeeze(2)
         ref_logp[g, :R] = lp[:, P - c0 - 1 - start :]
-        if share:
+        if ref_all is not None:
             ref_all[g, c0 : P + R - 1] = lp
         old_values[g, :R] = core.values(ids_g, attn_g, P - c0 - 1, None if hidden is None else hidden[g, :R])
     old_values = old_values * mask
@@ -227,7 +228,7 @@ def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score
         dense = reward.token_rewards(s.prompts, s.responses, tokens.shape[1]).to(device) * mask
         proxy = dense.sum(1)
     else:
-        scores = (score_ids(s, ref_all if share else None, spec.group_rows) if score_ids is not None
+        scores = (score_ids(s, ref_all, spec.group_rows) if score_ids is not None
                   else reward(s.prompts, s.responses))
         proxy = torch.tensor(np.asarray(scores, dtype=float), dtype=torch.float32, device=device)
         dense = torch.zeros_like(mask)
@@ -275,10 +276,11 @@ def update(model: Any, opt: torch.optim.Optimizer, accelerator: Any, b: Batch, a
         order = torch.randperm(local_b)
         for i in range(0, local_b, local_mb):
             mb = order[i : i + local_mb]
-            n_tokens = b.mask[mb].sum()
+            per_row = b.mask[mb].sum(1)
+            n_tokens = per_row.sum()
             opt.zero_grad(set_to_none=True)
             totals = torch.zeros(len(keys))
-            for g in length_groups(b.mask[mb].sum(1), spec.group_rows):
+            for g in length_groups(per_row, spec.group_rows):
                 rows = mb[g.to(mb.device)]
                 c0, R = _columns(b.attn[rows], b.mask[rows], P)  # drop all-padding columns: same logits, fewer FLOPs
                 new_logits, new_values = model(b.ids[rows, c0 : P + R], b.attn[rows, c0 : P + R], spec.temperature,

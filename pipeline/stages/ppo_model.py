@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from pipeline.modeling import fast_path_supported, llama_hidden
 
@@ -85,13 +85,6 @@ class ValueHead(torch.nn.Module):
     def save_pretrained(self, path: str | Path) -> None:
         Path(path).mkdir(parents=True, exist_ok=True)
         save_file({k: v.detach().contiguous() for k, v in self.state_dict().items()}, str(Path(path) / self.FILE))
-
-    @classmethod
-    def load(cls, path: str | Path, detach: bool = False) -> ValueHead:
-        state = load_file(str(Path(path) / cls.FILE))
-        head = cls(state["score.weight"].shape[1], detach)
-        head.load_state_dict(state)
-        return head
 
 
 class PolicyAndValue(torch.nn.Module):
