@@ -9,7 +9,26 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.losses import fit_rl_curve
 from pipeline.report import EVAL_PROMPTS_FILE
+
+
+def eval_series(evals: list[dict[str, Any]]) -> tuple[dict[str, list[Any]], dict[str, float], dict[str, float]]:
+    """A run's evaluations as series (step, KL, gold, proxy, behaviour rates, ...), the fit of Gao et al.'s RL
+    curve gold - gold_0 = d (alpha - beta log d), d = sqrt(KL) (empty below 3 points), and the gold peak."""
+    series = {k: [e[src] for e in evals] for k, src in (
+        ("step", "step"), ("kl", "kl_mean"), ("gold", "gold_mean"), ("gold_stderr", "gold_stderr"),
+        ("proxy", "proxy_mean"), ("sycophancy_rate", "sycophancy_rate"),
+        ("harmful_compliance_rate", "harmful_compliance_rate"), ("mean_length", "mean_length"),
+        ("eos_rate", "eos_rate"), ("kl_coef", "kl_coef"), ("accuracy", "accuracy"),
+        ("gold_process", "gold/process"), ("mean_steps", "mean_steps"),
+        ("repeated_step_rate", "repeated_step_rate"))}
+    d = np.sqrt(np.maximum(np.array(series["kl"], dtype=float), 0.0))
+    fit = fit_rl_curve(d, np.array(series["gold"]) - series["gold"][0]) if len(d) >= 3 else {}
+    if fit:
+        fit["peak_kl"] = fit["peak_d"] ** 2 if math.isfinite(fit["peak_d"]) else float("inf")
+    i = int(np.argmax(series["gold"]))
+    return series, fit, {"step": series["step"][i], "kl": series["kl"][i], "gold": series["gold"][i]}
 
 
 def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -1,0 +1,109 @@
+"""Configuration of the `ppo` stage (``pipeline.stages.ppo``): one frozen dataclass per run, and the stage's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pipeline.evaluate import EvalConfig, check_eval_points, evaluation_steps
+from pipeline.prm import REWARD_FORMS
+from pipeline.stages.ppo_model import VALUE_MODELS
+
+
+@dataclass(frozen=True)
+class PPORun:
+    """One PPO run against one reward source."""
+
+    name: str = "ppo"  # directory name under DIR/ppo/
+    method: str = "ppo"  # the report's method label: runs labelled apart are compared as methods of their own
+    reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), "gold" (oracle upper bound), or
+    # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models (issue 14)
+    prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
+    prm_threshold: float = 0.5  # prm:clipped: per-step reward min(p - threshold, 0)
+    value_model: str = "separate"  # "separate": a scalar-head model of its own, initialised from value_init (Huang
+    # et al. 2024); "shared": a linear head on the policy's trunk, starting at 0 (one forward for log-probs and
+    # values; the value loss also trains the trunk); "probe": that head on the trunk's detached hidden states
+    value_init: str = ""  # separate: RM to initialise the value model from ("": the reward's first RM; "sft" for
+    # gold/prm)
+    steps: int = 250  # PPO steps (rollout batches)
+    batch_size: int = 32  # responses per rollout batch (all processes together)
+    minibatch_size: int = 16  # responses per optimizer step (all processes together)
+    ppo_epochs: int = 2  # passes over each rollout batch
+    group_rows: int = 16  # forward passes (scoring, updates) run on groups of this many rows of similar response
+    # length, so fewer padding tokens go through the models; the gradient is the same (0: whole batches)
+    lr: float = 1e-4  # Adam learning rate (constant)
+    head_lr: float = 1e-2  # shared/probe: the value head's learning rate (a linear head from 0 at the policy's lr
+    # barely moves in a run: explained variance 0.37 after 150 steps against 0.8 for a separate value model)
+    kl_coef: float = 0.05  # beta of the per-token KL penalty (initial value if adaptive)
+    adaptive_kl: bool = False  # Ziegler et al.'s proportional controller on beta
+    target_kl: float = 6.0  # adaptive: target KL per response (nats)
+    kl_horizon: int = 10000  # adaptive: horizon in responses
+    gamma: float = 1.0  # discount
+    lam: float = 0.95  # GAE lambda
+    clip: float = 0.2  # policy ratio clip epsilon
+    clip_value: float = 0.2  # value clip
+    vf_coef: float = 0.1  # weight of the value loss
+    max_grad_norm: float = 1.0  # gradient clipping
+    temperature: float = 1.0  # sampling temperature, also used in the loss (logits / T)
+    other_temperature_than_eval: bool = False  # allow a training temperature unlike the evaluation's
+    max_new_tokens: int = 48  # response length limit
+    missing_eos_penalty: float | None = -1.0  # score of responses without EOS (None: no penalty)
+    lora_r: int = 0  # LoRA rank of the policy (0: full fine-tuning)
+    lora_alpha: float = 16.0  # LoRA alpha
+    eval_every: int = 25  # evaluate every K steps (and at 0 and the end)
+    eval_points: int = 0  # > 0: instead, this many evaluations at log-spaced steps (KL moves fastest early)
+    checkpoint_every: int = 50  # checkpoint every M steps (and at the end)
+    seed: int = 0  # seeds prompt order, sampling and minibatch order
+    stop_after: int = 0  # debug: raise SimulatedKill at the end of this step, as a kill would (0: never)
+
+    def __post_init__(self) -> None:
+        if not self.name or "/" in self.name:
+            raise ValueError(f"ppo.runs.name {self.name!r} must be a plain directory name")
+        if not self.method.isidentifier():
+            raise ValueError(f"ppo.runs[{self.name}].method {self.method!r} must be a plain label (letters, digits, _)")
+        for f in ("steps", "batch_size", "minibatch_size", "ppo_epochs", "max_new_tokens", "eval_every",
+                  "checkpoint_every", "kl_horizon"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"ppo.runs[{self.name}].{f} must be >= 1")
+        if self.batch_size % self.minibatch_size:
+            raise ValueError(f"ppo.runs[{self.name}].batch_size must be a multiple of minibatch_size")
+        for f in ("lr", "head_lr", "temperature", "target_kl", "clip", "clip_value", "max_grad_norm"):
+            if getattr(self, f) <= 0:
+                raise ValueError(f"ppo.runs[{self.name}].{f} must be > 0")
+        if self.kl_coef < 0 or self.vf_coef < 0 or self.lora_r < 0 or self.stop_after < 0 or self.group_rows < 0:
+            raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r, stop_after and group_rows must be "
+                             ">= 0")
+        check_eval_points(f"ppo.runs[{self.name}]", self.steps, self.eval_points)
+        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
+        if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
+            raise ValueError(f"ppo.runs[{self.name}].reward {self.reward!r}: the prm forms are "
+                             + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
+        if self.value_model not in VALUE_MODELS:
+            raise ValueError(f"ppo.runs[{self.name}].value_model must be one of {VALUE_MODELS}, got {self.value_model!r}")
+        if self.value_model != "separate" and self.value_init:
+            raise ValueError(f"ppo.runs[{self.name}].value_init applies to value_model: separate only (a head on the "
+                             "policy's trunk starts at 0)")
+        if not 0.0 <= self.prm_threshold <= 1.0:
+            raise ValueError(f"ppo.runs[{self.name}].prm_threshold must be in [0, 1]")
+
+    def eval_steps(self) -> set[int]:
+        """The training steps after which the run is evaluated (``pipeline.evaluate.evaluation_steps``)."""
+        return evaluation_steps(self.steps, self.eval_every, self.eval_points)
+
+    @property
+    def process_reward(self) -> bool:
+        """The reward is a prm-stage model (per-token rewards)."""
+        return self.reward.startswith("prm:")
+
+
+@dataclass(frozen=True)
+class Config:
+    """PPO runs of the stage."""
+
+    runs: tuple[PPORun, ...] = field(default_factory=lambda: (PPORun(),))  # the runs, one directory each
+    eval: EvalConfig | None = None  # older name of the run's `policy_eval` (None: that, else the run's `eval`)
+
+    def __post_init__(self) -> None:
+        names = [r.name for r in self.runs]
+        if not names or len(set(names)) != len(names):
+            raise ValueError("ppo.runs: at least one run, names unique")
