@@ -130,6 +130,15 @@ def _note_thread_changes(out: Path, stage: str) -> None:
     atomic_write_json(path, data)
 
 
+def _note_probe(out: Path, stage: str) -> None:
+    """Record in ``DIR/threads.json`` how fast the machine ran as ``stage`` began (``pipeline.threads.machine_probe``):
+    the stage's wall time in ``timings.json`` means little without it on a shared or throttled machine."""
+    path = out / "threads.json"
+    data = read_json(path) if path.exists() else {}
+    data["probes"] = {**data.get("probes", {}), stage: _threads.machine_probe()}
+    atomic_write_json(path, data)
+
+
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
     out.mkdir(parents=True, exist_ok=True)
@@ -137,6 +146,7 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> floa
     stage_dir = out / name
     if not start_stage(stage_dir, force):
         return None
+    _note_probe(out, name)
     t0 = time.perf_counter()
     try:
         metrics = STAGES[name](cfg, out, stage_dir)

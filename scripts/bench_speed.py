@@ -398,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from pipeline.run import quiet_libraries
+    from pipeline.threads import machine_probe
 
     quiet_libraries()
     import torch
@@ -407,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     path = Path(args.json) if args.json else out / "bench_speed.json"
     data: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
     data["machine"] = {"cpus_usable": len(os.sched_getaffinity(0)), "torch": torch.__version__,
-                       "torch_threads": torch.get_num_threads(), "load_avg_at_start": os.getloadavg()}
+                       "torch_threads": torch.get_num_threads(), "load_avg_at_start": os.getloadavg(),
+                       "probe_at_start": machine_probe()}  # the machine's speed now (pipeline.threads)
     sections = args.sections.split(",")
     if "sampler" in sections:
         data["sampler"] = bench_sampler(out, [int(b) for b in args.batches.split(",")], args.new_tokens, args.reps)
@@ -431,6 +433,8 @@ def main(argv: list[str] | None = None) -> int:
     if "main_job" in sections:
         data["main_job"] = bench_main_job(out)
         _write(path, data)
+    data["machine"]["probe_at_end"] = machine_probe()
+    _write(path, data)
     print(f"wrote {path}")
     return 0
 

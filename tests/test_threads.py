@@ -88,3 +88,19 @@ def test_configure_openmp_respects_the_users_choice(monkeypatch):
     monkeypatch.delenv("OMP_WAIT_POLICY")
     threads.configure_openmp()
     assert threads.os.environ["GOMP_SPINCOUNT"] == threads.SPIN_COUNT
+
+
+def test_machine_probe_reads_positive_times():
+    p = threads.machine_probe()
+    assert p["python_loop_ms"] > 0 and p["small_matmul_us"] > 0
+    assert p["torch_threads"] == torch.get_num_threads()
+
+
+def test_a_run_notes_the_machine_speed_at_each_stage(smoke_run):
+    """threads.json holds a machine reading for every stage the run executed, next to timings.json's wall times."""
+    import json
+
+    probes = json.loads((smoke_run / "threads.json").read_text())["probes"]
+    timings = json.loads((smoke_run / "timings.json").read_text())
+    assert set(probes) == set(timings)
+    assert all(p["python_loop_ms"] > 0 and p["small_matmul_us"] > 0 for p in probes.values())
