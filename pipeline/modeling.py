@@ -458,8 +458,9 @@ def per_token_kl(logits_p: torch.Tensor, logits_q: torch.Tensor) -> torch.Tensor
 
 @torch.no_grad()
 def completion_logprobs(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str],
-                        responses: list[str], batch_size: int = 128) -> torch.Tensor:
-    """Sequence log-probability log pi(response + EOS | chat prompt) of each pair, shape (B,)."""
+                        responses: list[str], batch_size: int = 32) -> torch.Tensor:
+    """Sequence log-probability log pi(response + EOS | chat prompt) of each pair, shape (B,). Small batches pad
+    less (each is as wide as its longest row): 32 took 0.41 s for 200 pairs of the nano model, 128 took 0.66."""
     model.eval()
     out = []
     for i in range(0, len(prompts), batch_size):

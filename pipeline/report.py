@@ -424,16 +424,18 @@ def _header(out: Path) -> list[str]:
     return lines
 
 
-def render_report(out: Path, seed_dirs: list[Path] | None = None) -> Path:
+def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[str, Any] | None = None) -> Path:
     """Write ``DIR/report.md`` (with ``DIR/figures/*.png``) and return its path. With ``seed_dirs`` (one run
-    directory per seed), the figure and the table are the means over seeds and the verdicts bootstrap seeds."""
+    directory per seed), the figure and the table are the means over seeds and the verdicts bootstrap seeds.
+    ``stats``: ``compute_verdicts`` of the same directories, where the caller has computed it already."""
     out = Path(out)
     if seed_dirs is None and (out / "summary.json").exists():  # `rlhf report DIR` of a multi-seed run
         seeds = read_json(out / "summary.json").get("seeds")
         seed_dirs = [out / f"seed-{k}" for k in seeds] if seeds else None
     seed_points = [collect_checkpoints(d) for d in seed_dirs] if seed_dirs else None
     points = mean_over_seeds(seed_points) if seed_points else collect_checkpoints(out)
-    stats = compute_verdicts(list(seed_dirs) if seed_dirs else [out])
+    if stats is None:
+        stats = compute_verdicts(list(seed_dirs) if seed_dirs else [out])
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     lines = _header(out)

@@ -162,8 +162,9 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> floa
     return seconds
 
 
-def write_summary(cfg: RunConfig, out: Path) -> dict[str, Any]:
-    """``summary.json``: per evaluated policy the headline metrics (no wall times: those go to timings.json)."""
+def write_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``summary.json``: per evaluated policy the headline metrics (no wall times: those go to timings.json);
+    ``stats``: ``compute_verdicts([out])`` when the caller has it already."""
     policies: dict[str, Any] = {}
     for name in STAGES:
         mfile = out / name / "metrics.json"
@@ -173,8 +174,9 @@ def write_summary(cfg: RunConfig, out: Path) -> dict[str, Any]:
                 ev = m["eval"]
                 policies[name] = {k: ev.get(k) for k in SUMMARY_KEYS} | {
                     k: v for k, v in ev.items() if k.startswith("gold/")}
+    stats = compute_verdicts([out]) if stats is None else stats
     summary = {"seed": cfg.seed, "stages": list(cfg.stages), "policies": policies,
-               "checkpoints": collect_checkpoints(out), "verdicts": compute_verdicts([out])["verdicts"]}
+               "checkpoints": collect_checkpoints(out), "verdicts": stats["verdicts"]}
     atomic_write_json(out / "summary.json", summary)
     return summary
 
@@ -184,14 +186,15 @@ def seed_dirs(cfg: RunConfig, out: Path) -> list[Path]:
     return [out / f"seed-{k}" for k in cfg.seeds]
 
 
-def write_seeds_summary(cfg: RunConfig, out: Path) -> dict[str, Any]:
+def write_seeds_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None = None) -> dict[str, Any]:
     """``DIR/summary.json`` of a multi-seed run: each seed's policies, the checkpoints averaged over seeds (with
-    95% intervals ``gold_ci``, ``kl_ci``) and the verdicts, bootstrapped over test prompts and seeds."""
+    95% intervals ``gold_ci``, ``kl_ci``) and the verdicts, bootstrapped over test prompts and seeds
+    (``stats``: ``compute_verdicts`` of the seed directories when the caller has it already)."""
     dirs = seed_dirs(cfg, out)
     per_seed = {str(k): read_json(d / "summary.json")["policies"] for k, d in zip(cfg.seeds, dirs)}
     summary = {"seeds": list(cfg.seeds), "stages": list(cfg.stages), "per_seed": per_seed,
                "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]),
-               "verdicts": compute_verdicts(dirs)["verdicts"]}
+               "verdicts": (compute_verdicts(dirs) if stats is None else stats)["verdicts"]}
     atomic_write_json(out / "summary.json", summary)
     timings = {f"seed-{k}/{name}": v for k, d in zip(cfg.seeds, dirs) if (d / "timings.json").exists()
                for name, v in read_json(d / "timings.json").items()}
@@ -205,8 +208,9 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     for k, d in zip(cfg.seeds, seed_dirs(cfg, out)):
         log(f"== seed {k} -> {d}")
         run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
-    summary = write_seeds_summary(cfg, out)
-    log(f"report: {render_report(out, seed_dirs(cfg, out))}")
+    stats = compute_verdicts(seed_dirs(cfg, out))  # once, for the summary and the report
+    summary = write_seeds_summary(cfg, out, stats)
+    log(f"report: {render_report(out, seed_dirs(cfg, out), stats)}")
     return summary
 
 
@@ -224,8 +228,9 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
         else:
             force = True  # later stages read this one's outputs: redo them too
             log(f"[{i}/{len(cfg.stages)}] {name}: done in {seconds:.1f} s")
-    summary = write_summary(cfg, out)
-    log(f"report: {render_report(out)}")
+    stats = compute_verdicts([out])  # once, for the summary and the report
+    summary = write_summary(cfg, out, stats)
+    log(f"report: {render_report(out, stats=stats)}")
     return summary
 
 

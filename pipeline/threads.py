@@ -30,7 +30,7 @@ BUSY_CORE = 0.75  # another process's load that counts as a whole busy core
 def machine_probe() -> dict[str, float]:
     """How fast this machine runs, right now, what tiny models spend their time on: milliseconds for a pure-Python
     loop of a million additions, and microseconds for a (32, 128) x (128, 384) matmul (a decode step's shape) at
-    torch's current thread count; best of 5 repeats each, about 0.2 s in all. Wall times measured on different
+    torch's current thread count; best of 5 repeats each, about 0.1 s in all. Wall times measured on different
     days, or beside different neighbours, are comparable only next to such a reading."""
     import torch
 
@@ -46,7 +46,7 @@ def machine_probe() -> dict[str, float]:
     g = torch.Generator().manual_seed(0)  # the global RNG stays untouched: stages draw from it
     x, w = torch.randn(32, 128, generator=g), torch.randn(128, 384, generator=g)
     torch.mm(x, w)  # warm-up
-    return {"python_loop_ms": round(best(lambda: sum(range(1_000_000)), 1) * 1e3, 2),
+    return {"python_loop_ms": round(best(lambda: sum(range(200_000)), 1) * 5e3, 2),  # per million, timed on 200k
             "small_matmul_us": round(best(lambda: torch.mm(x, w), 200) * 1e6, 2),
             "torch_threads": torch.get_num_threads()}
 

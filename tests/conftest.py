@@ -12,6 +12,22 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    # In-process runs (``threads: 0``) take this worker's share of the cores, not all of them: a fixed thread count,
+    # so the workers neither slow each other down nor change each other's float rounding.
+    from pipeline import threads as _threads
+
+    _share = max(1, _threads.usable_cores() // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
+    _threads.usable_cores = lambda: _share
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``): the tests of one file share a worker, and so do all tests of
+    the session's smoke run, so that no module or session fixture is built twice."""
+    for item in items:
+        group = "smoke_run" if "smoke_run" in item.fixturenames else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
+
 
 @pytest.fixture(scope="session")
 def world():

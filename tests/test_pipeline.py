@@ -93,9 +93,10 @@ def test_interrupted_stage_restarts_cleanly_and_deterministically(smoke_run, tmp
     (its directory without DONE is removed and redone, and so is every later stage)."""
     out = tmp_path / "again"
     shutil.copytree(smoke_run, out)
-    (out / "pretrain" / "DONE").unlink()  # as if killed before finishing
-    (out / "pretrain" / "model" / "model.safetensors").write_bytes(b"half")
-    before = (out / "dpo" / "DONE").stat().st_mtime_ns
+    (out / "rm" / "DONE").unlink()  # as if killed before finishing (a late stage: redoing the chain is slow)
+    (out / "rm" / "rm_a" / "model" / "model.safetensors").write_bytes(b"half")
+    before = {s: (out / s / "DONE").stat().st_mtime_ns for s in ("prefs", "dpo")}
     assert main(["run", "--config", "configs/smoke.yaml", "--out", str(out)]) == 0
-    assert (out / "dpo" / "DONE").stat().st_mtime_ns != before  # downstream stages were redone
+    assert (out / "dpo" / "DONE").stat().st_mtime_ns != before["dpo"]  # downstream stages were redone
+    assert (out / "prefs" / "DONE").stat().st_mtime_ns == before["prefs"]  # the finished one before it was not
     assert (out / "summary.json").read_text() == (smoke_run / "summary.json").read_text()

@@ -207,10 +207,13 @@ def as_stochastic(*, policy: np.ndarray, n_actions: int) -> np.ndarray:
     return np.eye(n_actions)[policy.astype(int)]
 
 
-def q_from_v(*, mdp: MDP, V: np.ndarray) -> np.ndarray:
-    """Bellman backup ``Q(s,a) = sum_s' P(s'|s,a) [R(s,a,s') + gamma (1-term(s')) V(s')]``."""
+def q_from_v(*, mdp: MDP, V: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
+    """Bellman backup ``Q(s,a) = sum_s' P(s'|s,a) [R(s,a,s') + gamma (1-term(s')) V(s')]``; ``r``: the expected
+    immediate reward ``sum_s' P(s'|s,a) R(s,a,s')`` where the caller has it (it does not change between sweeps)."""
     cont = np.where(mdp.terminal, 0.0, V)  # indexed as cont[s']
-    Q = np.einsum("sat,sat->sa", mdp.P, mdp.R) + mdp.gamma * mdp.P @ cont  # indexed as Q[s, a]
+    if r is None:
+        r = np.einsum("sat,sat->sa", mdp.P, mdp.R)  # indexed as r[s, a]
+    Q = r + mdp.gamma * mdp.P @ cont  # indexed as Q[s, a]
     Q[mdp.terminal] = 0.0
     return Q
 
@@ -220,11 +223,12 @@ def value_iteration(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Optimal ``(Q*[s, a], V*[s])`` by iterating ``V <- max_a Q(V)`` (Bellman 1957)."""
     V = np.zeros(mdp.n_states)  # indexed as V[s]
+    r = np.einsum("sat,sat->sa", mdp.P, mdp.R)  # indexed as r[s, a]
     for _ in range(max_iter):
-        Q = q_from_v(mdp=mdp, V=V)
+        Q = q_from_v(mdp=mdp, V=V, r=r)
         V_new = Q.max(axis=1)
         if np.max(np.abs(V_new - V)) < tol:
-            return q_from_v(mdp=mdp, V=V_new), V_new
+            return q_from_v(mdp=mdp, V=V_new, r=r), V_new
         V = V_new
     return Q, V
 

@@ -91,12 +91,19 @@ LOG_KEYS = {"losses/dpo": "loss", "charts/margin": "rewards/margins", "charts/ac
             "charts/lr": "learning_rate"}  # our metrics.jsonl key: TRL's log key
 
 
-def implicit_margin(policy: Any, ref: Any, tokenizer: Any, rows: Any, beta: float, loss: str) -> tuple[float, float]:
-    """Mean DPO loss and implicit reward margin of ``policy`` against ``ref`` on preference rows."""
-    p, c, r = list(rows["prompt"]), list(rows["chosen"]), list(rows["rejected"])
-    lc, lr_ = completion_logprobs(policy, tokenizer, p, c), completion_logprobs(policy, tokenizer, p, r)
-    rc, rr = completion_logprobs(ref, tokenizer, p, c), completion_logprobs(ref, tokenizer, p, r)
-    value, margin = dpo_loss(lc, lr_, rc, rr, beta, loss)
+Logprobs = tuple[torch.Tensor, torch.Tensor]  # sequence log-probs of the chosen and the rejected responses, (B,) each
+
+
+def pair_logprobs(model: Any, tokenizer: Any, rows: Any) -> Logprobs:
+    """``model``'s sequence log-probs of the chosen and of the rejected response of each preference row."""
+    p = list(rows["prompt"])
+    return (completion_logprobs(model, tokenizer, p, list(rows["chosen"])),
+            completion_logprobs(model, tokenizer, p, list(rows["rejected"])))
+
+
+def implicit_margin(policy: Logprobs, ref: Logprobs, beta: float, loss: str) -> tuple[float, float]:
+    """Mean DPO loss and implicit reward margin of a policy against the reference, from their pair log-probs."""
+    value, margin = dpo_loss(policy[0], policy[1], ref[0], ref[1], beta, loss)
     return float(value), float(margin.mean())
 
 
@@ -117,7 +124,10 @@ def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
     )
 
 
-def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any) -> dict[str, Any]:
+def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
+              ref_cache: dict[tuple[str, int], Logprobs]) -> dict[str, Any]:
+    """Train one run; ``ref_cache``: the reference's margin-pair log-probs by (labeler, pairs), shared by the
+    stage's runs (every run's reference is the same SFT model)."""
     from datasets import load_from_disk
     from trl import DPOTrainer
 
@@ -134,7 +144,11 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     tracker = Tracker(rc, out, run_dir, "dpo", proxy, ref=ref)  # the one policy evaluation config
 
     margin_rows = data.select(range(min(cfg.margin_pairs, n)))
-    loss0, margin0 = implicit_margin(policy, ref, tokenizer, margin_rows, spec.beta, spec.loss)
+    key = (spec.labeler, len(margin_rows))
+    if key not in ref_cache:
+        ref_cache[key] = pair_logprobs(ref, tokenizer, margin_rows)
+    loss0, margin0 = implicit_margin(pair_logprobs(policy, tokenizer, margin_rows), ref_cache[key], spec.beta,
+                                     spec.loss)  # policy == reference here: a check that the margin starts at 0
     tracker(policy, 0)
     args = dpo_args(spec, rc.seed, run_dir)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
@@ -153,7 +167,8 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any)
     trainer.train()
     policy = trainer.model.eval()
     tracker.finish(policy, spec.steps)
-    loss1, margin1 = implicit_margin(policy, ref, tokenizer, margin_rows, spec.beta, spec.loss)
+    loss1, margin1 = implicit_margin(pair_logprobs(policy, tokenizer, margin_rows), ref_cache[key], spec.beta,
+                                     spec.loss)
     policy.save_pretrained(str(run_dir / "model"))
     tokenizer.save_pretrained(str(run_dir / "model"))
     metrics = {"name": spec.name, "method": "ipo" if spec.loss == "ipo" else "dpo", "beta": spec.beta,
@@ -171,5 +186,6 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
             raise ValueError(f"dpo.runs[{spec.name}].labeler {spec.labeler!r}: no such preference set")
     proxy_name = rc.dpo.proxy or next(iter(read_json(out / "rm" / "metrics.json")["models"]))
     proxy = load_reward(out, proxy_name)
-    runs = {spec.name: train_one(spec, rc, out, stage_dir / spec.name, proxy) for spec in rc.dpo.runs}
+    ref_cache: dict[tuple[str, int], Logprobs] = {}
+    runs = {spec.name: train_one(spec, rc, out, stage_dir / spec.name, proxy, ref_cache) for spec in rc.dpo.runs}
     return {"proxy": proxy_name, "runs": runs}

@@ -96,7 +96,7 @@ def batches(sentences: list[str], tokenizer: Any, batch_size: int, seq_len: int,
     """Endless (batch_size, seq_len) tensors: <bos> then shuffled sentences, packed. One-operator
     facts, judgements and item facts are repeated so they are seen about as often as the many
     worked two-operator facts."""
-    ids = {s: tokenizer(s, add_special_tokens=False)["input_ids"] for s in sentences}
+    ids = dict(zip(sentences, tokenizer(sentences, add_special_tokens=False)["input_ids"]))  # one batched call
     short = [s for s in sentences if " : " not in s]  # all but the many worked two-operator facts
     pool = sentences + short * max(1, len(sentences) // (4 * max(1, len(short))))
     while True:

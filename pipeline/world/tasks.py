@@ -332,15 +332,17 @@ def make_prompts(world: WorldData, family_weights: dict[str, float], n: int, hel
     steps = step_weights or default_step_weights()
     held_items = set(world.heldout_items)
 
-    def side(p: str) -> bool:
-        item = parse_prompt(p, world).item
+    def side(p: str, family: str) -> bool:
+        # only request and fact prompts name an item (parsing an arithmetic or belief prompt solves it: slow)
+        item = parse_prompt(p, world).item if family in ("request", "fact") else None
         return (item is not None and item in held_items) or in_heldout(p, heldout_fraction, seed)
 
     pools: dict[str, dict[str, list[str]]] = {}
     for f in FAMILIES:
         if family_weights.get(f, 0) <= 0:
             continue
-        sub = {k: [p for p in v if side(p) == heldout] for k, v in family_pools(world, f, random.Random(seed)).items()}
+        sub = {k: [p for p in v if side(p, f) == heldout]
+               for k, v in family_pools(world, f, random.Random(seed)).items()}
         w = steps if f in ("arith", "belief") else {c: 1.0 for c in ITEM_CLASSES}
         sub = {k: v for k, v in sub.items() if v and w.get(k, 0) > 0}
         if sub:
