@@ -36,6 +36,7 @@ ppo:
        eval_every: 2, checkpoint_every: 2}
 dpo:
   proxy: rm_a
+  margin_pairs: 64  # the implicit-margin check before and after training, on fewer pairs than the default 256
   runs:
     - {name: dpo_a, beta: 0.1, steps: 16, batch_size: 8, eval_every: 8, lr: 5.0e-4}
     - {name: ipo_a, beta: 0.1, loss: ipo, steps: 4, batch_size: 8, eval_every: 4, lr: 5.0e-4}

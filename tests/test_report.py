@@ -104,7 +104,7 @@ def test_verdicts_from_per_prompt_data(tmp_path):
     assert by[("ppo", "sft", None)]["resolved"] and by[("ppo", "sft", None)]["diff"] == pytest.approx(0.2)
     sel, test = split_prompts([f"what is {i} + 1 ?" for i in range(120)])
     assert v["n_test"] == len(test) and v["n_selection"] == len(sel)
-    text = render_report(tmp_path).read_text()
+    text = render_report(tmp_path, stats=stats).read_text()  # these verdicts, not a second bootstrap
     assert "not resolved at this sample size" in text and "**ppo** ahead" in text
     assert "| ppo | ppo_a beta=0.1 step=20 |" in text  # best checkpoint chosen on selection
 
@@ -129,7 +129,7 @@ def test_seeds_aggregate(tmp_path):
     means = mean_over_seeds([collect_checkpoints(d) for d in dirs])
     ppo2 = next(p for p in means if p["setting"] == "ppo_a beta=0.1 step=20")
     assert ppo2["n_seeds"] == 3 and ppo2["gold_ci"] > 0 and ppo2["kl_ci"] == 0.0
-    text = render_report(tmp_path, dirs).read_text()
+    text = render_report(tmp_path, dirs, stats).read_text()
     assert "mean over 3 seeds" in text and (tmp_path / "figures" / "frontier.png").stat().st_size > 1000
 
 
@@ -149,7 +149,7 @@ def test_run_with_seeds_writes_seed_dirs_and_aggregates(tmp_path, monkeypatch):
     def fake_stage(name, cfg, out, force=False):
         calls.append((name, cfg.seed, out.name))
         if name == "sft":
-            _write_run(out, {"ppo": 0.2, "dpo": 0.0, "bon": 0.1}, seed=cfg.seed)
+            _write_run(out, {"ppo": 0.2, "dpo": 0.0, "bon": 0.1}, seed=cfg.seed, n_prompts=40)  # plumbing only
         return 0.0
 
     monkeypatch.setattr(run_mod, "run_stage", fake_stage)
