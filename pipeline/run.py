@@ -192,9 +192,9 @@ def write_seeds_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None 
     (``stats``: ``compute_verdicts`` of the seed directories when the caller has it already)."""
     dirs = seed_dirs(cfg, out)
     per_seed = {str(k): read_json(d / "summary.json")["policies"] for k, d in zip(cfg.seeds, dirs)}
+    stats = compute_verdicts(dirs) if stats is None else stats
     summary = {"seeds": list(cfg.seeds), "stages": list(cfg.stages), "per_seed": per_seed,
-               "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]),
-               "verdicts": (compute_verdicts(dirs) if stats is None else stats)["verdicts"]}
+               "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]), "verdicts": stats["verdicts"]}
     atomic_write_json(out / "summary.json", summary)
     timings = {f"seed-{k}/{name}": v for k, d in zip(cfg.seeds, dirs) if (d / "timings.json").exists()
                for name, v in read_json(d / "timings.json").items()}

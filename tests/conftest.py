@@ -22,11 +22,12 @@ if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``--dist loadgroup``): the tests of one file share a worker, and so do all tests of
-    the session's smoke run, so that no module or session fixture is built twice."""
+    """Under pytest-xdist (``--dist loadgroup``): the tests of one file share a worker, and every file with a test
+    of the session's smoke run shares one, so that no module or session fixture is built twice."""
+    smoke_files = {item.nodeid.split("::")[0] for item in items if "smoke_run" in item.fixturenames}
     for item in items:
-        group = "smoke_run" if "smoke_run" in item.fixturenames else item.nodeid.split("::")[0]
-        item.add_marker(pytest.mark.xdist_group(group))
+        file = item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group("smoke_run" if file in smoke_files else file))
 
 
 @pytest.fixture(scope="session")
