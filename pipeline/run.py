@@ -9,6 +9,7 @@ Every section maps onto its stage's frozen ``Config``; unknown keys are errors.
 
 from __future__ import annotations
 
+import gc
 import os
 import shutil
 import time
@@ -235,7 +236,10 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
 
 
 def quiet_libraries() -> None:
-    """Silence the ecosystem's progress bars and advisory warnings; offline by default."""
+    """Silence the ecosystem's progress bars and advisory warnings; offline by default. Then keep every object
+    imported so far out of the garbage collector's sight (``gc.freeze``): transformers' Trainer runs
+    ``gc.collect()`` at each ``train()`` (accelerate's ``free_memory``), and a pass over the ~500,000 objects of the
+    imported libraries took 0.26 s on the development machine (2 us frozen); modules live until exit anyway."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -247,3 +251,4 @@ def quiet_libraries() -> None:
     transformers.utils.logging.disable_progress_bar()
     datasets.disable_progress_bars()
     datasets.utils.logging.set_verbosity_error()
+    gc.freeze()
