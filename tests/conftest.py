@@ -1,6 +1,5 @@
 """Tests run offline, single-threaded and seeded."""
 
-import gc
 import os
 
 os.environ["HF_HUB_OFFLINE"] = "1"
@@ -20,12 +19,6 @@ if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
 
     _share = max(1, _threads.usable_cores() // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
     _threads.usable_cores = lambda: _share
-
-
-def pytest_collection_finish(session):
-    """Every test module is imported: keep those objects out of the garbage collector's passes (as
-    ``pipeline.run.quiet_libraries`` does for a run)."""
-    gc.freeze()
 
 
 def pytest_collection_modifyitems(config, items):
