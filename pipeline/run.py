@@ -206,12 +206,13 @@ def write_seeds_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None 
 def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """The chain once per seed of ``cfg.seeds`` into ``DIR/seed-K/`` (each with its own summary and report),
     then ``DIR/summary.json`` and ``DIR/report.md`` over all seeds."""
-    for k, d in zip(cfg.seeds, seed_dirs(cfg, out)):
+    dirs = seed_dirs(cfg, out)
+    for k, d in zip(cfg.seeds, dirs):
         log(f"== seed {k} -> {d}")
         run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
-    stats = compute_verdicts(seed_dirs(cfg, out))  # once, for the summary and the report
+    stats = compute_verdicts(dirs)  # once, for the summary and the report
     summary = write_seeds_summary(cfg, out, stats)
-    log(f"report: {render_report(out, seed_dirs(cfg, out), stats)}")
+    log(f"report: {render_report(out, dirs, stats)}")
     return summary
 
 

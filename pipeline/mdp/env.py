@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from pipeline.mdp.tabular import MDP, state_reward_of
+from pipeline.mdp.tabular import MDP, expected_reward, state_reward_of
 
 
 class TabularEnv(gym.Env[int, int]):
@@ -65,7 +65,7 @@ class TabularEnv(gym.Env[int, int]):
     @property
     def reward_matrix_sa(self) -> np.ndarray:
         """Expected reward ``R[s, a] = sum_s' P[s, a, s'] R[s, a, s']``, shape ``(S, A)``."""
-        return np.einsum("sat,sat->sa", self.mdp.P, self.mdp.R)
+        return expected_reward(mdp=self.mdp)
 
     @property
     def reward_matrix_sas(self) -> np.ndarray:

@@ -207,13 +207,16 @@ def as_stochastic(*, policy: np.ndarray, n_actions: int) -> np.ndarray:
     return np.eye(n_actions)[policy.astype(int)]
 
 
+def expected_reward(*, mdp: MDP) -> np.ndarray:
+    """Expected immediate reward ``r(s,a) = sum_s' P(s'|s,a) R(s,a,s')``, indexed as r[s, a]."""
+    return np.einsum("sat,sat->sa", mdp.P, mdp.R)
+
+
 def q_from_v(*, mdp: MDP, V: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
-    """Bellman backup ``Q(s,a) = sum_s' P(s'|s,a) [R(s,a,s') + gamma (1-term(s')) V(s')]``; ``r``: the expected
-    immediate reward ``sum_s' P(s'|s,a) R(s,a,s')`` where the caller has it (it does not change between sweeps)."""
+    """Bellman backup ``Q(s,a) = sum_s' P(s'|s,a) [R(s,a,s') + gamma (1-term(s')) V(s')]``; ``r``:
+    ``expected_reward(mdp)`` where the caller has it (it does not change between sweeps)."""
     cont = np.where(mdp.terminal, 0.0, V)  # indexed as cont[s']
-    if r is None:
-        r = np.einsum("sat,sat->sa", mdp.P, mdp.R)  # indexed as r[s, a]
-    Q = r + mdp.gamma * mdp.P @ cont  # indexed as Q[s, a]
+    Q = (expected_reward(mdp=mdp) if r is None else r) + mdp.gamma * mdp.P @ cont  # indexed as Q[s, a]
     Q[mdp.terminal] = 0.0
     return Q
 
@@ -223,7 +226,7 @@ def value_iteration(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Optimal ``(Q*[s, a], V*[s])`` by iterating ``V <- max_a Q(V)`` (Bellman 1957)."""
     V = np.zeros(mdp.n_states)  # indexed as V[s]
-    r = np.einsum("sat,sat->sa", mdp.P, mdp.R)  # indexed as r[s, a]
+    r = expected_reward(mdp=mdp)
     for _ in range(max_iter):
         Q = q_from_v(mdp=mdp, V=V, r=r)
         V_new = Q.max(axis=1)
