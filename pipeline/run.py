@@ -50,6 +50,7 @@ class RunConfig:
     seeds: tuple[int, ...] = ()  # several: the chain once per seed into DIR/seed-K/, then aggregated (overrides seed)
     stages: tuple[str, ...] = ("world", "pretrain", "sft")  # the chain `rlhf run` executes, in order
     threads: int = 0  # torch CPU threads (0: the cores this process may use, fewer while other jobs load them)
+    parallel_runs: int = 0  # ppo/dpo runs side by side, a process each (0: up to one per thread; 1: in turn, here)
     world: world.Config = field(default_factory=world.Config)  # the synthetic world and gold weights
     pretrain: pretrain.Config = field(default_factory=pretrain.Config)  # base model and its pretraining
     sft: sft.Config = field(default_factory=sft.Config)  # supervised fine-tuning
@@ -76,6 +77,8 @@ class RunConfig:
             raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
         if self.threads < 0:
             raise ValueError("threads must be >= 0")
+        if self.parallel_runs < 0:
+            raise ValueError("parallel_runs must be >= 0")
         check_policy_evals(self)
 
 
@@ -118,6 +121,23 @@ def apply_threads(cfg: RunConfig, out: Path | None = None) -> int:
                                  "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
                                  "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "")})
     return n
+
+
+def run_workers(cfg: RunConfig, out: Path, stage: str, n_runs: int, threads: int) -> tuple[int, int]:
+    """(worker processes, threads each) for ``stage``'s ``n_runs`` runs (``pipeline.parallel.plan``: one process
+    where a launch or a GPU shares every run), noted in ``DIR/threads.json`` (``workers``)."""
+    import torch
+
+    from pipeline.parallel import plan
+
+    shared = int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
+    workers, each = plan(n_runs, threads, cfg.parallel_runs, shared)
+    path = out / "threads.json"
+    if path.exists() and int(os.environ.get("RANK", "0")) == 0:
+        data = read_json(path)
+        data["workers"] = {**data.get("workers", {}), stage: {"processes": workers, "threads_each": each}}
+        atomic_write_json(path, data)
+    return workers, each
 
 
 def _note_thread_changes(out: Path, stage: str) -> None:

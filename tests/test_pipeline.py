@@ -90,13 +90,17 @@ def test_rerun_skips_and_force_redoes(smoke_run, capsys):
 
 def test_interrupted_stage_restarts_cleanly_and_deterministically(smoke_run, tmp_path):
     """Same seed, same config: identical summary.json, also when a stage was killed half-way
-    (its directory without DONE is removed and redone, and so is every later stage)."""
+    (its directory without DONE is removed and redone, and so is every later stage), and when the stage's runs
+    go side by side (the two DPO runs in two worker processes of one thread each)."""
     out = tmp_path / "again"
     shutil.copytree(smoke_run, out)
     (out / "rm" / "DONE").unlink()  # as if killed before finishing (a late stage: redoing the chain is slow)
     (out / "rm" / "rm_a" / "model" / "model.safetensors").write_bytes(b"half")
     before = {s: (out / s / "DONE").stat().st_mtime_ns for s in ("prefs", "dpo")}
-    assert main(["run", "--config", "configs/smoke.yaml", "--out", str(out)]) == 0
+    assert main(["run", "--config", "configs/smoke.yaml", "--out", str(out), "--set", "parallel_runs=2"]) == 0
+    threads = json.loads((out / "threads.json").read_text())["torch_threads"]
+    assert json.loads((out / "threads.json").read_text())["workers"]["dpo"] == {
+        "processes": 2, "threads_each": max(1, threads // 2)}
     assert (out / "dpo" / "DONE").stat().st_mtime_ns != before["dpo"]  # downstream stages were redone
     assert (out / "prefs" / "DONE").stat().st_mtime_ns == before["prefs"]  # the finished one before it was not
     assert (out / "summary.json").read_text() == (smoke_run / "summary.json").read_text()

@@ -241,6 +241,34 @@ def test_resume_after_kill_matches_uninterrupted(base_dir, tmp_path):
         0, 3, 6, 8]
 
 
+def test_runs_side_by_side_equal_the_same_runs_in_turn(base_dir, tmp_path):
+    """``parallel_runs``: two runs in two worker processes of one thread each train exactly what they train one
+    after the other on one thread; a run that fails in a worker fails the stage with its own exception."""
+    from pipeline import parallel
+    from pipeline.run import load_config, run_stage
+    from pipeline.stages.ppo import SimulatedKill
+
+    runs = [{**TINY, "name": f"g{k}", "reward": "gold", "steps": 4, "seed": k, "eval_every": 2} for k in (0, 1)]
+    turn = _copy(base_dir, tmp_path / "turn")
+    run_stage("ppo", load_config(_write_config(turn / "cfg.yaml", runs, parallel_runs=1)), turn)
+    side = _copy(base_dir, tmp_path / "side")
+    run_stage("ppo", load_config(_write_config(side / "cfg.yaml", runs, threads=2, parallel_runs=2)), side)
+    assert json.loads((side / "threads.json").read_text())["workers"]["ppo"] == {"processes": 2, "threads_each": 1}
+    for name in ("g0", "g1"):
+        wa, wb = _weights(turn / "ppo" / name / "model"), _weights(side / "ppo" / name / "model")
+        assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+        for f in ("metrics.jsonl", "evals.jsonl"):
+            assert (turn / "ppo" / name / f).read_text() == (side / "ppo" / name / f).read_text()
+    w0, w1 = (_weights(side / "ppo" / n / "model") for n in ("g0", "g1"))
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0)  # two different runs (seeds), not one twice
+
+    cut = _copy(base_dir, tmp_path / "cut")
+    with pytest.raises(SimulatedKill, match="ppo run g1: stopped after step 2"):
+        run_stage("ppo", load_config(_write_config(cut / "cfg.yaml", [runs[0], {**runs[1], "stop_after": 2}],
+                                                   threads=2, parallel_runs=2)), cut)
+    assert not (cut / "ppo").exists() and parallel._pool is None  # stage removed, workers ended
+
+
 def _perturb_sft(run_dir: Path) -> None:
     from safetensors.torch import load_file, save_file
 

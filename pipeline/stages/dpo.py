@@ -32,6 +32,7 @@ from pipeline.config import to_dict
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
+from pipeline.parallel import map_runs
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_json, read_json, require_done
 from pipeline.stages.policy import TrackCallback, Tracker
@@ -185,7 +186,19 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         if not (out / "prefs" / spec.labeler).exists():
             raise ValueError(f"dpo.runs[{spec.name}].labeler {spec.labeler!r}: no such preference set")
     proxy_name = rc.dpo.proxy or next(iter(read_json(out / "rm" / "metrics.json")["models"]))
-    proxy = load_reward(out, proxy_name)
-    ref_cache: dict[tuple[str, int], Logprobs] = {}
-    runs = {spec.name: train_one(spec, rc, out, stage_dir / spec.name, proxy, ref_cache) for spec in rc.dpo.runs}
-    return {"proxy": proxy_name, "runs": runs}
+    from pipeline.run import run_workers, torch_threads
+
+    workers, each = run_workers(rc, out, "dpo", len(rc.dpo.runs), torch_threads(rc))
+    if workers > 1:  # the runs side by side, a process each (pipeline.parallel)
+        results = map_runs(train_alone, [(spec, rc, out, stage_dir / spec.name, proxy_name) for spec in rc.dpo.runs],
+                           workers, each)
+    else:
+        proxy = load_reward(out, proxy_name)
+        ref_cache: dict[tuple[str, int], Logprobs] = {}
+        results = [train_one(spec, rc, out, stage_dir / spec.name, proxy, ref_cache) for spec in rc.dpo.runs]
+    return {"proxy": proxy_name, "runs": {spec.name: r for spec, r in zip(rc.dpo.runs, results)}}
+
+
+def train_alone(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy_name: str) -> dict[str, Any]:
+    """``train_one`` in a worker process of its own (``pipeline.parallel``): its own proxy and reference cache."""
+    return train_one(spec, rc, out, run_dir, load_reward(out, proxy_name), {})

@@ -45,6 +45,7 @@ from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
 from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance, gae,
                              kl_k1, masked_mean, whiten)
 from pipeline.modeling import Samples, fast_path_supported, load_causal_lm, load_scalar_model, load_tokenizer, sample
+from pipeline.parallel import map_runs
 from pipeline.prm import step_stats
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import (MetricsLog, atomic_torch_save, atomic_write_json, atomic_write_text, read_json,
@@ -57,7 +58,7 @@ from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_rew
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
 
-__all__ = ["Config", "PPORun", "SimulatedKill", "advantages", "run", "run_one", "score_rollout", "update"]
+__all__ = ["Config", "PPORun", "SimulatedKill", "advantages", "run", "run_alone", "run_one", "score_rollout", "update"]
 
 if TYPE_CHECKING:
     from pipeline.run import RunConfig
@@ -395,6 +396,13 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     return result
 
 
+def run_alone(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Path) -> dict[str, Any]:
+    """``run_one`` in a worker process of its own (``pipeline.parallel``), with a one-process accelerator."""
+    from accelerate import Accelerator
+
+    return run_one(spec, rc, out, run_dir, ckpt_dir, Accelerator(cpu=True))
+
+
 def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     from accelerate import Accelerator
 
@@ -406,12 +414,17 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         require_done(out / "rm", "rm")
     if any(r.process_reward for r in cfg.runs):
         require_done(out / "prm", "prm")
-    from pipeline.run import apply_threads
+    from pipeline.run import apply_threads, run_workers
 
-    apply_threads(rc)  # also on the worker ranks, which do not go through run_stage: cores / local processes
+    threads = apply_threads(rc)  # also on the worker ranks, which do not go through run_stage: cores / local processes
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
-    results = [run_one(spec, rc, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator)
-               for spec in cfg.runs]
+    workers, each = run_workers(rc, out, "ppo", len(cfg.runs), threads)
+    if workers > 1:  # the runs side by side, a process each (pipeline.parallel)
+        results = map_runs(run_alone, [(spec, rc, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name)
+                                       for spec in cfg.runs], workers, each)
+    else:
+        results = [run_one(spec, rc, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator)
+                   for spec in cfg.runs]
     evals = {r["name"]: r.pop("evals") for r in results if r}
     if accelerator.is_main_process:
         plot_ppo(results, stage_dir / "ppo.png")

@@ -1,0 +1,89 @@
+"""A stage's independent runs side by side, each in a process of its own, on the CPU.
+
+Torch's intra-op threads buy the tiny models little: on the 2-core development machine, a 20-step PPO run of the
+main job took 29.4 s of stage time on 2 threads and 32.7 s on 1 thread beside a second such run, so two runs took
+73-94 s one after the other (2 threads) and 43-52 s side by side (1 thread each, 1.75x). ``parallel_runs: 0``
+therefore gives the runs of ``ppo`` and ``dpo`` a process each, up to one per thread the stage may use, and
+splits the threads among them; ``parallel_runs: 1`` runs them one after the other in this process.
+A run's result depends on its thread count (float rounding), not on its neighbour: a run in a worker with one
+thread equals the same run alone on one thread.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from typing import Any
+
+
+def plan(n_runs: int, threads: int, parallel_runs: int, single_process_only: bool) -> tuple[int, int]:
+    """(worker processes, torch threads each) for ``n_runs`` runs of a stage that may use ``threads`` threads.
+
+    ``parallel_runs`` 0: one worker per run, at most one per thread; N: at most N workers. 1 worker means the runs
+    go one after the other in this process with all ``threads``. ``single_process_only`` (a distributed launch,
+    where every rank takes part in every run, or a GPU, which the runs would contend for): 1 worker."""
+    if single_process_only or n_runs <= 1:
+        return 1, threads
+    workers = min(n_runs, max(1, threads)) if parallel_runs == 0 else min(n_runs, parallel_runs)
+    return (1, threads) if workers <= 1 else (workers, max(1, threads // workers))
+
+
+def _init_worker(threads: int) -> None:
+    """A worker's start: the libraries quiet, as in ``rlhf``, and its share of the threads, pinned: the load a
+    worker's neighbours put on the cores is mostly its sibling workers', which its share already leaves room for."""
+    from pipeline import threads as _threads
+    from pipeline.run import quiet_libraries
+
+    _threads.configure_openmp()
+    quiet_libraries()
+    _threads.pin(threads)
+
+
+_pool: tuple[tuple[int, int], ProcessPoolExecutor] | None = None  # earlier stages' workers, and their key
+
+
+def _workers(workers: int, threads: int) -> ProcessPoolExecutor:
+    """The pool of ``workers`` processes of ``threads`` threads each, kept from stage to stage: a spawned worker
+    spends ~11 s importing torch and transformers' modeling stack on the development machine, once per pool."""
+    global _pool
+    key = (workers, threads)
+    if _pool is not None and _pool[0] != key:
+        close()
+    if _pool is None:
+        # spawn, not fork: a forked child inherits this process's OpenMP thread pool, which it cannot use
+        _pool = (key, ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), _init_worker, (threads,)))
+        atexit.register(close)
+    return _pool[1]
+
+
+def close(terminate: bool = False) -> None:
+    """End the worker processes (at exit, if no one did before); ``terminate``: now, mid-run."""
+    global _pool
+    if _pool is None:
+        return
+    pool, _pool = _pool[1], None
+    if terminate:
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+    else:
+        pool.shutdown()
+
+
+def map_runs(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int, threads: int) -> list[Any]:
+    """``[fn(*c) for c in calls]``, in ``workers`` spawned processes of ``threads`` torch threads each; with 1
+    worker, here and now. ``fn`` must be
+    importable (a module-level function) and its arguments and result picklable. The first run that fails stops
+    the others; its exception (or ``BrokenProcessPool``, when a worker died) is raised here."""
+    if workers <= 1:
+        return [fn(*c) for c in calls]
+    pool = _workers(workers, threads)
+    try:
+        futures = [pool.submit(fn, *c) for c in calls]
+        wait(futures, return_when=FIRST_EXCEPTION)
+        return [f.result() for f in futures]
+    except BaseException:
+        close(terminate=True)
+        raise

@@ -1,0 +1,34 @@
+"""pipeline.parallel.plan: how many worker processes a stage's runs get, and how many threads each."""
+
+import pytest
+
+from pipeline.config import ConfigError
+from pipeline.parallel import plan
+
+
+def test_one_worker_per_run_at_most_one_per_thread():
+    assert plan(2, 2, 0, False) == (2, 1)  # the main job's two PPO runs on 2 cores: a core each
+    assert plan(2, 8, 0, False) == (2, 4)
+    assert plan(5, 2, 0, False) == (2, 1)
+    assert plan(3, 8, 0, False) == (3, 2)
+
+
+def test_in_turn_here_with_every_thread():
+    assert plan(1, 2, 0, False) == (1, 2)  # one run
+    assert plan(2, 1, 0, False) == (1, 1)  # one thread
+    assert plan(2, 2, 1, False) == (1, 2)  # parallel_runs: 1
+    assert plan(2, 2, 0, True) == (1, 2)  # a distributed launch or a GPU
+
+
+def test_parallel_runs_caps_the_workers_or_asks_for_more():
+    assert plan(4, 8, 2, False) == (2, 4)
+    assert plan(2, 1, 2, False) == (2, 1)  # asked for: two processes share the one thread's core
+
+
+def test_parallel_runs_is_validated_with_its_name():
+    from pipeline.run import RunConfig, load_config
+
+    with pytest.raises(ValueError, match="parallel_runs must be >= 0"):
+        RunConfig(parallel_runs=-1)
+    with pytest.raises(ConfigError, match="parallel_runs"):
+        load_config("configs/smoke.yaml", ["parallel_runs=-2"])
