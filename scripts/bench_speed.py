@@ -1,6 +1,6 @@
 """Speed benchmark (issue #11): sampler, PPO against TRL peers, pretraining FLOP/s, CPU sharing.
 
-    python scripts/bench_speed.py --out DIR [--sections sampler,ppo,flops,share,share_chain] [--json PATH]
+    python scripts/bench_speed.py --out DIR [--sections sampler,ppo,flops,share,share_chain,parallel] [--json PATH]
 
 DIR is a run directory with finished ``sft`` and ``rm`` stages (the micro SFT model and its RM). Every ratio
 is measured side by side in this one process, repetitions interleaved (ours, theirs, ours, ...) and the
@@ -19,6 +19,8 @@ Sections:
   matmul peak of the same machine;
 * ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process);
 * ``share_chain``: the whole smoke chain (``rlhf run``) alone and beside that job, per thread setting;
+* ``parallel``: the main job's two PPO and two DPO runs (shortened) one after the other against side by side in
+  worker processes (``parallel_runs``, ``pipeline/parallel.py``);
 * ``main_job``: the stage times of DIR itself (``timings.json``, its config's stages; run
   ``rlhf run --config configs/default.yaml --out DIR`` alone first) and its thread changes.
 """
@@ -26,6 +28,7 @@ Sections:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -101,8 +104,6 @@ def _ppo_dir(out: Path, work: Path) -> Path:
 def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int, eval_prompts: int,
                 ppo_epochs: int = 2, value_model: str = "separate") -> Any:
     """The run's config with one PPO run against its first RM (beta 0.05), sized for timing."""
-    import dataclasses
-
     from pipeline.evaluate import EvalConfig
     from pipeline.run import load_config
     from pipeline.rundir import read_json
@@ -357,6 +358,44 @@ def bench_share_chain(config: str, settings: list[str], reps: int) -> dict[str, 
     return result
 
 
+def bench_parallel(out: Path, ppo_steps: int, dpo_steps: int, reps: int) -> dict[str, Any]:
+    """Stage seconds (``timings.json``: worker start-up included) of the main job's two PPO runs (beta 0.05, 0.2)
+    and two DPO runs (beta 0.1, 0.3), shortened, in one ``rlhf`` process per repetition: one run after the other on
+    every thread (``parallel_runs: 1``) against side by side, a worker process each (``parallel_runs: 0``, the
+    default; the workers serve both stages), interleaved."""
+    import subprocess
+
+    import yaml
+
+    from pipeline.config import to_dict
+    from pipeline.rundir import read_json
+    from pipeline.stages.dpo import Config as DPOConfig, DPORun
+
+    rc = _ppo_config(out, 32, 16, ppo_steps, 0, 16)
+    base = rc.ppo.runs[0]
+    ppo = dataclasses.replace(rc.ppo, runs=tuple(dataclasses.replace(base, name=f"ppo_b{b}", kl_coef=b)
+                                                 for b in (0.05, 0.2)))
+    dpo = DPOConfig(proxy=base.reward, runs=tuple(DPORun(name=f"dpo_b{b}", beta=b, n_pairs=4000, steps=dpo_steps,
+                                                         eval_every=dpo_steps) for b in (0.1, 0.3)))
+    rc = dataclasses.replace(rc, stages=("ppo", "dpo"), ppo=ppo, dpo=dpo)
+    work = _ppo_dir(out, out.parent / f".bench_parallel_{out.name}")
+    (work / "slice.yaml").write_text(yaml.safe_dump(to_dict(rc)))
+    times: dict[str, list[dict[str, float]]] = {"in_turn": [], "side_by_side": []}
+    for rep in range(reps):
+        for setting, value in (("in_turn", 1), ("side_by_side", 0)):
+            (work / "timings.json").unlink(missing_ok=True)
+            subprocess.run([sys.executable, "-m", "pipeline", "run", "--config", str(work / "slice.yaml"), "--out",
+                            str(work), "--force", "--set", f"parallel_runs={value}"], check=True, cwd=REPO,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            t = read_json(work / "timings.json")
+            times[setting].append({"ppo": t["ppo"], "dpo": t["dpo"]})
+            print(f"parallel rep {rep} {setting}: ppo {t['ppo']:.1f} s, dpo {t['dpo']:.1f} s", flush=True)
+    med = {k: {s: statistics.median(r[s] for r in v) for s in ("ppo", "dpo")} for k, v in times.items()}
+    return {"ppo_steps": ppo_steps, "dpo_steps": dpo_steps, "reps": reps, "stage_s": times, "median_s": med,
+            "workers": read_json(work / "threads.json").get("workers", {}),
+            "speedup": {s: med["in_turn"][s] / med["side_by_side"][s] for s in ("ppo", "dpo")}}
+
+
 def bench_main_job(out: Path) -> dict[str, Any]:
     """The stage seconds of the run directory ``out`` (what ``rlhf run`` wrote to ``timings.json``), their sum, and
     the thread changes its governor made (``threads.json``: beside another job a run's times are not alone)."""
@@ -379,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="run directory with finished sft and rm stages")
     p.add_argument("--json", default=None, help="output file (default: DIR/bench_speed.json)")
-    p.add_argument("--sections", default="sampler,ppo,flops,share,share_chain,main_job")
+    p.add_argument("--sections", default="sampler,ppo,flops,share,share_chain,parallel,main_job")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: the cores this process may use)")
     p.add_argument("--batches", default="32,64,256", help="sampler batch sizes")
     p.add_argument("--new-tokens", type=int, default=48, help="sampler response length limit")
@@ -395,6 +434,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--share-reps", type=int, default=2, help="alone/beside pairs per setting (median)")
     p.add_argument("--chain-config", default="configs/smoke.yaml", help="the chain of the share_chain section")
     p.add_argument("--chain-settings", default="auto,2-passive,1")
+    p.add_argument("--parallel-ppo-steps", type=int, default=30, help="steps of each PPO run (parallel section)")
+    p.add_argument("--parallel-dpo-steps", type=int, default=50, help="steps of each DPO run (parallel section)")
     args = p.parse_args(argv)
 
     from pipeline.run import quiet_libraries
@@ -429,6 +470,9 @@ def main(argv: list[str] | None = None) -> int:
         _write(path, data)
     if "share_chain" in sections:
         data["share_chain"] = bench_share_chain(args.chain_config, args.chain_settings.split(","), args.share_reps)
+        _write(path, data)
+    if "parallel" in sections:
+        data["parallel"] = bench_parallel(out, args.parallel_ppo_steps, args.parallel_dpo_steps, args.share_reps)
         _write(path, data)
     if "main_job" in sections:
         data["main_job"] = bench_main_job(out)
