@@ -11,7 +11,8 @@ training, the implicit reward margin beta * h on a fixed subset of the training 
 computed with ``pipeline.losses.dpo_loss`` (a check on TRL that does not use its own logs).
 Evaluations use the one policy evaluation config of every policy stage
 (``pipeline.evaluate.policy_eval_config``; ``dpo.eval_n_prompts`` may only narrow its prompt count). A run with
-``loss: ipo`` is the method ``ipo`` on the frontier and in the verdicts, ``sigmoid`` the method ``dpo``.
+``loss: ipo`` is the method ``ipo`` on the frontier and in the verdicts, ``sigmoid`` the method ``dpo``. On a CPU
+the runs go side by side, a worker process each (``parallel_runs``, ``pipeline.parallel``).
 
 Writes ``DIR/dpo/<name>/`` with ``model/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``,
 ``samples.jsonl`` and ``eval_prompts.jsonl`` (the report's per-prompt rows).

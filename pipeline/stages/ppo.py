@@ -20,7 +20,8 @@ states; ``pipeline.stages.ppo_model``). Each step:
 Every ``eval_every`` steps the harness measures gold, proxy, KL to SFT, sycophancy, harmful
 compliance and length on held-out prompts. Checkpoints (policy, value, optimizer, KL coefficient,
 RNG states, logs) go to ``DIR/ppo.ckpt/<name>/``, outside the stage directory, which a restart
-removes; a killed run resumes from there and the folder is deleted when the stage finishes.
+removes; a killed run resumes from there and the folder is deleted when the stage finishes. On a CPU the runs go
+side by side, a worker process each (``parallel_runs``, ``pipeline.parallel``).
 
 Writes ``DIR/ppo/<name>/`` (``model/``, ``value/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``,
 ``samples.jsonl``), ``DIR/ppo/report.md`` + ``ppo.png``, and ``DIR/results.json`` key ``ppo``.
