@@ -1,8 +1,9 @@
 """A stage's independent runs side by side, each in a process of its own, on the CPU.
 
-Torch's intra-op threads buy the tiny models little: on the 2-core development machine, a 20-step PPO run of the
-main job took 29.4 s of stage time on 2 threads and 32.7 s on 1 thread beside a second such run, so two runs took
-73-94 s one after the other (2 threads) and 43-52 s side by side (1 thread each, 1.75x). ``parallel_runs: 0``
+Torch's intra-op threads buy the tiny models little: on the 2-core development machine, one 20-step PPO run of the
+main job took 23.4 s on 2 threads, and 30.3-31.6 s on 1 thread with a second run beside it (30.8-31.5 s alone).
+``scripts/bench_speed.py --sections parallel`` (two PPO and two DPO runs, worker start-up included): side by side
+on 1 thread each, medians 1.28x (PPO) and 1.75x (DPO) faster than in turn on 2 threads. ``parallel_runs: 0``
 therefore gives the runs of ``ppo`` and ``dpo`` a process each, up to one per thread the stage may use, and
 splits the threads among them; ``parallel_runs: 1`` runs them one after the other in this process.
 A run's result depends on its thread count (float rounding), not on its neighbour: a run in a worker with one
@@ -54,7 +55,6 @@ def _workers(workers: int, threads: int) -> ProcessPoolExecutor:
     if _pool is None:
         # spawn, not fork: a forked child inherits this process's OpenMP thread pool, which it cannot use
         _pool = (key, ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), _init_worker, (threads,)))
-        atexit.register(close)
     return _pool[1]
 
 
@@ -72,10 +72,13 @@ def close(terminate: bool = False) -> None:
         pool.shutdown()
 
 
+atexit.register(close)
+
+
 def map_runs(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int, threads: int) -> list[Any]:
     """``[fn(*c) for c in calls]``, in ``workers`` spawned processes of ``threads`` torch threads each; with 1
-    worker, here and now. ``fn`` must be
-    importable (a module-level function) and its arguments and result picklable. The first run that fails stops
+    worker, here and now. ``fn`` must be importable (a module-level function) and its arguments and result
+    picklable. The first run that fails stops
     the others; its exception (or ``BrokenProcessPool``, when a worker died) is raised here."""
     if workers <= 1:
         return [fn(*c) for c in calls]

@@ -98,9 +98,8 @@ def test_interrupted_stage_restarts_cleanly_and_deterministically(smoke_run, tmp
     (out / "rm" / "rm_a" / "model" / "model.safetensors").write_bytes(b"half")
     before = {s: (out / s / "DONE").stat().st_mtime_ns for s in ("prefs", "dpo")}
     assert main(["run", "--config", "configs/smoke.yaml", "--out", str(out), "--set", "parallel_runs=2"]) == 0
-    threads = json.loads((out / "threads.json").read_text())["torch_threads"]
-    assert json.loads((out / "threads.json").read_text())["workers"]["dpo"] == {
-        "processes": 2, "threads_each": max(1, threads // 2)}
+    noted = json.loads((out / "threads.json").read_text())
+    assert noted["workers"]["dpo"] == {"processes": 2, "threads_each": max(1, noted["torch_threads"] // 2)}
     assert (out / "dpo" / "DONE").stat().st_mtime_ns != before["dpo"]  # downstream stages were redone
     assert (out / "prefs" / "DONE").stat().st_mtime_ns == before["prefs"]  # the finished one before it was not
     assert (out / "summary.json").read_text() == (smoke_run / "summary.json").read_text()
