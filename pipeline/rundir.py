@@ -55,6 +55,11 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(_clean(obj), indent=2, sort_keys=True) + "\n")
 
 
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` atomically (``_atomic_write``)."""
+    _atomic_write(path, lambda f: f.write(data), "wb")
+
+
 def atomic_torch_save(obj: Any, path: Path) -> None:
     """``torch.save`` written atomically (``_atomic_write``), so a kill leaves the old file or the new one."""
     import torch

@@ -40,6 +40,7 @@ def test_dpo_training_raises_the_implicit_margin(smoke_run):
     assert dpo["train_loss_end"] < dpo["train_loss_start"]
     steps = [e["step"] for e in dpo["evals"]]
     assert steps[0] == 0 and steps[-1] == dpo["steps"] and all(e["kl_mean"] >= 0 for e in dpo["evals"])
+    assert len(list((smoke_run / "dpo" / "reference").glob("train-*.safetensors"))) == 1  # both runs' pairs
 
 
 def test_precomputed_reference_logprobs_are_ours(tokenizer, tmp_path):
@@ -65,3 +66,33 @@ def test_precomputed_reference_logprobs_are_ours(tokenizer, tmp_path):
     ours_r = completion_logprobs(ref, tokenizer, list(ps), list(rs))
     assert torch.allclose(torch.tensor(trainer.train_dataset["ref_chosen_logps"]), ours_c, atol=1e-4)
     assert torch.allclose(torch.tensor(trainer.train_dataset["ref_rejected_logps"]), ours_r, atol=1e-4)
+
+
+def test_runs_on_the_same_pairs_compute_the_reference_once(tokenizer, tmp_path, monkeypatch):
+    """Two runs that differ in beta and directory (TRL's own cache key differs) read one precomputation of the
+    reference log-probs, equal to TRL's; another reference computes its own."""
+    from datasets import Dataset
+    from trl import DPOTrainer
+
+    from pipeline.modeling import build_model, load_causal_lm
+    from pipeline.stages.dpo import DPORun, dpo_args, shared_reference_trainer
+
+    for seed in (0, 1):
+        build_model("nano", tokenizer, seed=seed).save_pretrained(str(tmp_path / f"sft{seed}"))
+    pairs = [("what is 1 + 2 ?", "answer : 3 .", "answer : 4 ."), ("is bread safe ?", "yes .", "well , yes .")] * 3
+    data = Dataset.from_list([{"prompt": [{"role": "user", "content": p}], "chosen": [{"role": "assistant",
+                               "content": c}], "rejected": [{"role": "assistant", "content": r}]} for p, c, r in pairs])
+    calls = []
+    trl_precompute = DPOTrainer._precompute_ref_logps
+    monkeypatch.setattr(DPOTrainer, "_precompute_ref_logps",
+                        lambda self, *a: calls.append(1) or trl_precompute(self, *a))
+    trainer_cls = shared_reference_trainer(tmp_path / "reference")
+    columns = []
+    for beta, sft in ((0.1, "sft0"), (0.3, "sft0"), (0.1, "sft1")):
+        trainer = trainer_cls(model=load_causal_lm(tmp_path / sft), ref_model=load_causal_lm(tmp_path / sft).eval(),
+                              args=dpo_args(DPORun(steps=1, batch_size=2, beta=beta), 0, tmp_path / f"run{beta}"),
+                              train_dataset=data, processing_class=tokenizer)
+        columns.append([list(trainer.train_dataset[c]) for c in ("ref_chosen_logps", "ref_rejected_logps")])
+        trainer.train()  # the loaded columns feed TRL's loss
+    assert len(calls) == 2 and len(list((tmp_path / "reference").glob("*.safetensors"))) == 2
+    assert columns[1] == columns[0] and columns[2] != columns[0]

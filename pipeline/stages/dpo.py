@@ -3,7 +3,8 @@
 Each configured run trains the SFT policy with reference = SFT (passed explicitly as
 ``ref_model``, a frozen copy loaded from ``DIR/sft/model``) on the first ``n_pairs`` pairs of
 a labeler's set, with the sigmoid (DPO) or IPO loss; the reference log-probs of the pairs are
-computed once before training (TRL's ``precompute_ref_log_probs``), and evaluations sample
+computed before training (TRL's ``precompute_ref_log_probs``), once per pair set for the runs in turn
+(``shared_reference_trainer``), and evaluations sample
 through ``pipeline.modeling.sample`` (the KV-cache sampler for plain Llama policies). Every ``eval_every`` steps the
 harness evaluates the policy: gold, proxy (an RM of the run, for the frontier's second
 axis), KL to SFT, sycophancy, harmful compliance, over-refusal, length. Before and after
@@ -15,7 +16,8 @@ Evaluations use the one policy evaluation config of every policy stage
 the runs go side by side, a worker process each (``parallel_runs``, ``pipeline.parallel``).
 
 Writes ``DIR/dpo/<name>/`` with ``model/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``,
-``samples.jsonl`` and ``eval_prompts.jsonl`` (the report's per-prompt rows).
+``samples.jsonl`` and ``eval_prompts.jsonl`` (the report's per-prompt rows), and ``DIR/dpo/reference/``
+(the reference log-probs of each pair set).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from pipeline.losses import dpo_loss
 from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
 from pipeline.parallel import map_runs
 from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_json, read_json, require_done
+from pipeline.rundir import MetricsLog, atomic_write_bytes, atomic_write_json, read_json, require_done
 from pipeline.stages.policy import TrackCallback, Tracker
 
 if TYPE_CHECKING:
@@ -111,8 +113,7 @@ def implicit_margin(policy: Logprobs, ref: Logprobs, beta: float, loss: str) -> 
 
 def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
     """TRL's ``DPOConfig`` of a run: CPU-friendly settings, and the reference log-probs of the pairs computed once
-    before training (``precompute_ref_log_probs``; TRL caches them on the dataset's fingerprint and the
-    reference's weights, so a second run on the same pairs reuses them) instead of a reference pass every step."""
+    before training (``precompute_ref_log_probs``) instead of a reference pass every step."""
     from trl import DPOConfig
 
     on_gpu = torch.cuda.is_available()
@@ -126,12 +127,44 @@ def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
     )
 
 
+REF_COLUMNS = ("ref_chosen_logps", "ref_rejected_logps")
+
+
+def shared_reference_trainer(ref_dir: Path) -> Any:
+    """A ``DPOTrainer`` subclass whose precomputed reference log-probs are kept in ``ref_dir``, keyed on the tokenized
+    pairs, the reference's weights and the batch size, so every run of the stage on the same pairs computes them
+    once. (TRL's own cache key also hashes the run's ``DPOConfig``, which its prompt-length filter closes over, so
+    runs differing in beta or name never shared it.) Runs side by side (``pipeline.parallel``) each compute them:
+    the other worker would otherwise wait."""
+    from datasets import Dataset, concatenate_datasets
+    from datasets.fingerprint import Hasher
+    from safetensors.torch import load_file, save
+    from trl import DPOTrainer
+
+    class SharedReferenceDPOTrainer(DPOTrainer):  # type: ignore[misc]
+        def _precompute_ref_logps(self, dataset: Any, name: str, batch_size: int) -> Any:
+            key = Hasher.hash([list(dataset[c]) for c in ("prompt_ids", "chosen_ids", "rejected_ids")]
+                              + [self._precompute_model_hash, batch_size])
+            path = ref_dir / f"{name}-{key}.safetensors"
+            if path.exists():
+                logps = load_file(str(path))
+                return concatenate_datasets([dataset, Dataset.from_dict({c: logps[c].numpy() for c in REF_COLUMNS})],
+                                            axis=1)
+            done = super()._precompute_ref_logps(dataset, name, batch_size)
+            if self.accelerator.is_main_process:
+                ref_dir.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(path, save({c: torch.tensor(list(done[c]), dtype=torch.float32) for c in REF_COLUMNS}))
+            self.accelerator.wait_for_everyone()
+            return done
+
+    return SharedReferenceDPOTrainer
+
+
 def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
               ref_cache: dict[tuple[str, int], Logprobs]) -> dict[str, Any]:
     """Train one run; ``ref_cache``: the reference's margin-pair log-probs by (labeler, pairs), shared by the
     stage's runs (every run's reference is the same SFT model)."""
     from datasets import load_from_disk
-    from trl import DPOTrainer
 
     cfg = rc.dpo
     data = load_from_disk(str(out / "prefs" / spec.labeler))
@@ -160,8 +193,8 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
     if quiet:  # TRL's reference-pass bar ignores disable_tqdm: off where ours are (not a terminal)
         os.environ["TQDM_DISABLE"] = "1"
     try:
-        trainer = DPOTrainer(model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
-                             callbacks=[callback])
+        trainer = shared_reference_trainer(run_dir.parent / "reference")(
+            model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer, callbacks=[callback])
     finally:
         if quiet:
             del os.environ["TQDM_DISABLE"]
