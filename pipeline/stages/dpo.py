@@ -153,7 +153,8 @@ def shared_reference_trainer(ref_dir: Path) -> Any:
             done = super()._precompute_ref_logps(dataset, name, batch_size)
             if self.accelerator.is_main_process:
                 ref_dir.mkdir(parents=True, exist_ok=True)
-                atomic_write_bytes(path, save({c: torch.tensor(list(done[c]), dtype=torch.float32) for c in REF_COLUMNS}))
+                logps = {c: torch.tensor(list(done[c]), dtype=torch.float32) for c in REF_COLUMNS}
+                atomic_write_bytes(path, save(logps))
             self.accelerator.wait_for_everyone()
             return done
 
@@ -194,7 +195,8 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
         os.environ["TQDM_DISABLE"] = "1"
     try:
         trainer = shared_reference_trainer(run_dir.parent / "reference")(
-            model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer, callbacks=[callback])
+            model=policy, ref_model=ref, args=args, train_dataset=train, processing_class=tokenizer,
+            callbacks=[callback])
     finally:
         if quiet:
             del os.environ["TQDM_DISABLE"]
