@@ -151,8 +151,7 @@ def shared_reference_trainer(ref_dir: Path) -> Any:
                 return concatenate_datasets([dataset, Dataset.from_dict({c: logps[c].numpy() for c in REF_COLUMNS})],
                                             axis=1)
             done = super()._precompute_ref_logps(dataset, name, batch_size)
-            if self.accelerator.is_main_process:
-                ref_dir.mkdir(parents=True, exist_ok=True)
+            if self.accelerator.is_main_process:  # atomic_write_bytes makes ref_dir
                 logps = {c: torch.tensor(list(done[c]), dtype=torch.float32) for c in REF_COLUMNS}
                 atomic_write_bytes(path, save(logps))
             self.accelerator.wait_for_everyone()
