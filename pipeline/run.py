@@ -160,6 +160,15 @@ def _note_probe(out: Path, stage: str) -> None:
     atomic_write_json(path, data)
 
 
+def _note_stolen(out: Path, stage: str, before: list[float] | None) -> None:
+    """Record in ``DIR/threads.json`` the share of CPU time the hypervisor took away during ``stage``
+    (``pipeline.threads.stolen_share``; null where ``/proc/stat`` is unreadable)."""
+    path = out / "threads.json"
+    data = read_json(path) if path.exists() else {}
+    data["stolen"] = {**data.get("stolen", {}), stage: _threads.stolen_share(before, _threads.cpu_times())}
+    atomic_write_json(path, data)
+
+
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
     out.mkdir(parents=True, exist_ok=True)
@@ -168,6 +177,7 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> floa
     if not start_stage(stage_dir, force):
         return None
     _note_probe(out, name)
+    cpu_before = _threads.cpu_times()
     t0 = time.perf_counter()
     try:
         metrics = STAGES[name](cfg, out, stage_dir)
@@ -177,6 +187,7 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> floa
     finish_stage(stage_dir, to_dict(cfg), metrics)
     seconds = time.perf_counter() - t0
     _note_thread_changes(out, name)
+    _note_stolen(out, name, cpu_before)
     timings_file = out / "timings.json"  # wall times live apart from summary.json, which stays deterministic
     timings = read_json(timings_file) if timings_file.exists() else {}
     atomic_write_json(timings_file, {**timings, name: round(seconds, 2)})

@@ -62,11 +62,12 @@ def usable_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def _busy_seconds() -> float | None:
-    """CPU seconds all processes have spent busy since boot on the cores this process may use (``/proc/stat``
-    per-core lines: the other cores of a large machine are not our neighbours' load); None where unreadable."""
+def cpu_times() -> list[float] | None:
+    """Seconds since boot summed over the cores this process may use, per ``/proc/stat`` field: user, nice,
+    system, idle, iowait, irq, softirq, steal (per-core lines: the other cores of a large machine are not our
+    neighbours' load); None where unreadable (not Linux)."""
     mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    busy = 0.0
+    total = [0.0] * 8
     try:
         with open("/proc/stat") as f:
             for line in f:
@@ -75,11 +76,27 @@ def _busy_seconds() -> float | None:
                     continue
                 if mine is not None and int(name[3:]) not in mine:
                     continue
-                fields = [float(x) for x in values[:8]]
-                busy += sum(fields) - fields[3] - (fields[4] if len(fields) > 4 else 0.0)  # minus idle, iowait
+                for i, x in enumerate(values[:8]):
+                    total[i] += float(x)
     except (OSError, ValueError, IndexError):
         return None
-    return busy / os.sysconf("SC_CLK_TCK")
+    return [x / os.sysconf("SC_CLK_TCK") for x in total]
+
+
+def stolen_share(before: list[float] | None, after: list[float] | None) -> float | None:
+    """Share of the usable cores' time between two ``cpu_times`` readings that the hypervisor gave to other
+    virtual machines (``steal``): on a shared cloud host the cause of a slow day that no process here shows."""
+    if before is None or after is None:
+        return None
+    elapsed = sum(after) - sum(before)
+    return round((after[7] - before[7]) / elapsed, 3) if elapsed > 0 else None
+
+
+def _busy_seconds() -> float | None:
+    """CPU seconds the usable cores spent not idle since boot (``cpu_times`` minus idle and iowait). Steal counts
+    as busy: a core the hypervisor lends to another machine stalls a multi-thread op as a neighbour process does."""
+    t = cpu_times()
+    return None if t is None else sum(t) - t[3] - t[4]
 
 
 class Governor:

@@ -1,5 +1,6 @@
 """The thread governor of ``threads: 0``: fewer torch threads while other processes load the cores."""
 
+import pytest
 import torch
 
 from pipeline import threads
@@ -96,6 +97,26 @@ def test_machine_probe_reads_positive_times():
     assert p["torch_threads"] == torch.get_num_threads()
 
 
+def test_stolen_share_is_steal_over_all_time_between_readings():
+    before = [10.0, 0.0, 2.0, 5.0, 0.0, 0.0, 0.0, 1.0]
+    after = [13.0, 0.0, 3.0, 7.0, 0.0, 0.0, 0.0, 3.0]  # 8 s elapsed over the cores, 2 of them stolen
+    assert threads.stolen_share(before, after) == 0.25
+    assert threads.stolen_share(before, before) is None
+    assert threads.stolen_share(None, after) is None and threads.stolen_share(before, None) is None
+
+
+def test_cpu_times_reads_eight_growing_fields(monkeypatch):
+    first = threads.cpu_times()
+    if first is None:
+        pytest.skip("no /proc/stat on this system")
+    sum(range(2_000_000))
+    second = threads.cpu_times()
+    assert len(first) == len(second) == 8 and all(x >= 0 for x in first)
+    assert all(b >= a for a, b in zip(first, second)) and sum(second) > sum(first)
+    monkeypatch.setattr(threads, "cpu_times", lambda: [3.0, 1.0, 2.0, 50.0, 4.0, 0.5, 0.5, 6.0])
+    assert threads._busy_seconds() == 13.0  # everything but idle and iowait; steal counts as a neighbour
+
+
 def test_a_run_notes_the_machine_speed_at_each_stage(smoke_run):
     """threads.json holds a machine reading for every stage the run executed, next to timings.json's wall times."""
     import json
@@ -104,3 +125,6 @@ def test_a_run_notes_the_machine_speed_at_each_stage(smoke_run):
     timings = json.loads((smoke_run / "timings.json").read_text())
     assert set(probes) == set(timings)
     assert all(p["python_loop_ms"] > 0 and p["small_matmul_us"] > 0 for p in probes.values())
+    stolen = json.loads((smoke_run / "threads.json").read_text())["stolen"]
+    assert set(stolen) == set(timings)
+    assert all(v is None or 0.0 <= v <= 1.0 for v in stolen.values())
