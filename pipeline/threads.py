@@ -93,10 +93,13 @@ def stolen_share(before: list[float] | None, after: list[float] | None) -> float
 
 
 def _busy_seconds() -> float | None:
-    """CPU seconds the usable cores spent not idle since boot (``cpu_times`` minus idle and iowait). Steal counts
-    as busy: a core the hypervisor lends to another machine stalls a multi-thread op as a neighbour process does."""
+    """CPU seconds the usable cores spent running processes of this machine since boot (``cpu_times``: user,
+    nice, system, irq, softirq). Steal is left out: it is no process here that fewer threads would make room for.
+    Counted as load, it moved a run alone between 1 and 2 threads 150 times in one stage (the 2-core development
+    machine, 27% of its time stolen: 0.75-1.2 cores of "other load" read at 2 threads, mostly 0.1-0.3 right
+    after the drop to 1), and float rounding with the count."""
     t = cpu_times()
-    return None if t is None else sum(t) - t[3] - t[4]
+    return None if t is None else t[0] + t[1] + t[2] + t[5] + t[6]
 
 
 class Governor:

@@ -114,7 +114,7 @@ def test_cpu_times_reads_eight_growing_fields(monkeypatch):
     assert len(first) == len(second) == 8 and all(x >= 0 for x in first)
     assert all(b >= a for a, b in zip(first, second)) and sum(second) > sum(first)
     monkeypatch.setattr(threads, "cpu_times", lambda: [3.0, 1.0, 2.0, 50.0, 4.0, 0.5, 0.5, 6.0])
-    assert threads._busy_seconds() == 13.0  # everything but idle and iowait; steal counts as a neighbour
+    assert threads._busy_seconds() == 7.0  # user, nice, system, irq, softirq: no idle, iowait or steal
 
 
 def test_a_run_notes_the_machine_speed_at_each_stage(smoke_run):
