@@ -85,7 +85,7 @@ def cpu_times() -> list[float] | None:
 
 def stolen_share(before: list[float] | None, after: list[float] | None) -> float | None:
     """Share of the usable cores' time between two ``cpu_times`` readings that the hypervisor gave to other
-    virtual machines (``steal``): on a shared cloud host the cause of a slow day that no process here shows."""
+    virtual machines (``steal``): on a shared cloud host, one cause of a slow run that no process here shows."""
     if before is None or after is None:
         return None
     elapsed = sum(after) - sum(before)
@@ -95,7 +95,7 @@ def stolen_share(before: list[float] | None, after: list[float] | None) -> float
 def _busy_seconds() -> float | None:
     """CPU seconds the usable cores spent running processes of this machine since boot (``cpu_times``: user,
     nice, system, irq, softirq). Steal is left out: it is no process here that fewer threads would make room for.
-    Counted as load, it moved a run alone between 1 and 2 threads 150 times in one stage (the 2-core development
+    Counted as load, it moved a run alone between 1 and 2 threads 142 times in one stage (the 2-core development
     machine, 27% of its time stolen: 0.75-1.2 cores of "other load" read at 2 threads, mostly 0.1-0.3 right
     after the drop to 1), and float rounding with the count."""
     t = cpu_times()
