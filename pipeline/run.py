@@ -143,30 +143,28 @@ def run_workers(cfg: RunConfig, out: Path, stage: str, n_runs: int, threads: int
 def _note_thread_changes(out: Path, stage: str) -> None:
     """Record in ``DIR/threads.json`` how the governor changed the thread count during ``stage``."""
     gov = _threads.governor()
+    if gov is not None and (out / "threads.json").exists():
+        _note_stage(out, "changes", stage, gov.changes[gov.mark:])
+
+
+def _note_stage(out: Path, key: str, stage: str, value: Any) -> None:
+    """Set ``DIR/threads.json``'s ``key`` entry of ``stage`` to ``value``."""
     path = out / "threads.json"
-    if gov is None or not path.exists():
-        return
-    data = read_json(path)
-    data["changes"] = {**data.get("changes", {}), stage: gov.changes[gov.mark:]}
+    data = read_json(path) if path.exists() else {}
+    data[key] = {**data.get(key, {}), stage: value}
     atomic_write_json(path, data)
 
 
 def _note_probe(out: Path, stage: str) -> None:
     """Record in ``DIR/threads.json`` how fast the machine ran as ``stage`` began (``pipeline.threads.machine_probe``):
     the stage's wall time in ``timings.json`` means little without it on a shared or throttled machine."""
-    path = out / "threads.json"
-    data = read_json(path) if path.exists() else {}
-    data["probes"] = {**data.get("probes", {}), stage: _threads.machine_probe()}
-    atomic_write_json(path, data)
+    _note_stage(out, "probes", stage, _threads.machine_probe())
 
 
 def _note_stolen(out: Path, stage: str, before: list[float] | None) -> None:
     """Record in ``DIR/threads.json`` the share of CPU time the hypervisor took away during ``stage``
     (``pipeline.threads.stolen_share``; null where ``/proc/stat`` is unreadable)."""
-    path = out / "threads.json"
-    data = read_json(path) if path.exists() else {}
-    data["stolen"] = {**data.get("stolen", {}), stage: _threads.stolen_share(before, _threads.cpu_times())}
-    atomic_write_json(path, data)
+    _note_stage(out, "stolen", stage, _threads.stolen_share(before, _threads.cpu_times()))
 
 
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
