@@ -12,13 +12,13 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
-if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
-    # In-process runs (``threads: 0``) take this worker's share of the cores, not all of them: a fixed thread count,
-    # so the workers neither slow each other down nor change each other's float rounding.
-    from pipeline import threads as _threads
+# In-process runs (``threads: 0``) take one core, not all of them, under pytest-xdist or not: a fixed thread count,
+# so that workers neither slow each other down nor change each other's float rounding, and so that a run's
+# summary does not depend on how many workers ran it (the restart test compares an in-process run with one whose
+# DPO runs go to two worker processes of one thread each).
+from pipeline import threads as _threads  # noqa: E402
 
-    _share = max(1, _threads.usable_cores() // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
-    _threads.usable_cores = lambda: _share
+_threads.usable_cores = lambda: 1
 
 
 def pytest_collection_modifyitems(config, items):

@@ -163,7 +163,7 @@ def mce_irl(
     backup: Backup = "mce",
     theta0: np.ndarray | None = None,
     iters: int = 200,
-    gtol: float = 1e-9,
+    gtol: float = 3e-8,
     memory: int = 10,
 ) -> MCEResult:
     """Maximum causal entropy IRL (Ziebart, Bagnell & Dey 2010) for a state reward ``phi theta``.
@@ -175,7 +175,10 @@ def mce_irl(
     ``mu_E - mu_theta``, ``mu = sum_s d(s) phi(s)`` and ``d`` the :func:`state_visits` of
     each side (terminal arrivals counted on both).  No ``(1 - gamma)`` factor: any
     ``gamma`` in [0, 1] works.  Minimised by L-BFGS (Nocedal 1980) with a backtracking
-    line search that also backs off where soft VI diverges (``gamma = 1``).
+    line search that also backs off where soft VI diverges (``gamma = 1``).  Converged means
+    ``max |gradient| < gtol``; soft VI stops at value changes of 1e-10, which bounds how exact the
+    gradient is, and a ``gtol`` of 1e-9 sat under that floor on one machine (200 iterations crawling
+    at 1e-8 on rounding), hence 3e-8.
 
     ``backup="maxent2008"`` fits Ziebart et al. (2008), ``P(xi) ~ exp(theta^T f_xi) prod P``,
     by exact maximum likelihood: ``mu_theta`` is then taken in the tilted dynamics
