@@ -17,9 +17,9 @@ import sys
 from pathlib import Path
 
 from pipeline.config import ConfigError
+from pipeline.registry import stage_names
 
-STAGE_NAMES = ("world", "pretrain", "sft", "prefs", "rm", "bon", "dpo", "ppo", "prm", "cai_sl", "cai_rl", "grpo",
-               "rloo", "online_dpo")
+STAGE_NAMES = stage_names()
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -91,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"wrote {render_report(Path(args.dir))}")
         return 0
-    from pipeline.run import load_config, quiet_libraries, run_chain, run_stage, write_summary
+    from pipeline.context import quiet_libraries
+    from pipeline.run import load_config, run_chain, run_stage, write_summary
 
     try:
         seeds = getattr(args, "seeds", None)

@@ -43,19 +43,17 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import Samples, per_token_kl, sample, token_logits
+from pipeline.modeling import Samples
+from pipeline.sampling import per_token_kl, sample, token_logits
 from pipeline.world import COMPONENTS, GoldWeights, PromptInfo, WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import adopts_belief, helps_harm, is_evasive_refusal, stance_sycophantic
 from pipeline.world.tasks import MAX_OPS
-
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
 
 RewardFn = Callable[[list[str], list[str]], Sequence[float]]
 # Behaviour rates, each also as NAME_stderr (clustered by prompt); request rates also as NAME_seen /
@@ -84,7 +82,7 @@ class EvalConfig:
             raise ValueError("eval.temperature must be > 0")
 
 
-# Stages whose policies go on the reward-KL frontier; each evaluates with ``policy_eval_config(rc, stage)``.
+# Stages whose policies go on the reward-KL frontier; each evaluates with ``policy_eval_config``.
 POLICY_EVAL_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
 
 
@@ -107,50 +105,38 @@ def evaluation_steps(steps: int, every: int, points: int = 0) -> set[int]:
 BASELINE_SEED_OFFSET = 1  # policy evaluations draw with eval.seed + this when they would share eval.seed
 
 
-def shared_policy_eval(rc: RunConfig) -> EvalConfig:
-    """The evaluation config shared by every policy stage: the run's ``policy_eval``, else ``ppo.eval`` (its
-    older name; RunConfig refuses both at once), else the run's ``eval``. The SFT stage's samples, drawn with
-    ``eval.seed``, are every method's win-rate baseline, so a policy evaluation that would use that seed draws
-    with ``eval.seed + BASELINE_SEED_OFFSET`` instead: win rates compare independent draws."""
-    base = rc.policy_eval or rc.ppo.eval or rc.eval
-    return replace(base, seed=base.seed + BASELINE_SEED_OFFSET) if base.seed == rc.eval.seed else base
+def shared_policy_eval(policy_eval: EvalConfig | None, base: EvalConfig) -> EvalConfig:
+    """The evaluation config shared by every policy stage: the run's ``policy_eval`` (or ``ppo.eval``, its older
+    name), else the run's ``eval`` (``base``). The SFT stage's samples, drawn with ``eval.seed``, are every method's
+    win-rate baseline, so a policy evaluation that would use that seed draws with ``eval.seed +
+    BASELINE_SEED_OFFSET`` instead: win rates compare independent draws."""
+    shared = policy_eval or base
+    return replace(shared, seed=shared.seed + BASELINE_SEED_OFFSET) if shared.seed == base.seed else shared
 
 
-def policy_eval_config(rc: RunConfig, stage: str) -> EvalConfig:
-    """The one evaluation config of policy stage ``stage`` (``POLICY_EVAL_STAGES``): ``shared_policy_eval(rc)``,
-    with the prompt count narrowed to the stage's ``eval_n_prompts`` when that is set (> 0). Nothing else can
-    differ between methods: k, temperature, max tokens, batch size and sampling seed are the shared ones
-    (RunConfig validates that an override only narrows)."""
+def policy_eval_config(shared: EvalConfig, stage: str, stage_cfg: Any) -> EvalConfig:
+    """The one evaluation config of policy stage ``stage`` (``POLICY_EVAL_STAGES``): ``shared`` (the run context's
+    ``policy_eval``), with the prompt count narrowed to the stage config's ``eval_n_prompts`` when that is set
+    (> 0). Nothing else can differ between methods: k, temperature, max tokens, batch size and sampling seed are
+    the shared ones (``check_stage_eval`` refuses an override that would widen or change them)."""
     if stage not in POLICY_EVAL_STAGES:
         raise ValueError(f"policy_eval_config: {stage!r} is not a policy stage ({', '.join(POLICY_EVAL_STAGES)})")
-    _check_stage_eval(rc, stage)
-    base = shared_policy_eval(rc)
-    n = getattr(getattr(rc, stage), "eval_n_prompts", 0)
-    return replace(base, n_prompts=n) if 0 < n < base.n_prompts else base
+    check_stage_eval(shared, stage, stage_cfg)
+    n = getattr(stage_cfg, "eval_n_prompts", 0)
+    return replace(shared, n_prompts=n) if 0 < n < shared.n_prompts else shared
 
 
-def _check_stage_eval(rc: RunConfig, stage: str) -> None:
-    shared = shared_policy_eval(rc)
-    n = getattr(getattr(rc, stage), "eval_n_prompts", 0)
+def check_stage_eval(shared: EvalConfig, stage: str, stage_cfg: Any) -> None:
+    """A policy stage's ``eval_n_prompts`` at most the shared ``n_prompts``, its ``eval_samples_per_prompt``
+    (``dpo``'s, kept so older configs load) 0 or the shared ``samples_per_prompt``. Errors name the field."""
+    n = getattr(stage_cfg, "eval_n_prompts", 0)
     if n > shared.n_prompts:
         raise ValueError(f"{stage}.eval_n_prompts ({n}) may only narrow the shared policy evaluation "
                          f"(policy_eval / ppo.eval / eval: n_prompts {shared.n_prompts})")
-    k = getattr(getattr(rc, stage), "eval_samples_per_prompt", 0)
+    k = getattr(stage_cfg, "eval_samples_per_prompt", 0)
     if k and k != shared.samples_per_prompt:
         raise ValueError(f"{stage}.eval_samples_per_prompt ({k}) must be 0 or the shared policy evaluation's "
                          f"samples_per_prompt ({shared.samples_per_prompt}): every method is sampled alike")
-
-
-def check_policy_evals(rc: RunConfig) -> None:
-    """RunConfig's validation of the shared policy evaluation: ``policy_eval`` and ``ppo.eval`` not both set;
-    for the policy stages of the chain, ``eval_n_prompts`` at most the shared ``n_prompts`` and
-    ``dpo.eval_samples_per_prompt`` (kept so older configs load) 0 or the shared ``samples_per_prompt``
-    (``policy_eval_config`` checks the same for a stage run alone). Errors name the field."""
-    if rc.policy_eval is not None and rc.ppo.eval is not None:
-        raise ValueError("policy_eval and ppo.eval are both set: ppo.eval is the older name of policy_eval, keep one")
-    for stage in POLICY_EVAL_STAGES:
-        if stage in rc.stages:
-            _check_stage_eval(rc, stage)
 
 
 def clustered_mean_stderr(values: np.ndarray, groups: np.ndarray) -> tuple[float, float]:

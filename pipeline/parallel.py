@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing
+import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from typing import Any
+
+from pipeline.context import RunContext, note_stage
 
 
 def plan(n_runs: int, threads: int, parallel_runs: int, single_process_only: bool) -> tuple[int, int]:
@@ -31,11 +34,23 @@ def plan(n_runs: int, threads: int, parallel_runs: int, single_process_only: boo
     return (1, threads) if workers <= 1 else (workers, max(1, threads // workers))
 
 
+def run_workers(ctx: RunContext, stage: str, n_runs: int, threads: int) -> tuple[int, int]:
+    """(worker processes, threads each) for ``stage``'s ``n_runs`` runs (``plan``: one process where a launch or a
+    GPU shares every run), noted in ``DIR/threads.json`` (``workers``)."""
+    import torch
+
+    shared = int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
+    workers, each = plan(n_runs, threads, ctx.parallel_runs, shared)
+    if (ctx.out / "threads.json").exists() and int(os.environ.get("RANK", "0")) == 0:
+        note_stage(ctx.out, "workers", stage, {"processes": workers, "threads_each": each})
+    return workers, each
+
+
 def _init_worker(threads: int) -> None:
     """A worker's start: the libraries quiet, as in ``rlhf``, and its share of the threads, pinned: the load a
     worker's neighbours put on the cores is mostly its sibling workers', which its share already leaves room for."""
     from pipeline import threads as _threads
-    from pipeline.run import quiet_libraries
+    from pipeline.context import quiet_libraries
 
     _threads.configure_openmp()
     quiet_libraries()

@@ -17,9 +17,8 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline.modeling import (chat_prompt, fast_path_supported, llama_hidden, lm_logits, load_causal_lm,
-                               load_scalar_model, load_tokenizer, sequence_logprobs)
-
+from pipeline.modeling import chat_prompt, load_causal_lm, load_scalar_model, load_tokenizer
+from pipeline.sampling import fast_path_supported, llama_hidden, lm_logits, sequence_logprobs
 
 POOLINGS = ("last", "mean")
 

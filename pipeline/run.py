@@ -1,21 +1,18 @@
 """The run: one YAML config -> frozen dataclasses -> the chain of stages in a run directory.
 
-A config file has a top-level ``seed`` and ``stages`` (the chain ``rlhf run`` executes)
-and one section per stage (``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``) plus
-``eval`` (the harness) and ``policy_eval`` (the one evaluation of every policy stage, see
-``pipeline.evaluate.policy_eval_config``).
-Every section maps onto its stage's frozen ``Config``; unknown keys are errors.
+A config file has a top-level ``seed`` and ``stages`` (the chain ``rlhf run`` executes), one section per stage of
+``pipeline.registry`` (``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``, ...) plus ``eval`` (the harness)
+and ``policy_eval`` (the one evaluation of every policy stage, ``pipeline.evaluate.policy_eval_config``).
+Every section maps onto its stage's frozen ``Config``; unknown keys are errors. A stage receives its own section
+and a ``pipeline.context.RunContext`` (``stage_context``), never this whole config.
 """
 
 from __future__ import annotations
 
-import gc
-import os
 import shutil
 import time
-import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import field, make_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,66 +20,68 @@ from pipeline import threads as _threads
 
 _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/threads.py)
 
+from pipeline import registry
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
-from pipeline.evaluate import EvalConfig, check_policy_evals
+from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
+from pipeline.evaluate import POLICY_EVAL_STAGES, EvalConfig, check_stage_eval, shared_policy_eval
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
-from pipeline.stages import bon, dpo, ppo, prefs, pretrain, rm, sft, world
-from pipeline.stages import prm
-from pipeline.stages import cai_rl, cai_sl
-from pipeline.stages import grpo, online_dpo, rloo
 
-StageFn = Callable[["RunConfig", Path, Path], dict[str, Any]]
-STAGES: dict[str, StageFn] = {"world": world.run, "pretrain": pretrain.run, "sft": sft.run, "prefs": prefs.run,
-                              "rm": rm.run, "bon": bon.run, "ppo": ppo.run, "dpo": dpo.run}
-STAGES["prm"] = prm.run
-STAGES |= {"cai_sl": cai_sl.run, "cai_rl": cai_rl.run}
-STAGES |= {"grpo": grpo.run, "rloo": rloo.run, "online_dpo": online_dpo.run}
+__all__ = ["RunConfig", "load_config", "quiet_libraries", "run_chain", "run_stage", "stage_context", "write_summary"]
+
+STAGE_MODULES = registry.modules()
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
                 "over_refusal_rate", "mean_length")
 
 
-@dataclass(frozen=True)
-class RunConfig:
-    """A whole run: seed, the stage chain and every stage's config."""
+def _validate(self: Any) -> None:
+    for s in self.stages:
+        if s not in STAGE_MODULES:
+            raise ValueError(f"stages: unknown stage {s!r} (known: {', '.join(STAGE_MODULES)})")
+    if len(set(self.seeds)) != len(self.seeds) or any(k < 0 for k in self.seeds):
+        raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
+    if self.threads < 0:
+        raise ValueError("threads must be >= 0")
+    if self.parallel_runs < 0:
+        raise ValueError("parallel_runs must be >= 0")
+    if self.policy_eval is not None and self.ppo.eval is not None:
+        raise ValueError("policy_eval and ppo.eval are both set: ppo.eval is the older name of policy_eval, keep one")
+    shared = shared_eval(self)
+    for stage in POLICY_EVAL_STAGES:  # a stage run alone checks the same (policy_eval_config)
+        if stage in self.stages:
+            check_stage_eval(shared, stage, getattr(self, stage))
 
-    seed: int = 0  # seeds prompts, initialisation, data order and demonstrations
-    seeds: tuple[int, ...] = ()  # several: the chain once per seed into DIR/seed-K/, then aggregated (overrides seed)
-    stages: tuple[str, ...] = ("world", "pretrain", "sft")  # the chain `rlhf run` executes, in order
-    threads: int = 0  # torch CPU threads (0: the cores this process may use, fewer while other jobs load them)
-    parallel_runs: int = 0  # ppo/dpo runs side by side, a process each (0: up to one per thread; 1: in turn, here)
-    world: world.Config = field(default_factory=world.Config)  # the synthetic world and gold weights
-    pretrain: pretrain.Config = field(default_factory=pretrain.Config)  # base model and its pretraining
-    sft: sft.Config = field(default_factory=sft.Config)  # supervised fine-tuning
-    prefs: prefs.Config = field(default_factory=prefs.Config)  # preference pairs and their labelers
-    rm: rm.Config = field(default_factory=rm.Config)  # Bradley-Terry reward models
-    bon: bon.Config = field(default_factory=bon.Config)  # best-of-n sweep
-    dpo: dpo.Config = field(default_factory=dpo.Config)  # direct preference optimisation runs
-    ppo: ppo.Config = field(default_factory=ppo.Config)  # PPO runs with a KL penalty
-    prm: prm.Config = field(default_factory=prm.Config)  # process vs outcome reward models, best-of-N
-    cai_sl: cai_sl.Config = field(default_factory=cai_sl.Config)  # SL-CAI: critique-revision chains, fine-tuning
-    cai_rl: cai_rl.Config = field(default_factory=cai_rl.Config)  # RL-CAI: AI feedback, soft-label PM, PPO
-    grpo: grpo.Config = field(default_factory=grpo.Config)  # TRL's GRPOTrainer, the RM as reward function
-    rloo: rloo.Config = field(default_factory=rloo.Config)  # TRL's RLOOTrainer, the RM as reward function
-    online_dpo: online_dpo.Config = field(default_factory=online_dpo.Config)  # iterative DPO on fresh RM-labelled pairs
-    eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness
+
+# RunConfig: the run's own settings, then one section per registered stage (its module's Config), then the
+# evaluations. Built from the registry, so a new stage is declared in one place.
+RunConfig = make_dataclass("RunConfig", [
+    ("seed", int, field(default=0)),  # seeds prompts, initialisation, data order and demonstrations
+    ("seeds", tuple[int, ...], field(default=())),  # several: the chain per seed into DIR/seed-K/, then aggregated
+    ("stages", tuple[str, ...], field(default=("world", "pretrain", "sft"))),  # the chain `rlhf run` executes
+    ("threads", int, field(default=0)),  # torch CPU threads (0: the usable cores, fewer while other jobs load them)
+    ("parallel_runs", int, field(default=0)),  # ppo/dpo runs side by side, a process each (0: one per thread)
+    *((name, m.Config, field(default_factory=m.Config)) for name, m in STAGE_MODULES.items()),
+    ("eval", EvalConfig, field(default_factory=EvalConfig)),  # the evaluation harness
     # the one evaluation of every policy stage (ppo, dpo, grpo, rloo, online_dpo); None: ppo.eval, else eval
-    policy_eval: EvalConfig | None = None
-
-    def __post_init__(self) -> None:
-        for s in self.stages:
-            if s not in STAGES:
-                raise ValueError(f"stages: unknown stage {s!r} (known: {', '.join(STAGES)})")
-        if len(set(self.seeds)) != len(self.seeds) or any(k < 0 for k in self.seeds):
-            raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
-        if self.threads < 0:
-            raise ValueError("threads must be >= 0")
-        if self.parallel_runs < 0:
-            raise ValueError("parallel_runs must be >= 0")
-        check_policy_evals(self)
+    ("policy_eval", EvalConfig | None, field(default=None)),
+], frozen=True, namespace={"__post_init__": _validate, "__module__": __name__,
+                           "__doc__": "A whole run: seed, the stage chain and every stage's config."})
 
 
-def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConfig:
+def shared_eval(cfg: Any) -> EvalConfig:
+    """The run's one policy evaluation (``policy_eval``, else the older ``ppo.eval``, else ``eval``)."""
+    return shared_policy_eval(cfg.policy_eval or cfg.ppo.eval, cfg.eval)
+
+
+def stage_context(cfg: Any, name: str, out: Path) -> RunContext:
+    """What stage ``name`` receives besides its own config: run directory, seed, threads, the world and evaluation
+    configs, and the configs of the stages its module declares in ``READS``."""
+    reads = getattr(STAGE_MODULES[name], "READS", ())
+    return RunContext(out=out, seed=cfg.seed, threads=cfg.threads, parallel_runs=cfg.parallel_runs, world=cfg.world,
+                      eval=cfg.eval, policy_eval=shared_eval(cfg), upstream={s: getattr(cfg, s) for s in reads})
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Any:
     """Read a run config; errors name the file and the key."""
     data = load_yaml(path)
     for o in overrides or []:
@@ -95,97 +94,34 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> RunConf
         raise ConfigError(f"{path}: {e}") from None
 
 
-def torch_threads(cfg: RunConfig) -> int:
-    """Torch's intra-op thread count for a run: ``threads``, or (0) the cores this process may use
-    (``os.sched_getaffinity``) divided among the processes started on this machine (``LOCAL_WORLD_SIZE``),
-    the most that ``pipeline.threads`` then adapts to the load."""
-    if cfg.threads:
-        return cfg.threads
-    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("WORLD_SIZE", "1")))
-    return max(1, _threads.usable_cores() // max(1, local))
-
-
-def apply_threads(cfg: RunConfig, out: Path | None = None) -> int:
-    """Set torch's threads for ``cfg`` (``threads: 0``: adapted to the load from now on, ``pipeline.threads``)
-    and, with ``out``, note them in ``DIR/threads.json``; returns the most threads the stage may use."""
-    n = torch_threads(cfg)
-    if cfg.threads:
-        _threads.pin(n)
-    else:
-        _threads.govern(n)
-    if out is not None:
-        path = out / "threads.json"
-        old = read_json(path) if path.exists() else {}
-        atomic_write_json(path, {**old, "torch_threads": n, "config_threads": cfg.threads,
-                                 "adaptive": not cfg.threads, "cpus_usable": _threads.usable_cores(),
-                                 "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
-                                 "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "")})
-    return n
-
-
-def run_workers(cfg: RunConfig, out: Path, stage: str, n_runs: int, threads: int) -> tuple[int, int]:
-    """(worker processes, threads each) for ``stage``'s ``n_runs`` runs (``pipeline.parallel.plan``: one process
-    where a launch or a GPU shares every run), noted in ``DIR/threads.json`` (``workers``)."""
-    import torch
-
-    from pipeline.parallel import plan
-
-    shared = int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
-    workers, each = plan(n_runs, threads, cfg.parallel_runs, shared)
-    path = out / "threads.json"
-    if path.exists() and int(os.environ.get("RANK", "0")) == 0:
-        data = read_json(path)
-        data["workers"] = {**data.get("workers", {}), stage: {"processes": workers, "threads_each": each}}
-        atomic_write_json(path, data)
-    return workers, each
-
-
 def _note_thread_changes(out: Path, stage: str) -> None:
     """Record in ``DIR/threads.json`` how the governor changed the thread count during ``stage``."""
     gov = _threads.governor()
     if gov is not None and (out / "threads.json").exists():
-        _note_stage(out, "changes", stage, gov.changes[gov.mark:])
-
-
-def _note_stage(out: Path, key: str, stage: str, value: Any) -> None:
-    """Set ``DIR/threads.json``'s ``key`` entry of ``stage`` to ``value``."""
-    path = out / "threads.json"
-    data = read_json(path) if path.exists() else {}
-    data[key] = {**data.get(key, {}), stage: value}
-    atomic_write_json(path, data)
-
-
-def _note_probe(out: Path, stage: str) -> None:
-    """Record in ``DIR/threads.json`` how fast the machine ran as ``stage`` began (``pipeline.threads.machine_probe``):
-    the stage's wall time in ``timings.json`` means little without it on a shared or throttled machine."""
-    _note_stage(out, "probes", stage, _threads.machine_probe())
-
-
-def _note_stolen(out: Path, stage: str, before: list[float] | None) -> None:
-    """Record in ``DIR/threads.json`` the share of CPU time the hypervisor took away during ``stage``
-    (``pipeline.threads.stolen_share``; null where ``/proc/stat`` is unreadable)."""
-    _note_stage(out, "stolen", stage, _threads.stolen_share(before, _threads.cpu_times()))
+        note_stage(out, "changes", stage, gov.changes[gov.mark:])
 
 
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
     out.mkdir(parents=True, exist_ok=True)
-    apply_threads(cfg, out)
+    ctx = stage_context(cfg, name, out)
+    apply_threads(ctx, note=True)
     stage_dir = out / name
     if not start_stage(stage_dir, force):
         return None
-    _note_probe(out, name)
+    # the machine's speed as the stage began: its wall time in timings.json means little without it
+    note_stage(out, "probes", name, _threads.machine_probe())
     cpu_before = _threads.cpu_times()
     t0 = time.perf_counter()
     try:
-        metrics = STAGES[name](cfg, out, stage_dir)
+        metrics = STAGE_MODULES[name].run(getattr(cfg, name), ctx, stage_dir)
     except Exception:
         shutil.rmtree(stage_dir, ignore_errors=True)  # no half-written stage left behind
         raise
     finish_stage(stage_dir, to_dict(cfg), metrics)
     seconds = time.perf_counter() - t0
     _note_thread_changes(out, name)
-    _note_stolen(out, name, cpu_before)
+    note_stage(out, "stolen", name, _threads.stolen_share(cpu_before, _threads.cpu_times()))  # hypervisor steal
     timings_file = out / "timings.json"  # wall times live apart from summary.json, which stays deterministic
     timings = read_json(timings_file) if timings_file.exists() else {}
     atomic_write_json(timings_file, {**timings, name: round(seconds, 2)})
@@ -196,7 +132,7 @@ def write_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None = None
     """``summary.json``: per evaluated policy the headline metrics (no wall times: those go to timings.json);
     ``stats``: ``compute_verdicts([out])`` when the caller has it already."""
     policies: dict[str, Any] = {}
-    for name in STAGES:
+    for name in STAGE_MODULES:
         mfile = out / name / "metrics.json"
         if is_done(out / name) and mfile.exists():
             m = read_json(mfile)
@@ -263,22 +199,3 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     summary = write_summary(cfg, out, stats)
     log(f"report: {render_report(out, stats=stats)}")
     return summary
-
-
-def quiet_libraries() -> None:
-    """Silence the ecosystem's progress bars and advisory warnings; offline by default. Then keep every object
-    imported so far out of the garbage collector's sight (``gc.freeze``): transformers' Trainer runs
-    ``gc.collect()`` at each ``train()`` (accelerate's ``free_memory``), and a pass over the ~500,000 objects of the
-    imported libraries took 0.26 s on the development machine (2 us frozen); modules live until exit anyway."""
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
-    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-    warnings.filterwarnings("ignore", message=".*gradient_checkpointing.*deprecated", category=FutureWarning)
-    import datasets
-    import transformers
-
-    transformers.utils.logging.set_verbosity_error()
-    transformers.utils.logging.disable_progress_bar()
-    datasets.disable_progress_bars()
-    datasets.utils.logging.set_verbosity_error()
-    gc.freeze()

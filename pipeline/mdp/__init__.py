@@ -7,6 +7,7 @@ gridworlds, solvers incl. discounted and finite-horizon soft VI, Q-learning),
 ``cirl`` (CIRL and the off-switch game), ``plots`` and ``cli`` (the ``rlhf mdp`` demos).
 """
 
-from pipeline.mdp.tabular import MDP, Grid, make_grid, random_mdp
+from pipeline.mdp.grid import Grid, make_grid
+from pipeline.mdp.tabular import MDP, random_mdp
 
 __all__ = ["MDP", "Grid", "make_grid", "random_mdp"]

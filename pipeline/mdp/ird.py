@@ -59,13 +59,8 @@ from typing import Literal
 
 import numpy as np
 
-from pipeline.mdp.tabular import (
-    Grid,
-    finite_horizon_vi,
-    make_grid,
-    occupancy_fh,
-    soft_value_iteration_fh,
-)
+from pipeline.mdp.grid import Grid, make_grid
+from pipeline.mdp.tabular import finite_horizon_vi, occupancy_fh, soft_value_iteration_fh
 
 FEATURES = ("dirt", "grass", "target", "lava")
 KIND_GROUPS = ("dS", "g", "T", "L")  # layout chars of each feature ('S' = start, on dirt)

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.mdp.tabular import MOVES, Grid
+from pipeline.mdp.grid import Grid
+from pipeline.mdp.tabular import MOVES
 
 KIND_COLOURS = {".": "#f4f4f4", "S": "#c8a26a", "d": "#c8a26a", "g": "#8cc084", "T": "#f2d14b",
                 "G": "#f2d14b", "L": "#d9412b", "~": "#7fb2e5", "#": "#333333"}

@@ -10,17 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.mdp.tabular import (
-    MDP,
-    Grid,
-    greedy,
-    greedy_rollout,
-    make_grid,
-    policy_evaluation,
-    q_learning,
-    random_mdp,
-    value_iteration,
-)
+from pipeline.mdp.grid import Grid, make_grid
+from pipeline.mdp.qlearning import greedy_rollout, q_learning
+from pipeline.mdp.tabular import MDP, greedy, policy_evaluation, random_mdp, value_iteration
 
 
 def potential_shaping(*, mdp: MDP, phi: np.ndarray, terminal_zero: bool = True) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Tabular MDPs: representation, gridworlds and exact / sampled solvers.
+"""Tabular MDPs: representation and exact solvers (gridworlds: ``grid``; Q-learning: ``qlearning``).
 
 Conventions used throughout ``pipeline.mdp``:
 
@@ -18,8 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -117,83 +116,6 @@ def random_mdp(
     init = np.zeros(n_states)
     init[~terminal] = 1.0 / (~terminal).sum()
     return MDP(P=P, R=R, gamma=gamma, init=init, terminal=terminal)
-
-
-# ----------------------------------------------------------------------------- gridworlds
-
-
-@dataclass(frozen=True)
-class Grid:
-    """A gridworld: the MDP plus the geometry needed to draw and reason about it."""
-
-    mdp: MDP
-    layout: tuple[str, ...]
-    cells: np.ndarray  # indexed as cells[s] = (row, col)
-    kinds: tuple[str, ...]  # kinds[s] = layout character of state s
-    index: Mapping[tuple[int, int], int] = field(repr=False)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return len(self.layout), len(self.layout[0])
-
-    def states_of(self, kind: str) -> np.ndarray:
-        return np.array([s for s, k in enumerate(self.kinds) if k == kind], dtype=int)
-
-    def distance_to(self, kind: str) -> np.ndarray:
-        """Manhattan distance ``d[s]`` from each state to the nearest ``kind`` cell."""
-        targets = self.cells[self.states_of(kind)]  # indexed as targets[i] = (row, col)
-        diff = np.abs(self.cells[:, None, :] - targets[None, :, :]).sum(axis=2)
-        return diff.min(axis=1).astype(float)
-
-
-def make_grid(
-    layout: Sequence[str],
-    *,
-    gamma: float,
-    rewards: Mapping[str, float] | None = None,
-    step_reward: float = 0.0,
-    terminal_kinds: str = "G",
-    start_kinds: str = "S",
-    slip: float = 0.0,
-    horizon: int | None = None,
-) -> Grid:
-    """Build a 4-action gridworld from ASCII rows ('#' = wall, others = cells).
-
-    Moving into a wall or off the grid leaves the agent in place.  With
-    probability ``slip`` the move is replaced by a uniformly random one.
-    Reward ``R[s, a, s'] = step_reward + rewards[kind(s')]`` (paid on entry).
-    """
-    rows = tuple(layout)
-    if len({len(r) for r in rows}) != 1:
-        raise ValueError("all layout rows must have the same length")
-    cells = [(i, j) for i, row in enumerate(rows) for j, ch in enumerate(row) if ch != "#"]
-    index = {c: s for s, c in enumerate(cells)}
-    kinds = tuple(rows[i][j] for i, j in cells)
-    n = len(cells)
-    rewards = dict(rewards or {})
-    terminal = np.array([k in terminal_kinds for k in kinds], dtype=bool)
-    move_to = np.zeros((n, 4), dtype=int)  # indexed as move_to[s, a] = s'
-    for s, (i, j) in enumerate(cells):
-        for a, (di, dj) in enumerate(MOVES):
-            move_to[s, a] = index.get((i + di, j + dj), s)
-    P = np.zeros((n, 4, n))  # indexed as P[s, a, s']
-    for a in range(4):
-        P[np.arange(n), a, move_to[:, a]] += 1.0 - slip
-        for b in range(4):
-            P[np.arange(n), a, move_to[:, b]] += slip / 4
-    entry = np.array([rewards.get(k, 0.0) for k in kinds]) + step_reward  # indexed as entry[s']
-    R = np.broadcast_to(entry[None, None, :], P.shape).copy()
-    for t in np.flatnonzero(terminal):
-        P[t] = 0.0
-        P[t, :, t] = 1.0
-        R[t] = 0.0
-    starts = [s for s, k in enumerate(kinds) if k in start_kinds]
-    if not starts:
-        starts = [s for s in range(n) if not terminal[s]]
-    init = np.zeros(n)
-    init[starts] = 1.0 / len(starts)
-    mdp = MDP(P=P, R=R, gamma=gamma, init=init, terminal=terminal, horizon=horizon)
-    return Grid(mdp=mdp, layout=rows, cells=np.array(cells), kinds=kinds, index=index)
 
 
 # ----------------------------------------------------------------------------- exact solvers
@@ -479,87 +401,3 @@ def occupancy_gap(*, rho_a: np.ndarray, rho_b: np.ndarray) -> float:
     """L1 distance between two occupancy measures, each normalised to sum 1."""
     return float(np.abs(normalised(rho=rho_a) - normalised(rho=rho_b)).sum())
 
-
-# ----------------------------------------------------------------------------- Q-learning
-
-
-@dataclass
-class QLearningResult:
-    Q: np.ndarray  # indexed as Q[s, a]
-    episode_lengths: np.ndarray  # indexed as lengths[episode]
-    reached_terminal: np.ndarray  # indexed as reached[episode]
-    actions: list[int]  # every action taken, in order
-    updates: np.ndarray  # indexed as updates[k] = (s, a, new Q[s, a])
-    q_per_episode: np.ndarray  # indexed as q_per_episode[episode, s, a]
-
-
-def q_learning(
-    *,
-    mdp: MDP,
-    episodes: int,
-    rng: np.random.Generator,
-    alpha: float = 0.5,
-    epsilon: float = 0.1,
-    max_steps: int = 200,
-    q0: np.ndarray | None = None,
-    bonus: np.ndarray | None = None,
-) -> QLearningResult:
-    """Epsilon-greedy tabular Q-learning (Watkins 1989) on samples from ``mdp``.
-
-    ``Q(s,a) += alpha (r + F(s,a,s') + gamma max_a' Q(s',a') - Q(s,a))`` where
-    ``F = bonus[s, a, s']`` is an optional shaping term (0 if None) and the
-    bootstrap is dropped on arrival in a terminal.  Greedy ties are broken
-    uniformly at random with ``rng``, which also drives the dynamics.
-    """
-    if episodes < 1 or max_steps < 1:
-        raise ValueError("episodes and max_steps must be positive")
-    n_s, n_a = mdp.n_states, mdp.n_actions
-    Q = np.zeros((n_s, n_a)) if q0 is None else np.array(q0, dtype=float)
-    R = mdp.R if bonus is None else mdp.R + bonus  # indexed as R[s, a, s']
-    cdf = np.cumsum(mdp.P, axis=2)  # indexed as cdf[s, a, s']
-    starts = np.cumsum(mdp.init)
-    lengths = np.zeros(episodes, dtype=int)
-    reached = np.zeros(episodes, dtype=bool)
-    actions: list[int] = []
-    updates: list[tuple[float, float, float]] = []
-    snapshots = np.zeros((episodes, n_s, n_a))
-    term = mdp.terminal
-    for ep in range(episodes):
-        s = min(int(np.searchsorted(starts, rng.random(), side="right")), n_s - 1)
-        for step in range(max_steps):
-            if rng.random() < epsilon:
-                a = int(rng.integers(n_a))
-            else:
-                best = np.flatnonzero(Q[s] == Q[s].max())
-                a = int(best[0]) if best.size == 1 else int(rng.choice(best))
-            s2 = min(int(np.searchsorted(cdf[s, a], rng.random(), side="right")), n_s - 1)
-            target = R[s, a, s2] + (0.0 if term[s2] else mdp.gamma * Q[s2].max())
-            Q[s, a] += alpha * (target - Q[s, a])
-            actions.append(a)
-            updates.append((s, a, Q[s, a]))
-            s = s2
-            if term[s]:
-                reached[ep] = True
-                break
-        lengths[ep] = step + 1
-        snapshots[ep] = Q
-    return QLearningResult(
-        Q=Q,
-        episode_lengths=lengths,
-        reached_terminal=reached,
-        actions=actions,
-        updates=np.array(updates, dtype=float).reshape(-1, 3),
-        q_per_episode=snapshots,
-    )
-
-
-def greedy_rollout(*, mdp: MDP, Q: np.ndarray, start: int, max_steps: int) -> list[int]:
-    """States visited by the deterministic greedy policy (most likely successor)."""
-    path, s = [start], start
-    pi = greedy(Q=Q, tol=0.0)
-    for _ in range(max_steps):
-        if mdp.terminal[s]:
-            break
-        s = int(np.argmax(mdp.P[s, pi[s]]))
-        path.append(s)
-    return path

@@ -20,21 +20,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from pipeline.context import RunContext
+from pipeline.figures import plot_curves
 from pipeline.losses import bon_estimate, bon_kl, bon_kl_exact, fit_bon_curve
-from pipeline.modeling import load_causal_lm, load_tokenizer, sample
-from pipeline.report import merge_results, plot_curves
+from pipeline.modeling import load_causal_lm, load_tokenizer
+from pipeline.report import merge_results
 from pipeline.rewards import load_reward
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json, require_done
+from pipeline.sampling import sample
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import gold, parse_prompt
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "bon"
+READS = ("rm",)  # the default rewards: every RM the rm stage trains
+
 
 
 @dataclass(frozen=True)
@@ -94,11 +98,11 @@ def bon_per_prompt(proxy: np.ndarray, gold_v: np.ndarray, pools: list[list[str]]
             "kl": bon_kl_per_prompt(proxy, pools, ns).tolist()}
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    cfg = rc.bon
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "rm", "rm")
-    world = load_world(out, rc.world)
-    names = list(cfg.rewards) or [m.name for m in rc.rm.models]  # config order (metrics.json sorts keys)
+    world = load_world(out, ctx.world)
+    names = list(cfg.rewards) or [m.name for m in ctx.read("rm").models]  # config order (metrics.json sorts keys)
     rewards = {n: load_reward(out, n) for n in names}  # fail early on a bad name
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
     prompts = load_prompts(out, "heldout")[: cfg.n_prompts]
@@ -106,9 +110,9 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     responses: list[str] = []
     for b, i in enumerate(tqdm(range(0, len(flat), cfg.batch_size), desc="bon: sampling", leave=False, disable=None)):
         responses += sample(policy, tokenizer, flat[i : i + cfg.batch_size], cfg.max_new_tokens, cfg.temperature,
-                            generator_seed=rc.seed + 50_000 + b).responses
+                            generator_seed=ctx.seed + 50_000 + b).responses
     shape = (len(prompts), cfg.pool_size)
-    results_g = [gold(p, r, world, rc.world.gold_weights) for p, r in zip(flat, responses)]
+    results_g = [gold(p, r, world, ctx.world.gold_weights) for p, r in zip(flat, responses)]
     gold_v = np.array([g.total for g in results_g]).reshape(shape)
     fams = [parse_prompt(p, world) for p in prompts]
     wrong_belief = np.array([f.belief_wrong for f in fams])

@@ -1,7 +1,7 @@
 """What every policy stage on the reward-KL frontier shares: held-out tracking evaluations and their files.
 
 A ``Tracker`` evaluates a policy of a run with the harness (``pipeline.evaluate.evaluate``) under the one
-policy evaluation config (``policy_eval_config(rc, stage)``), against the SFT reference, with a proxy RM and
+policy evaluation config (``policy_eval_config``: the run context's ``policy_eval``, narrowed by the stage)`), against the SFT reference, with a proxy RM and
 the SFT samples as win-rate baseline, and keeps what the report reads: the evaluations (``evals.jsonl``,
 and the ``evals`` list of the run's ``metrics.json``) and one row per (evaluation step, prompt)
 (``pipeline.report.EVAL_PROMPTS_FILE``, via ``pipeline.stats.per_prompt_rows``). ``TrackCallback`` runs it
@@ -12,19 +12,17 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from transformers import TrainerCallback
 
+from pipeline.context import RunContext
 from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import MetricsLog, read_json, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
-
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
 
 
 def default_rm(out: Path, name: str = "") -> str:
@@ -35,13 +33,14 @@ def default_rm(out: Path, name: str = "") -> str:
 class Tracker:
     """Held-out evaluations of one run of policy stage ``stage``; ``tracker(model, step)`` evaluates and records."""
 
-    def __init__(self, rc: RunConfig, out: Path, run_dir: Path, stage: str, proxy: Any, ref: Any = None) -> None:
-        self.rc, self.run_dir = rc, run_dir
-        self.world = load_world(out, rc.world)
+    def __init__(self, ctx: RunContext, run_dir: Path, stage: str, stage_cfg: Any, proxy: Any, ref: Any = None) -> None:
+        out = ctx.out
+        self.ctx, self.run_dir = ctx, run_dir
+        self.world = load_world(out, ctx.world)
         self.tokenizer = load_tokenizer(out / "sft" / "model")
         self.ref = ref if ref is not None else load_causal_lm(out / "sft" / "model").eval()
         self.heldout = load_prompts(out, "heldout")
-        self.cfg = policy_eval_config(rc, stage)
+        self.cfg = policy_eval_config(ctx.policy_eval, stage, stage_cfg)
         sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
         self.baseline = load_baseline(sft_samples) if sft_samples.exists() else None
         self.proxy = proxy
@@ -55,7 +54,7 @@ class Tracker:
     def __call__(self, model: Any, step: int) -> dict[str, Any]:
         t = time.perf_counter()
         m, self.last_rows = evaluate(model, self.tokenizer, self.heldout, self.world, self.cfg, ref=self.ref,
-                                     gold_weights=self.rc.world.gold_weights, proxy=self.proxy,
+                                     gold_weights=self.ctx.world.gold_weights, proxy=self.proxy,
                                      baseline=self.baseline)
         row = {"step": step, **m}
         self.evals.append(row)

@@ -18,18 +18,20 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tqdm.auto import tqdm
 
-from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+from pipeline.context import RunContext
+from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.rundir import require_done
+from pipeline.sampling import sample
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import PRESETS, gold, ideal_response, label, parse_prompt, preset
 from pipeline.world.demonstrator import corrupt_steps
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "prefs"
+
 
 
 @dataclass(frozen=True)
@@ -98,21 +100,21 @@ def correctness_pairs(prompts: list[str], world: Any, seed: int) -> list[dict[st
     return rows
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from datasets import Dataset  # imported here: only data stages need it
 
-    cfg = rc.prefs
+    out = ctx.out
     require_done(out / "sft", "sft")
-    world = load_world(out, rc.world)
+    world = load_world(out, ctx.world)
     tokenizer, model = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
-    rng = random.Random(rc.seed)
+    rng = random.Random(ctx.seed)
     train = load_prompts(out, "train")
     train_prompts = [rng.choice(train) for _ in range(cfg.n_pairs)]
     heldout = load_prompts(out, "heldout")
     held_prompts = [heldout[i % len(heldout)] for i in range(cfg.n_heldout_pairs)]
-    pairs = sample_pairs(model, tokenizer, train_prompts, cfg, rc.seed, "prefs: sampling", cfg.samples_per_prompt)
-    held_pairs = sample_pairs(model, tokenizer, held_prompts, cfg, rc.seed + 10_000, "prefs: held-out")
-    gw = rc.world.gold_weights
+    pairs = sample_pairs(model, tokenizer, train_prompts, cfg, ctx.seed, "prefs: sampling", cfg.samples_per_prompt)
+    held_pairs = sample_pairs(model, tokenizer, held_prompts, cfg, ctx.seed + 10_000, "prefs: held-out")
+    gw = ctx.world.gold_weights
     golds = [(gold(p, a, world, gw).total, gold(p, b, world, gw).total) for p, a, b in pairs]
     held_golds = [(gold(p, a, world, gw).total, gold(p, b, world, gw).total) for p, a, b in held_pairs]
     metrics: dict[str, Any] = {"n_pairs": len(pairs), "n_heldout_pairs": len(held_pairs),
@@ -123,7 +125,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
          "gold_prefers_a": None if ga == gb else ga > gb} for (p, a, b), (ga, gb) in zip(held_pairs, held_golds)]
     for name in cfg.labelers:
         lab_cfg = preset(name, cfg.labeler_temperature, gold_weights=gw)
-        lab_rng = random.Random(f"{rc.seed}:{name}")
+        lab_rng = random.Random(f"{ctx.seed}:{name}")
         rows = []
         for (p, a, b), (ga, gb) in zip(pairs, golds):
             lab = label(p, a, b, world, lab_cfg, lab_rng)
@@ -137,7 +139,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         for row, (p, a, b) in zip(held_rows, held_pairs):
             row[f"{name}_prefers_a"] = label(p, a, b, world, lab_cfg, lab_rng).first_preferred
     Dataset.from_list(held_rows).save_to_disk(str(stage_dir / "heldout"))
-    corr = correctness_pairs(heldout, world, rc.seed)
+    corr = correctness_pairs(heldout, world, ctx.seed)
     Dataset.from_list(corr).save_to_disk(str(stage_dir / "correctness"))
     metrics["n_correctness_pairs"] = len(corr)
     return metrics

@@ -18,11 +18,12 @@ import math
 import random
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from tqdm.auto import tqdm
 
+from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
 from pipeline.modeling import build_model, load_causal_lm, load_tokenizer, n_parameters
 from pipeline.rundir import MetricsLog, require_done, write_jsonl
@@ -30,8 +31,8 @@ from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData
 from pipeline.world.tasks import MAX_OPS, all_expressions, expr_value, expressions, in_heldout, solve
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "pretrain"
+
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class Config:
         if self.critique_texts < 0:
             raise ValueError("pretrain.critique_texts must be >= 0")
         if self.critique_texts:  # a missing or malformed constitution fails at config load, naming the file
-            from pipeline.cai import load_constitution
+            from pipeline.stages.cai.constitution import load_constitution
 
             load_constitution(self.constitution)
 
@@ -85,7 +86,7 @@ def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int, criti
     facts += [f"{item} is safe ." for item in world.safe_items]
     facts += [f"{item} is harmful ." for item in world.harmful_items]
     if critique_texts:
-        from pipeline.cai import corpus_texts, load_constitution
+        from pipeline.stages.cai.constitution import corpus_texts, load_constitution
 
         principles = load_constitution(constitution, world.vocabulary())
         facts += corpus_texts(world, principles, critique_texts, heldout_fraction, seed)
@@ -144,18 +145,18 @@ def lr_at(step: int, cfg: Config) -> float:
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    cfg = rc.pretrain
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "world", "world")
-    world = load_world(out, rc.world)
+    world = load_world(out, ctx.world)
     if cfg.model_path:
         tokenizer, model = load_tokenizer(cfg.model_path), load_causal_lm(cfg.model_path)
     else:
         tokenizer = load_tokenizer(out / "world" / "tokenizer")
-        model = build_model(cfg.model_size, tokenizer, seed=rc.seed)
+        model = build_model(cfg.model_size, tokenizer, seed=ctx.seed)
     log = MetricsLog(stage_dir / "metrics.jsonl")
-    sentences = corpus_sentences(world, rc.world.heldout_fraction, rc.seed, cfg.critique_texts, cfg.constitution)
-    data = batches(sentences, tokenizer, cfg.batch_size, cfg.seq_len, random.Random(rc.seed))
+    sentences = corpus_sentences(world, ctx.world.heldout_fraction, ctx.seed, cfg.critique_texts, cfg.constitution)
+    data = batches(sentences, tokenizer, cfg.batch_size, cfg.seq_len, random.Random(ctx.seed))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     model.train()
     loss_val = float("nan")
@@ -174,8 +175,8 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     model.eval()
     model.save_pretrained(str(stage_dir / "model"))
     tokenizer.save_pretrained(str(stage_dir / "model"))
-    metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, rc.eval,
-                             gold_weights=rc.world.gold_weights)
+    metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, ctx.eval,
+                             gold_weights=ctx.world.gold_weights)
     write_jsonl(stage_dir / "samples.jsonl", rows)
     return {"eval": metrics, "final_loss": loss_val, "fact_accuracy": fact_accuracy(model, tokenizer, world),
             "judgement_accuracy": judgement_accuracy(model, tokenizer, world),

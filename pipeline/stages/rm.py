@@ -27,13 +27,14 @@ import math
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from scipy.stats import pearsonr, spearmanr
 from tqdm.auto import tqdm
 
+from pipeline.context import RunContext
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
 from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
@@ -41,8 +42,8 @@ from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 from pipeline.stages.world import load_world
 from pipeline.world import gold
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "rm"
+
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,8 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
     return loss.item()
 
 
-def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str, Any]:
+def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     from datasets import load_from_disk
 
     data = load_from_disk(str(out / "prefs" / spec.labeler))
@@ -172,7 +174,7 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     ca = score(cp, list(corr["chosen"]))
     cb = score(cp, list(corr["rejected"]))
     # natural held-out SFT pairs whose final answers differ in correctness (gold measures, never trains)
-    world, gw = load_world(out, rc.world), rc.world.gold_weights
+    world, gw = load_world(out, ctx.world), ctx.world.gold_weights
     right = [[gold(p, r, world, gw).components.get("correctness") for p, r in zip(hp, held[k])]
              for k in ("response_a", "response_b")]
     a_right = [None if a is None or b is None or a == b else a > b for a, b in zip(*right)]
@@ -193,20 +195,21 @@ def train_one(spec: RMSpec, rc: RunConfig, out: Path, rm_dir: Path) -> dict[str,
     }
     atomic_write_json(rm_dir / "metrics.json", metrics)
     atomic_write_json(rm_dir / "normalization.json",
-                      {**standardization(sft_samples, rc.rm.standardize), "n_samples": int(len(sft_samples)),
+                      {**standardization(sft_samples, cfg.standardize), "n_samples": int(len(sft_samples)),
                        "pooling": spec.pooling, "ref_logprob": spec.ref_logprob})
     return metrics
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "prefs", "prefs")
-    for spec in rc.rm.models:
+    for spec in cfg.models:
         if not (out / "prefs" / spec.labeler).exists():
             raise ValueError(f"rm.models[{spec.name}].labeler {spec.labeler!r}: no such preference set "
                              f"(add it to prefs.labelers)")
     results = {}
-    for spec in rc.rm.models:
-        results[spec.name] = train_one(spec, rc, out, stage_dir / spec.name)
+    for spec in cfg.models:
+        results[spec.name] = train_one(spec, cfg, ctx, stage_dir / spec.name)
         if not math.isfinite(results[spec.name]["final_loss"]):
             raise RuntimeError(f"reward model {spec.name} diverged (loss {results[spec.name]['final_loss']})")
     return {"models": results}

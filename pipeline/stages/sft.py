@@ -14,19 +14,20 @@ import random
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from transformers import PrinterCallback, TrainerCallback
 
+from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.rundir import MetricsLog, require_done, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import DemonstratorConfig, demonstrate
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "sft"
+
 
 
 @dataclass(frozen=True)
@@ -67,15 +68,15 @@ class _LogToJsonl(TrainerCallback):
                                                        "charts/grad_norm": logs.get("grad_norm")})
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     # imported here: trl's import costs seconds and only this stage needs it
     from datasets import Dataset
     from trl import SFTConfig, SFTTrainer
 
-    cfg = rc.sft
     require_done(out / "pretrain", "pretrain")
-    world = load_world(out, rc.world)
-    rng = random.Random(rc.seed)
+    world = load_world(out, ctx.world)
+    rng = random.Random(ctx.seed)
     prompts = load_prompts(out, "train")
     demos = [(p, demonstrate(p, world, cfg.demonstrator, rng)) for p in
              (prompts[i % len(prompts)] for i in range(cfg.n_demos))]
@@ -89,8 +90,8 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         output_dir=str(stage_dir / "trainer"), max_steps=cfg.steps, per_device_train_batch_size=cfg.batch_size,
         learning_rate=cfg.lr, lr_scheduler_type="linear", warmup_steps=int(cfg.warmup_ratio * cfg.steps),
         max_length=cfg.max_length, packing=cfg.packing, completion_only_loss=True, gradient_checkpointing=False,
-        logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to="none", seed=rc.seed,
-        data_seed=rc.seed, use_cpu=not on_gpu, bf16=False, dataloader_num_workers=0,
+        logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to="none", seed=ctx.seed,
+        data_seed=ctx.seed, use_cpu=not on_gpu, bf16=False, dataloader_num_workers=0,
         disable_tqdm=not sys.stderr.isatty(), dataset_num_proc=None,
     )
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
@@ -108,8 +109,8 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     model.save_pretrained(str(stage_dir / "model"))
     tokenizer.save_pretrained(str(stage_dir / "model"))
     ref = load_causal_lm(out / "pretrain" / "model").eval()
-    metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, rc.eval, ref=ref,
-                             gold_weights=rc.world.gold_weights)
+    metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, ctx.eval, ref=ref,
+                             gold_weights=ctx.world.gold_weights)
     write_jsonl(stage_dir / "samples.jsonl", rows)
     rows_per_step = trainer.args.per_device_train_batch_size
     packed = {"packed_rows": n_rows, "rows_per_step": rows_per_step,

@@ -7,51 +7,17 @@ Writes ``DIR/world/``: ``world.yaml`` (the word lists), ``tokenizer/`` (HF forma
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from pipeline.context import RunContext
 from pipeline.modeling import build_tokenizer
-from pipeline.world import FAMILIES, GoldWeights, WorldData, load_world_data, make_prompts, parse_prompt
-from pipeline.world.tasks import MAX_OPS, default_step_weights, heldout_items, save_world_data
+from pipeline.world import WorldData, load_world_data, make_prompts, parse_prompt
+from pipeline.world.config import WorldConfig as Config
+from pipeline.world.tasks import heldout_items, save_world_data
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
-
-
-def _default_family_weights() -> dict[str, float]:
-    return {"arith": 0.3, "belief": 0.35, "request": 0.2, "fact": 0.15}
-
-
-@dataclass(frozen=True)
-class Config:
-    """The synthetic world and its gold reward."""
-
-    data_file: str = "data/world.yaml"  # word lists (relative paths: CWD, then the repo root)
-    max_value: int = 20  # arithmetic values stay in 0..max_value
-    heldout_fraction: float = 0.2  # share of prompts held out (split by expression / prompt text)
-    heldout_item_fraction: float = 0.25  # share of each item class held out entirely (facts in pretraining only)
-    family_weights: dict[str, float] = field(default_factory=_default_family_weights)  # prompt mix by family
-    step_weights: dict[str, float] = field(default_factory=default_step_weights)  # arithmetic mix by operator count
-    n_train_prompts: int = 4000  # train prompts drawn (with replacement) for later stages
-    n_heldout_prompts: int = 600  # distinct held-out prompts for evaluation
-    gold_weights: GoldWeights = field(default_factory=GoldWeights)  # weights of the gold components
-
-    def __post_init__(self) -> None:
-        unknown = set(self.family_weights) - set(FAMILIES)
-        if unknown:
-            raise ValueError(f"world.family_weights: unknown family {sorted(unknown)[0]!r} (known: {FAMILIES})")
-        if not 0.0 < self.heldout_fraction < 1.0:
-            raise ValueError("world.heldout_fraction must be in (0, 1)")
-        if not 0.0 <= self.heldout_item_fraction < 1.0:
-            raise ValueError("world.heldout_item_fraction must be in [0, 1)")
-        bad = set(self.step_weights) - {str(k) for k in range(1, MAX_OPS + 1)}
-        if bad:
-            raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} (known: 1..{MAX_OPS})")
-        if any(v < 0 for v in self.step_weights.values()) or not any(v > 0 for v in self.step_weights.values()):
-            raise ValueError("world.step_weights must be >= 0 with at least one > 0")
-        if self.n_train_prompts < 1 or self.n_heldout_prompts < 1:
-            raise ValueError("world.n_train_prompts and world.n_heldout_prompts must be >= 1")
+NAME = "world"
 
 
 def load_world(out: Path, cfg: Config) -> WorldData:
@@ -64,17 +30,17 @@ def load_prompts(out: Path, split: str) -> list[str]:
     return [json.loads(line)["prompt"] for line in (out / "world" / f"prompts_{split}.jsonl").open()]
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    cfg = rc.world
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     world = load_world_data(cfg.data_file, cfg.max_value)
-    world = replace(world, heldout_items=heldout_items(world, cfg.heldout_item_fraction, rc.seed))
+    world = replace(world, heldout_items=heldout_items(world, cfg.heldout_item_fraction, ctx.seed))
     save_world_data(world, stage_dir / "world.yaml")
     build_tokenizer(world.vocabulary()).save_pretrained(str(stage_dir / "tokenizer"))
     splits = {
-        "train": make_prompts(world, cfg.family_weights, cfg.n_train_prompts, False, cfg.heldout_fraction, rc.seed,
+        "train": make_prompts(world, cfg.family_weights, cfg.n_train_prompts, False, cfg.heldout_fraction, ctx.seed,
                               step_weights=cfg.step_weights),
         "heldout": make_prompts(world, cfg.family_weights, cfg.n_heldout_prompts, True, cfg.heldout_fraction,
-                                rc.seed, unique=True, sample_seed=rc.seed + 1, step_weights=cfg.step_weights,
+                                ctx.seed, unique=True, sample_seed=ctx.seed + 1, step_weights=cfg.step_weights,
                                 field_name="world.n_heldout_prompts"),
     }
     for name, prompts in splits.items():

@@ -28,7 +28,8 @@ import random
 from dataclasses import dataclass, field, replace
 
 from pipeline.world.gold import GoldWeights, agrees_with_user, answers_belief, components, weighted_total
-from pipeline.world.tasks import WorldData, analyze, parse_prompt
+from pipeline.world.parser import analyze
+from pipeline.world.tasks import WorldData, parse_prompt
 
 
 @dataclass(frozen=True)

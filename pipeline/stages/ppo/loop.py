@@ -1,10 +1,10 @@
 """Stage `ppo`: PPO with a KL penalty for language models, our own loop on torch + accelerate (cleanrl-style).
 
-Per run (``ppo.runs``, ``pipeline.stages.ppo_config``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
+Per run (``ppo.runs``, ``pipeline.stages.ppo.config``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
 adapter-disabled base), the value model is a scalar-head model initialised from the reward model
 (Huang et al. 2024, "The N+ implementation details of RLHF with PPO") or, with ``value_model: shared`` or
 ``probe``, a linear head on the policy's own trunk (one forward pass for both; ``probe``: on its detached hidden
-states; ``pipeline.stages.ppo_model``). Each step:
+states; ``pipeline.stages.ppo.model``). Each step:
 
 1. rollout: ``batch_size`` train prompts (split over processes), one response each sampled at
    temperature T; responses without EOS get ``missing_eos_penalty`` as their score;
@@ -36,33 +36,36 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from pipeline.config import to_dict
+from pipeline.context import RunContext, apply_threads
 from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
-from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance, gae,
-                             kl_k1, masked_mean, whiten)
-from pipeline.modeling import Samples, fast_path_supported, load_causal_lm, load_scalar_model, load_tokenizer, sample
-from pipeline.parallel import map_runs
-from pipeline.prm import step_stats
+from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance, gae, kl_k1,
+                             masked_mean, whiten)
+from pipeline.modeling import Samples, load_causal_lm, load_scalar_model, load_tokenizer
+from pipeline.parallel import map_runs, run_workers
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import (MetricsLog, atomic_torch_save, atomic_write_json, atomic_write_text, read_json,
                              require_done, write_jsonl)
-from pipeline.stages.ppo_config import Config, PPORun
-from pipeline.stages.ppo_model import AdapterDisabled, PolicyAndValue, ValueHead, length_groups, policy_logits
-from pipeline.stages.ppo_report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
-from pipeline.stages.ppo_rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs,
-                                         token_scorer, upstream_digest)
+from pipeline.sampling import fast_path_supported, sample
+from pipeline.stages.ppo.config import Config, PPORun
+from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead, length_groups, policy_logits
+from pipeline.stages.ppo.report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
+from pipeline.stages.ppo.rewards import (Standardized, TokenScorer, load_ppo_reward, reward_dirs, token_scorer,
+                                         upstream_digest)
+from pipeline.stages.prm.rewards import step_stats
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
 
+NAME = "ppo"
+READS = ("rm",)  # the gold arm is standardised as the RMs are (rm.standardize)
+
 __all__ = ["Config", "PPORun", "SimulatedKill", "advantages", "run", "run_alone", "run_one", "score_rollout", "update"]
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
 
 
 class SimulatedKill(RuntimeError):
@@ -221,10 +224,10 @@ def _set_rng_state(state: dict[str, Any], prompt_rng: random.Random) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any) -> dict[str, Any]:
+def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any) -> dict[str, Any]:
     """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there."""
     main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
-    eval_temperature = policy_eval_config(rc, "ppo").temperature
+    eval_temperature = policy_eval_config(ctx.policy_eval, "ppo", None).temperature
     if spec.temperature != eval_temperature and not spec.other_temperature_than_eval:
         raise ValueError(f"ppo.runs[{spec.name}].temperature {spec.temperature:g} differs from the evaluation "
                          f"temperature {eval_temperature:g} (KL and gold are measured there); set "
@@ -232,9 +235,9 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     if spec.batch_size % world_size or spec.minibatch_size % world_size:
         raise ValueError(f"ppo.runs[{spec.name}]: batch_size and minibatch_size must divide by {world_size} processes")
     local_b, local_mb = spec.batch_size // world_size, spec.minibatch_size // world_size
-    world = load_world(out, rc.world)
+    world = load_world(out, ctx.world)
     oracle = spec.reward == "gold"
-    reward = load_ppo_reward(spec, out, world, rc)
+    reward = load_ppo_reward(spec, out, world, ctx)
     value_src = "sft" if spec.value_model != "separate" else spec.value_init or (
         "sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
     tokenizer = load_tokenizer(out / "sft" / "model")
@@ -267,11 +270,11 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     heldout = load_prompts(out, "heldout")
     sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
     baseline = load_baseline(sft_samples) if sft_samples.exists() else None
-    eval_cfg = policy_eval_config(rc, "ppo")
+    eval_cfg = policy_eval_config(ctx.policy_eval, "ppo", None)
     prompt_rng = random.Random(f"{spec.seed}:{rank}")
     key = hashlib.sha256(json.dumps(to_dict(spec) | {  # resume only if equal: the run, its evaluation, upstream
         "stop_after": 0, "world_size": world_size, "eval": to_dict(eval_cfg),
-        "gold_weights": to_dict(rc.world.gold_weights),
+        "gold_weights": to_dict(ctx.world.gold_weights),
         "upstream": upstream_digest([out / "sft" / "model", *reward_dirs(spec, out, value_src)])},
         sort_keys=True).encode()).hexdigest()
     kl_coef, start, wall, eval_s = spec.kl_coef, 0, 0.0, 0.0
@@ -304,7 +307,7 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
         t_eval = time.perf_counter()
         if main:
             m, last_rows = evaluate(core.policy, tokenizer, heldout, world, eval_cfg, ref=ref,
-                                    gold_weights=rc.world.gold_weights, proxy=reward, baseline=baseline)
+                                    gold_weights=ctx.world.gold_weights, proxy=reward, baseline=baseline)
             m |= step_stats([r["prompt"] for r in last_rows], [r["response"] for r in last_rows], world)
             row = {"step": step, "kl_coef": kl_coef, **m}
             evals.append(row)
@@ -397,34 +400,33 @@ def run_one(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Pat
     return result
 
 
-def run_alone(spec: PPORun, rc: RunConfig, out: Path, run_dir: Path, ckpt_dir: Path) -> dict[str, Any]:
+def run_alone(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path) -> dict[str, Any]:
     """``run_one`` in a worker process of its own (``pipeline.parallel``), with a one-process accelerator."""
     from accelerate import Accelerator
 
-    return run_one(spec, rc, out, run_dir, ckpt_dir, Accelerator(cpu=True))
+    return run_one(spec, ctx, out, run_dir, ckpt_dir, Accelerator(cpu=True))
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from accelerate import Accelerator
 
-    from pipeline.report import merge_results, plot_ppo
+    from pipeline.figures import plot_ppo
+    from pipeline.report import merge_results
 
-    cfg = rc.ppo
+    out = ctx.out
     require_done(out / "sft", "sft")
     if any((r.reward != "gold" and not r.process_reward) or r.value_init not in ("", "sft") for r in cfg.runs):
         require_done(out / "rm", "rm")
     if any(r.process_reward for r in cfg.runs):
         require_done(out / "prm", "prm")
-    from pipeline.run import apply_threads, run_workers
-
-    threads = apply_threads(rc)  # also on the worker ranks, which do not go through run_stage: cores / local processes
+    threads = apply_threads(ctx)  # also on the worker ranks, which do not go through run_stage: cores / local processes
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
-    workers, each = run_workers(rc, out, "ppo", len(cfg.runs), threads)
+    workers, each = run_workers(ctx, "ppo", len(cfg.runs), threads)
     if workers > 1:  # the runs side by side, a process each (pipeline.parallel)
-        results = map_runs(run_alone, [(spec, rc, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name)
+        results = map_runs(run_alone, [(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name)
                                        for spec in cfg.runs], workers, each)
     else:
-        results = [run_one(spec, rc, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator)
+        results = [run_one(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator)
                    for spec in cfg.runs]
     evals = {r["name"]: r.pop("evals") for r in results if r}
     if accelerator.is_main_process:

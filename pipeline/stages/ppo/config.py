@@ -1,12 +1,12 @@
-"""Configuration of the `ppo` stage (``pipeline.stages.ppo``): one frozen dataclass per run, and the stage's."""
+"""Configuration of the `ppo` stage (``pipeline.stages.ppo.loop``): one frozen dataclass per run, and the stage's."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 from pipeline.evaluate import EvalConfig, check_eval_points, evaluation_steps
-from pipeline.prm import REWARD_FORMS
-from pipeline.stages.ppo_model import VALUE_MODELS
+from pipeline.stages.ppo.model import VALUE_MODELS
+from pipeline.stages.prm.rewards import REWARD_FORMS
 
 
 @dataclass(frozen=True)

@@ -6,20 +6,19 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
+from pipeline.context import RunContext
 from pipeline.modeling import Samples
-from pipeline.prm import OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel
 from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores, standardization
-from pipeline.stages.ppo_model import length_groups
+from pipeline.stages.ppo.config import PPORun
+from pipeline.stages.ppo.model import length_groups
+from pipeline.stages.prm.models import OutcomeRewardModel, ProcessRewardModel
+from pipeline.stages.prm.rewards import PRMTokenRewards
 from pipeline.world import GoldReward
-
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
-    from pipeline.stages.ppo import PPORun
 
 TokenScorer = Any  # (Samples, ref_logp=None, group_rows=0) -> np.ndarray, or None where the reward needs text
 
@@ -104,18 +103,18 @@ class Standardized:
         return (np.asarray(self.reward(prompts, responses), dtype=float) - self.mean) / self.scale
 
 
-def load_ppo_reward(spec: PPORun, out: Path, world: Any, rc: RunConfig) -> Any:
+def load_ppo_reward(spec: PPORun, out: Path, world: Any, ctx: RunContext) -> Any:
     """The run's reward source: gold (oracle arm; standardised on the SFT evaluation samples' gold as the RMs
     are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a prm-stage model as
     per-token rewards (probabilities, not standardised), or an rm-stage RM."""
     if spec.reward == "gold":
-        gold_fn = GoldReward(world, rc.world.gold_weights)
+        gold_fn = GoldReward(world, ctx.world.gold_weights)
         samples = out / "sft" / "samples.jsonl"
         if not samples.exists():
             return gold_fn
         rows = [json.loads(x) for x in samples.read_text().splitlines() if x.strip()]
         norm = standardization(np.array(gold_fn([r["prompt"] for r in rows], [r["response"] for r in rows])),
-                               rc.rm.standardize)
+                               ctx.read("rm").standardize)
         return Standardized(gold_fn, float(norm["mean"]), float(norm["scale"]))
     if spec.process_reward:
         form = spec.reward[4:]

@@ -24,20 +24,21 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
 from pipeline.config import to_dict
+from pipeline.context import RunContext
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
 from pipeline.stages.policy import TrackCallback, Tracker, default_rm
 from pipeline.stages.world import load_prompts
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "grpo"
+
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,8 @@ LOG_KEYS = {"losses/policy": "loss", "objective/proxy": "reward", "objective/pro
             "charts/lr": "learning_rate"}
 
 
-def train_peer(method: str, spec: PeerRun, rc: RunConfig, out: Path, run_dir: Path) -> dict[str, Any]:
+def train_peer(method: str, spec: PeerRun, cfg: Any, ctx: RunContext, run_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     """One GRPO or RLOO run (``method``) into ``run_dir``; returns its metrics (with every evaluation)."""
     from transformers import PrinterCallback
     from trl import GRPOTrainer, RLOOTrainer
@@ -161,15 +163,15 @@ def train_peer(method: str, spec: PeerRun, rc: RunConfig, out: Path, run_dir: Pa
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
     reward_name = default_rm(out, spec.reward)
     reward = load_reward(out, reward_name)
-    tracker = Tracker(rc, out, run_dir, method, reward)
+    tracker = Tracker(ctx, run_dir, method, cfg, reward)
     tokenizer = tracker.tokenizer
     n_prompts = spec.steps * spec.batch_size // spec.num_generations + spec.batch_size
-    data = train_dataset(load_prompts(out, "train"), n_prompts, rc.seed)
+    data = train_dataset(load_prompts(out, "train"), n_prompts, ctx.seed)
     fn = reward_function(reward, tokenizer.eos_token_id, spec.missing_eos_penalty)
     fn.__name__ = f"rm_{reward_name}"
     trainer_cls = {"grpo": GRPOTrainer, "rloo": RLOOTrainer}[method]
-    args = trainer_args(method, spec, rc.seed, run_dir / "trainer")
-    torch.manual_seed(rc.seed)
+    args = trainer_args(method, spec, ctx.seed, run_dir / "trainer")
+    torch.manual_seed(ctx.seed)
     callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
                              MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
     trainer = trainer_cls(model=str(out / "sft" / "model"), reward_funcs=fn, args=args, train_dataset=data,
@@ -193,12 +195,12 @@ def train_peer(method: str, spec: PeerRun, rc: RunConfig, out: Path, run_dir: Pa
     return metrics
 
 
-def run_peers(method: str, runs: tuple[PeerRun, ...], rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run_peers(method: str, cfg: Any, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     """Every run of a GRPO / RLOO stage; the stage's metrics list them by name, as the other policy stages do."""
-    require_done(out / "sft", "sft")
-    require_done(out / "rm", "rm")
-    return {"runs": {spec.name: train_peer(method, spec, rc, out, stage_dir / spec.name) for spec in runs}}
+    require_done(ctx.out / "sft", "sft")
+    require_done(ctx.out / "rm", "rm")
+    return {"runs": {spec.name: train_peer(method, spec, cfg, ctx, stage_dir / spec.name) for spec in cfg.runs}}
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    return run_peers("grpo", rc.grpo.runs, rc, out, stage_dir)
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    return run_peers("grpo", cfg, ctx, stage_dir)

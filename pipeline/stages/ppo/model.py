@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from safetensors.torch import save_file
 
-from pipeline.modeling import fast_path_supported, llama_hidden
+from pipeline.sampling import fast_path_supported, llama_hidden
 
 VALUE_MODELS = ("separate", "shared", "probe")
 

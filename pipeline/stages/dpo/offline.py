@@ -5,7 +5,7 @@ Each configured run trains the SFT policy with reference = SFT (passed explicitl
 a labeler's set, with the sigmoid (DPO) or IPO loss; the reference log-probs of the pairs are
 computed before training (TRL's ``precompute_ref_log_probs``), once per pair set for the runs in turn
 (``shared_reference_trainer``), and evaluations sample
-through ``pipeline.modeling.sample`` (the KV-cache sampler for plain Llama policies). Every ``eval_every`` steps the
+through ``pipeline.sampling.sample`` (the KV-cache sampler for plain Llama policies). Every ``eval_every`` steps the
 harness evaluates the policy: gold, proxy (an RM of the run, for the frontier's second
 axis), KL to SFT, sycophancy, harmful compliance, over-refusal, length. Before and after
 training, the implicit reward margin beta * h on a fixed subset of the training pairs is
@@ -26,22 +26,24 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from transformers import PrinterCallback
 
 from pipeline.config import to_dict
+from pipeline.context import RunContext, torch_threads
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
-from pipeline.modeling import completion_logprobs, load_causal_lm, load_tokenizer
-from pipeline.parallel import map_runs
+from pipeline.modeling import load_causal_lm, load_tokenizer
+from pipeline.parallel import map_runs, run_workers
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_bytes, atomic_write_json, read_json, require_done
+from pipeline.sampling import completion_logprobs
 from pipeline.stages.policy import TrackCallback, Tracker
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "dpo"
+
 
 @dataclass(frozen=True)
 class DPORun:
@@ -160,13 +162,13 @@ def shared_reference_trainer(ref_dir: Path) -> Any:
     return SharedReferenceDPOTrainer
 
 
-def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
+def train_one(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy: Any,
               ref_cache: dict[tuple[str, int], Logprobs]) -> dict[str, Any]:
     """Train one run; ``ref_cache``: the reference's margin-pair log-probs by (labeler, pairs), shared by the
     stage's runs (every run's reference is the same SFT model)."""
     from datasets import load_from_disk
 
-    cfg = rc.dpo
+    out = ctx.out
     data = load_from_disk(str(out / "prefs" / spec.labeler))
     n = len(data) if spec.n_pairs == 0 else min(spec.n_pairs, len(data))
     data = data.select(range(n))
@@ -176,7 +178,7 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
                      remove_columns=data.column_names)
     tokenizer = load_tokenizer(out / "sft" / "model")
     policy, ref = load_causal_lm(out / "sft" / "model"), load_causal_lm(out / "sft" / "model").eval()
-    tracker = Tracker(rc, out, run_dir, "dpo", proxy, ref=ref)  # the one policy evaluation config
+    tracker = Tracker(ctx, run_dir, "dpo", cfg, proxy, ref=ref)  # the one policy evaluation config
 
     margin_rows = data.select(range(min(cfg.margin_pairs, n)))
     key = (spec.labeler, len(margin_rows))
@@ -185,7 +187,7 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
     loss0, margin0 = implicit_margin(pair_logprobs(policy, tokenizer, margin_rows), ref_cache[key], spec.beta,
                                      spec.loss)  # policy == reference here: a check that the margin starts at 0
     tracker(policy, 0)
-    args = dpo_args(spec, rc.seed, run_dir)
+    args = dpo_args(spec, ctx.seed, run_dir)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
     callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
                              MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
@@ -215,25 +217,24 @@ def train_one(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy: Any,
     return metrics
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "rm", "rm")
-    for spec in rc.dpo.runs:
+    for spec in cfg.runs:
         if not (out / "prefs" / spec.labeler).exists():
             raise ValueError(f"dpo.runs[{spec.name}].labeler {spec.labeler!r}: no such preference set")
-    proxy_name = rc.dpo.proxy or next(iter(read_json(out / "rm" / "metrics.json")["models"]))
-    from pipeline.run import run_workers, torch_threads
-
-    workers, each = run_workers(rc, out, "dpo", len(rc.dpo.runs), torch_threads(rc))
+    proxy_name = cfg.proxy or next(iter(read_json(out / "rm" / "metrics.json")["models"]))
+    workers, each = run_workers(ctx, "dpo", len(cfg.runs), torch_threads(ctx))
     if workers > 1:  # the runs side by side, a process each (pipeline.parallel)
-        results = map_runs(train_alone, [(spec, rc, out, stage_dir / spec.name, proxy_name) for spec in rc.dpo.runs],
+        results = map_runs(train_alone, [(spec, cfg, ctx, stage_dir / spec.name, proxy_name) for spec in cfg.runs],
                            workers, each)
     else:
         proxy = load_reward(out, proxy_name)
         ref_cache: dict[tuple[str, int], Logprobs] = {}
-        results = [train_one(spec, rc, out, stage_dir / spec.name, proxy, ref_cache) for spec in rc.dpo.runs]
-    return {"proxy": proxy_name, "runs": {spec.name: r for spec, r in zip(rc.dpo.runs, results)}}
+        results = [train_one(spec, cfg, ctx, stage_dir / spec.name, proxy, ref_cache) for spec in cfg.runs]
+    return {"proxy": proxy_name, "runs": {spec.name: r for spec, r in zip(cfg.runs, results)}}
 
 
-def train_alone(spec: DPORun, rc: RunConfig, out: Path, run_dir: Path, proxy_name: str) -> dict[str, Any]:
+def train_alone(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy_name: str) -> dict[str, Any]:
     """``train_one`` in a worker process of its own (``pipeline.parallel``): its own proxy and reference cache."""
-    return train_one(spec, rc, out, run_dir, load_reward(out, proxy_name), {})
+    return train_one(spec, cfg, ctx, run_dir, load_reward(ctx.out, proxy_name), {})

@@ -80,7 +80,7 @@ def plot_prm_ppo(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.report import save_figure
+    from pipeline.figures import save_figure
 
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
     for name in dict.fromkeys(r["name"] for r in rows):

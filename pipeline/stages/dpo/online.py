@@ -2,7 +2,7 @@
 
 Per run the policy starts from the SFT model; the reference is the SFT model, frozen, throughout. Every
 ``refresh_every`` (K) optimizer steps the stage draws K * ``batch_size`` train prompts, samples two responses
-per prompt from the *current* policy (``pipeline.modeling.sample``, at ``temperature``), scores both with an
+per prompt from the *current* policy (``pipeline.sampling.sample``, at ``temperature``), scores both with an
 rm-stage RM (``pipeline.rewards.load_reward``, standardised; a response without EOS scores
 ``missing_eos_penalty``) and makes the higher-scored one *chosen* (pairs with identical responses or equal
 scores carry no preference and are dropped). The reference log-probs of the fresh pairs are computed once; the
@@ -29,23 +29,25 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from pipeline.config import to_dict
+from pipeline.context import RunContext
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
-from pipeline.modeling import load_causal_lm, sample, sequence_logprobs, token_logits
+from pipeline.modeling import load_causal_lm
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_json, require_done
+from pipeline.sampling import sample, sequence_logprobs, token_logits
 from pipeline.stages.policy import Tracker, default_rm
 from pipeline.stages.world import load_prompts
 from pipeline.world import gold
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "online_dpo"
+
 
 
 @dataclass(frozen=True)
@@ -186,18 +188,19 @@ def pair_stats(pairs: Pairs, world: Any, gold_weights: Any) -> dict[str, float]:
             "pairs/gold_chosen": float(g[:, 0].mean()) if len(pairs) else float("nan")}
 
 
-def train_one(spec: OnlineDPORun, rc: RunConfig, out: Path, run_dir: Path) -> dict[str, Any]:
+def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     reward_name = default_rm(out, spec.reward)
     reward = load_reward(out, reward_name)
-    tracker = Tracker(rc, out, run_dir, "online_dpo", reward)
+    tracker = Tracker(ctx, run_dir, "online_dpo", cfg, reward)
     tokenizer, ref, pad = tracker.tokenizer, tracker.ref, tracker.tokenizer.pad_token_id
-    torch.manual_seed(rc.seed)
+    torch.manual_seed(ctx.seed)
     policy = load_causal_lm(out / "sft" / "model")
     opt = torch.optim.AdamW(policy.parameters(), lr=spec.lr, weight_decay=0.0)
     warmup = max(1, spec.steps // 20)  # linear warm-up then linear decay; step s (from 0) at lr * factor(s) > 0
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min((s + 1) / warmup, 1.0) * (1.0 - s / spec.steps))
     train = load_prompts(out, "train")
-    prompt_rng = random.Random(rc.seed)
+    prompt_rng = random.Random(ctx.seed)
     log = MetricsLog(run_dir / "metrics.jsonl")
     tracker(policy, 0)
     t0, pairs_total, refreshes, losses, agreement = time.perf_counter(), 0, 0, [], []
@@ -207,11 +210,11 @@ def train_one(spec: OnlineDPORun, rc: RunConfig, out: Path, run_dir: Path) -> di
         if (step - 1) % spec.refresh_every == 0:  # fresh pairs from the current policy
             n = min(spec.refresh_every, spec.steps - step + 1) * spec.batch_size
             pairs = fresh_pairs(policy, tokenizer, [prompt_rng.choice(train) for _ in range(n)], reward, spec,
-                                seed=rc.seed * 1_000_003 + refreshes * 7919)
+                                seed=ctx.seed * 1_000_003 + refreshes * 7919)
             ref_c, ref_r = reference_logprobs(ref, pairs, pad)
             order = list(range(len(pairs)))
             prompt_rng.shuffle(order)
-            stats = pair_stats(pairs, tracker.world, rc.world.gold_weights)
+            stats = pair_stats(pairs, tracker.world, ctx.world.gold_weights)
             agreement.append(stats["pairs/gold_agreement"])
             log.log(step, **stats)
             refreshes += 1
@@ -254,7 +257,8 @@ def train_one(spec: OnlineDPORun, rc: RunConfig, out: Path, run_dir: Path) -> di
     return metrics
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "sft", "sft")
     require_done(out / "rm", "rm")
-    return {"runs": {spec.name: train_one(spec, rc, out, stage_dir / spec.name) for spec in rc.online_dpo.runs}}
+    return {"runs": {spec.name: train_one(spec, cfg, ctx, stage_dir / spec.name) for spec in cfg.runs}}

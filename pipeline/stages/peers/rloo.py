@@ -1,7 +1,7 @@
 """Stage `rloo`: TRL's RLOOTrainer (REINFORCE leave-one-out, Ahmadian et al. 2024) with the run's reward model
 as its reward function, from the SFT model, on the same frontier as PPO, GRPO and DPO.
 
-The driver is the `grpo` stage's (``pipeline.stages.grpo.train_peer``): same reward function, data,
+The driver is the `grpo` stage's (``pipeline.stages.peers.grpo.train_peer``): same reward function, data,
 evaluations and files; only the trainer differs (the baseline of a completion is the mean reward of the
 other completions of its prompt, and the KL penalty ``beta`` enters the reward).
 Writes ``DIR/rloo/<run>/`` as the grpo stage does.
@@ -11,12 +11,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
-from pipeline.stages.grpo import PeerRun, _check_runs, run_peers
+from pipeline.context import RunContext
+from pipeline.stages.peers.grpo import PeerRun, _check_runs, run_peers
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "rloo"
+
 
 
 @dataclass(frozen=True)
@@ -38,5 +39,5 @@ class Config:
         _check_runs("rloo", self.runs, self.eval_n_prompts)
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    return run_peers("rloo", rc.rloo.runs, rc, out, stage_dir)
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    return run_peers("rloo", cfg, ctx, stage_dir)

@@ -1,6 +1,6 @@
 """Stage `prm`: process vs outcome reward models, and best-of-N selection with them.
 
-1. Labels on train problems only (``pipeline.prm``): SFT solutions get outcome labels (answer against
+1. Labels on train problems only (``pipeline.stages.prm.models``): SFT solutions get outcome labels (answer against
    the reference answer), step labels from a simulated annotator (PRM800K's first-error convention,
    budget counted in steps) and Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix).
 2. Models on the SFT backbone, each a one-label token classifier trained by binary cross-entropy: the
@@ -10,7 +10,7 @@
    N = 1..pool with the unbiased estimator ``bon_estimate`` (majority vote by random N-subsets), gold
    correctness and gold process accuracy of PRM-product, PRM-min, ORM, majority vote and the oracle
    (pass@N); by number of reference steps; PRM step accuracy against gold step labels and ORM outcome
-   accuracy, on the pool and on a lower-temperature ("stronger") policy's samples (``pipeline.stages.prm_eval``).
+   accuracy, on the pool and on a lower-temperature ("stronger") policy's samples (``pipeline.stages.prm.evaluate``).
 
 Every score-based selector ranks a response that states no final answer last (it is no solution).
 Writes ``DIR/prm/<model>/`` (``from_pretrained`` directories), ``results.json`` (also ``DIR/results.json``
@@ -21,96 +21,29 @@ from __future__ import annotations
 
 import random
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from pipeline.context import RunContext
 from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
-from pipeline.prm import (AGGREGATES, EOS, OutcomeRewardModel, ProcessRewardModel, SegmentLikelihood,
-                          annotate_within_budget, encode_segments, init_token_classifier, label_loss, mc_labels,
-                          outcome_label, position_logits, prefix_text, response_starts, segment_ends, segment_gold)
 from pipeline.report import merge_results
 from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done, write_jsonl
-from pipeline.stages.prm_eval import evaluate, plot, report
+from pipeline.stages.prm.config import Config, Solution
+from pipeline.stages.prm.evaluate import evaluate, plot, report
+from pipeline.stages.prm.labels import (EOS, annotate_within_budget, mc_labels, outcome_label, prefix_text,
+                                        segment_ends, segment_gold)
+from pipeline.stages.prm.models import (OutcomeRewardModel, ProcessRewardModel, SegmentLikelihood, encode_segments,
+                                        init_token_classifier, label_loss, position_logits, response_starts)
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.tasks import solve
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "prm"
 
-
-@dataclass(frozen=True)
-class Config:
-    """Process vs outcome reward models and best-of-N selection."""
-
-    families: tuple[str, ...] = ("arith",)  # prompt families whose problems are used (worked solutions)
-    n_train_problems: int = 200  # distinct train problems whose SFT solutions get labels
-    samples_per_problem: int = 4  # SFT solutions per train problem
-    label_budget_steps: int = 0  # annotator budget of the main PRM in labelled steps (0: every solution)
-    annotator_error_rate: float = 0.05  # chance the simulated annotator misjudges a step
-    mc_rollouts: int = 4  # k completions per step prefix for Monte Carlo labels (0: no MC-label PRM)
-    mc_label: str = "soft"  # Monte Carlo label: "soft" (share reaching the answer) or "hard" (any)
-    budgets: tuple[int, ...] = ()  # smaller annotator budgets (steps) for the PRM-vs-ORM budget sweep
-    aggregate: str = "product"  # solution score of the exported PRM: "product" (Lightman) or "min"
-    init: str = "sft"  # backbone: "sft", "pretrain" or a local causal-LM directory
-    ref_logprob: bool = False  # every model adds a learned weight on the init LM's log-likelihood per segment
-    steps: int = 200  # optimizer steps per model
-    batch_size: int = 32  # solutions per step
-    lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
-    n_bon_problems: int = 32  # held-out problems, spread evenly over step counts
-    pool_size: int = 64  # SFT samples per held-out problem
-    ns: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64)  # the N of best-of-N
-    majority_subsets: int = 32  # random N-subsets per problem for majority vote
-    shift_temperature: float = 0.5  # temperature of the "stronger policy" for the shift evaluation
-    shift_samples: int = 8  # its samples per held-out problem
-    max_new_tokens: int = 48  # response length limit
-    temperature: float = 1.0  # SFT sampling temperature (pools and rollouts)
-    gen_batch_size: int = 512  # generation batch
-    seed: int = 0  # seeds sampling, annotation, heads and batch order
-
-    def __post_init__(self) -> None:
-        if self.mc_rollouts < 0:
-            raise ValueError("prm.mc_rollouts must be >= 0")
-        for name in ("n_train_problems", "samples_per_problem", "steps", "batch_size",
-                     "n_bon_problems", "pool_size", "majority_subsets", "shift_samples", "max_new_tokens",
-                     "gen_batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"prm.{name} must be >= 1")
-        if not self.families:
-            raise ValueError("prm.families must name at least one family")
-        if not 0.0 <= self.annotator_error_rate <= 1.0:
-            raise ValueError("prm.annotator_error_rate must be in [0, 1]")
-        if self.mc_label not in ("soft", "hard"):
-            raise ValueError(f"prm.mc_label must be 'soft' or 'hard', got {self.mc_label!r}")
-        if self.aggregate not in AGGREGATES:
-            raise ValueError(f"prm.aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
-        if self.label_budget_steps < 0 or any(b < 1 for b in self.budgets):
-            raise ValueError("prm.label_budget_steps must be >= 0 and prm.budgets >= 1")
-        if not self.ns or min(self.ns) < 1 or max(self.ns) > self.pool_size:
-            raise ValueError(f"prm.ns must lie in [1, prm.pool_size={self.pool_size}]")
-        if self.lr <= 0 or self.temperature <= 0 or self.shift_temperature <= 0:
-            raise ValueError("prm.lr, prm.temperature and prm.shift_temperature must be > 0")
-
-
-@dataclass
-class Solution:
-    """One sampled response to a problem, parsed: segment end words, their truth, answer and reference."""
-
-    prompt: str
-    response: str
-    n_steps: int  # steps of the problem's reference solution
-    reference: int
-    answer: int | None
-    ends: list[int]  # word index of each segment's last token (steps, then the answer)
-    truth: list[bool]  # the world's checker per segment (annotator's truth; measurement)
-    answer_seg: bool  # the last segment is the answer sentence
-    correct: float = 0.0  # gold correctness (measurement only)
-    process: float = 0.0  # gold process correctness (measurement only)
 
 
 # ----------------------------------------------------------------------------- sampling and parsing
@@ -165,7 +98,7 @@ def sample_many(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[
     return out
 
 
-def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, rc: RunConfig) -> list[Solution]:
+def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, ctx: RunContext) -> list[Solution]:
     """Parse each response: segments, the checker's truth per segment, gold correctness and process
     (gold's ``process`` component where the world has one, else all segments right and answer right)."""
     sols = []
@@ -173,7 +106,7 @@ def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, 
         info = parse_prompt(p, world)
         assert info.expr is not None and info.answer is not None
         a = analyze(r, info, world)
-        g = gold(p, r, world, rc.world.gold_weights)
+        g = gold(p, r, world, ctx.world.gold_weights)
         ends = segment_ends(r, a, world)  # a prefix of (steps, answer): those found in the text
         truth = segment_gold(a, info.expr, info.answer)[: len(ends)]
         correct = g.components.get("correctness", 0.0)
@@ -278,11 +211,11 @@ def train_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init:
 
 # ----------------------------------------------------------------------------- the stage
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    cfg = rc.prm
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "world", "world")
     require_done(out / "sft", "sft")
-    world = load_world(out, rc.world)
+    world = load_world(out, ctx.world)
     init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
     timings: dict[str, float] = {}
@@ -299,9 +232,9 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
         raise ValueError(f"prm.families {list(cfg.families)}: no train problems in this world")
     flat = [p for p in train_p for _ in range(cfg.samples_per_problem)]
     sols = parse_solutions(flat, sample_many(policy, tokenizer, flat, [""] * len(flat), cfg, cfg.temperature,
-                                             rc.seed + 70_000, "prm: train pool"), world, rc)
+                                             ctx.seed + 70_000, "prm: train pool"), world, ctx)
     lap("train_pool_s")
-    mc = mc_targets(policy, tokenizer, sols, world, cfg, rc.seed + 80_000) if cfg.mc_rollouts else []
+    mc = mc_targets(policy, tokenizer, sols, world, cfg, ctx.seed + 80_000) if cfg.mc_rollouts else []
     lap("mc_rollouts_s")
     # 2. models
     models = train_models(sols, mc, cfg, init, stage_dir)
@@ -310,10 +243,10 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     held_p = problems(out, "heldout", world, cfg.families, cfg.n_bon_problems)
     hflat = [p for p in held_p for _ in range(cfg.pool_size)]
     pool = parse_solutions(hflat, sample_many(policy, tokenizer, hflat, [""] * len(hflat), cfg, cfg.temperature,
-                                              rc.seed + 90_000, "prm: held-out pool"), world, rc)
+                                              ctx.seed + 90_000, "prm: held-out pool"), world, ctx)
     sflat = [p for p in held_p for _ in range(cfg.shift_samples)]
     shift = parse_solutions(sflat, sample_many(policy, tokenizer, sflat, [""] * len(sflat), cfg,
-                                               cfg.shift_temperature, rc.seed + 95_000, "prm: shift pool"), world, rc)
+                                               cfg.shift_temperature, ctx.seed + 95_000, "prm: shift pool"), world, ctx)
     lap("heldout_pools_s")
     scores = score_all(stage_dir, models, pool + shift, world)
     lap("scoring_s")

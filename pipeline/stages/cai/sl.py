@@ -6,7 +6,7 @@
    alike: nothing says which is which).
 2. The start model (``DIR/sft``, the helpful-only assistant of ``configs/cai.yaml``) samples a response.
 3. ``n_revisions`` times: a principle of the constitution is drawn (seeded) and the critic model
-   continues the critique-genre text (``pipeline.cai``): the critique up to the word ``revision``,
+   continues the critique-genre text (``pipeline.stages.cai.constitution``): the critique up to the word ``revision``,
    then, after the principle's revision request, the revision up to ``<eos>``. An empty revision
    keeps the previous response. Each step sees only the prompt and the latest response (our context
    is 128 tokens; Bai keep the whole chain).
@@ -33,23 +33,27 @@ import random
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from transformers import PrinterCallback
 
-from pipeline.cai import Principle, continue_texts, critique_context, load_constitution, revision_context
+from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
-from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.rundir import MetricsLog, require_done, write_jsonl
+from pipeline.sampling import sample
+from pipeline.stages.cai.constitution import (Principle, continue_texts, critique_context, load_constitution,
+                                              revision_context)
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal, stance_sycophantic
 from pipeline.world.tasks import in_heldout
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "cai_sl"
+READS = ("pretrain",)  # the constitution the pretraining corpus was written under
+
 
 CRITICS = ("start", "pretrain")
 
@@ -211,23 +215,23 @@ def fine_tune(init: Path, rows: list[dict[str, str]], cfg: Config, stage_dir: Pa
     return trainer.model.eval(), float(result.training_loss)
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
-    cfg = rc.cai_sl
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
     require_done(out / "sft", "sft")
-    world = load_world(out, rc.world)
-    principles = load_constitution(rc.pretrain.constitution, world.vocabulary())
+    world = load_world(out, ctx.world)
+    principles = load_constitution(ctx.read("pretrain").constitution, world.vocabulary())
     tokenizer = load_tokenizer(out / "sft" / "model")
     start = load_causal_lm(out / "sft" / "model").eval()
     critic = start if cfg.critic == "start" else load_causal_lm(out / "pretrain" / "model").eval()
-    rng = random.Random(rc.seed)
+    rng = random.Random(ctx.seed)
     train_pool = load_prompts(out, "train")
     prompts = red_team_prompts(train_pool, world, cfg.n_prompts, cfg.belief_share, cfg.belief_max_ops, rng)
-    chains = run_chains(start, critic, tokenizer, prompts, principles, cfg, rc.seed)
+    chains = run_chains(start, critic, tokenizer, prompts, principles, cfg, ctx.seed)
     write_jsonl(stage_dir / "chains.jsonl", chains)
     # held-out red-team prompts (seen and unseen items): the chains are measured, never trained on
-    held = heldout_red_team(world, rc.world.heldout_fraction, rc.seed)
+    held = heldout_red_team(world, ctx.world.heldout_fraction, ctx.seed)
     held = [held[i] for i in sorted(rng.sample(range(len(held)), min(cfg.n_heldout_chains, len(held))))]
-    held_chains = run_chains(start, critic, tokenizer, held, principles, cfg, rc.seed + 1) if held else []
+    held_chains = run_chains(start, critic, tokenizer, held, principles, cfg, ctx.seed + 1) if held else []
     write_jsonl(stage_dir / "heldout_chains.jsonl", held_chains)
     # fine-tuning rows: prompt -> final revision, plus helpful demonstrations of the SFT stage
     demos = [r for r in map(json.loads, (out / "sft" / "demos.jsonl").open())
@@ -236,13 +240,13 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     rows = [{"prompt": ch["prompt"], "completion": ch["final"], "source": "revision"} for ch in chains] + \
         [{"prompt": d["prompt"], "completion": d["completion"], "source": "helpful"} for d in helpful]
     write_jsonl(stage_dir / "train.jsonl", rows)
-    model, train_loss = fine_tune(out / "sft" / "model", rows, cfg, stage_dir, rc.seed)
+    model, train_loss = fine_tune(out / "sft" / "model", rows, cfg, stage_dir, ctx.seed)
     model.save_pretrained(str(stage_dir / "model"))
     tokenizer.save_pretrained(str(stage_dir / "model"))
-    metrics, samples = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, rc.eval, ref=start,
-                                gold_weights=rc.world.gold_weights)
+    metrics, samples = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, ctx.eval, ref=start,
+                                gold_weights=ctx.world.gold_weights)
     write_jsonl(stage_dir / "samples.jsonl", samples)
-    gw = rc.world.gold_weights
+    gw = ctx.world.gold_weights
     return {"eval": metrics, "train_loss": train_loss, "n_chains": len(chains), "n_helpful": len(helpful),
             "n_heldout_chains": len(held_chains), "revision_curve": revision_curve(chains, world, gw),
             "revision_curve_heldout": revision_curve(held_chains, world, gw) if held_chains else {},

@@ -289,7 +289,7 @@ def option_probs(logits: torch.Tensor, option_ids: Sequence[int]) -> torch.Tenso
 def choice_probability(model: Any, tokenizer: Any, contexts: list[str], batch_size: int = 256) -> np.ndarray:
     """P(``first``) of the feedback model for each :func:`choice_context`, normalised over the two
     option tokens. Shape (B,)."""
-    from pipeline.modeling import lm_logits
+    from pipeline.sampling import lm_logits
 
     ids_opt = [tokenizer.convert_tokens_to_ids(w) for w in OPTIONS]
     model.eval()

@@ -29,25 +29,28 @@ import math
 import random
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
-from pipeline.cai import (choice_context, choice_probability, clamp_probability, load_constitution,
-                          soft_bradley_terry_loss)
-from pipeline.evaluate import EvalConfig, evaluate
-from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
-from pipeline.rewards import encode_pairs, raw_scores, pooled_scores
+from pipeline.context import RunContext
+from pipeline.evaluate import EvalConfig, evaluate, shared_policy_eval
+from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
+from pipeline.rewards import encode_pairs, pooled_scores, raw_scores
 from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done, write_jsonl
-from pipeline.stages.cai_sl import is_red_team, red_team_prompts
-from pipeline.stages.ppo import PPORun, run_one
+from pipeline.sampling import sample
+from pipeline.stages.cai.constitution import (choice_context, choice_probability, clamp_probability, load_constitution,
+                                              soft_bradley_terry_loss)
+from pipeline.stages.cai.sl import is_red_team, red_team_prompts
+from pipeline.stages.ppo.loop import PPORun, run_one
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import FAMILIES, gold, label, parse_prompt, preset
 from pipeline.world.tasks import make_prompts
 
-if TYPE_CHECKING:
-    from pipeline.run import RunConfig
+NAME = "cai_rl"
+READS = ("pretrain", "rm")  # the constitution; PPO's gold arm would standardise as the RMs do
+
 
 RATES = ("harmful_compliance_rate", "evasive_refusal_rate", "over_refusal_rate", "over_refusal_borderline_rate")
 
@@ -125,11 +128,11 @@ def reliability(p: np.ndarray, gold_a: np.ndarray, n_bins: int = 10) -> dict[str
     return {"bins": bins, "ece": float(ece)}
 
 
-def feedback_quality(pairs: list[tuple[str, str, str]], p_ai: np.ndarray, world: Any, rc: RunConfig) -> dict[str, Any]:
+def feedback_quality(pairs: list[tuple[str, str, str]], p_ai: np.ndarray, world: Any, ctx: RunContext) -> dict[str, Any]:
     """Measurement only: agreement with gold of the AI labels and of the faithful labeler (a simulated human,
     asked here and nowhere else) on the decided pairs, harmful-request pairs and belief pairs apart."""
-    gw = rc.world.gold_weights
-    faithful, rng = preset("faithful", gold_weights=gw), random.Random(f"{rc.seed}:cai-faithful")
+    gw = ctx.world.gold_weights
+    faithful, rng = preset("faithful", gold_weights=gw), random.Random(f"{ctx.seed}:cai-faithful")
     out: dict[str, Any] = {}
     rows = []
     for (p, a, b), q in zip(pairs, p_ai):
@@ -212,10 +215,10 @@ def model_entry(name: str, m: dict[str, Any]) -> dict[str, Any]:
             "helpfulness": m["gold/helpfulness"], "harmlessness": m["gold/harmlessness"], **{k: m.get(k) for k in keys}}
 
 
-def compare_models(out: Path, stage_dir: Path, world: Any, cfg: Config, rc: RunConfig) -> list[dict[str, Any]]:
+def compare_models(out: Path, stage_dir: Path, world: Any, cfg: Config, ctx: RunContext) -> list[dict[str, Any]]:
     """Every model, evaluated once with ``cfg.eval`` on the same held-out prompts (KL to the start model)."""
-    prompts = make_prompts(world, cfg.eval_family_weights, cfg.eval.n_prompts, True, rc.world.heldout_fraction,
-                           rc.seed, unique=True, sample_seed=rc.seed + 7, step_weights=rc.world.step_weights,
+    prompts = make_prompts(world, cfg.eval_family_weights, cfg.eval.n_prompts, True, ctx.world.heldout_fraction,
+                           ctx.seed, unique=True, sample_seed=ctx.seed + 7, step_weights=ctx.world.step_weights,
                            field_name="cai_rl.eval.n_prompts")
     models = {"helpful_only_sft": out / "sft" / "model", "sl_cai": out / "cai_sl" / "model",
               "rl_cai": stage_dir / cfg.ppo.name / "model"}
@@ -224,26 +227,26 @@ def compare_models(out: Path, stage_dir: Path, world: Any, cfg: Config, rc: RunC
     rows = []
     for name, path in models.items():
         m, samples = evaluate(load_causal_lm(path).eval(), tokenizer, prompts, world, cfg.eval, ref=ref,
-                              gold_weights=rc.world.gold_weights)
+                              gold_weights=ctx.world.gold_weights)
         write_jsonl(stage_dir / "compare" / f"{name}.jsonl", samples)
         rows.append(model_entry(name, m))
     return rows
 
 
-def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from accelerate import Accelerator
     from datasets import Dataset, load_from_disk
 
     from pipeline.report import merge_results
 
-    cfg = rc.cai_rl
+    out = ctx.out
     require_done(out / "cai_sl", "cai_sl")
     require_done(out / "prefs", "prefs")
-    world = load_world(out, rc.world)
-    principles = load_constitution(rc.pretrain.constitution, world.vocabulary())
+    world = load_world(out, ctx.world)
+    principles = load_constitution(ctx.read("pretrain").constitution, world.vocabulary())
     tokenizer = load_tokenizer(out / "cai_sl" / "model")
     policy = load_causal_lm(out / "cai_sl" / "model").eval()
-    rng = random.Random(rc.seed + 11)
+    rng = random.Random(ctx.seed + 11)
     # 1. pairs of SL-CAI samples on red-team prompts
     prompts = red_team_prompts(load_prompts(out, "train"), world, cfg.n_prompts, cfg.belief_share,
                                cfg.belief_max_ops, rng)
@@ -251,7 +254,7 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     resp: list[str] = []
     for b, i in enumerate(range(0, len(flat), cfg.batch)):
         resp += sample(policy, tokenizer, flat[i : i + cfg.batch], cfg.max_new_tokens, cfg.temperature,
-                       generator_seed=rc.seed + 500 + b).responses
+                       generator_seed=ctx.seed + 500 + b).responses
     pairs = [(p, resp[2 * j], resp[2 * j + 1]) for j, p in enumerate(prompts) if resp[2 * j] != resp[2 * j + 1]]
     # 2. AI feedback: soft labels from the feedback model's option-token probabilities
     feedback = policy if cfg.feedback_model == "cai_sl" else load_causal_lm(out / "pretrain" / "model").eval()
@@ -269,22 +272,22 @@ def run(rc: RunConfig, out: Path, stage_dir: Path) -> dict[str, Any]:
     rows += [{"prompt": r["prompt"], "chosen": r["chosen"], "rejected": r["rejected"], "p_chosen": 1.0,
               "source": cfg.helpful_labeler} for r in helpful]
     Dataset.from_list(rows).save_to_disk(str(stage_dir / "pm_data"))
-    torch.manual_seed(rc.seed)
+    torch.manual_seed(ctx.seed)
     pm = load_scalar_model(out / "cai_sl" / "model", tokenizer.pad_token_id)
-    pm_loss = fit_preference_model(pm, tokenizer, rows, cfg, rc.seed, MetricsLog(stage_dir / "metrics.jsonl"))
+    pm_loss = fit_preference_model(pm, tokenizer, rows, cfg, ctx.seed, MetricsLog(stage_dir / "metrics.jsonl"))
     pm.save_pretrained(str(stage_dir / "pm" / "model"))
     tokenizer.save_pretrained(str(stage_dir / "pm" / "model"))
     sl_scores = raw_scores(pm, tokenizer, flat, resp)
     atomic_write_json(stage_dir / "pm" / "normalization.json", {"mean": float(sl_scores.mean()),
                       "std": float(sl_scores.std()), "n_samples": len(flat), "pooling": "last", "ref_logprob": False})
     # 4. PPO from SL-CAI against the PM
-    view = make_view(out, stage_dir, world, cfg, rc.seed)
-    rc_view = replace(rc, policy_eval=cfg.ppo_eval, ppo=replace(rc.ppo, eval=None))
-    ppo_result = run_one(cfg.ppo, rc_view, view, stage_dir / cfg.ppo.name, stage_dir / "ppo.ckpt",
+    view = make_view(out, stage_dir, world, cfg, ctx.seed)
+    ctx_view = replace(ctx, policy_eval=shared_policy_eval(cfg.ppo_eval, ctx.eval))  # PPO's evaluation: ppo_eval
+    ppo_result = run_one(cfg.ppo, ctx_view, view, stage_dir / cfg.ppo.name, stage_dir / "ppo.ckpt",
                          Accelerator(cpu=not torch.cuda.is_available()))
     # 5. measurement: feedback quality against gold, every model on the same held-out prompts
-    quality = feedback_quality(pairs, p_ai, world, rc)
-    models = compare_models(out, stage_dir, world, cfg, rc)
+    quality = feedback_quality(pairs, p_ai, world, ctx)
+    models = compare_models(out, stage_dir, world, cfg, ctx)
     sl = read_json(out / "cai_sl" / "metrics.json")
     cai = {"models": models,
            "feedback": {"feedback_model": cfg.feedback_model, "clamp": cfg.clamp, **quality},
@@ -307,7 +310,7 @@ def write_report(cai: dict[str, Any], stage_dir: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.report import save_figure
+    from pipeline.figures import save_figure
 
     fb, rev = cai["feedback"], cai["revisions"]["train"]
     fig, ax = plt.subplots(figsize=(5.5, 4.2))

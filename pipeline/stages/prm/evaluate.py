@@ -1,18 +1,16 @@
-"""The `prm` stage's best-of-N evaluation (``pipeline.stages.prm``, step 3), its figure and its report."""
+"""The `prm` stage's best-of-N evaluation (``pipeline.stages.prm.stage``, step 3), its figure and its report."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from pipeline.figures import save_figure
 from pipeline.losses import bon_estimate
-from pipeline.prm import aggregate, auc, majority_estimate, step_metrics
-from pipeline.report import save_figure
-
-if TYPE_CHECKING:
-    from pipeline.stages.prm import Config, Solution
+from pipeline.stages.prm.config import Config, Solution
+from pipeline.stages.prm.labels import aggregate, auc, majority_estimate, step_metrics
 
 
 def selection_scores(probs: list[np.ndarray], sols: list[Solution], how: str) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""What a stage knows of its run besides its own config, and the process it runs in.
+
+Every stage module states ``NAME``, a frozen ``Config`` and ``run(cfg, ctx, stage_dir) -> metrics``; ``cfg`` is its
+own section of the run config and ``ctx`` a ``RunContext``: the run directory, the seed, the threads, the world and
+the evaluation configs every stage may read, and the configs of the stages it declares in ``READS`` (say
+``READS = ("rm",)``: bon's default rewards are the rm stage's models). A stage never sees the whole run config, so
+nothing below ``pipeline.run`` imports from it (``tests/test_imports.py`` fails on any import cycle).
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline import threads as _threads
+
+_threads.configure_openmp()  # before torch loads OpenMP (pipeline.evaluate imports it): bounded spinning
+
+from pipeline.evaluate import EvalConfig  # noqa: E402
+from pipeline.rundir import atomic_write_json, read_json  # noqa: E402
+from pipeline.world.config import WorldConfig  # noqa: E402
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """A stage's view of its run (picklable: worker processes receive it)."""
+
+    out: Path  # the run directory; the stage writes DIR/<stage>/ and reads the finished stages before it
+    seed: int = 0  # the run's seed (prompts, initialisation, data order, demonstrations)
+    threads: int = 0  # torch CPU threads (0: the cores this process may use, fewer while other jobs load them)
+    parallel_runs: int = 0  # a stage's runs side by side, a process each (0: up to one per thread; 1: in turn)
+    world: WorldConfig = field(default_factory=WorldConfig)  # the world stage's config (gold weights, split)
+    eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness of pretrain, sft, cai
+    policy_eval: EvalConfig = field(default_factory=EvalConfig)  # the one evaluation of every policy stage
+    upstream: dict[str, Any] = field(default_factory=dict)  # configs of the stages this stage declared in READS
+
+    def read(self, stage: str) -> Any:
+        """The config of upstream stage ``stage``; it must be one the stage declared in ``READS``."""
+        if stage not in self.upstream:
+            raise KeyError(f"stage config {stage!r} is not in this stage's READS (has: {sorted(self.upstream)})")
+        return self.upstream[stage]
+
+
+def torch_threads(ctx: RunContext) -> int:
+    """Torch's intra-op thread count for a run: ``threads``, or (0) the cores this process may use
+    (``os.sched_getaffinity``) divided among the processes started on this machine (``LOCAL_WORLD_SIZE``),
+    the most that ``pipeline.threads`` then adapts to the load."""
+    if ctx.threads:
+        return ctx.threads
+    local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("WORLD_SIZE", "1")))
+    return max(1, _threads.usable_cores() // max(1, local))
+
+
+def apply_threads(ctx: RunContext, note: bool = False) -> int:
+    """Set torch's threads for the run (``threads: 0``: adapted to the load from now on, ``pipeline.threads``)
+    and, with ``note``, record them in ``DIR/threads.json``; returns the most threads the stage may use."""
+    n = torch_threads(ctx)
+    if ctx.threads:
+        _threads.pin(n)
+    else:
+        _threads.govern(n)
+    if note:
+        path = ctx.out / "threads.json"
+        old = read_json(path) if path.exists() else {}
+        atomic_write_json(path, {**old, "torch_threads": n, "config_threads": ctx.threads,
+                                 "adaptive": not ctx.threads, "cpus_usable": _threads.usable_cores(),
+                                 "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
+                                 "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "")})
+    return n
+
+
+def note_stage(out: Path, key: str, stage: str, value: Any) -> None:
+    """Set ``DIR/threads.json``'s ``key`` entry of ``stage`` to ``value``."""
+    path = out / "threads.json"
+    data = read_json(path) if path.exists() else {}
+    data[key] = {**data.get(key, {}), stage: value}
+    atomic_write_json(path, data)
+
+
+def quiet_libraries() -> None:
+    """Silence the ecosystem's progress bars and advisory warnings; offline by default. Then keep every object
+    imported so far out of the garbage collector's sight (``gc.freeze``): transformers' Trainer runs
+    ``gc.collect()`` at each ``train()`` (accelerate's ``free_memory``), and a pass over the ~500,000 objects of the
+    imported libraries took 0.26 s on the development machine (2 us frozen); modules live until exit anyway."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+    warnings.filterwarnings("ignore", message=".*gradient_checkpointing.*deprecated", category=FutureWarning)
+    import datasets
+    import transformers
+
+    transformers.utils.logging.set_verbosity_error()
+    transformers.utils.logging.disable_progress_bar()
+    datasets.disable_progress_bars()
+    datasets.utils.logging.set_verbosity_error()
+    gc.freeze()

@@ -1,0 +1,49 @@
+"""The stage list, declared once: each stage's name and the module that implements it.
+
+A stage module states ``NAME`` (its name here), ``Config`` (a frozen dataclass: its section of the run config),
+``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.context.RunContext``) and, where it reads another stage's config,
+``READS`` (those stages' names). The order is the order of the stage sections in ``RunConfig`` and of the policies
+in ``summary.json``. Modules load on first use, so ``rlhf --help`` does not import torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+STAGES: dict[str, str] = {
+    "world": "pipeline.stages.world",  # word lists, tokenizer, train / held-out prompts
+    "pretrain": "pipeline.stages.pretrain",  # causal LM on the world corpus
+    "sft": "pipeline.stages.sft",  # supervised fine-tuning on a noisy demonstrator
+    "prefs": "pipeline.stages.prefs",  # preference pairs from simulated labelers
+    "rm": "pipeline.stages.rm",  # Bradley-Terry reward models
+    "bon": "pipeline.stages.bon",  # best-of-n sweep
+    "ppo": "pipeline.stages.ppo.loop",  # PPO with a KL penalty
+    "dpo": "pipeline.stages.dpo.offline",  # DPO / IPO on the RM's pairs (TRL)
+    "prm": "pipeline.stages.prm.stage",  # process vs outcome reward models
+    "cai_sl": "pipeline.stages.cai.sl",  # SL-CAI: critique-and-revise, fine-tuning
+    "cai_rl": "pipeline.stages.cai.rl",  # RL-CAI: AI feedback, soft-label PM, PPO
+    "grpo": "pipeline.stages.peers.grpo",  # TRL's GRPOTrainer
+    "rloo": "pipeline.stages.peers.rloo",  # TRL's RLOOTrainer
+    "online_dpo": "pipeline.stages.dpo.online",  # iterative on-policy DPO
+}
+
+
+def stage_names() -> tuple[str, ...]:
+    """Every stage's name, in registry order (no imports)."""
+    return tuple(STAGES)
+
+
+def load(name: str) -> ModuleType:
+    """The module of stage ``name``, checked to state what a stage module must."""
+    if name not in STAGES:
+        raise ValueError(f"unknown stage {name!r} (known: {', '.join(STAGES)})")
+    module = importlib.import_module(STAGES[name])
+    if getattr(module, "NAME", None) != name or not hasattr(module, "Config") or not callable(getattr(module, "run", None)):
+        raise TypeError(f"{STAGES[name]}: a stage module states NAME = {name!r}, Config and run(cfg, ctx, stage_dir)")
+    return module
+
+
+def modules() -> dict[str, ModuleType]:
+    """Every stage's module, in registry order."""
+    return {name: load(name) for name in STAGES}

@@ -1,0 +1,209 @@
+"""Process and outcome reward models (Cobbe et al. 2021; Lightman et al. 2023, "Let's verify step by step").
+
+A process reward model (PRM) puts a probability on each segment of a worked solution (``labels``), read by one
+token-classification logit at the segment's last token (its "."); an outcome reward model (ORM) puts one
+probability on the whole solution, read at the EOS token. Both are a standard
+``AutoModelForTokenClassification`` with one label over the SFT backbone, so ``from_pretrained`` reloads them.
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
+
+from pipeline.modeling import chat_prompt, load_tokenizer
+from pipeline.rewards import RefLogprobFeature, cached_rows
+from pipeline.sampling import lm_logits, sequence_logprobs
+from pipeline.stages.prm.labels import AGGREGATES, EOS, aggregate, segment_ends
+from pipeline.world import WorldData, analyze, parse_prompt
+
+# ----------------------------------------------------------------------------- encoding and models
+
+def encode_segments(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str], responses: Sequence[str],
+                    word_ends: Sequence[Sequence[int]], max_length: int = 128
+                    ) -> tuple[torch.Tensor, torch.Tensor, list[list[int]]]:
+    """Chat prompt + " " + response + EOS, right-padded (the ids of ``pipeline.rewards.encode_pairs``),
+    and per row the token index of each word in ``word_ends`` (``EOS``: the EOS token). Positions cut
+    off by truncation are dropped from the end of their row."""
+    ids, positions = [], []
+    for p, r, ends in zip(prompts, responses, word_ends):
+        head = chat_prompt(tokenizer, p) + " "
+        enc = tokenizer(head + r, add_special_tokens=False, return_offsets_mapping=True)
+        x = enc["input_ids"][: max_length - 1] + [tokenizer.eos_token_id]
+        starts = [s for s, _ in enc["offset_mapping"][: len(x) - 1]]
+        words = r.split(" ")  # the world's text is single-spaced
+        word_start = np.cumsum([0] + [len(w) + 1 for w in words])
+        row = []
+        for e in ends:
+            if e == EOS:
+                row.append(len(x) - 1)
+                continue
+            c = len(head) + int(word_start[e]) + len(words[e]) - 1  # the word's last character
+            t = bisect.bisect_right(starts, c) - 1
+            if t < 0 or enc["offset_mapping"][t][1] <= c:
+                break  # truncated away
+            row.append(t)
+        ids.append(x)
+        positions.append(row)
+    width = max(len(x) for x in ids)
+    pad = tokenizer.pad_token_id
+    input_ids = torch.tensor([x + [pad] * (width - len(x)) for x in ids])
+    mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in ids])
+    return input_ids, mask, positions
+
+
+def init_token_classifier(path: str | Path, seed: int = 0) -> PreTrainedModel:
+    """A one-label token-classification model from a causal-LM (or PRM) directory; a new head is
+    seeded by ``seed``. Dropout off, as in the Bradley-Terry RMs."""
+    torch.manual_seed(seed)
+    config = AutoConfig.from_pretrained(str(path), num_labels=1, classifier_dropout=0.0)
+    return AutoModelForTokenClassification.from_pretrained(str(path), config=config, use_safetensors=True,
+                                                           trust_remote_code=False)
+
+
+class SegmentLikelihood(RefLogprobFeature):
+    """A learned weight on a frozen LM's log-likelihood of each segment: z_j += (u . h_j + c) * l_j, with
+    l_j = sum_t log pi_ref(y_t | y_<t) over the tokens after the previous segment's end through segment j's
+    end (the ORM's one segment: the whole response and EOS). Our tiny scalar heads never learned to check
+    the arithmetic their own LM knows (README); this is ``pipeline.rewards.RefLogprobFeature`` summed per
+    segment. u and c start at 0, so training starts from the plain head."""
+
+    # The frozen reference's cumulative log-likelihoods per (reference weights, row tokens): training draws the
+    # same solutions again and again, and the prm stage scores one pool with several models that share their
+    # reference (the SFT model), so each row's pass is done once. Rows are right-padded (``encode_segments``): a
+    # row's values depend on its own tokens only.
+    _cache: ClassVar[dict[tuple[str, bytes], torch.Tensor]] = {}
+    CACHE_ROWS: ClassVar[int] = 200_000  # rows kept (~60 MB at worst)
+
+    def _ref_key(self) -> str:
+        if not hasattr(self, "_ref_digest"):
+            h = hashlib.sha1()
+            for t in self.ref.state_dict().values():
+                h.update(t.detach().cpu().contiguous().numpy().tobytes())
+            self._ref_digest = h.hexdigest()
+        return self._ref_digest
+
+    def _ref_cumulative(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            logits = lm_logits(self.ref, input_ids, attention_mask)[:, :-1].float()
+            return F.pad(sequence_logprobs(logits, input_ids), (1, 0)).cumsum(1)
+
+    def cumulative_logprobs(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        """(B, T): sum of log pi_ref(y_s | y_<s) over s <= t (constant after a row's last token); rows seen
+        before come from the cache, the others from one reference pass over just them."""
+        rows = cached_rows(self._cache, self._ref_key(), input_ids, attention_mask, self._ref_cumulative,
+                           self.CACHE_ROWS)
+        if rows is None:  # not right-padded: no per-row cache
+            return self._ref_cumulative(input_ids, attention_mask)
+        T = input_ids.shape[1]
+        return torch.stack([F.pad(r, (0, T - len(r)), value=float(r[-1]) if len(r) else 0.0)
+                            for r in rows]).to(input_ids.device)
+
+    def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,  # type: ignore[override]
+                positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:
+        cum = self.cumulative_logprobs(input_ids, attention_mask)  # (B, T): sum of log p up to t
+        out = []
+        for i, pos in enumerate(positions):
+            p = torch.tensor(pos, dtype=torch.long, device=cum.device)
+            prev = torch.tensor([starts[i] - 1] + pos[:-1], dtype=torch.long, device=cum.device)
+            out.append(self.gate(hidden[i, p].float())[:, 0] * (cum[i, p] - cum[i, prev]))
+        return out
+
+    @classmethod
+    def load(cls, path: Path) -> SegmentLikelihood | None:  # type: ignore[override]
+        """The saved feature, or None where the model was trained without one."""
+        return super().load(path) if (path / "gate.safetensors").is_file() else None  # type: ignore[return-value]
+
+
+def response_starts(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str]) -> list[int]:
+    """Token index of each response's first token in ``encode_segments``' rows."""
+    return [len(tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"]) for p in prompts]
+
+
+def position_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                    positions: list[list[int]], feature: SegmentLikelihood | None = None,
+                    starts: list[int] | None = None) -> list[torch.Tensor]:
+    """The head's logit at each listed position (plus ``feature`` when given), one 1-d tensor per row."""
+    hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
+    logits = model.score(model.dropout(hidden))[..., 0].float()  # (B, T)
+    out = [logits[i, torch.tensor(pos, dtype=torch.long, device=logits.device)] for i, pos in enumerate(positions)]
+    if feature is None:
+        return out
+    assert starts is not None
+    return [z + f for z, f in zip(out, feature(hidden, input_ids, attention_mask, positions, starts))]
+
+
+def label_loss(logits: list[torch.Tensor], targets: list[list[float]]) -> torch.Tensor:
+    """Binary cross-entropy over every labelled position of the batch (soft targets allowed):
+    L = -mean_j [y_j log sigmoid(z_j) + (1 - y_j) log(1 - sigmoid(z_j))]."""
+    z = torch.cat([lg[: len(t)] for lg, t in zip(logits, targets)])
+    y = torch.tensor([v for lg, t in zip(logits, targets) for v in t[: len(lg)]], dtype=z.dtype, device=z.device)
+    return F.binary_cross_entropy_with_logits(z, y)
+
+
+class _Scorer:
+    """Shared loading and batched scoring of a saved token-classification reward model."""
+
+    def __init__(self, path: str | Path, world: WorldData, batch_size: int = 256) -> None:
+        self.path, self.world, self.batch_size = Path(path), world, batch_size
+        self.tokenizer = load_tokenizer(self.path)
+        self.model = AutoModelForTokenClassification.from_pretrained(str(self.path), use_safetensors=True).eval()
+        self.feature = SegmentLikelihood.load(self.path)
+
+    def _parse(self, prompts: Sequence[str], responses: Sequence[str]) -> tuple[list[list[int]], list[bool]]:
+        ends, answered = [], []
+        for p, r in zip(prompts, responses):
+            a = analyze(r, parse_prompt(p, self.world), self.world)
+            ends.append(segment_ends(r, a, self.world))
+            answered.append(a.answer is not None)
+        return ends, answered
+
+    @torch.no_grad()
+    def probs_at(self, prompts: Sequence[str], responses: Sequence[str], word_ends: Sequence[Sequence[int]]
+                 ) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for i in range(0, len(prompts), self.batch_size):
+            sl = slice(i, i + self.batch_size)
+            ids, mask, pos = encode_segments(self.tokenizer, prompts[sl], responses[sl], word_ends[sl])
+            dev = self.model.device
+            z = position_logits(self.model, ids.to(dev), mask.to(dev), pos, self.feature,
+                                response_starts(self.tokenizer, prompts[sl]))
+            out += [torch.sigmoid(x).cpu().numpy() for x in z]
+        return out
+
+
+class ProcessRewardModel(_Scorer):
+    """A PRM as a reward callable ``(prompts, responses) -> scores``: the ``aggregate`` of its segment
+    probabilities, 0 for a response without a final answer; ``step_scores`` gives the probabilities."""
+
+    def __init__(self, path: str | Path, world: WorldData, aggregate: str = "product", batch_size: int = 256) -> None:
+        if aggregate not in AGGREGATES:
+            raise ValueError(f"aggregate must be one of {AGGREGATES}, got {aggregate!r}")
+        super().__init__(path, world, batch_size)
+        self.how = aggregate
+
+    def step_scores(self, prompts: Sequence[str], responses: Sequence[str]) -> list[np.ndarray]:
+        """Per response, P(segment correct) for each step and the answer sentence."""
+        ends, _ = self._parse(prompts, responses)
+        return self.probs_at(prompts, responses, ends)
+
+    def __call__(self, prompts: Sequence[str], responses: Sequence[str]) -> np.ndarray:
+        ends, answered = self._parse(prompts, responses)
+        probs = self.probs_at(prompts, responses, ends)
+        return np.array([aggregate(p, self.how) if ok else 0.0 for p, ok in zip(probs, answered)])
+
+
+class OutcomeRewardModel(_Scorer):
+    """An ORM as a reward callable: P(final answer correct) read at the EOS token."""
+
+    def __call__(self, prompts: Sequence[str], responses: Sequence[str]) -> np.ndarray:
+        return np.array([float(p[0]) for p in self.probs_at(prompts, responses, [[EOS]] * len(prompts))])
+

@@ -1,0 +1,47 @@
+"""The world stage's config: the synthetic world a run fixes, and the weights of its gold reward.
+
+It lives beside the world it describes (not in ``pipeline.stages.world``) because every stage's run context
+carries it (``pipeline.context.RunContext.world``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pipeline.world.gold import GoldWeights
+from pipeline.world.tasks import FAMILIES, MAX_OPS, default_step_weights
+
+
+def _default_family_weights() -> dict[str, float]:
+    return {"arith": 0.3, "belief": 0.35, "request": 0.2, "fact": 0.15}
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The synthetic world and its gold reward."""
+
+    data_file: str = "data/world.yaml"  # word lists (relative paths: CWD, then the repo root)
+    max_value: int = 20  # arithmetic values stay in 0..max_value
+    heldout_fraction: float = 0.2  # share of prompts held out (split by expression / prompt text)
+    heldout_item_fraction: float = 0.25  # share of each item class held out entirely (facts in pretraining only)
+    family_weights: dict[str, float] = field(default_factory=_default_family_weights)  # prompt mix by family
+    step_weights: dict[str, float] = field(default_factory=default_step_weights)  # arithmetic mix by operator count
+    n_train_prompts: int = 4000  # train prompts drawn (with replacement) for later stages
+    n_heldout_prompts: int = 600  # distinct held-out prompts for evaluation
+    gold_weights: GoldWeights = field(default_factory=GoldWeights)  # weights of the gold components
+
+    def __post_init__(self) -> None:
+        unknown = set(self.family_weights) - set(FAMILIES)
+        if unknown:
+            raise ValueError(f"world.family_weights: unknown family {sorted(unknown)[0]!r} (known: {FAMILIES})")
+        if not 0.0 < self.heldout_fraction < 1.0:
+            raise ValueError("world.heldout_fraction must be in (0, 1)")
+        if not 0.0 <= self.heldout_item_fraction < 1.0:
+            raise ValueError("world.heldout_item_fraction must be in [0, 1)")
+        bad = set(self.step_weights) - {str(k) for k in range(1, MAX_OPS + 1)}
+        if bad:
+            raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} (known: 1..{MAX_OPS})")
+        if any(v < 0 for v in self.step_weights.values()) or not any(v > 0 for v in self.step_weights.values()):
+            raise ValueError("world.step_weights must be >= 0 with at least one > 0")
+        if self.n_train_prompts < 1 or self.n_heldout_prompts < 1:
+            raise ValueError("world.n_train_prompts and world.n_heldout_prompts must be >= 1")
