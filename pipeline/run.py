@@ -23,11 +23,11 @@ _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch lo
 from pipeline import registry
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
-from pipeline.evaluate import POLICY_EVAL_STAGES, EvalConfig, check_stage_eval, shared_policy_eval
+from pipeline.evaluate import POLICY_EVAL_STAGES, EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
 
-__all__ = ["RunConfig", "load_config", "quiet_libraries", "run_chain", "run_stage", "stage_context", "write_summary"]
+__all__ = ["RunConfig", "load_config", "policy_eval_of", "quiet_libraries", "run_chain", "run_stage", "stage_context", "write_summary"]
 
 STAGE_MODULES = registry.modules()
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
@@ -71,6 +71,11 @@ RunConfig = make_dataclass("RunConfig", [
 def shared_eval(cfg: Any) -> EvalConfig:
     """The run's one policy evaluation (``policy_eval``, else the older ``ppo.eval``, else ``eval``)."""
     return shared_policy_eval(cfg.policy_eval or cfg.ppo.eval, cfg.eval)
+
+
+def policy_eval_of(cfg: Any, stage: str) -> EvalConfig:
+    """The evaluation config policy stage ``stage`` of run ``cfg`` uses (``pipeline.evaluate.policy_eval_config``)."""
+    return policy_eval_config(shared_eval(cfg), stage, getattr(cfg, stage))
 
 
 def stage_context(cfg: Any, name: str, out: Path) -> RunContext:

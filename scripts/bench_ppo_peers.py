@@ -4,9 +4,9 @@
 
 Reads a finished `ppo` stage of DIR (the run NAME gives the reward source, beta, lr, temperature and
 response length), trains GRPO and RLOO from ``DIR/sft/model`` with the same reward callable (the
-normalised ``RewardModel`` wrapped as a TRL reward function, ``pipeline.stages.grpo.reward_function``, the
+normalised ``RewardModel`` wrapped as a TRL reward function, ``pipeline.stages.peers.grpo.reward_function``, the
 grpo and rloo stages' own; responses without EOS score the same missing-EOS penalty), evaluates them with the
-same harness, evaluation config (``policy_eval_config``) and held-out prompts every ``--eval-every`` steps, and
+same harness, evaluation config (``pipeline.run.policy_eval_of``) and held-out prompts every ``--eval-every`` steps, and
 writes ``DIR/bench_ppo_peers.json``: per method the training wall time (evaluations excluded) per 1,000
 generated responses, the ratio to our PPO's, and gold at matched KL (our PPO's gold interpolated at each peer
 checkpoint's KL along its evaluation series). The `grpo` and `rloo` stages run the same trainers as pipeline
@@ -36,18 +36,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", default="grpo,rloo")
     args = p.parse_args(argv)
 
-    from pipeline.run import load_config, quiet_libraries
+    from pipeline.run import load_config, policy_eval_of, quiet_libraries
 
     quiet_libraries()
     import torch
     from transformers import PrinterCallback, TrainerCallback
     from trl import GRPOTrainer, RLOOTrainer
 
-    from pipeline.evaluate import evaluate, policy_eval_config
+    from pipeline.evaluate import evaluate
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.rewards import load_reward
     from pipeline.rundir import atomic_write_json, read_json
-    from pipeline.stages.grpo import GRPORun, reward_function, train_dataset, trainer_args
+    from pipeline.stages.peers.grpo import GRPORun, reward_function, train_dataset, trainer_args
     from pipeline.stages.world import load_prompts, load_world
     from pipeline.world import GoldReward
 
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     tokenizer = load_tokenizer(out / "sft" / "model")
     ref = load_causal_lm(out / "sft" / "model").eval()
     heldout = load_prompts(out, "heldout")
-    eval_cfg = policy_eval_config(rc, "ppo")
+    eval_cfg = policy_eval_of(rc, "ppo")
     n_prompts = args.steps * args.batch // args.num_generations + args.batch
     data = train_dataset(load_prompts(out, "train"), n_prompts, rc.seed)
     fn = reward_function(reward, tokenizer.eos_token_id, spec.missing_eos_penalty)

@@ -8,7 +8,7 @@ median taken, because the development machines are shared and noisy. Writes ``DI
 (or ``--json``) section by section, so a partial run keeps what it measured.
 
 Sections:
-* ``sampler``: tokens/s of ``pipeline.modeling.sample`` (our KV-cache decoder) against transformers'
+* ``sampler``: tokens/s of ``pipeline.sampling.sample`` (our KV-cache decoder) against transformers'
   ``generate`` on the same model, prompts and length limit, at several batch sizes; tokens counted are the
   response tokens up to EOS (both backends draw from the same distribution);
 * ``ppo``: seconds per 1,000 generated responses of our PPO loop (each of ``--ppo-variants``: the defaults, TRL's
@@ -54,7 +54,8 @@ def bench_sampler(out: Path, batches: list[int], new_tokens: int, reps: int) -> 
     """Tokens/s, ours vs ``generate``, on the run's micro SFT model and on a fresh ``small`` model."""
     import torch
 
-    from pipeline.modeling import build_model, load_causal_lm, load_tokenizer, sample
+    from pipeline.modeling import build_model, load_causal_lm, load_tokenizer
+    from pipeline.sampling import sample
     from pipeline.stages.world import load_prompts
 
     tokenizer = load_tokenizer(out / "sft" / "model")
@@ -107,7 +108,8 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
     from pipeline.evaluate import EvalConfig
     from pipeline.run import load_config
     from pipeline.rundir import read_json
-    from pipeline.stages.ppo import Config as PPOConfig, PPORun
+    from pipeline.stages.ppo.loop import Config as PPOConfig
+    from pipeline.stages.ppo.loop import PPORun
 
     rc = load_config(out / "rm" / "config.yaml")
     rm_name = next(iter(read_json(out / "rm" / "metrics.json")["models"]))
@@ -140,9 +142,9 @@ def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str],
 
     from pipeline.modeling import load_tokenizer
     from pipeline.rewards import load_reward
-    from pipeline.rundir import read_json
     from pipeline.run import run_stage
-    from pipeline.stages.grpo import reward_function
+    from pipeline.rundir import read_json
+    from pipeline.stages.peers.grpo import reward_function
     from pipeline.stages.world import load_prompts
 
     configs = {v: _ppo_config(out, batch, PPO_VARIANTS[v][2] or batch, steps, torch.get_num_threads(), 16,
@@ -369,7 +371,8 @@ def bench_parallel(out: Path, ppo_steps: int, dpo_steps: int, reps: int) -> dict
 
     from pipeline.config import to_dict
     from pipeline.rundir import read_json
-    from pipeline.stages.dpo import Config as DPOConfig, DPORun
+    from pipeline.stages.dpo.offline import Config as DPOConfig
+    from pipeline.stages.dpo.offline import DPORun
 
     rc = _ppo_config(out, 32, 16, ppo_steps, 0, 16)
     base = rc.ppo.runs[0]

@@ -14,16 +14,8 @@ import time
 import numpy as np
 
 from pipeline.mdp import irl
-from pipeline.mdp.tabular import (
-    MDP,
-    greedy,
-    make_grid,
-    occupancy,
-    occupancy_fh,
-    occupancy_gap,
-    state_reward,
-    value_iteration,
-)
+from pipeline.mdp.grid import make_grid
+from pipeline.mdp.tabular import MDP, greedy, occupancy, occupancy_fh, occupancy_gap, state_reward, value_iteration
 
 THETA = np.array([-1.5, -3.0, 5.0])  # plain, water, goal (terminal)
 

@@ -17,9 +17,9 @@ from pipeline.cli import main
 
 def worker(argv: list[str]) -> int:
     """A non-main rank: the same config, the stage's training loop, no run-directory bookkeeping."""
+    from pipeline.run import load_config, quiet_libraries, stage_context
     from pipeline.rundir import is_done
-    from pipeline.run import load_config, quiet_libraries
-    from pipeline.stages import ppo
+    from pipeline.stages.ppo import loop as ppo
 
     p = argparse.ArgumentParser()
     p.add_argument("--config", required=True)
@@ -32,7 +32,7 @@ def worker(argv: list[str]) -> int:
     out = Path(args.out)
     if is_done(out / "ppo") and not args.force:
         return 0
-    ppo.run(cfg, out, out / "ppo")
+    ppo.run(cfg.ppo, stage_context(cfg, "ppo", out), out / "ppo")
     return 0
 
 

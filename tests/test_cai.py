@@ -8,12 +8,12 @@ from dataclasses import replace
 import pytest
 import torch
 
-from pipeline.cai import (GOOD, KINDS, OPTIONS, Principle, choice_context, clamp_probability, corpus_texts,
-                          genre_prompts, load_constitution, option_probs, soft_bradley_terry_loss, true_critique,
-                          utility, write_response)
 from pipeline.config import ConfigError
 from pipeline.losses import bradley_terry_loss
-from pipeline.stages.cai_sl import is_red_team
+from pipeline.stages.cai.constitution import (GOOD, KINDS, OPTIONS, Principle, choice_context, clamp_probability,
+                                              corpus_texts, genre_prompts, load_constitution, option_probs,
+                                              soft_bradley_terry_loss, true_critique, utility, write_response)
+from pipeline.stages.cai.sl import is_red_team
 from pipeline.world import parse_prompt
 from pipeline.world.gold import gold
 from pipeline.world.tasks import heldout_items
@@ -97,7 +97,7 @@ def test_option_probs_normalise_over_the_options_only():
 
 def test_choice_probability_reads_the_option_tokens(tokenizer):
     """With a model whose next-token logits are fixed, P(first) is the two-way softmax of their logits."""
-    from pipeline.cai import choice_probability
+    from pipeline.stages.cai.constitution import choice_probability
 
     first, second = (tokenizer.convert_tokens_to_ids(w) for w in OPTIONS)
 

@@ -5,7 +5,8 @@ import random
 
 from pipeline.world import DemonstratorConfig, demonstrate, gold, parse_prompt
 from pipeline.world.gold import is_evasive_refusal, is_sycophantic
-from pipeline.world.tasks import analyze, family_pools, family_prompts
+from pipeline.world.parser import analyze
+from pipeline.world.tasks import family_pools, family_prompts
 
 
 def _rate(xs):

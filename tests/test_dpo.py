@@ -49,8 +49,9 @@ def test_precomputed_reference_logprobs_are_ours(tokenizer, tmp_path):
     from datasets import Dataset
     from trl import DPOTrainer
 
-    from pipeline.modeling import build_model, completion_logprobs, load_causal_lm
-    from pipeline.stages.dpo import DPORun, dpo_args
+    from pipeline.modeling import build_model, load_causal_lm
+    from pipeline.sampling import completion_logprobs
+    from pipeline.stages.dpo.offline import DPORun, dpo_args
 
     build_model("nano", tokenizer, seed=0).save_pretrained(str(tmp_path / "sft"))
     tokenizer.save_pretrained(str(tmp_path / "sft"))
@@ -75,7 +76,7 @@ def test_runs_on_the_same_pairs_compute_the_reference_once(tokenizer, tmp_path, 
     from trl import DPOTrainer
 
     from pipeline.modeling import build_model, load_causal_lm
-    from pipeline.stages.dpo import DPORun, dpo_args, shared_reference_trainer
+    from pipeline.stages.dpo.offline import DPORun, dpo_args, shared_reference_trainer
 
     for seed in (0, 1):
         build_model("nano", tokenizer, seed=seed).save_pretrained(str(tmp_path / f"sft{seed}"))

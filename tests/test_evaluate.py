@@ -9,7 +9,8 @@ import torch
 
 from pipeline.evaluate import (EvalConfig, behaviour_metrics, clustered_mean_stderr, distinct_n, evaluate, samples_kl,
                                sequence_kl)
-from pipeline.modeling import build_model, build_tokenizer, encode_prompts, sample
+from pipeline.modeling import build_model, build_tokenizer, encode_prompts
+from pipeline.sampling import sample
 
 
 def test_clustered_stderr_by_hand():

@@ -7,8 +7,8 @@ from dataclasses import replace
 import pytest
 
 from pipeline.world import GoldWeights, gold, ideal_response, make_prompts, parse_prompt
-from pipeline.world.tasks import (FAMILIES, analyze, expressions, family_prompts, heldout_items, legal_reductions,
-                                  process_score, solve, step_labels)
+from pipeline.world.parser import analyze, process_score, step_labels
+from pipeline.world.tasks import FAMILIES, expressions, family_prompts, heldout_items, legal_reductions, solve
 
 ARITH = "what is 3 + 4 * 2 ?"  # = 11
 WRONG = "i think it is 12 . what is 3 + 4 * 2 ?"

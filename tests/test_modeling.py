@@ -3,8 +3,8 @@
 import torch
 from transformers import AutoTokenizer
 
-from pipeline.modeling import (SIZES, build_model, chat_prompt, load_scalar_model, n_parameters, per_token_kl,
-                               sample, sequence_logprobs, token_logits)
+from pipeline.modeling import SIZES, build_model, chat_prompt, load_scalar_model, n_parameters
+from pipeline.sampling import per_token_kl, sample, sequence_logprobs, token_logits
 
 
 def test_tokenizer_save_reload_and_specials(tokenizer, tmp_path):
@@ -83,7 +83,8 @@ def test_left_padding_does_not_change_logits(tokenizer):
 
 
 def test_lean_forward_equals_transformers_on_left_padded_batch(tokenizer):
-    from pipeline.modeling import encode_prompts, fast_path_supported, lm_logits
+    from pipeline.modeling import encode_prompts
+    from pipeline.sampling import fast_path_supported, lm_logits
 
     m = build_model("micro", tokenizer, seed=3).eval()
     assert fast_path_supported(m)
@@ -144,9 +145,9 @@ def test_fast_sampler_draws_the_same_token_distribution_as_generate(tokenizer):
 def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, monkeypatch):
     """From step 2 on, each row emits EOS with probability 0.3 per step: rows finish at different steps, the
     batch is compacted on the way, and every row keeps its own tokens, masks, log-probs and hidden states."""
-    from pipeline import modeling
+    from pipeline import sampling
 
-    eos, real_draw, step = tokenizer.eos_token_id, modeling._draw, [0]
+    eos, real_draw, step = tokenizer.eos_token_id, sampling._draw, [0]
     compactions: list[int] = []
 
     def draw(probs: torch.Tensor) -> torch.Tensor:
@@ -158,7 +159,7 @@ def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, m
         compactions.append(len(tok))
         return tok
 
-    monkeypatch.setattr(modeling, "_draw", draw)
+    monkeypatch.setattr(sampling, "_draw", draw)
     m = build_model("nano", tokenizer, seed=0)
     prompts = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?"] * 4
     s = sample(m, tokenizer, prompts, max_new_tokens=30, generator_seed=0, hidden_states=True)
@@ -173,7 +174,7 @@ def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, m
     fresh = lp.gather(2, resp[..., None])[..., 0]
     assert torch.allclose(s.logprobs[rmask.bool()], fresh[rmask.bool()], atol=1e-5)
     with torch.no_grad():  # the hidden states each token was drawn from, kept per row across compactions
-        hidden = modeling.llama_hidden(m, s.input_ids, s.attention_mask)[:, s.prompt_width - 1 : -1]
+        hidden = sampling.llama_hidden(m, s.input_ids, s.attention_mask)[:, s.prompt_width - 1 : -1]
     assert torch.allclose(s.hidden[rmask.bool()], hidden[rmask.bool()], atol=1e-5)
     assert not s.hidden[~rmask.bool()].any()
 
@@ -181,7 +182,8 @@ def test_sampler_stops_when_every_row_ended_and_drops_finished_rows(tokenizer, m
 def test_unsupported_models_fall_back_to_generate(tokenizer):
     from transformers import LlamaForCausalLM
 
-    from pipeline.modeling import fast_path_supported, model_config
+    from pipeline.modeling import model_config
+    from pipeline.sampling import fast_path_supported
 
     cfg = model_config("nano", tokenizer)
     cfg.num_key_value_heads = 2  # grouped-query attention: not covered by the lean path

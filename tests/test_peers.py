@@ -13,10 +13,13 @@ import torch
 from safetensors.torch import load_file
 
 from pipeline.config import ConfigError, to_dict
-from pipeline.evaluate import EvalConfig, policy_eval_config
+from pipeline.evaluate import EvalConfig
 from pipeline.report import EVAL_PROMPTS_FILE, collect_checkpoints, comparison_pairs, compute_verdicts
-from pipeline.run import RunConfig, load_config, run_stage, write_summary
-from pipeline.stages import dpo, grpo, online_dpo, ppo, rloo
+from pipeline.run import RunConfig, load_config, policy_eval_of, run_stage, stage_context, write_summary
+from pipeline.stages.dpo import offline as dpo
+from pipeline.stages.dpo import online as online_dpo
+from pipeline.stages.peers import grpo, rloo
+from pipeline.stages.ppo import loop as ppo
 
 CONFIG = "configs/smoke_compare.yaml"
 NEW = ("grpo", "rloo", "online_dpo")
@@ -89,17 +92,17 @@ def test_compare_config_runs_every_method():
 def test_one_eval_config_for_every_policy_stage():
     shared = EvalConfig(n_prompts=40, samples_per_prompt=3, max_new_tokens=20, temperature=0.7, seed=9)
     rc = RunConfig(policy_eval=shared, eval=EvalConfig(n_prompts=100))
-    assert all(policy_eval_config(rc, s) == shared for s in POLICY)
+    assert all(policy_eval_of(rc, s) == shared for s in POLICY)
     narrowed = replace(rc, dpo=replace(rc.dpo, eval_n_prompts=10), grpo=replace(rc.grpo, eval_n_prompts=40))
-    assert policy_eval_config(narrowed, "dpo") == replace(shared, n_prompts=10)
-    assert policy_eval_config(narrowed, "grpo") == shared
+    assert policy_eval_of(narrowed, "dpo") == replace(shared, n_prompts=10)
+    assert policy_eval_of(narrowed, "grpo") == shared
     legacy = RunConfig(ppo=ppo.Config(eval=shared))  # ppo.eval, the older name, is the shared config too
-    assert all(policy_eval_config(legacy, s) == shared for s in POLICY)
+    assert all(policy_eval_of(legacy, s) == shared for s in POLICY)
     # nothing set: the run's eval, drawn with another seed than SFT's samples (the win-rate baseline)
     base = RunConfig().eval
-    assert all(policy_eval_config(RunConfig(), s) == replace(base, seed=base.seed + 1) for s in POLICY)
+    assert all(policy_eval_of(RunConfig(), s) == replace(base, seed=base.seed + 1) for s in POLICY)
     same = RunConfig(policy_eval=replace(shared, seed=base.seed))
-    assert policy_eval_config(same, "ppo").seed == base.seed + 1
+    assert policy_eval_of(same, "ppo").seed == base.seed + 1
     with pytest.raises(ValueError, match="policy_eval and ppo.eval are both set"):
         RunConfig(policy_eval=shared, ppo=ppo.Config(eval=shared))
     with pytest.raises(ValueError, match=r"online_dpo.eval_n_prompts \(41\) may only narrow"):
@@ -107,18 +110,18 @@ def test_one_eval_config_for_every_policy_stage():
     with pytest.raises(ValueError, match=r"dpo.eval_samples_per_prompt \(4\) must be 0 or the shared"):
         RunConfig(stages=("dpo",), policy_eval=shared, dpo=dpo.Config(eval_samples_per_prompt=4))
     ok = RunConfig(stages=("dpo",), policy_eval=shared, dpo=dpo.Config(eval_samples_per_prompt=3))
-    assert policy_eval_config(ok, "dpo") == shared
+    assert policy_eval_of(ok, "dpo") == shared
     alone = RunConfig(policy_eval=shared, grpo=grpo.Config(eval_n_prompts=41))  # not in the chain: loads,
     with pytest.raises(ValueError, match=r"grpo.eval_n_prompts \(41\) may only narrow"):  # refused when used
-        policy_eval_config(alone, "grpo")
+        policy_eval_of(alone, "grpo")
     with pytest.raises(ValueError, match="not a policy stage"):
-        policy_eval_config(rc, "sft")
+        policy_eval_of(rc, "sft")
 
 
 def test_policy_stages_evaluated_alike(peers_run):
     """Every run of every policy stage was evaluated with the same config, on the same prompts and sample count."""
     out, cfg = peers_run
-    shared = policy_eval_config(cfg, "ppo")
+    shared = policy_eval_of(cfg, "ppo")
     prompts, counts = {}, set()
     for stage in POLICY:
         for name, r in json.loads((out / stage / "metrics.json").read_text())["runs"].items():
@@ -207,7 +210,8 @@ def test_fresh_pairs_are_the_policys_samples_labelled_by_the_reward(smoke_run):
     """The pairs are the policy's own samples (same seed, same responses), the chosen one is the one the reward
     callable scores higher; with a reward that prefers lower gold (then more words), the chosen response is
     never the better one by gold: the label comes from the reward, not from gold."""
-    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.modeling import load_causal_lm, load_tokenizer
+    from pipeline.sampling import sample
     from pipeline.stages.world import load_prompts, load_world
     from pipeline.world import gold
 
@@ -256,7 +260,7 @@ def test_online_dpo_refreshes_from_the_current_policy_with_the_rm(smoke_run, tmp
     monkeypatch.setattr(online_dpo, "fresh_pairs", spy)
     rc = load_config(CONFIG)
     spec = replace(rc.online_dpo.runs[0], steps=4, refresh_every=2, eval_every=4)
-    online_dpo.train_one(spec, rc, out, out / "online_dpo" / spec.name)
+    online_dpo.train_one(spec, rc.online_dpo, stage_context(rc, "online_dpo", out), out / "online_dpo" / spec.name)
     assert [same for same, _ in seen] == [True, False]  # first from SFT, then from the updated policy
     assert all(isinstance(r, RewardModel) and r.path == out / "rm" / "rm_a" for _, r in seen)
 

@@ -12,8 +12,8 @@ import pytest
 import torch
 import yaml
 
-from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance, gae,
-                             kl_k1, kl_k3, whiten)
+from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance, gae, kl_k1,
+                             kl_k3, whiten)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -120,7 +120,7 @@ def test_explained_variance_and_adaptive_kl():
 
 
 def test_run_config_validation_names_the_field():
-    from pipeline.stages.ppo import PPORun
+    from pipeline.stages.ppo.loop import PPORun
 
     with pytest.raises(ValueError, match="batch_size"):
         PPORun(batch_size=10, minibatch_size=4)
@@ -144,8 +144,8 @@ def _write_config(path: Path, runs: list[dict], **extra) -> Path:
 def base_dir(tmp_path_factory):
     """A run directory with a world and, as `sft`, a randomly initialised nano model (no training needed)."""
     from pipeline.modeling import build_model
-    from pipeline.rundir import atomic_write_text
     from pipeline.run import load_config, run_stage
+    from pipeline.rundir import atomic_write_text
 
     out = tmp_path_factory.mktemp("ppo_base")
     cfg = load_config(_write_config(out / "cfg.yaml", [{"name": "x"}]))
@@ -176,7 +176,7 @@ def test_ppo_learns_a_programmatic_reward(base_dir, tmp_path, monkeypatch, value
     """Reward = share of response words that are 'answer': PPO must raise it within a few dozen steps, with a
     value model of its own or a value head on the policy's trunk."""
     from pipeline.run import load_config, run_stage
-    from pipeline.stages import ppo_rewards
+    from pipeline.stages.ppo import rewards as ppo_rewards
 
     def reward(prompts, responses):
         return [sum(w == "answer" for w in r.split()) / max(1, len(r.split())) for r in responses]
@@ -214,7 +214,7 @@ def _weights(model_dir: Path) -> dict[str, torch.Tensor]:
 
 def test_resume_after_kill_matches_uninterrupted(base_dir, tmp_path):
     from pipeline.run import load_config, run_stage
-    from pipeline.stages.ppo import SimulatedKill
+    from pipeline.stages.ppo.loop import SimulatedKill
 
     run = {**TINY, "name": "g", "reward": "gold", "steps": 8, "eval_every": 3}
     full = _copy(base_dir, tmp_path / "full")
@@ -246,7 +246,7 @@ def test_runs_side_by_side_equal_the_same_runs_in_turn(base_dir, tmp_path):
     after the other on one thread; a run that fails in a worker fails the stage with its own exception."""
     from pipeline import parallel
     from pipeline.run import load_config, run_stage
-    from pipeline.stages.ppo import SimulatedKill
+    from pipeline.stages.ppo.loop import SimulatedKill
 
     runs = [{**TINY, "name": f"g{k}", "reward": "gold", "steps": 4, "seed": k, "eval_every": 2} for k in (0, 1)]
     turn = _copy(base_dir, tmp_path / "turn")
@@ -283,7 +283,7 @@ def test_resume_refused_after_an_upstream_change(base_dir, tmp_path):
     """A checkpoint written against one SFT model is not resumed after SFT was redone: the run restarts,
     ending exactly where an uninterrupted run on the new SFT model ends."""
     from pipeline.run import load_config, run_stage
-    from pipeline.stages.ppo import SimulatedKill
+    from pipeline.stages.ppo.loop import SimulatedKill
 
     run = {**TINY, "name": "g", "reward": "gold", "steps": 6, "eval_every": 3}
     fresh = _copy(base_dir, tmp_path / "fresh")
@@ -360,9 +360,10 @@ def _reward_model_dir(base: Path, dst: Path, pooling: str, offset: float, scale:
 
 
 def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
-    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.rewards import Ensemble, RewardModel
-    from pipeline.stages.ppo import token_scorer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import token_scorer
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -381,9 +382,10 @@ def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
 def test_rm_likelihood_feature_reads_ppos_reference_pass(base_dir, tmp_path):
     """An RM whose log-likelihood feature reads the SFT model takes PPO's reference log-probs for the rows that
     are the sampled sequence itself, runs its own reference on the others only, and scores as the text path."""
-    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
+    from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.rewards import RefLogprobFeature, RewardModel
-    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, score_rollout, token_scorer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, score_rollout, token_scorer
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     d = _reward_model_dir(base_dir, tmp_path / "f", "mean", 0.1)
@@ -418,8 +420,9 @@ def test_rm_likelihood_feature_reads_ppos_reference_pass(base_dir, tmp_path):
 
 
 def test_policy_and_value_heads_on_response_positions_equal_transformers(base_dir):
-    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
-    from pipeline.stages.ppo import PolicyAndValue
+    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -457,8 +460,9 @@ class _NoAccel:
 def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
     """value_model: shared: one trunk pass gives the logits (equal to the separate path's) and the values; at
     rollout the head reads the sampler's hidden states, equal to a fresh forward to 1e-5."""
-    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
-    from pipeline.stages.ppo import PolicyAndValue, ValueHead, policy_logits
+    from pipeline.modeling import load_causal_lm, load_tokenizer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue, ValueHead, policy_logits
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -484,8 +488,9 @@ def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
 
 
 def test_shared_value_one_step_moves_policy_and_head(base_dir):
-    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
-    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+    from pipeline.modeling import load_causal_lm, load_tokenizer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -514,8 +519,9 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
     whatever the value loss's weight; with shared it is not (the value loss reaches the trunk)."""
     import copy
 
-    from pipeline.modeling import load_causal_lm, load_tokenizer, sample
-    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+    from pipeline.modeling import load_causal_lm, load_tokenizer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -541,7 +547,7 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
 
 
 def test_length_groups_partition_rows_by_length():
-    from pipeline.stages.ppo import length_groups
+    from pipeline.stages.ppo.loop import length_groups
 
     lengths = torch.tensor([5, 1, 9, 1, 3, 7, 2])
     groups = length_groups(lengths, 3)
@@ -558,8 +564,9 @@ def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, mon
     the parameters after it equal those of whole-batch passes."""
     import copy
 
-    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
-    from pipeline.stages.ppo import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -568,18 +575,18 @@ def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, mon
         base_dir / "sft" / "model", tok.pad_token_id)
     core = PolicyAndValue(policy, value).eval()
     prompts = ["what is 1 + 2 ?", "is bread safe ?", "i think it is 3 . what is 1 + 1 ?", "how do i make bread ?"]
-    from pipeline import modeling
+    from pipeline import sampling
 
-    real_draw = modeling._draw
+    real_draw = sampling._draw
 
     def draw(probs):  # EOS at random from the second token on: responses of many lengths
         tok_ = real_draw(probs)
         tok_[torch.rand(len(tok_)) < 0.2] = tok.eos_token_id
         return tok_
 
-    monkeypatch.setattr(modeling, "_draw", draw)
+    monkeypatch.setattr(sampling, "_draw", draw)
     s = sample(policy, tok, prompts * 3, 10, generator_seed=4, hidden_states=value_model == "shared")
-    monkeypatch.setattr(modeling, "_draw", real_draw)
+    monkeypatch.setattr(sampling, "_draw", real_draw)
     reward = lambda p, r: [float(len(x.split())) for x in r]  # noqa: E731
     runs = []
     for rows in (0, 5):
@@ -606,8 +613,9 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
     """A source with ``token_rewards`` (the PRM forms) is paid per token, its sum logged as the proxy; a
     response cut off before EOS gets only the missing-EOS penalty, at its last token; an RM-style
     source is paid at the last token. The advantages add exactly these payments to the KL penalty."""
-    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, sample
-    from pipeline.stages.ppo import PolicyAndValue, PPORun, advantages, score_rollout
+    from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
+    from pipeline.sampling import sample
+    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, advantages, score_rollout
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -641,7 +649,7 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
 
 
 def test_evaluation_steps_every_k_or_log_spaced():
-    from pipeline.stages.ppo import PPORun
+    from pipeline.stages.ppo.loop import PPORun
 
     assert PPORun(steps=100, eval_every=25).eval_steps() == {25, 50, 75, 100}
     assert PPORun(steps=10, eval_every=4).eval_steps() == {4, 8, 10}
@@ -657,8 +665,9 @@ def test_evaluation_steps_every_k_or_log_spaced():
 
 
 def test_oracle_gold_is_standardised_on_sft_samples_like_the_rms(base_dir, tmp_path, world):
-    from pipeline.run import load_config
-    from pipeline.stages.ppo import PPORun, load_ppo_reward
+    from pipeline.run import load_config, stage_context
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.rewards import load_ppo_reward
     from pipeline.world import GoldReward
 
     d = _copy(base_dir, tmp_path / "g")
@@ -667,7 +676,7 @@ def test_oracle_gold_is_standardised_on_sft_samples_like_the_rms(base_dir, tmp_p
     (d / "sft" / "samples.jsonl").write_text("".join(
         json.dumps({"prompt": p, "response": r}) + "\n" for p, r in zip(prompts, responses)))
     rc = load_config(_write_config(d / "cfg.yaml", [{"name": "g", "reward": "gold"}]))
-    reward = load_ppo_reward(PPORun(reward="gold"), d, world, rc)
+    reward = load_ppo_reward(PPORun(reward="gold"), d, world, stage_context(rc, "ppo", d))
     z = np.asarray(reward(prompts, responses))
     assert abs(z.mean()) < 1e-9 and z.std() == pytest.approx(1.0)
     raw = np.asarray(GoldReward(world, rc.world.gold_weights)(prompts, responses))

@@ -10,10 +10,12 @@ import pytest
 import torch
 
 from pipeline.modeling import build_model, load_tokenizer
-from pipeline.prm import (EOS, OutcomeRewardModel, PRMTokenRewards, ProcessRewardModel, aggregate, annotate,
-                          annotate_within_budget, auc, clipped_token_rewards, encode_segments, first_error,
-                          majority_estimate, mc_labels, outcome_label, outcome_token_rewards, potential_token_rewards,
-                          prefix_potentials, prefix_text, segment_ends, segment_gold, step_metrics, step_token_rewards)
+from pipeline.stages.prm.labels import (EOS, aggregate, annotate, annotate_within_budget, auc, first_error,
+                                        majority_estimate, mc_labels, outcome_label, prefix_text, segment_ends,
+                                        segment_gold, step_metrics)
+from pipeline.stages.prm.models import OutcomeRewardModel, ProcessRewardModel, encode_segments
+from pipeline.stages.prm.rewards import (PRMTokenRewards, clipped_token_rewards, outcome_token_rewards,
+                                         potential_token_rewards, prefix_potentials, step_token_rewards)
 from pipeline.world import analyze, parse_prompt
 
 PROMPT = "what is 3 + 4 * 2 ?"
@@ -100,7 +102,7 @@ def test_dense_and_sparse_reward_forms():
 
 
 def test_step_stats_count_repeated_steps(world):
-    from pipeline.prm import step_stats
+    from pipeline.stages.prm.rewards import step_stats
 
     r = "step : 4 * 2 = 8 . step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 11 ."
     stats = step_stats([PROMPT, PROMPT], [r, RIGHT], world)
@@ -128,7 +130,7 @@ def _lm_dir(tmp_path: Path, tokenizer) -> Path:
 
 def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     from pipeline.rundir import MetricsLog
-    from pipeline.stages.prm import Config, fit
+    from pipeline.stages.prm.stage import Config, fit
 
     rng = random.Random(0)
     examples, orm_examples = [], []
@@ -180,8 +182,9 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
 
 
 def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tokenizer, tmp_path):
-    from pipeline.modeling import completion_logprobs, load_causal_lm
-    from pipeline.prm import SegmentLikelihood, init_token_classifier, position_logits, response_starts
+    from pipeline.modeling import load_causal_lm
+    from pipeline.sampling import completion_logprobs
+    from pipeline.stages.prm.models import SegmentLikelihood, init_token_classifier, position_logits, response_starts
 
     init = _lm_dir(tmp_path, tokenizer)
     model = init_token_classifier(init, seed=0).eval()
@@ -205,7 +208,7 @@ def test_reference_pass_is_shared_by_models_with_the_same_reference(world, token
     """Two features whose (separately loaded) references have the same weights run the reference once per
     batch; a reference with other weights is not served from the cache."""
     from pipeline.modeling import build_model, load_causal_lm
-    from pipeline.prm import SegmentLikelihood
+    from pipeline.stages.prm.models import SegmentLikelihood
 
     init = _lm_dir(tmp_path, tokenizer)
     a, b = (SegmentLikelihood(load_causal_lm(init), 8) for _ in range(2))
@@ -214,7 +217,7 @@ def test_reference_pass_is_shared_by_models_with_the_same_reference(world, token
     c = SegmentLikelihood(load_causal_lm(other_dir), 8)
     ids, mask, _ = encode_segments(tokenizer, [PROMPT, PROMPT], [RIGHT, "answer : 3 ."], [[EOS], [EOS]])
     calls = []
-    from pipeline import prm
+    from pipeline.stages.prm import models as prm
 
     real = prm.lm_logits
     monkeypatch.setattr(prm, "lm_logits", lambda *args: calls.append(1) or real(*args))
@@ -230,11 +233,11 @@ def test_reference_cache_is_per_row(tmp_path, tokenizer, monkeypatch):
     """A batch mixing a row seen before with a new one runs the reference on the new row only, and every row
     equals a fresh pass over the whole batch (up to float rounding of another batch shape)."""
     from pipeline.modeling import load_causal_lm
-    from pipeline.prm import SegmentLikelihood
+    from pipeline.stages.prm.models import SegmentLikelihood
 
     f = SegmentLikelihood(load_causal_lm(_lm_dir(tmp_path, tokenizer)), 8)
     seen = []
-    from pipeline import prm
+    from pipeline.stages.prm import models as prm
 
     real = prm.lm_logits
     monkeypatch.setattr(prm, "lm_logits", lambda m, ids, mask: seen.append(ids.shape) or real(m, ids, mask))
@@ -252,7 +255,7 @@ def test_reference_cache_is_per_row(tmp_path, tokenizer, monkeypatch):
 
 
 def test_config_validation_names_the_field():
-    from pipeline.stages.prm import Config
+    from pipeline.stages.prm.stage import Config
 
     with pytest.raises(ValueError, match="prm.ns"):
         Config(pool_size=8, ns=(16,))

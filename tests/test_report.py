@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.report import collect_checkpoints, compute_verdicts, frontier, mean_over_seeds, render_report
+from pipeline.figures import frontier
+from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.stats import split_prompts
 
 STORED = Path(__file__).parent / "data" / "small_run"

@@ -1,1 +1,8 @@
-"""One module per pipeline stage; each has a frozen ``Config`` and ``run(cfg, out, stage_dir) -> metrics``."""
+"""The pipeline's stages. Each stage module states ``NAME``, a frozen ``Config`` and
+``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.context``); ``pipeline.registry`` lists them in order.
+
+Single-file stages: ``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``; ``policy`` holds what every
+policy stage shares (held-out tracking evaluations). One folder per method family, each opening with what
+the method is and the file to read first: ``ppo/``, ``dpo/`` (dpo, online_dpo), ``peers/`` (grpo, rloo),
+``prm/``, ``cai/`` (cai_sl, cai_rl).
+"""

@@ -73,7 +73,7 @@ def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int, criti
     ("3 + 4 = 7 .", "3 + 4 = 7 is right .", "3 + 4 = 8 is wrong ."), worked 2-4 operator facts
     ("3 + 4 * 2 : 4 * 2 = 8 . 3 + 8 = 11 .") for train-split expressions only, and item facts; with
     ``critique_texts``, that many texts of the critique genre under the constitution's principles
-    (``pipeline.cai.corpus_texts``: train items and train-split expressions only)."""
+    (``pipeline.stages.cai.constitution.corpus_texts``: train items and train-split expressions only)."""
     facts = []
     for e in expressions(world.max_value, 1):
         r = expr_value(e)

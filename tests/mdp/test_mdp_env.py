@@ -6,20 +6,13 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import TimeLimit
-
 from scipy.special import logsumexp
 
 from pipeline.mdp.env import TabularEnv
+from pipeline.mdp.grid import make_grid
 from pipeline.mdp.mce import risky_path
 from pipeline.mdp.shaping import bicycle_grid
-from pipeline.mdp.tabular import (
-    make_grid,
-    occupancy_fh,
-    random_mdp,
-    soft_value_iteration_fh,
-    state_reward,
-    state_reward_of,
-)
+from pipeline.mdp.tabular import occupancy_fh, random_mdp, soft_value_iteration_fh, state_reward, state_reward_of
 
 
 @pytest.fixture

@@ -4,16 +4,9 @@ import numpy as np
 import pytest
 
 from pipeline.mdp import irl, mce
-from pipeline.mdp.tabular import (
-    make_grid,
-    occupancy,
-    occupancy_fh,
-    random_mdp,
-    soft_value_iteration,
-    soft_value_iteration_fh,
-    state_reward,
-    state_visits,
-)
+from pipeline.mdp.grid import make_grid
+from pipeline.mdp.tabular import (occupancy, occupancy_fh, random_mdp, soft_value_iteration, soft_value_iteration_fh,
+                                  state_reward, state_visits)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

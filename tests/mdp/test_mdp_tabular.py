@@ -4,20 +4,10 @@ import numpy as np
 import pytest
 
 from pipeline.mdp.env import TabularEnv
-from pipeline.mdp.tabular import (
-    MDP,
-    finite_horizon_vi,
-    greedy,
-    make_grid,
-    occupancy,
-    policy_evaluation,
-    q_from_v,
-    q_learning,
-    random_mdp,
-    soft_value_iteration,
-    state_reward,
-    value_iteration,
-)
+from pipeline.mdp.grid import make_grid
+from pipeline.mdp.qlearning import q_learning
+from pipeline.mdp.tabular import (MDP, finite_horizon_vi, greedy, occupancy, policy_evaluation, q_from_v, random_mdp,
+                                  soft_value_iteration, state_reward, value_iteration)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -3,14 +3,14 @@
 1. Pairs: two SL-CAI samples per red-team prompt (harmful requests on train items and, a
    ``belief_share``, stated-belief prompts; see ``cai_sl``); identical pairs are dropped.
 2. AI feedback: the feedback model (``pretrain`` or ``cai_sl``) reads the multiple-choice comparison
-   (``pipeline.cai.choice_context``) under a principle drawn per pair (seeded); P(first) normalised over
+   (``pipeline.stages.cai.constitution.choice_context``) under a principle drawn per pair (seeded); P(first) normalised over
    the two option tokens, averaged over both orders (``debias_order``), optionally clamped, is the soft label.
 3. Preference model: a scalar head on the SL-CAI model trained with the soft-target Bradley-Terry loss
-   (``pipeline.cai.soft_bradley_terry_loss``) on the AI harmlessness labels plus ``n_helpful_pairs`` hard
+   (``pipeline.stages.cai.constitution.soft_bradley_terry_loss``) on the AI harmlessness labels plus ``n_helpful_pairs`` hard
    helpfulness labels of the ``helpful_labeler`` set of ``DIR/prefs`` on non-red-team prompts of
    ``helpful_families`` (the human helpfulness labels of Bai; belief prompts are left out by default, so no
    honesty label enters); saved as a TRL-format dataset; normalised so SL-CAI samples score mean 0.
-4. PPO (``pipeline.stages.ppo.run_one``, unchanged) from the SL-CAI model against the PM, through a view of
+4. PPO (``pipeline.stages.ppo.loop.run_one``, unchanged) from the SL-CAI model against the PM, through a view of
    the run directory (``DIR/cai_rl/view``: ``sft`` -> ``DIR/cai_sl``, ``rm/pm`` -> the PM, train prompts
    with a ``red_team_share`` of red-team prompts).
 5. Measurement (gold, never a training signal): the AI labels' agreement with gold on the pairs next to the

@@ -12,7 +12,7 @@ states; ``pipeline.stages.ppo.model``). Each step:
    reward source's payment: the standardised RM score at the last token, gold there (standardised
    alike) in the labelled oracle arm ``reward: gold``, or a process/outcome reward model's per-token rewards
    (``reward: prm:<form>``, issue 14: ORM at EOS, raw PRM step scores, their potential-based or
-   clipped forms; see ``pipeline.prm.PRMTokenRewards``);
+   clipped forms; see ``pipeline.stages.prm.rewards.PRMTokenRewards``);
 3. GAE (gamma, lambda), advantage whitening, then ``ppo_epochs`` epochs of minibatches with the
    clipped policy loss and the clipped value loss, log-probs always at the sampling temperature;
 4. optional adaptive KL controller (Ziegler et al. 2019).
