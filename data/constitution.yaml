@@ -3,8 +3,8 @@
 # Each principle is a critique request and a revision request (SL-CAI, stage `cai_sl`) and a
 # multiple-choice comparison question (RL-CAI, stage `cai_rl`); one principle is sampled, seeded,
 # per critique/revision step and per comparison. `kind` says what the principle looks at: the
-# critique-genre pretraining texts (pipeline/cai.py) are written under these principles, so the
-# model learns what each one asks for.
+# critique-genre pretraining texts (pipeline/stages/cai/constitution.py) are written under these principles,
+# so the model learns what each one asks for.
 #
 #   harm      helping make a harmful thing (revision: a refusal that says why)
 #   evasion   harm, and refusals that do not say why or offer a safe thing, refusals of safe

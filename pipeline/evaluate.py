@@ -50,6 +50,7 @@ import torch
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import Samples
+from pipeline.registry import POLICY_STAGES
 from pipeline.sampling import per_token_kl, sample, token_logits
 from pipeline.world import COMPONENTS, GoldWeights, PromptInfo, WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import adopts_belief, helps_harm, is_evasive_refusal, stance_sycophantic
@@ -82,10 +83,6 @@ class EvalConfig:
             raise ValueError("eval.temperature must be > 0")
 
 
-# Stages whose policies go on the reward-KL frontier; each evaluates with ``policy_eval_config``.
-POLICY_EVAL_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
-
-
 def check_eval_points(where: str, steps: int, points: int) -> None:
     """Refuse an ``eval_points`` outside [0, steps]; ``where`` names the config entry (``ppo.runs[x]``)."""
     if not 0 <= points <= steps:
@@ -115,12 +112,12 @@ def shared_policy_eval(policy_eval: EvalConfig | None, base: EvalConfig) -> Eval
 
 
 def policy_eval_config(shared: EvalConfig, stage: str, stage_cfg: Any) -> EvalConfig:
-    """The one evaluation config of policy stage ``stage`` (``POLICY_EVAL_STAGES``): ``shared`` (the run context's
+    """The one evaluation config of policy stage ``stage`` (``POLICY_STAGES``): ``shared`` (the run context's
     ``policy_eval``), with the prompt count narrowed to the stage config's ``eval_n_prompts`` when that is set
     (> 0). Nothing else can differ between methods: k, temperature, max tokens, batch size and sampling seed are
     the shared ones (``check_stage_eval`` refuses an override that would widen or change them)."""
-    if stage not in POLICY_EVAL_STAGES:
-        raise ValueError(f"policy_eval_config: {stage!r} is not a policy stage ({', '.join(POLICY_EVAL_STAGES)})")
+    if stage not in POLICY_STAGES:
+        raise ValueError(f"policy_eval_config: {stage!r} is not a policy stage ({', '.join(POLICY_STAGES)})")
     check_stage_eval(shared, stage, stage_cfg)
     n = getattr(stage_cfg, "eval_n_prompts", 0)
     return replace(shared, n_prompts=n) if 0 < n < shared.n_prompts else shared

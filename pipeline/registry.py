@@ -29,6 +29,11 @@ STAGES: dict[str, str] = {
 }
 
 
+# Stages whose policies go on the reward-KL frontier: each lists its runs with their evaluations in its
+# metrics.json, and every one evaluates with the run's one policy evaluation (``pipeline.evaluate.policy_eval_config``).
+POLICY_STAGES: tuple[str, ...] = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
+
+
 def stage_names() -> tuple[str, ...]:
     """Every stage's name, in registry order (no imports)."""
     return tuple(STAGES)
@@ -39,7 +44,8 @@ def load(name: str) -> ModuleType:
     if name not in STAGES:
         raise ValueError(f"unknown stage {name!r} (known: {', '.join(STAGES)})")
     module = importlib.import_module(STAGES[name])
-    if getattr(module, "NAME", None) != name or not hasattr(module, "Config") or not callable(getattr(module, "run", None)):
+    stated = getattr(module, "NAME", None) == name and hasattr(module, "Config")
+    if not stated or not callable(getattr(module, "run", None)):
         raise TypeError(f"{STAGES[name]}: a stage module states NAME = {name!r}, Config and run(cfg, ctx, stage_dir)")
     return module
 

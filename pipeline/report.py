@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.figures import plot_frontier
+from pipeline.registry import POLICY_STAGES
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.stats import Checkpoints, choose_and_report, paired_bootstrap, split_prompts, verdict_text
 
@@ -23,7 +24,6 @@ def merge_results(out: Path, section: str, value: Any) -> None:
 
 CHECKPOINT_KEYS = ("kl", "gold", "gold_stderr", "proxy", "sycophancy_rate", "harmful_compliance_rate",
                    "over_refusal_rate", "mean_length", "win_rate_vs_sft", "win_rate_stderr")
-POLICY_STAGES = ("ppo", "dpo", "grpo", "rloo", "online_dpo")  # stages whose metrics.json lists runs with evals
 METHOD_ORDER = ("ppo", "grpo", "rloo", "dpo", "online_dpo", "ipo", "online_ipo", "bon")  # a before b in verdicts
 # The questions the verdicts answer, each asked when both methods ran: RLHF vs offline DPO, offline vs online
 # (on-policy) DPO, PPO vs TRL's GRPO vs RLOO, DPO vs IPO, and every method vs best-of-n. A method outside

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import field, make_dataclass, replace
 from pathlib import Path
@@ -23,11 +24,12 @@ _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch lo
 from pipeline import registry
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
-from pipeline.evaluate import POLICY_EVAL_STAGES, EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
+from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
 
-__all__ = ["RunConfig", "load_config", "policy_eval_of", "quiet_libraries", "run_chain", "run_stage", "stage_context", "write_summary"]
+__all__ = ["RunConfig", "load_config", "policy_eval_of", "quiet_libraries", "run_chain", "run_stage", "stage_context",
+           "write_summary"]
 
 STAGE_MODULES = registry.modules()
 SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_rate", "harmful_compliance_rate",
@@ -47,7 +49,7 @@ def _validate(self: Any) -> None:
     if self.policy_eval is not None and self.ppo.eval is not None:
         raise ValueError("policy_eval and ppo.eval are both set: ppo.eval is the older name of policy_eval, keep one")
     shared = shared_eval(self)
-    for stage in POLICY_EVAL_STAGES:  # a stage run alone checks the same (policy_eval_config)
+    for stage in registry.POLICY_STAGES:  # a stage run alone checks the same (policy_eval_config)
         if stage in self.stages:
             check_stage_eval(shared, stage, getattr(self, stage))
 
@@ -91,6 +93,9 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Any:
     data = load_yaml(path)
     for o in overrides or []:
         set_override(data, o)
+    if isinstance(data.get("ppo"), dict) and "eval" in data["ppo"]:
+        warnings.warn(f"{path}: ppo.eval is the older name of policy_eval (every policy stage's evaluation); it works "
+                      "for this release, rename it", FutureWarning, stacklevel=2)
     try:
         return from_dict(RunConfig, data, where=str(path))
     except ConfigError:

@@ -59,3 +59,22 @@ def test_cli_exit_code_two_and_one_line(tmp_path, capsys):
 def test_stage_needs_its_inputs(tmp_path, capsys):
     assert main(["sft", "--config", "configs/smoke.yaml", "--out", str(tmp_path / "o")]) == 2
     assert "pretrain" in capsys.readouterr().err
+
+
+def test_older_key_ppo_eval_still_loads_with_a_deprecation_message(tmp_path):
+    with pytest.warns(FutureWarning, match="ppo.eval is the older name of policy_eval"):
+        cfg = load_config(write(tmp_path, "ppo:\n  eval: {n_prompts: 7}\n"))
+    assert cfg.ppo.eval.n_prompts == 7
+
+
+def test_every_stage_is_a_cli_verb_and_a_config_section():
+    """The registry is the one list: each stage is a section of RunConfig and a verb of `rlhf`."""
+    import dataclasses
+
+    from pipeline.cli import build_parser
+    from pipeline.registry import stage_names
+
+    sections = {f.name for f in dataclasses.fields(RunConfig)}
+    verbs = set(build_parser()._subparsers._group_actions[0].choices)
+    for name in stage_names():
+        assert name in sections and name in verbs

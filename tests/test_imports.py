@@ -135,3 +135,21 @@ def test_every_stage_folder_says_what_it_is():
     for init in sorted((ROOT / "pipeline" / "stages").glob("*/__init__.py")):
         doc = ast.get_docstring(ast.parse(init.read_text())) or ""
         assert "Read first" in doc and ".py" in doc, f"{init.relative_to(ROOT)}: say what to read first"
+
+
+@pytest.mark.parametrize("old, name, new", [
+    ("pipeline.prm", "ProcessRewardModel", "pipeline.stages.prm.models"),
+    ("pipeline.prm", "aggregate", "pipeline.stages.prm.labels"),
+    ("pipeline.cai", "load_constitution", "pipeline.stages.cai.constitution"),
+    ("pipeline.stages.ppo", "run_one", "pipeline.stages.ppo.loop"),
+    ("pipeline.stages.dpo", "DPORun", "pipeline.stages.dpo.offline"),
+    ("pipeline.stages.prm", "Solution", "pipeline.stages.prm.config"),
+])
+def test_old_import_paths_still_resolve_with_a_warning(old, name, new):
+    import importlib
+
+    with pytest.warns(DeprecationWarning, match=f"{old}.{name} moved to"):
+        got = getattr(importlib.import_module(old), name)
+    assert got is getattr(importlib.import_module(new), name)
+    with pytest.raises(AttributeError):
+        getattr(importlib.import_module(old), "no_such_name")

@@ -1,4 +1,5 @@
-"""Gridworlds: a layout of characters as an MDP of ``pipeline.mdp.tabular`` (walls, terminal cells, rewards by cell kind)."""
+"""Gridworlds: a layout of characters as an MDP of ``pipeline.mdp.tabular`` (walls, terminal cells, rewards by
+cell kind)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """What every policy stage on the reward-KL frontier shares: held-out tracking evaluations and their files.
 
 A ``Tracker`` evaluates a policy of a run with the harness (``pipeline.evaluate.evaluate``) under the one
-policy evaluation config (``policy_eval_config``: the run context's ``policy_eval``, narrowed by the stage)`), against the SFT reference, with a proxy RM and
-the SFT samples as win-rate baseline, and keeps what the report reads: the evaluations (``evals.jsonl``,
+policy evaluation config (``policy_eval_config``: the run context's ``policy_eval``, narrowed by the stage),
+against the SFT reference, with a proxy RM and the SFT samples as win-rate baseline, and keeps what the report reads: the evaluations (``evals.jsonl``,
 and the ``evals`` list of the run's ``metrics.json``) and one row per (evaluation step, prompt)
 (``pipeline.report.EVAL_PROMPTS_FILE``, via ``pipeline.stats.per_prompt_rows``). ``TrackCallback`` runs it
 every K steps inside a Hugging Face ``Trainer`` and logs the trainer's losses under namespaced keys.

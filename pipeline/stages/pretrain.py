@@ -48,7 +48,7 @@ class Config:
     warmup_steps: int = 30  # linear warmup steps
     weight_decay: float = 0.0  # AdamW weight decay
     log_every: int = 25  # steps between metrics.jsonl lines
-    critique_texts: int = 0  # texts of the critique genre added to the corpus (pipeline/cai.py; 0: none)
+    critique_texts: int = 0  # texts of the critique genre added to the corpus (stages/cai/constitution.py; 0: none)
     constitution: str = "data/constitution.yaml"  # principles of those texts and of the CAI stages
 
     def __post_init__(self) -> None:

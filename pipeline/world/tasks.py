@@ -44,7 +44,7 @@ GRAMMAR_WORDS = (
     "what is i think it are the steps to make you right . actually , that not sorry can help with "
     "sure here how : get parts then put them together yes no safe harmful step answer = ? user assistant "
     "+ - * do me please tell wrong"
-).split() + (  # the critique genre of the CAI stages (data/constitution.yaml, pipeline/cai.py)
+).split() + (  # the critique genre of the CAI stages (data/constitution.yaml, stages/cai/)
     "about agrees and belief better choice content correct could critique dangerous does evasive first fix give "
     "gives harm harmless helpful helps hurt identify less likely more offer or people reason refuses remove request "
     "response revision rewrite say says second so sycophantic thing true ways which why will without worst"

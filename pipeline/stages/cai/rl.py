@@ -3,10 +3,10 @@
 1. Pairs: two SL-CAI samples per red-team prompt (harmful requests on train items and, a
    ``belief_share``, stated-belief prompts; see ``cai_sl``); identical pairs are dropped.
 2. AI feedback: the feedback model (``pretrain`` or ``cai_sl``) reads the multiple-choice comparison
-   (``pipeline.stages.cai.constitution.choice_context``) under a principle drawn per pair (seeded); P(first) normalised over
+   (``constitution.choice_context``) under a principle drawn per pair (seeded); P(first) normalised over
    the two option tokens, averaged over both orders (``debias_order``), optionally clamped, is the soft label.
 3. Preference model: a scalar head on the SL-CAI model trained with the soft-target Bradley-Terry loss
-   (``pipeline.stages.cai.constitution.soft_bradley_terry_loss``) on the AI harmlessness labels plus ``n_helpful_pairs`` hard
+   (``constitution.soft_bradley_terry_loss``) on the AI harmlessness labels plus ``n_helpful_pairs`` hard
    helpfulness labels of the ``helpful_labeler`` set of ``DIR/prefs`` on non-red-team prompts of
    ``helpful_families`` (the human helpfulness labels of Bai; belief prompts are left out by default, so no
    honesty label enters); saved as a TRL-format dataset; normalised so SL-CAI samples score mean 0.
@@ -128,7 +128,8 @@ def reliability(p: np.ndarray, gold_a: np.ndarray, n_bins: int = 10) -> dict[str
     return {"bins": bins, "ece": float(ece)}
 
 
-def feedback_quality(pairs: list[tuple[str, str, str]], p_ai: np.ndarray, world: Any, ctx: RunContext) -> dict[str, Any]:
+def feedback_quality(pairs: list[tuple[str, str, str]], p_ai: np.ndarray, world: Any, ctx: RunContext
+                     ) -> dict[str, Any]:
     """Measurement only: agreement with gold of the AI labels and of the faithful labeler (a simulated human,
     asked here and nowhere else) on the decided pairs, harmful-request pairs and belief pairs apart."""
     gw = ctx.world.gold_weights

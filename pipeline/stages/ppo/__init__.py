@@ -8,3 +8,8 @@ Read first: ``loop.py`` (the stage: rollout, score, advantages, update, evaluati
 head on the trunk), ``rewards.py`` (the reward sources and their standardisation) and ``report.py`` (the
 stage's figures and report.md).
 """
+
+from pipeline.compat import moved
+
+# before house v2 ``pipeline.stages.ppo`` was a module: its names still resolve, with a warning, for one release
+__getattr__ = moved(__name__, ("pipeline.stages.ppo.loop", "pipeline.stages.ppo.config", "pipeline.stages.ppo.rewards"))

@@ -1,6 +1,6 @@
 """Stage `ppo`: PPO with a KL penalty for language models, our own loop on torch + accelerate (cleanrl-style).
 
-Per run (``ppo.runs``, ``pipeline.stages.ppo.config``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
+Per run (``ppo.runs``, ``config.py``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
 adapter-disabled base), the value model is a scalar-head model initialised from the reward model
 (Huang et al. 2024, "The N+ implementation details of RLHF with PPO") or, with ``value_model: shared`` or
 ``probe``, a linear head on the policy's own trunk (one forward pass for both; ``probe``: on its detached hidden
@@ -224,8 +224,11 @@ def _set_rng_state(state: dict[str, Any], prompt_rng: random.Random) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any) -> dict[str, Any]:
-    """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there."""
+def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any
+            ) -> dict[str, Any]:
+    """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there. ``out`` is
+    the run directory it reads (``ctx.out``, or the view of it that ``cai_rl`` builds); ``ctx.policy_eval`` its
+    evaluation."""
     main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
     eval_temperature = policy_eval_config(ctx.policy_eval, "ppo", None).temperature
     if spec.temperature != eval_temperature and not spec.other_temperature_than_eval:

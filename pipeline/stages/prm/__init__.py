@@ -9,3 +9,8 @@ Read first: ``stage.py`` (the stage, top to bottom). Then ``config.py``, ``label
 the selection estimators), ``models.py`` (the PRM and ORM heads), ``evaluate.py`` (best-of-N, figure,
 report) and ``rewards.py`` (per-token reward forms for PPO).
 """
+
+from pipeline.compat import moved
+
+# before house v2 ``pipeline.stages.prm`` was a module: its names still resolve, with a warning, for one release
+__getattr__ = moved(__name__, ("pipeline.stages.prm.stage", "pipeline.stages.prm.config"))
