@@ -108,8 +108,8 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
     from pipeline.evaluate import EvalConfig
     from pipeline.run import load_config
     from pipeline.rundir import read_json
-    from pipeline.stages.ppo.loop import Config as PPOConfig
-    from pipeline.stages.ppo.loop import PPORun
+    from pipeline.stages.ppo.config import Config as PPOConfig
+    from pipeline.stages.ppo.config import PPORun
 
     rc = load_config(out / "rm" / "config.yaml")
     rm_name = next(iter(read_json(out / "rm" / "metrics.json")["models"]))

@@ -120,7 +120,7 @@ def test_explained_variance_and_adaptive_kl():
 
 
 def test_run_config_validation_names_the_field():
-    from pipeline.stages.ppo.loop import PPORun
+    from pipeline.stages.ppo.config import PPORun
 
     with pytest.raises(ValueError, match="batch_size"):
         PPORun(batch_size=10, minibatch_size=4)
@@ -363,7 +363,7 @@ def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.rewards import Ensemble, RewardModel
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import token_scorer
+    from pipeline.stages.ppo.rewards import token_scorer
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -385,7 +385,10 @@ def test_rm_likelihood_feature_reads_ppos_reference_pass(base_dir, tmp_path):
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.rewards import RefLogprobFeature, RewardModel
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, score_rollout, token_scorer
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.rewards import token_scorer
+    from pipeline.stages.ppo.steps import score_rollout
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     d = _reward_model_dir(base_dir, tmp_path / "f", "mean", 0.1)
@@ -422,7 +425,7 @@ def test_rm_likelihood_feature_reads_ppos_reference_pass(base_dir, tmp_path):
 def test_policy_and_value_heads_on_response_positions_equal_transformers(base_dir):
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue
+    from pipeline.stages.ppo.model import PolicyAndValue
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -462,7 +465,7 @@ def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
     rollout the head reads the sampler's hidden states, equal to a fresh forward to 1e-5."""
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue, ValueHead, policy_logits
+    from pipeline.stages.ppo.model import PolicyAndValue, ValueHead, policy_logits
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -490,7 +493,9 @@ def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
 def test_shared_value_one_step_moves_policy_and_head(base_dir):
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.steps import advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -521,7 +526,9 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
 
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.steps import advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -547,7 +554,7 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
 
 
 def test_length_groups_partition_rows_by_length():
-    from pipeline.stages.ppo.loop import length_groups
+    from pipeline.stages.ppo.model import length_groups
 
     lengths = torch.tensor([5, 1, 9, 1, 3, 7, 2])
     groups = length_groups(lengths, 3)
@@ -566,7 +573,9 @@ def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, mon
 
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, ValueHead, advantages, score_rollout, update
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.steps import advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -615,7 +624,9 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
     source is paid at the last token. The advantages add exactly these payments to the KL penalty."""
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.loop import PolicyAndValue, PPORun, advantages, score_rollout
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.model import PolicyAndValue
+    from pipeline.stages.ppo.steps import advantages, score_rollout
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -649,7 +660,7 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
 
 
 def test_evaluation_steps_every_k_or_log_spaced():
-    from pipeline.stages.ppo.loop import PPORun
+    from pipeline.stages.ppo.config import PPORun
 
     assert PPORun(steps=100, eval_every=25).eval_steps() == {25, 50, 75, 100}
     assert PPORun(steps=10, eval_every=4).eval_steps() == {4, 8, 10}

@@ -43,7 +43,8 @@ from pipeline.sampling import sample
 from pipeline.stages.cai.constitution import (choice_context, choice_probability, clamp_probability, load_constitution,
                                               soft_bradley_terry_loss)
 from pipeline.stages.cai.sl import is_red_team, red_team_prompts
-from pipeline.stages.ppo.loop import PPORun, run_one
+from pipeline.stages.ppo.config import PPORun
+from pipeline.stages.ppo.loop import run_one
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import FAMILIES, gold, label, parse_prompt, preset
 from pipeline.world.tasks import make_prompts
