@@ -31,7 +31,6 @@ def load_prompts(out: Path, split: str) -> list[str]:
 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
-    out = ctx.out
     world = load_world_data(cfg.data_file, cfg.max_value)
     world = replace(world, heldout_items=heldout_items(world, cfg.heldout_item_fraction, ctx.seed))
     save_world_data(world, stage_dir / "world.yaml")
