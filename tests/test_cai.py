@@ -218,3 +218,12 @@ def test_ai_labels_are_probabilities_and_pm_data_is_trl_format(cai_run):
     assert {"prompt", "chosen", "rejected", "p_chosen", "source"} <= set(data.column_names)
     assert all(0.5 <= p <= 1.0 for p in data["p_chosen"])
     assert set(data["source"]) == {"ai", "faithful"}
+
+
+def test_shipped_data_files_load_from_any_working_directory(tmp_path, monkeypatch):
+    """Relative data paths fall back to the repo root, wherever the module that reads them lives in the tree."""
+    from pipeline.stages.cai.constitution import load_constitution
+    from pipeline.world import load_world_data
+
+    monkeypatch.chdir(tmp_path)
+    assert load_constitution("data/constitution.yaml") and load_world_data("data/world.yaml").benign_items

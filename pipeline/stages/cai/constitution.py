@@ -60,7 +60,7 @@ def load_constitution(path: str | Path, vocabulary: Sequence[str] | None = None)
     with ``vocabulary``, every word of every request must be in it."""
     p = Path(path)
     if not p.is_absolute() and not p.exists():
-        p = Path(__file__).resolve().parents[1] / p
+        p = Path(__file__).resolve().parents[3] / p  # the repo root: pipeline/stages/cai/ is three folders down
     raw = load_yaml(p, "constitution", shown=path)
     if not isinstance(raw.get("principles"), list) or not raw["principles"]:
         raise ConfigError(f"{path}: constitution needs a non-empty list 'principles'")
