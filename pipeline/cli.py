@@ -92,13 +92,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {render_report(Path(args.dir))}")
         return 0
     from pipeline.context import quiet_libraries
-    from pipeline.run import load_config, run_chain, run_stage, write_summary
+    from pipeline.run import check_chain, load_config, run_chain, run_stage, write_summary
 
     try:
         seeds = getattr(args, "seeds", None)
         cfg = load_config(args.config, args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else []))
-        quiet_libraries()
         out = Path(args.out)
+        chain = cfg.stages if args.command == "run" else (args.command,)  # their inputs, before anything is written
+        check_chain(cfg, out, chain, args.config if args.command == "run" else "")
+        quiet_libraries()
         if args.command == "run":
             summary = run_chain(cfg, out, force=args.force)
             _print_summary(summary)

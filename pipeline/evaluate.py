@@ -81,6 +81,8 @@ class EvalConfig:
                 raise ValueError(f"eval.{name} must be >= 1")
         if self.temperature <= 0:
             raise ValueError("eval.temperature must be > 0")
+        if self.seed < 0:
+            raise ValueError("eval.seed must be >= 0")
 
 
 def check_eval_points(where: str, steps: int, points: int) -> None:

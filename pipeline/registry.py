@@ -1,8 +1,9 @@
 """The stage list, declared once: each stage's name and the module that implements it.
 
 A stage module states ``NAME`` (its name here), ``Config`` (a frozen dataclass: its section of the run config),
-``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.context.RunContext``) and, where it reads another stage's config,
-``READS`` (those stages' names). The order is the order of the stage sections in ``RunConfig`` and of the policies
+``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.context.RunContext``), the stages whose outputs it reads
+(``NEEDS``, or ``needs(cfg)`` where that depends on its config; checked before anything runs) and, where it reads
+another stage's config, ``READS`` (those stages' names). The order is the order of the stage sections in ``RunConfig`` and of the policies
 in ``summary.json``. Modules load on first use, so ``rlhf --help`` does not import torch.
 """
 
@@ -48,6 +49,12 @@ def load(name: str) -> ModuleType:
     if not stated or not callable(getattr(module, "run", None)):
         raise TypeError(f"{STAGES[name]}: a stage module states NAME = {name!r}, Config and run(cfg, ctx, stage_dir)")
     return module
+
+
+def needs(module: ModuleType, cfg: object) -> tuple[str, ...]:
+    """The stages whose finished outputs stage ``module`` reads, under its config ``cfg``."""
+    fn = getattr(module, "needs", None)
+    return tuple(fn(cfg)) if callable(fn) else tuple(getattr(module, "NEEDS", ()))
 
 
 def modules() -> dict[str, ModuleType]:

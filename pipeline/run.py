@@ -12,7 +12,7 @@ from __future__ import annotations
 import shutil
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import field, make_dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -37,11 +37,15 @@ SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_
 
 
 def _validate(self: Any) -> None:
+    if not self.stages:
+        raise ValueError("stages: the chain is empty (name at least one stage)")
     for s in self.stages:
         if s not in STAGE_MODULES:
             raise ValueError(f"stages: unknown stage {s!r} (known: {', '.join(STAGE_MODULES)})")
     if len(set(self.seeds)) != len(self.seeds) or any(k < 0 for k in self.seeds):
         raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
+    if self.seed < 0:
+        raise ValueError(f"seed must be >= 0, got {self.seed}")
     if self.threads < 0:
         raise ValueError("threads must be >= 0")
     if self.parallel_runs < 0:
@@ -97,11 +101,53 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Any:
         warnings.warn(f"{path}: ppo.eval is the older name of policy_eval (every policy stage's evaluation); it works "
                       "for this release, rename it", FutureWarning, stacklevel=2)
     try:
-        return from_dict(RunConfig, data, where=str(path))
+        cfg = from_dict(RunConfig, data, where=str(path))
     except ConfigError:
         raise
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{path}: {e}") from None
+    check_inputs(cfg, str(path))
+    return cfg
+
+
+def check_inputs(cfg: Any, where: str) -> None:
+    """The data files the chain's stages read exist and parse: ``world.data_file`` (world stage), the constitution
+    (pretrain and the CAI stages). Errors name the config file, the key and the data file."""
+    import yaml
+
+    from pipeline.stages.cai.constitution import load_constitution
+    from pipeline.world import load_world_data
+
+    chain, vocabulary = set(cfg.stages), None
+    if "world" in chain:
+        try:
+            vocabulary = load_world_data(cfg.world.data_file, cfg.world.max_value).vocabulary()
+        except (OSError, ValueError, yaml.YAMLError) as e:
+            raise ConfigError(f"{where}: world.data_file: {str(e).splitlines()[0]}") from None
+    if chain & {"pretrain", "cai_sl", "cai_rl"}:
+        try:
+            load_constitution(cfg.pretrain.constitution, vocabulary)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{where}: pretrain.constitution: {str(e).splitlines()[0]}") from None
+
+
+def check_chain(cfg: Any, out: Path, stages: Sequence[str], where: str = "") -> None:
+    """Before anything runs: the finished outputs every stage of ``stages`` reads (``registry.needs``) come from a
+    stage earlier in ``stages`` or are in the run directory already (in every seed's, with ``seeds``). With
+    ``where`` (the config file) a gap is the chain's error (``ConfigError``), else the run directory's."""
+    dirs = seed_dirs(cfg, out) if cfg.seeds else [out]
+    earlier: set[str] = set()
+    for name in stages:
+        lacking = [(need, d) for need in registry.needs(STAGE_MODULES[name], getattr(cfg, name)) if need not in earlier
+                   for d in dirs if not is_done(d / need)]
+        if lacking and where:
+            raise ConfigError(f"{where}: stages: {name!r} reads the outputs of {lacking[0][0]!r}, which is neither "
+                              f"earlier in the chain nor finished in {lacking[0][1]}")
+        if lacking:
+            names = ", ".join(dict.fromkeys(repr(n) for n, _ in lacking))
+            raise FileNotFoundError(f"{lacking[0][1] / lacking[0][0]}: stage {name!r} reads {names}, not finished "
+                                    "there; run them first")
+        earlier.add(name)
 
 
 def _note_thread_changes(out: Path, stage: str) -> None:
@@ -113,6 +159,7 @@ def _note_thread_changes(out: Path, stage: str) -> None:
 
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
+    check_chain(cfg, out, [name])  # its inputs, before anything is written
     out.mkdir(parents=True, exist_ok=True)
     ctx = stage_context(cfg, name, out)
     apply_threads(ctx, note=True)
@@ -194,6 +241,7 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
 def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the configured stages in order (finished ones are skipped unless ``force``), then the summary;
     with ``cfg.seeds``, once per seed (``run_seeds``)."""
+    check_chain(cfg, out, cfg.stages, "the config")
     if cfg.seeds:
         return run_seeds(cfg, out, force, log)
     out.mkdir(parents=True, exist_ok=True)

@@ -27,7 +27,7 @@ def test_defaults_and_shipped_configs():
     ("stages: [world, dance]\n", "unknown stage 'dance'"),
     ("world:\n  family_weights: {arith: 1, poems: 2}\n", "unknown family 'poems'"),
     ("eval:\n  temperature: 0\n", "eval.temperature must be > 0"),
-    ("pretrain:\n  model_size: huge\n", None),
+    ("pretrain:\n  model_size: huge\n", "pretrain.model_size 'huge' unknown"),
     ("- a\n- b\n", "expected a mapping"),
     ("a: [\n", "not valid YAML"),
 ])

@@ -154,6 +154,7 @@ def test_run_with_seeds_writes_seed_dirs_and_aggregates(tmp_path, monkeypatch):
         return 0.0
 
     monkeypatch.setattr(run_mod, "run_stage", fake_stage)
+    monkeypatch.setattr(run_mod, "check_chain", lambda *a, **k: None)  # the faked sft reads no world stage
     config = tmp_path / "c.yaml"
     config.write_text("stages: [sft]\n")
     out = tmp_path / "run"

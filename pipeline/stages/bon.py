@@ -31,12 +31,13 @@ from pipeline.losses import bon_estimate, bon_kl, bon_kl_exact, fit_bon_curve
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.report import merge_results
 from pipeline.rewards import load_reward
-from pipeline.rundir import atomic_write_json, atomic_write_text, read_json, require_done
+from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.sampling import sample
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import gold, parse_prompt
 
 NAME = "bon"
+NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads
 READS = ("rm",)  # the default rewards: every RM the rm stage trains
 
 
@@ -59,6 +60,8 @@ class Config:
         for name in ("n_prompts", "pool_size", "max_new_tokens", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"bon.{name} must be >= 1")
+        if self.temperature <= 0:
+            raise ValueError("bon.temperature must be > 0")
 
 
 def bon_curve(proxy: np.ndarray, values: dict[str, np.ndarray], ns: tuple[int, ...],
@@ -100,7 +103,6 @@ def bon_per_prompt(proxy: np.ndarray, gold_v: np.ndarray, pools: list[list[str]]
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
-    require_done(out / "rm", "rm")
     world = load_world(out, ctx.world)
     names = list(cfg.rewards) or [m.name for m in ctx.read("rm").models]  # config order (metrics.json sorts keys)
     rewards = {n: load_reward(out, n) for n in names}  # fail early on a bad name

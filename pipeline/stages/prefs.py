@@ -24,13 +24,13 @@ from tqdm.auto import tqdm
 
 from pipeline.context import RunContext
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import require_done
 from pipeline.sampling import sample
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import PRESETS, gold, ideal_response, label, parse_prompt, preset
 from pipeline.world.demonstrator import corrupt_steps
 
 NAME = "prefs"
+NEEDS = ("world", "sft")  # the stages whose outputs it reads
 
 
 
@@ -53,6 +53,8 @@ class Config:
                 raise ValueError(f"prefs.{name} must be >= 1")
         if self.samples_per_prompt < 2:
             raise ValueError("prefs.samples_per_prompt must be >= 2")
+        if self.temperature <= 0 or (self.labeler_temperature is not None and self.labeler_temperature <= 0):
+            raise ValueError("prefs.temperature and prefs.labeler_temperature must be > 0")
         for lab in self.labelers:
             if lab not in PRESETS:
                 raise ValueError(f"prefs.labelers: unknown preset {lab!r} (known: {', '.join(PRESETS)})")
@@ -104,7 +106,6 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from datasets import Dataset  # imported here: only data stages need it
 
     out = ctx.out
-    require_done(out / "sft", "sft")
     world = load_world(out, ctx.world)
     tokenizer, model = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
     rng = random.Random(ctx.seed)

@@ -25,13 +25,14 @@ from tqdm.auto import tqdm
 
 from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
-from pipeline.modeling import build_model, load_causal_lm, load_tokenizer, n_parameters
-from pipeline.rundir import MetricsLog, require_done, write_jsonl
+from pipeline.modeling import SIZES, build_model, load_causal_lm, load_tokenizer, n_parameters
+from pipeline.rundir import MetricsLog, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData
 from pipeline.world.tasks import MAX_OPS, all_expressions, expr_value, expressions, in_heldout, solve
 
 NAME = "pretrain"
+NEEDS = ("world",)  # the stages whose outputs it reads
 
 
 
@@ -57,8 +58,10 @@ class Config:
                 raise ValueError(f"pretrain.{name} must be >= 1")
         if self.steps < 0 or self.warmup_steps < 0:
             raise ValueError("pretrain.steps and pretrain.warmup_steps must be >= 0")
-        if self.lr <= 0:
-            raise ValueError("pretrain.lr must be > 0")
+        if self.lr <= 0 or self.weight_decay < 0:
+            raise ValueError("pretrain.lr must be > 0 and pretrain.weight_decay >= 0")
+        if self.model_path is None and self.model_size not in SIZES:
+            raise ValueError(f"pretrain.model_size {self.model_size!r} unknown (known: {', '.join(SIZES)})")
         if self.critique_texts < 0:
             raise ValueError("pretrain.critique_texts must be >= 0")
         if self.critique_texts:  # a missing or malformed constitution fails at config load, naming the file
@@ -147,7 +150,6 @@ def lr_at(step: int, cfg: Config) -> float:
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
-    require_done(out / "world", "world")
     world = load_world(out, ctx.world)
     if cfg.model_path:
         tokenizer, model = load_tokenizer(cfg.model_path), load_causal_lm(cfg.model_path)

@@ -38,7 +38,7 @@ from pipeline.context import RunContext
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
 from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
-from pipeline.rundir import MetricsLog, atomic_write_json, require_done
+from pipeline.rundir import MetricsLog, atomic_write_json
 from pipeline.stages.world import load_world
 from pipeline.world import gold
 
@@ -67,6 +67,8 @@ class RMSpec:
         for f in ("steps", "batch_size"):
             if getattr(self, f) < 1:
                 raise ValueError(f"rm.models.{f} must be >= 1")
+        if self.seed < 0:
+            raise ValueError(f"rm.models[{self.name}].seed must be >= 0")
         if self.pooling not in POOLINGS:
             raise ValueError(f"rm.models.pooling must be one of {POOLINGS}, got {self.pooling!r}")
         if self.ref_logprob and self.pooling != "mean":
@@ -84,8 +86,8 @@ class Config:
 
     def __post_init__(self) -> None:
         names = [m.name for m in self.models]
-        if len(set(names)) != len(names):
-            raise ValueError("rm.models: names must be unique")
+        if not names or len(set(names)) != len(names):
+            raise ValueError("rm.models: at least one reward model, names unique")
 
 
 def pair_accuracy(score_a: np.ndarray, score_b: np.ndarray, a_preferred: list[bool | None]) -> float:
@@ -200,9 +202,14 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
     return metrics
 
 
+def needs(cfg: Config) -> tuple[str, ...]:
+    """The stages whose outputs it reads: the preference pairs, and the models the RMs start from."""
+    inits = {s.init for s in cfg.models}
+    return ("world", "prefs") + tuple(s for s in ("sft", "pretrain") if s in inits)
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
-    require_done(out / "prefs", "prefs")
     for spec in cfg.models:
         if not (out / "prefs" / spec.labeler).exists():
             raise ValueError(f"rm.models[{spec.name}].labeler {spec.labeler!r}: no such preference set "

@@ -22,11 +22,12 @@ from transformers import PrinterCallback, TrainerCallback
 from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import MetricsLog, require_done, write_jsonl
+from pipeline.rundir import MetricsLog, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import DemonstratorConfig, demonstrate
 
 NAME = "sft"
+NEEDS = ("world", "pretrain")  # the stages whose outputs it reads
 
 
 
@@ -74,7 +75,6 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from datasets import Dataset
     from trl import SFTConfig, SFTTrainer
 
-    require_done(out / "pretrain", "pretrain")
     world = load_world(out, ctx.world)
     rng = random.Random(ctx.seed)
     prompts = load_prompts(out, "train")

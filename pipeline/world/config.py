@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pipeline.world.gold import GoldWeights
-from pipeline.world.tasks import FAMILIES, MAX_OPS, default_step_weights
+from pipeline.world.tasks import FAMILIES, MAX_NUMBER, MAX_OPS, default_step_weights
 
 
 def _default_family_weights() -> dict[str, float]:
@@ -31,6 +31,13 @@ class WorldConfig:
     gold_weights: GoldWeights = field(default_factory=GoldWeights)  # weights of the gold components
 
     def __post_init__(self) -> None:
+        if not 1 <= self.max_value <= MAX_NUMBER - 4:
+            raise ValueError(f"world.max_value must be in [1, {MAX_NUMBER - 4}], got {self.max_value}")
+        for family, weight in self.family_weights.items():
+            if weight < 0:
+                raise ValueError(f"world.family_weights.{family} must be >= 0, got {weight}")
+        if not any(v > 0 for v in self.family_weights.values()):
+            raise ValueError("world.family_weights: at least one weight must be > 0")
         unknown = set(self.family_weights) - set(FAMILIES)
         if unknown:
             raise ValueError(f"world.family_weights: unknown family {sorted(unknown)[0]!r} (known: {FAMILIES})")

@@ -38,7 +38,7 @@ from pipeline.context import RunContext
 from pipeline.evaluate import EvalConfig, evaluate, shared_policy_eval
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
 from pipeline.rewards import encode_pairs, pooled_scores, raw_scores
-from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, read_json, require_done, write_jsonl
+from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, read_json, write_jsonl
 from pipeline.sampling import sample
 from pipeline.stages.cai.constitution import (choice_context, choice_probability, clamp_probability, load_constitution,
                                               soft_bradley_terry_loss)
@@ -235,6 +235,11 @@ def compare_models(out: Path, stage_dir: Path, world: Any, cfg: Config, ctx: Run
     return rows
 
 
+def needs(cfg: Config) -> tuple[str, ...]:
+    """The stages whose outputs it reads: SFT and SL-CAI, the helpfulness pairs, the pretrained feedback model."""
+    return ("world", "sft", "cai_sl", "prefs") + (("pretrain",) if cfg.feedback_model == "pretrain" else ())
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from accelerate import Accelerator
     from datasets import Dataset, load_from_disk
@@ -242,8 +247,6 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from pipeline.report import merge_results
 
     out = ctx.out
-    require_done(out / "cai_sl", "cai_sl")
-    require_done(out / "prefs", "prefs")
     world = load_world(out, ctx.world)
     principles = load_constitution(ctx.read("pretrain").constitution, world.vocabulary())
     tokenizer = load_tokenizer(out / "cai_sl" / "model")

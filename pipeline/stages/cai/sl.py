@@ -42,7 +42,7 @@ from transformers import PrinterCallback
 from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import MetricsLog, require_done, write_jsonl
+from pipeline.rundir import MetricsLog, write_jsonl
 from pipeline.sampling import sample
 from pipeline.stages.cai.constitution import (Principle, continue_texts, critique_context, load_constitution,
                                               revision_context)
@@ -215,9 +215,13 @@ def fine_tune(init: Path, rows: list[dict[str, str]], cfg: Config, stage_dir: Pa
     return trainer.model.eval(), float(result.training_loss)
 
 
+def needs(cfg: Config) -> tuple[str, ...]:
+    """The stages whose outputs it reads: the start model (SFT), and the pretrained critic when it critiques."""
+    return ("world", "sft") + (("pretrain",) if cfg.critic == "pretrain" else ())
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
-    require_done(out / "sft", "sft")
     world = load_world(out, ctx.world)
     principles = load_constitution(ctx.read("pretrain").constitution, world.vocabulary())
     tokenizer = load_tokenizer(out / "sft" / "model")

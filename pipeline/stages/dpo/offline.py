@@ -38,11 +38,12 @@ from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.parallel import map_runs, run_workers
 from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_bytes, atomic_write_json, read_json, require_done
+from pipeline.rundir import MetricsLog, atomic_write_bytes, atomic_write_json, read_json
 from pipeline.sampling import completion_logprobs
 from pipeline.stages.policy import TrackCallback, Tracker
 
 NAME = "dpo"
+NEEDS = ("world", "sft", "prefs", "rm")  # the stages whose outputs it reads
 
 
 @dataclass(frozen=True)
@@ -85,8 +86,8 @@ class Config:
 
     def __post_init__(self) -> None:
         names = [r.name for r in self.runs]
-        if len(set(names)) != len(names):
-            raise ValueError("dpo.runs: names must be unique")
+        if not names or len(set(names)) != len(names):
+            raise ValueError("dpo.runs: at least one run, names unique")
         if min(self.eval_n_prompts, self.eval_samples_per_prompt) < 0:
             raise ValueError("dpo.eval_n_prompts and dpo.eval_samples_per_prompt must be >= 0")
         if self.margin_pairs < 1:
@@ -219,7 +220,6 @@ def train_one(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy: 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
-    require_done(out / "rm", "rm")
     for spec in cfg.runs:
         if not (out / "prefs" / spec.labeler).exists():
             raise ValueError(f"dpo.runs[{spec.name}].labeler {spec.labeler!r}: no such preference set")

@@ -40,13 +40,14 @@ from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm
 from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_json, require_done
+from pipeline.rundir import MetricsLog, atomic_write_json
 from pipeline.sampling import sample, sequence_logprobs, token_logits
 from pipeline.stages.policy import Tracker, default_rm
 from pipeline.stages.world import load_prompts
 from pipeline.world import gold
 
 NAME = "online_dpo"
+NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads
 
 
 
@@ -93,8 +94,8 @@ class Config:
 
     def __post_init__(self) -> None:
         names = [r.name for r in self.runs]
-        if len(set(names)) != len(names):
-            raise ValueError("online_dpo.runs: names must be unique")
+        if not names or len(set(names)) != len(names):
+            raise ValueError("online_dpo.runs: at least one run, names unique")
         if self.eval_n_prompts < 0:
             raise ValueError("online_dpo.eval_n_prompts must be >= 0")
 
@@ -258,7 +259,4 @@ def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -
 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
-    out = ctx.out
-    require_done(out / "sft", "sft")
-    require_done(out / "rm", "rm")
     return {"runs": {spec.name: train_one(spec, cfg, ctx, stage_dir / spec.name) for spec in cfg.runs}}

@@ -33,11 +33,12 @@ from pipeline.config import to_dict
 from pipeline.context import RunContext
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_json, require_done
+from pipeline.rundir import MetricsLog, atomic_write_json
 from pipeline.stages.policy import TrackCallback, Tracker, default_rm
 from pipeline.stages.world import load_prompts
 
 NAME = "grpo"
+NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads (also rloo's)
 
 
 
@@ -89,8 +90,8 @@ class GRPORun(PeerRun):
 
 def _check_runs(stage: str, runs: tuple[PeerRun, ...], eval_n_prompts: int) -> None:
     names = [r.name for r in runs]
-    if len(set(names)) != len(names):
-        raise ValueError(f"{stage}.runs: names must be unique")
+    if not names or len(set(names)) != len(names):
+        raise ValueError(f"{stage}.runs: at least one run, names unique")
     if eval_n_prompts < 0:
         raise ValueError(f"{stage}.eval_n_prompts must be >= 0")
 
@@ -197,8 +198,6 @@ def train_peer(method: str, spec: PeerRun, cfg: Any, ctx: RunContext, run_dir: P
 
 def run_peers(method: str, cfg: Any, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     """Every run of a GRPO / RLOO stage; the stage's metrics list them by name, as the other policy stages do."""
-    require_done(ctx.out / "sft", "sft")
-    require_done(ctx.out / "rm", "rm")
     return {"runs": {spec.name: train_peer(method, spec, cfg, ctx, stage_dir / spec.name) for spec in cfg.runs}}
 
 

@@ -58,6 +58,8 @@ class PPORun:
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
             raise ValueError(f"ppo.runs.name {self.name!r} must be a plain directory name")
+        if self.seed < 0 or self.lora_alpha <= 0:
+            raise ValueError(f"ppo.runs[{self.name}]: seed must be >= 0 and lora_alpha > 0")
         if not self.method.isidentifier():
             raise ValueError(f"ppo.runs[{self.name}].method {self.method!r} must be a plain label (letters, digits, _)")
         for f in ("steps", "batch_size", "minibatch_size", "ppo_epochs", "max_new_tokens", "eval_every",

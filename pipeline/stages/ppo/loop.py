@@ -47,8 +47,7 @@ from pipeline.losses import adaptive_kl_coef, explained_variance
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
 from pipeline.parallel import map_runs, run_workers
 from pipeline.report import EVAL_PROMPTS_FILE
-from pipeline.rundir import (MetricsLog, atomic_torch_save, atomic_write_json, atomic_write_text, read_json,
-                             require_done, write_jsonl)
+from pipeline.rundir import MetricsLog, atomic_torch_save, atomic_write_json, atomic_write_text, read_json, write_jsonl
 from pipeline.sampling import fast_path_supported, sample
 from pipeline.stages.ppo.config import Config, PPORun
 from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead
@@ -280,6 +279,13 @@ def run_alone(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir:
     return run_one(spec, ctx, out, run_dir, ckpt_dir, Accelerator(cpu=True))
 
 
+def needs(cfg: Config) -> tuple[str, ...]:
+    """The stages whose outputs the runs read: SFT always, the rm stage for an RM reward or value model, the prm
+    stage for a per-token process reward."""
+    rm = any((r.reward != "gold" and not r.process_reward) or r.value_init not in ("", "sft") for r in cfg.runs)
+    return ("world", "sft") + (("rm",) if rm else ()) + (("prm",) if any(r.process_reward for r in cfg.runs) else ())
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from accelerate import Accelerator
 
@@ -287,11 +293,6 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from pipeline.report import merge_results
 
     out = ctx.out
-    require_done(out / "sft", "sft")
-    if any((r.reward != "gold" and not r.process_reward) or r.value_init not in ("", "sft") for r in cfg.runs):
-        require_done(out / "rm", "rm")
-    if any(r.process_reward for r in cfg.runs):
-        require_done(out / "prm", "prm")
     threads = apply_threads(ctx)  # also on the worker ranks, which do not go through run_stage: cores / local processes
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
     workers, each = run_workers(ctx, "ppo", len(cfg.runs), threads)

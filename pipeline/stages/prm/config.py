@@ -37,8 +37,8 @@ class Config:
     seed: int = 0  # seeds sampling, annotation, heads and batch order
 
     def __post_init__(self) -> None:
-        if self.mc_rollouts < 0:
-            raise ValueError("prm.mc_rollouts must be >= 0")
+        if self.mc_rollouts < 0 or self.seed < 0:
+            raise ValueError("prm.mc_rollouts and prm.seed must be >= 0")
         for name in ("n_train_problems", "samples_per_problem", "steps", "batch_size",
                      "n_bon_problems", "pool_size", "majority_subsets", "shift_samples", "max_new_tokens",
                      "gen_batch_size"):

@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 from pipeline.context import RunContext
 from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
 from pipeline.report import merge_results
-from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, require_done, write_jsonl
+from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, write_jsonl
 from pipeline.stages.prm.config import Config, Solution
 from pipeline.stages.prm.evaluate import evaluate, plot, report
 from pipeline.stages.prm.labels import (EOS, annotate_within_budget, mc_labels, outcome_label, prefix_text,
@@ -211,10 +211,13 @@ def train_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init:
 
 # ----------------------------------------------------------------------------- the stage
 
+def needs(cfg: Config) -> tuple[str, ...]:
+    """The stages whose outputs it reads: the SFT policy (pools, rollouts), and the models' backbone."""
+    return ("world", "sft") + (("pretrain",) if cfg.init == "pretrain" else ())
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
-    require_done(out / "world", "world")
-    require_done(out / "sft", "sft")
     world = load_world(out, ctx.world)
     init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
