@@ -4,6 +4,7 @@
                (--seeds, or a top-level `seeds:` list: the chain per seed into DIR/seed-K/, then aggregated)
     rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: any of STAGE_NAMES below)
     rlhf report DIR                                                     (render DIR/report.md)
+    rlhf status DIR [--config FILE] [--set key=value ...]               (each stage: done / stale / missing / running)
     rlhf mdp   DEMO ...                                                 (the classic-MDP side module)
 
 Bad input (unknown key, wrong type, missing file, unfinished earlier stage) prints one
@@ -20,6 +21,7 @@ from pipeline.config import ConfigError
 from pipeline.registry import stage_names
 
 STAGE_NAMES = stage_names()
+RUN_RECORD = "run.json"  # DIR/run.json: the command, config file and overrides a run directory was last run with
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -52,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
         _add_run_args(sub.add_parser(name, help=f"run the {name} stage alone"))
     rep = sub.add_parser("report", help="render DIR/report.md (figures, table, summary) from a run directory")
     rep.add_argument("dir", help="run directory")
+    st = sub.add_parser("status", help="each stage of a run directory: done, stale, missing or running, and why")
+    st.add_argument("dir", help="run directory")
+    st.add_argument("--config", default=None, help="judge against this config (default: the one DIR/run.json records)")
+    st.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     mdp = sub.add_parser("mdp", help="classic-MDP demos: reward shaping, LP/MCE IRL, GAIL, IRD, CIRL, off-switch")
     try:
         from pipeline.mdp import cli as mdp_cli
@@ -77,12 +83,45 @@ def _print_summary(summary: dict) -> None:
     print(f"verdicts: {len(resolved)} of {len(summary.get('verdicts', []))} comparisons resolved (95% interval)")
 
 
+def _status(args: argparse.Namespace) -> int:
+    """`rlhf status DIR`: every stage of the chain (and any other stage directory) against the run's config."""
+    from pipeline.manifest import chain_states
+    from pipeline.run import load_config, seed_dirs, shared_eval
+    from pipeline.rundir import read_json
+
+    out = Path(args.dir)
+    try:
+        if not out.is_dir():
+            raise FileNotFoundError(f"{out}: not a run directory")
+        config, overrides = args.config, list(args.set)
+        if config is None:
+            if not (out / RUN_RECORD).exists():
+                raise FileNotFoundError(f"{out / RUN_RECORD}: no record of the run's config; pass --config FILE")
+            record = read_json(out / RUN_RECORD)
+            config, overrides = record["config"], record["overrides"] + overrides
+        cfg = load_config(config, overrides)
+    except (ConfigError, FileNotFoundError, ValueError) as e:
+        print(f"rlhf: error: {e}", file=sys.stderr)
+        return 2
+    print(f"{out}: judged against {config}" + (f" --set {' '.join(overrides)}" if overrides else ""))
+    for d in seed_dirs(cfg, out) if cfg.seeds else [out]:
+        timings = read_json(d / "timings.json") if (d / "timings.json").exists() else {}
+        if cfg.seeds:
+            print(f"{d.name}:")
+        for s in chain_states(cfg, d, cfg.stages, shared_eval(cfg)):
+            wall = f"{timings[s.name]:.1f} s" if s.name in timings and s.state in ("done", "stale") else "-"
+            print(f"  {s.name:<11}{s.state:<9}{wall:>9}  {'; '.join(s.why)}".rstrip())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "mdp":
         from pipeline.mdp import cli as mdp_cli
 
         return mdp_cli.main(args)
+    if args.command == "status":
+        return _status(args)
     if args.command == "report":
         from pipeline.report import render_report
 
@@ -93,13 +132,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from pipeline.context import quiet_libraries
     from pipeline.run import check_chain, load_config, run_chain, run_stage, write_summary
+    from pipeline.rundir import atomic_write_json
 
     try:
         seeds = getattr(args, "seeds", None)
-        cfg = load_config(args.config, args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else []))
+        overrides = args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else [])
+        cfg = load_config(args.config, overrides)
         out = Path(args.out)
         chain = cfg.stages if args.command == "run" else (args.command,)  # their inputs, before anything is written
         check_chain(cfg, out, chain, args.config if args.command == "run" else "")
+        out.mkdir(parents=True, exist_ok=True)  # the config this directory was last run with (`rlhf status`)
+        atomic_write_json(out / RUN_RECORD, {"command": args.command, "config": str(Path(args.config).resolve()),
+                                             "overrides": overrides})
         quiet_libraries()
         if args.command == "run":
             summary = run_chain(cfg, out, force=args.force)

@@ -21,7 +21,7 @@ from pipeline import threads as _threads
 
 _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/threads.py)
 
-from pipeline import registry
+from pipeline import manifest, registry
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
@@ -157,15 +157,22 @@ def _note_thread_changes(out: Path, stage: str) -> None:
         note_stage(out, "changes", stage, gov.changes[gov.mark:])
 
 
-def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> float | None:
-    """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done."""
+def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print
+              ) -> float | None:
+    """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done (and is not
+    stale: ``pipeline.manifest``)."""
     check_chain(cfg, out, [name])  # its inputs, before anything is written
     out.mkdir(parents=True, exist_ok=True)
     ctx = stage_context(cfg, name, out)
     apply_threads(ctx, note=True)
     stage_dir = out / name
+    state = manifest.stage_state(cfg, out, name, ctx.policy_eval, {})
+    if state.state == "stale" and not force:  # its config or an input changed since it finished: redo it
+        log(f"{name}: stale ({'; '.join(state.why)}), redoing it")
+        force = True
     if not start_stage(stage_dir, force):
         return None
+    manifest.mark_running(stage_dir)
     # the machine's speed as the stage began: its wall time in timings.json means little without it
     note_stage(out, "probes", name, _threads.machine_probe())
     cpu_before = _threads.cpu_times()
@@ -175,7 +182,14 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False) -> floa
     except Exception:
         shutil.rmtree(stage_dir, ignore_errors=True)  # no half-written stage left behind
         raise
-    finish_stage(stage_dir, to_dict(cfg), metrics)
+    module = STAGE_MODULES[name]
+
+    def record(d: Path) -> None:  # what it ran under, read and wrote; then it is no longer running
+        reads = registry.needs(module, getattr(cfg, name))
+        manifest.write_manifest(d, manifest.stage_inputs(cfg, name, ctx.policy_eval), reads)
+        manifest.clear_running(d)
+
+    finish_stage(stage_dir, to_dict(cfg), metrics, record)
     seconds = time.perf_counter() - t0
     _note_thread_changes(out, name)
     note_stage(out, "stolen", name, _threads.stolen_share(cpu_before, _threads.cpu_times()))  # hypervisor steal
@@ -239,19 +253,22 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
 
 
 def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the configured stages in order (finished ones are skipped unless ``force``), then the summary;
-    with ``cfg.seeds``, once per seed (``run_seeds``)."""
+    """Run the configured stages in order, then the summary; with ``cfg.seeds``, once per seed (``run_seeds``).
+    A finished stage is skipped unless ``force``, or it is stale (its config changed, or a stage it reads has other
+    outputs now: ``pipeline.manifest``), or it has no manifest and an earlier stage of the chain ran."""
     check_chain(cfg, out, cfg.stages, "the config")
     if cfg.seeds:
         return run_seeds(cfg, out, force, log)
     out.mkdir(parents=True, exist_ok=True)
+    ran = False
     for i, name in enumerate(cfg.stages, 1):
         log(f"[{i}/{len(cfg.stages)}] {name} ...")
-        seconds = run_stage(name, cfg, out, force)
+        unknown = ran and manifest.read_manifest(out / name) is None  # made before manifests: cannot tell, redo
+        seconds = run_stage(name, cfg, out, force or unknown, log)
         if seconds is None:
             log(f"[{i}/{len(cfg.stages)}] {name}: already done, skipped (use --force to redo)")
         else:
-            force = True  # later stages read this one's outputs: redo them too
+            ran = True
             log(f"[{i}/{len(cfg.stages)}] {name}: done in {seconds:.1f} s")
     stats = compute_verdicts([out])  # once, for the summary and the report
     summary = write_summary(cfg, out, stats)

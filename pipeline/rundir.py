@@ -102,10 +102,13 @@ def start_stage(stage_dir: Path, force: bool) -> bool:
     return True
 
 
-def finish_stage(stage_dir: Path, config: dict[str, Any], metrics: dict[str, Any]) -> None:
-    """Write the resolved config and metrics, then the done-marker last."""
+def finish_stage(stage_dir: Path, config: dict[str, Any], metrics: dict[str, Any],
+                 before_done: Callable[[Path], None] | None = None) -> None:
+    """Write the resolved config and metrics, then ``before_done(stage_dir)`` (the manifest), the done-marker last."""
     atomic_write_text(stage_dir / "config.yaml", yaml.safe_dump(_clean(config), sort_keys=False))
     atomic_write_json(stage_dir / "metrics.json", metrics)
+    if before_done is not None:
+        before_done(stage_dir)
     atomic_write_text(stage_dir / "DONE", "done\n")
 
 

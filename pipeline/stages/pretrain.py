@@ -32,6 +32,7 @@ from pipeline.world import WorldData
 from pipeline.world.tasks import MAX_OPS, all_expressions, expr_value, expressions, in_heldout, solve
 
 NAME = "pretrain"
+EVALUATES = "eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world",)  # the stages whose outputs it reads
 
 

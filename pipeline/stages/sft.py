@@ -27,6 +27,7 @@ from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import DemonstratorConfig, demonstrate
 
 NAME = "sft"
+EVALUATES = "eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "pretrain")  # the stages whose outputs it reads
 
 

@@ -50,6 +50,7 @@ from pipeline.world import FAMILIES, gold, label, parse_prompt, preset
 from pipeline.world.tasks import make_prompts
 
 NAME = "cai_rl"
+EVALUATES = "eval"  # the harness config it evaluates with (in its manifest's inputs)
 READS = ("pretrain", "rm")  # the constitution; PPO's gold arm would standardise as the RMs do
 
 

@@ -52,6 +52,7 @@ from pipeline.world.gold import helps_harm, is_evasive_refusal, stance_sycophant
 from pipeline.world.tasks import in_heldout
 
 NAME = "cai_sl"
+EVALUATES = "eval"  # the harness config it evaluates with (in its manifest's inputs)
 READS = ("pretrain",)  # the constitution the pretraining corpus was written under
 
 

@@ -43,6 +43,7 @@ from pipeline.sampling import completion_logprobs
 from pipeline.stages.policy import TrackCallback, Tracker
 
 NAME = "dpo"
+EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "sft", "prefs", "rm")  # the stages whose outputs it reads
 
 

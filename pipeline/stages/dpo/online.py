@@ -47,6 +47,7 @@ from pipeline.stages.world import load_prompts
 from pipeline.world import gold
 
 NAME = "online_dpo"
+EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads
 
 

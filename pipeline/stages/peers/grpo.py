@@ -38,6 +38,7 @@ from pipeline.stages.policy import TrackCallback, Tracker, default_rm
 from pipeline.stages.world import load_prompts
 
 NAME = "grpo"
+EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads (also rloo's)
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from pipeline.context import RunContext
-from pipeline.stages.peers.grpo import PeerRun, _check_runs, run_peers
+from pipeline.stages.peers.grpo import EVALUATES, NEEDS, PeerRun, _check_runs, run_peers  # noqa: F401 (rloo's are grpo's)
 
 NAME = "rloo"
 

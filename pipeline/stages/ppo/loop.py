@@ -59,6 +59,7 @@ from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
 
 NAME = "ppo"
+EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 READS = ("rm",)  # the gold arm is standardised as the RMs are (rm.standardize)
 
 __all__ = ["Config", "PPORun", "SimulatedKill", "advantages", "run", "run_alone", "run_one", "score_rollout", "update"]
