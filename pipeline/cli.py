@@ -14,6 +14,7 @@ line naming it and exits with code 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -103,14 +104,17 @@ def _status(args: argparse.Namespace) -> int:
     except (ConfigError, FileNotFoundError, ValueError) as e:
         print(f"rlhf: error: {e}", file=sys.stderr)
         return 2
-    print(f"{out}: judged against {config}" + (f" --set {' '.join(overrides)}" if overrides else ""))
+    lines = [f"{out}: judged against {config}" + (f" --set {' '.join(overrides)}" if overrides else "")]
     for d in seed_dirs(cfg, out) if cfg.seeds else [out]:
         timings = read_json(d / "timings.json") if (d / "timings.json").exists() else {}
-        if cfg.seeds:
-            print(f"{d.name}:")
+        lines += [f"{d.name}:"] if cfg.seeds else []
         for s in chain_states(cfg, d, cfg.stages, shared_eval(cfg)):
             wall = f"{timings[s.name]:.1f} s" if s.name in timings and s.state in ("done", "stale") else "-"
-            print(f"  {s.name:<11}{s.state:<9}{wall:>9}  {'; '.join(s.why)}".rstrip())
+            lines.append(f"  {s.name:<11}{s.state:<9}{wall:>9}  {'; '.join(s.why)}".rstrip())
+    try:
+        print("\n".join(lines))
+    except BrokenPipeError:  # piped into `head`, which stopped reading: not an error
+        sys.stdout = open(os.devnull, "w")
     return 0
 
 
