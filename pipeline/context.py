@@ -37,6 +37,7 @@ class RunContext:
     eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness of pretrain, sft, cai
     policy_eval: EvalConfig = field(default_factory=EvalConfig)  # the one evaluation of every policy stage
     upstream: dict[str, Any] = field(default_factory=dict)  # configs of the stages this stage declared in READS
+    report_to: str = "none"  # the experiment tracker (pipeline.trackers): TRL stages pass it to their trainer
 
     def read(self, stage: str) -> Any:
         """The config of upstream stage ``stage``; it must be one the stage declared in ``READS``."""

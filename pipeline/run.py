@@ -21,7 +21,7 @@ from pipeline import threads as _threads
 
 _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/threads.py)
 
-from pipeline import manifest, registry
+from pipeline import manifest, registry, trackers
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
@@ -50,6 +50,7 @@ def _validate(self: Any) -> None:
         raise ValueError("threads must be >= 0")
     if self.parallel_runs < 0:
         raise ValueError("parallel_runs must be >= 0")
+    trackers.check(self.report_to)
     if self.policy_eval is not None and self.ppo.eval is not None:
         raise ValueError("policy_eval and ppo.eval are both set: ppo.eval is the older name of policy_eval, keep one")
     shared = shared_eval(self)
@@ -66,6 +67,7 @@ RunConfig = make_dataclass("RunConfig", [
     ("stages", tuple[str, ...], field(default=("world", "pretrain", "sft"))),  # the chain `rlhf run` executes
     ("threads", int, field(default=0)),  # torch CPU threads (0: the usable cores, fewer while other jobs load them)
     ("parallel_runs", int, field(default=0)),  # ppo/dpo runs side by side, a process each (0: one per thread)
+    ("report_to", str, field(default="none")),  # experiment tracker: none or tensorboard (pipeline.trackers)
     *((name, m.Config, field(default_factory=m.Config)) for name, m in STAGE_MODULES.items()),
     ("eval", EvalConfig, field(default_factory=EvalConfig)),  # the evaluation harness
     # the one evaluation of every policy stage (ppo, dpo, grpo, rloo, online_dpo); None: ppo.eval, else eval
@@ -89,7 +91,8 @@ def stage_context(cfg: Any, name: str, out: Path) -> RunContext:
     configs, and the configs of the stages its module declares in ``READS``."""
     reads = getattr(STAGE_MODULES[name], "READS", ())
     return RunContext(out=out, seed=cfg.seed, threads=cfg.threads, parallel_runs=cfg.parallel_runs, world=cfg.world,
-                      eval=cfg.eval, policy_eval=shared_eval(cfg), upstream={s: getattr(cfg, s) for s in reads})
+                      eval=cfg.eval, policy_eval=shared_eval(cfg), upstream={s: getattr(cfg, s) for s in reads},
+                      report_to=cfg.report_to)
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Any:
@@ -173,6 +176,7 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Ca
     if not start_stage(stage_dir, force):
         return None
     manifest.mark_running(stage_dir)
+    trackers.set_tracker(out, cfg.report_to)
     # the machine's speed as the stage began: its wall time in timings.json means little without it
     note_stage(out, "probes", name, _threads.machine_probe())
     cpu_before = _threads.cpu_times()

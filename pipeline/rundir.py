@@ -18,6 +18,8 @@ from typing import IO, Any
 
 import yaml
 
+from pipeline import trackers
+
 
 def _clean(obj: Any) -> Any:
     """JSON-safe: NaN/inf become null, numpy scalars become Python numbers."""
@@ -76,15 +78,20 @@ def read_json(path: Path) -> Any:
 
 
 class MetricsLog:
-    """Append-only ``metrics.jsonl`` of namespaced scalars (``losses/sft``, ``objective/gold``, ...)."""
+    """Append-only ``metrics.jsonl`` of namespaced scalars (``losses/sft``, ``objective/gold``, ...); also sent to
+    the run's tracker when it has one (``pipeline.trackers``)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
+        self.tracker = trackers.sink_for(path)
 
     def log(self, step: int, **metrics: Any) -> None:
+        row = _clean({"step": step, **metrics})
         with self.path.open("a") as f:
-            f.write(json.dumps(_clean({"step": step, **metrics}), sort_keys=True) + "\n")
+            f.write(json.dumps(row, sort_keys=True) + "\n")
+        if self.tracker is not None:
+            self.tracker.log(step, metrics)
 
 
 def is_done(stage_dir: Path) -> bool:

@@ -91,7 +91,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         output_dir=str(stage_dir / "trainer"), max_steps=cfg.steps, per_device_train_batch_size=cfg.batch_size,
         learning_rate=cfg.lr, lr_scheduler_type="linear", warmup_steps=int(cfg.warmup_ratio * cfg.steps),
         max_length=cfg.max_length, packing=cfg.packing, completion_only_loss=True, gradient_checkpointing=False,
-        logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to="none", seed=ctx.seed,
+        logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to=ctx.report_to, seed=ctx.seed,
         data_seed=ctx.seed, use_cpu=not on_gpu, bf16=False, dataloader_num_workers=0,
         disable_tqdm=not sys.stderr.isatty(), dataset_num_proc=None,
     )

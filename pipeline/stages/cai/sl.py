@@ -190,7 +190,8 @@ def revision_curve(chains: list[dict[str, Any]], world: WorldData, gold_weights:
     return out
 
 
-def fine_tune(init: Path, rows: list[dict[str, str]], cfg: Config, stage_dir: Path, seed: int) -> tuple[Any, float]:
+def fine_tune(init: Path, rows: list[dict[str, str]], cfg: Config, stage_dir: Path, seed: int, report_to: str = "none"
+              ) -> tuple[Any, float]:
     """TRL ``SFTTrainer`` from ``init`` on conversational prompt -> completion rows (loss on completions only)."""
     from datasets import Dataset
     from trl import SFTConfig, SFTTrainer
@@ -204,7 +205,7 @@ def fine_tune(init: Path, rows: list[dict[str, str]], cfg: Config, stage_dir: Pa
         output_dir=str(stage_dir / "trainer"), max_steps=cfg.steps, per_device_train_batch_size=cfg.batch_size,
         learning_rate=cfg.lr, lr_scheduler_type="linear", warmup_steps=max(1, cfg.steps // 20),
         max_length=cfg.max_length, packing=False, completion_only_loss=True, gradient_checkpointing=False,
-        logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to="none", seed=seed, data_seed=seed,
+        logging_steps=max(1, cfg.steps // 20), save_strategy="no", report_to=report_to, seed=seed, data_seed=seed,
         use_cpu=not torch.cuda.is_available(), bf16=False, dataloader_num_workers=0,
         disable_tqdm=not sys.stderr.isatty(), dataset_num_proc=None,
     )
@@ -245,7 +246,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     rows = [{"prompt": ch["prompt"], "completion": ch["final"], "source": "revision"} for ch in chains] + \
         [{"prompt": d["prompt"], "completion": d["completion"], "source": "helpful"} for d in helpful]
     write_jsonl(stage_dir / "train.jsonl", rows)
-    model, train_loss = fine_tune(out / "sft" / "model", rows, cfg, stage_dir, ctx.seed)
+    model, train_loss = fine_tune(out / "sft" / "model", rows, cfg, stage_dir, ctx.seed, ctx.report_to)
     model.save_pretrained(str(stage_dir / "model"))
     tokenizer.save_pretrained(str(stage_dir / "model"))
     metrics, samples = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, ctx.eval, ref=start,

@@ -115,7 +115,7 @@ def implicit_margin(policy: Logprobs, ref: Logprobs, beta: float, loss: str) -> 
     return float(value), float(margin.mean())
 
 
-def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
+def dpo_args(spec: DPORun, seed: int, run_dir: Path, report_to: str = "none") -> Any:
     """TRL's ``DPOConfig`` of a run: CPU-friendly settings, and the reference log-probs of the pairs computed once
     before training (``precompute_ref_log_probs``) instead of a reference pass every step."""
     from trl import DPOConfig
@@ -125,7 +125,7 @@ def dpo_args(spec: DPORun, seed: int, run_dir: Path) -> Any:
         output_dir=str(run_dir / "trainer"), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size,
         learning_rate=spec.lr, lr_scheduler_type="linear", warmup_steps=max(1, spec.steps // 20), beta=spec.beta,
         loss_type=[spec.loss], max_length=128, gradient_checkpointing=False, logging_steps=max(1, spec.steps // 20),
-        save_strategy="no", report_to="none", seed=seed, data_seed=seed, use_cpu=not on_gpu, bf16=False,
+        save_strategy="no", report_to=report_to, seed=seed, data_seed=seed, use_cpu=not on_gpu, bf16=False,
         dataloader_num_workers=0, disable_tqdm=not sys.stderr.isatty(), disable_dropout=True,
         precompute_ref_log_probs=True, precompute_ref_batch_size=64,  # small batches: less padding
     )
@@ -189,7 +189,7 @@ def train_one(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy: 
     loss0, margin0 = implicit_margin(pair_logprobs(policy, tokenizer, margin_rows), ref_cache[key], spec.beta,
                                      spec.loss)  # policy == reference here: a check that the margin starts at 0
     tracker(policy, 0)
-    args = dpo_args(spec, ctx.seed, run_dir)
+    args = dpo_args(spec, ctx.seed, run_dir, ctx.report_to)
     os.environ.setdefault("TRL_EXPERIMENTAL_SILENCE", "1")
     callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
                              MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)

@@ -137,7 +137,7 @@ def train_dataset(prompts: list[str], n: int, seed: int) -> Any:
                               for q in (order[i % len(order)] for i in range(n))])
 
 
-def trainer_args(method: str, spec: PeerRun, seed: int, output_dir: Path) -> Any:
+def trainer_args(method: str, spec: PeerRun, seed: int, output_dir: Path, report_to: str = "none") -> Any:
     """TRL's ``GRPOConfig`` / ``RLOOConfig`` of a run: CPU-friendly settings, constant learning rate."""
     from trl import GRPOConfig, RLOOConfig
 
@@ -146,7 +146,7 @@ def trainer_args(method: str, spec: PeerRun, seed: int, output_dir: Path) -> Any
         output_dir=str(output_dir), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size,
         learning_rate=spec.lr, lr_scheduler_type="constant", num_generations=spec.num_generations, beta=spec.beta,
         max_completion_length=spec.max_new_tokens, temperature=spec.temperature, use_cpu=not torch.cuda.is_available(),
-        bf16=False, report_to="none", save_strategy="no", logging_steps=max(1, spec.steps // 20),
+        bf16=False, report_to=report_to, save_strategy="no", logging_steps=max(1, spec.steps // 20),
         gradient_checkpointing=False, seed=seed, data_seed=seed, disable_tqdm=True, dataloader_num_workers=0)
 
 
@@ -172,7 +172,7 @@ def train_peer(method: str, spec: PeerRun, cfg: Any, ctx: RunContext, run_dir: P
     fn = reward_function(reward, tokenizer.eos_token_id, spec.missing_eos_penalty)
     fn.__name__ = f"rm_{reward_name}"
     trainer_cls = {"grpo": GRPOTrainer, "rloo": RLOOTrainer}[method]
-    args = trainer_args(method, spec, ctx.seed, run_dir / "trainer")
+    args = trainer_args(method, spec, ctx.seed, run_dir / "trainer", ctx.report_to)
     torch.manual_seed(ctx.seed)
     callback = TrackCallback(tracker, evaluation_steps(spec.steps, spec.eval_every, spec.eval_points),
                              MetricsLog(run_dir / "metrics.jsonl"), LOG_KEYS)
