@@ -45,11 +45,12 @@ def stage_inputs(cfg: Any, name: str, policy_eval: Any) -> dict[str, Any]:
 
 
 def output_hashes(stage_dir: Path) -> dict[str, str]:
-    """sha256 of every file under ``stage_dir`` by relative path (markers and the manifest left out)."""
+    """sha256 of every file under ``stage_dir`` by relative path. Left out: the markers, the manifest, and the
+    ``cache-*.arrow`` files that ``datasets`` adds to a saved dataset's folder when a later stage maps it."""
     hashes = {}
     for f in sorted(stage_dir.rglob("*")):
         rel = f.relative_to(stage_dir).as_posix()
-        if f.is_file() and rel not in _NOT_OUTPUTS:
+        if f.is_file() and rel not in _NOT_OUTPUTS and not (f.name.startswith("cache-") and f.suffix == ".arrow"):
             h = hashlib.sha256()
             with f.open("rb") as fh:
                 for chunk in iter(lambda: fh.read(1 << 20), b""):
