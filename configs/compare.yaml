@@ -40,6 +40,11 @@ bon:
   pool_size: 128
   ns: [1, 2, 4, 8, 16, 32, 64, 128]
   rewards: [rm]
+# How the verdicts are made (issue 30): three seeds are a level of their own (t over the per-seed differences, 2
+# degrees of freedom, Bonferroni within each family); the headline family is the frontier's questions at any KL.
+verdicts:
+  seed_inference: t
+  headline: [ppo-dpo, dpo-online_dpo, ppo-online_dpo, ppo-grpo, ppo-rloo, dpo-ipo]
 policy_eval: {n_prompts: 96, samples_per_prompt: 4}  # every policy stage's evaluation
 ppo:
   runs:

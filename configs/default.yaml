@@ -1,6 +1,9 @@
 # The main job (README): world -> pretrain -> SFT -> preferences -> reward model -> best-of-n, PPO
 # and DPO from the same SFT model and the same preference pairs -> report. A smaller version of
-# configs/compare.yaml, sized to run in under 20 minutes on 2 CPU cores.
+# configs/compare.yaml, sized to run in under 15 minutes on 2 CPU cores. One seed: its verdicts are
+# conditional on this seed's upstream (SFT model, RM) and training runs. Its power comes from the test
+# prompts: every policy is evaluated on all 600 held-out prompts (evaluation is cheap next to training),
+# about 300 of them test prompts after the split by expression / item (issue 30).
 seed: 0
 stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo]
 world:
@@ -31,11 +34,17 @@ bon:
   n_prompts: 64
   pool_size: 256
   rewards: [rm]
-policy_eval: {n_prompts: 64, samples_per_prompt: 4}  # every policy stage's evaluation
+# How the verdicts are made (pipeline/stats.py; README: reading the results), fixed before the data (issue 30):
+# the headline family is the main job's three questions at any KL, adjusted together at family-wise 95%; every
+# other comparison (each pair within 0.5 / 1 / 2 / 4 nats, best-of-n, each method against SFT) is the secondary
+# family, adjusted within itself. Equivalence margin: a quarter of the SFT-to-best gain on the selection prompts.
+verdicts:
+  headline: [ppo-sft, dpo-sft, ppo-dpo]
+policy_eval: {n_prompts: 600, samples_per_prompt: 4}  # every policy stage's evaluation: all held-out prompts
 ppo:
   runs:
-    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 150, eval_points: 8}
-    - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_points: 8}
+    - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 150, eval_points: 5}
+    - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_points: 5}
 dpo:
   proxy: rm
   runs:

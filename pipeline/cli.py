@@ -4,6 +4,7 @@
                (--seeds, or a top-level `seeds:` list: the chain per seed into DIR/seed-K/, then aggregated)
     rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: any of STAGE_NAMES below)
     rlhf report DIR                                                     (render DIR/report.md)
+    rlhf plan  DIR [--diff X]                                           (power: MDEs, prompts and seeds needed)
     rlhf status DIR [--config FILE] [--set key=value ...]               (each stage: done / stale / missing / running)
     rlhf mdp   DEMO ...                                                 (the classic-MDP side module)
 
@@ -55,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
         _add_run_args(sub.add_parser(name, help=f"run the {name} stage alone"))
     rep = sub.add_parser("report", help="render DIR/report.md (figures, table, summary) from a run directory")
     rep.add_argument("dir", help="run directory")
+    plan = sub.add_parser("plan", help="power: the MDE of each headline verdict, and the test prompts and seeds that "
+                          "would detect a difference of a given size, from a finished run's own variance")
+    plan.add_argument("dir", help="run directory (with summary.json)")
+    plan.add_argument("--diff", type=float, default=None, help="target difference in gold (default: the margin)")
     st = sub.add_parser("status", help="each stage of a run directory: done, stale, missing or running, and why")
     st.add_argument("dir", help="run directory")
     st.add_argument("--config", default=None, help="judge against this config (default: the one DIR/run.json records)")
@@ -80,8 +85,9 @@ def _print_summary(summary: dict) -> None:
         print(f"{'policy':<10}" + "".join(f"{c[:14]:>16}" for c in cols))
         for name, m in policies.items():
             print(f"{name:<10}" + "".join(f"{m[c]:>16.3f}" if m.get(c) is not None else f"{'-':>16}" for c in cols))
-    resolved = [v for v in summary.get("verdicts", []) if v["resolved"]]
-    print(f"verdicts: {len(resolved)} of {len(summary.get('verdicts', []))} comparisons resolved (95% interval)")
+    vs = summary.get("verdicts", [])
+    stated = [v for v in vs if v.get("outcome", "not_resolved") != "not_resolved"]
+    print(f"verdicts: {len(stated)} of {len(vs)} comparisons stated (ahead or equivalent, family-wise 95%)")
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -118,6 +124,29 @@ def _status(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plan(args: argparse.Namespace) -> int:
+    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts (``pipeline.report.power_lines``)."""
+    from pipeline.report import compute_verdicts, power_lines, verdict_config_of
+    from pipeline.rundir import read_json
+
+    out = Path(args.dir)
+    if not (out / "summary.json").exists():
+        print(f"rlhf: error: {out}: no summary.json (not a finished run directory)", file=sys.stderr)
+        return 2
+    if args.diff is not None and not args.diff > 0:
+        print(f"rlhf: error: --diff must be > 0, got {args.diff}", file=sys.stderr)
+        return 2
+    try:
+        seeds = read_json(out / "summary.json").get("seeds")
+        dirs = [out / f"seed-{k}" for k in seeds] if seeds else [out]
+        stats = compute_verdicts(dirs, verdict_config_of(out))
+    except (ConfigError, FileNotFoundError, ValueError) as e:
+        print(f"rlhf: error: {e}", file=sys.stderr)
+        return 2
+    print("\n".join(power_lines(stats, args.diff)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "mdp":
@@ -126,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         return mdp_cli.main(args)
     if args.command == "status":
         return _status(args)
+    if args.command == "plan":
+        return _plan(args)
     if args.command == "report":
         from pipeline.report import render_report
 

@@ -8,10 +8,13 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.config import from_dict
 from pipeline.figures import plot_frontier
 from pipeline.registry import POLICY_STAGES
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
-from pipeline.stats import Checkpoints, choose_and_report, paired_bootstrap, split_prompts, verdict_text
+from pipeline.stats import (Checkpoints, Resampler, VerdictConfig, choose_and_report, combine_seeds, comparison_draws,
+                            family_intervals, outcome, parse_comparison, prompts_needed, seeds_needed, split_prompts,
+                            verdict_text)
 
 
 def merge_results(out: Path, section: str, value: Any) -> None:
@@ -165,43 +168,106 @@ def comparison_pairs(methods: list[str]) -> list[tuple[str, str]]:
     return pairs
 
 
-def compute_verdicts(outs: list[Path], budgets: tuple[float, ...] = KL_BUDGETS, n_boot: int = 2000,
-                     seed: int = 0) -> dict[str, Any]:
-    """Verdicts for the pairs of methods of ``comparison_pairs`` (each within every KL budget) and each method
-    against SFT (any KL),
-    on the prompts all methods share in every run directory (one per seed): selection and test split by prompt
-    hash, paired bootstrap over test prompts and seeds (``pipeline.stats``). Also the best checkpoint of
-    each method, chosen on the selection prompts and scored on the test prompts, per seed."""
+def verdict_family(policies: list[str], has_sft: bool, cfg: VerdictConfig
+                   ) -> tuple[dict[str, list[tuple[str, str, float | None]]], list[str]]:
+    """The declared families of comparisons (a, b, KL budget or None for any KL) among the methods that ran:
+    ``headline`` (``cfg.headline``, in its order) and ``secondary`` (every pair of ``comparison_pairs`` within
+    each of ``cfg.budgets``, then each method against SFT at any KL, less the headline ones); with no headline
+    declared one family ``all``. Also the declared headline comparisons whose methods did not run."""
+    ran = set(policies) | ({"sft"} if has_sft else set())
+    rest = [(a, b, kb) for a, b in comparison_pairs(policies) for kb in cfg.budgets]
+    rest += [(a, "sft", None) for a in policies] if has_sft else []
+    heads, absent = [], []
+    for h in cfg.headline:
+        a, b, kb = parse_comparison(h)
+        (heads if a in ran and b in ran else absent).append((a, b, kb) if a in ran and b in ran else h)
+    if not cfg.headline:
+        return {"all": rest}, []
+    key = {(a, b, kb) for a, b, kb in heads} | {(b, a, kb) for a, b, kb in heads}
+    return {"headline": heads, "secondary": [c for c in rest if c not in key]}, absent
+
+
+def equivalence_gain(best: dict[str, list[dict[str, Any]]]) -> float | None:
+    """The SFT-to-best gain the equivalence margin is a share of: per seed, the highest selection-prompt gold of
+    any method's checkpoint chosen there (at any KL) minus SFT's, averaged over seeds. Selection prompts only, so
+    the test prompts that decide a verdict do not set its margin (biased upward: the maximum over checkpoints)."""
+    if "sft" not in best or len(best) < 2:
+        return None
+    k = len(best["sft"])
+    others = [m for m in best if m != "sft" and len(best[m]) == k]
+    if not others:
+        return None
+    return float(np.mean([max(best[m][s]["selection_gold"] for m in others) - best["sft"][s]["selection_gold"]
+                          for s in range(k)]))
+
+
+def compute_verdicts(outs: list[Path], cfg: VerdictConfig | None = None, **overrides: Any) -> dict[str, Any]:
+    """The verdicts of every declared family (``verdict_family``) over the run directories ``outs`` (one per
+    seed): per comparison and seed the difference on the prompts both methods were evaluated on (selection and
+    test split by prompt identity; ``pipeline.stats.comparison_draws``, draws joint across the seed's comparisons),
+    combined over seeds (``combine_seeds``: t over seeds, or conditional), adjusted within its family
+    (``family_intervals``) and given an ``outcome`` against the equivalence margin. Also the best checkpoint of
+    each method, chosen on the selection prompts and scored on the test prompts, per seed. ``overrides``: fields
+    of ``cfg`` to replace (``n_boot=300``)."""
+    from dataclasses import replace
+
+    cfg = replace(cfg or VerdictConfig(), **overrides)
     loaded = [load_per_prompt(o) for o in outs]
     methods = sorted(set.intersection(*(set(t) for t, _ in loaded))) if loaded else []
     missing = sorted(set().union(*(set(m) for _, m in loaded))) if loaded else []
-    per_seed = []
-    for tables, _ in loaded:
-        tables = {m: tables[m] for m in methods}
-        common = common_prompts(tables)
-        per_seed.append({m: restrict(t, common) for m, t in tables.items()} if common else {})
-    methods = [m for m in methods if all(m in t for t in per_seed)]
-    verdicts = []
+    per_seed = [{m: tables[m] for m in methods} for tables, _ in loaded]
     rank = {m: i for i, m in enumerate(METHOD_ORDER)}
     policies = sorted((m for m in methods if m != "sft"), key=lambda m: (rank.get(m, len(rank)), m))
-    for a, b in comparison_pairs(policies):
-        for budget in budgets:
-            v = paired_bootstrap([t[a] for t in per_seed], [t[b] for t in per_seed], budget, n_boot, seed)
-            if v is not None:
-                verdicts.append(v)
-    if "sft" in methods:
-        for a in policies:
-            v = paired_bootstrap([t[a] for t in per_seed], [t["sft"] for t in per_seed], None, n_boot, seed)
-            if v is not None:
-                verdicts.append(v)
     best: dict[str, list[dict[str, Any]]] = {}
     for t in per_seed:
         for m, ck in t.items():
-            sel, test = split_prompts(list(ck.prompts))
+            sel, test = split_prompts(list(ck.prompts), cfg.test_fraction)
             if sel and test and (r := choose_and_report(ck, None, sel, test)) is not None:
                 best.setdefault(m, []).append(r)
+    margin = cfg.margin(equivalence_gain(best))
+    samplers = [Resampler(sorted({p for ck in t.values() for p in ck.prompts}), cfg.n_boot, cfg.seed * 1000 + s)
+                for s, t in enumerate(per_seed)]
+    families, absent = verdict_family(policies, "sft" in methods, cfg)
+    verdicts: list[dict[str, Any]] = []
+    for family, comps in families.items():
+        found = []
+        for a, b, kb in comps:
+            per = [comparison_draws(t[a], t[b], kb, samplers[s], cfg.test_fraction) for s, t in enumerate(per_seed)]
+            if per and all(p is not None for p in per):
+                found.append((a, b, kb, per, combine_seeds(per, cfg.seed_inference)))  # type: ignore[arg-type]
+        for (a, b, kb, per, est), iv in zip(found, family_intervals([f[4] for f in found], cfg.level, cfg.power)):
+            oc = outcome(iv["ci_low"], iv["ci_high"], margin)
+            valid = est.draws[np.isfinite(est.draws)] if est.draws is not None else None
+            verdicts.append({
+                "a": a, "b": b, "kl_budget": kb, "diff": est.diff, "ci_low": iv["ci_low"], "ci_high": iv["ci_high"],
+                "ci_low_raw": iv["ci_low_raw"], "ci_high_raw": iv["ci_high_raw"], "family": family,
+                "family_size": len(found), "level": cfg.level, "mde": iv["mde"], "power": cfg.power, "se": est.se,
+                "margin": margin, "outcome": oc, "resolved": oc in ("a_ahead", "b_ahead"),
+                "inference": est.inference, "df": est.df, "per_seed_diff": list(est.per_seed),
+                "n_seeds": len(per), "n_selection": sum(p.a["n_selection"] for p in per),
+                "n_test": sum(p.a["n_test"] for p in per),
+                "valid_draws": None if valid is None else len(valid), "n_boot": cfg.n_boot,
+                "a_gold": float(np.mean([p.a["gold"] for p in per])), "b_gold": float(np.mean([p.b["gold"] for p in per])),
+                "a_kl": float(np.mean([p.a["kl"] for p in per])), "b_kl": float(np.mean([p.b["kl"] for p in per])),
+                "a_settings": [p.a["setting"] for p in per], "b_settings": [p.b["setting"] for p in per]})
     return {"verdicts": verdicts, "best": best, "methods": methods, "missing_per_prompt": missing,
-            "n_seeds": len(outs)}
+            "n_seeds": len(outs), "margin": margin, "families": {f: len([v for v in verdicts if v["family"] == f])
+                                                                  for f in families},
+            "headline_absent": absent, "config": to_dict_verdicts(cfg)}
+
+
+def to_dict_verdicts(cfg: VerdictConfig) -> dict[str, Any]:
+    """The verdict config as plain data (lists for tuples), as ``summary.json`` records it."""
+    from dataclasses import asdict
+
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}
+
+
+def verdict_config_of(out: Path) -> VerdictConfig:
+    """The verdict config a run recorded in ``DIR/summary.json`` (``verdict_config``), else the default."""
+    f = out / "summary.json"
+    data = read_json(f).get("verdict_config") if f.exists() else None
+    return from_dict(VerdictConfig, data, where=f"{f}: verdict_config") if data else VerdictConfig()
 
 
 def best_within(points: list[dict[str, Any]], kl_budget: float) -> dict[str, Any] | None:
@@ -238,22 +304,72 @@ def _fmt(x: Any, nd: int = 3) -> str:
     return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
 
 
+OUTCOME_TEXT = {"a_ahead": "**{a}** ahead", "b_ahead": "**{b}** ahead", "equivalent": "equivalent within ±{m}",
+                "not_resolved": "not resolved at this sample size"}
+
+
+def outcome_text(v: dict[str, Any]) -> str:
+    """The verdict column: who is ahead, equivalent within the margin, or not resolved."""
+    m = "-" if v.get("margin") is None else f"{v['margin']:.3f}"
+    return OUTCOME_TEXT[v["outcome"]].format(a=v["a"], b=v["b"], m=m)
+
+
+def _inference_text(stats: dict[str, Any]) -> str:
+    cfg, k = stats["config"], stats["n_seeds"]
+    if k == 1:
+        return ("one seed: inference is conditional on this seed's upstream (world, SFT model, RM) and its training "
+                "runs; prompt identities are resampled (Poisson cluster bootstrap, "
+                f"{cfg['n_boot']} draws, the selection redone in every draw)")
+    if cfg["seed_inference"] == "t":
+        return (f"{k} seeds, a level of their own: a t interval over the per-seed differences ({k - 1} degrees of "
+                "freedom), Bonferroni within each family")
+    return (f"{k} seeds held fixed (conditional inference: about these seeds' upstreams, not about a new seed); "
+            "prompt identities resampled within each seed")
+
+
 def verdict_lines(stats: dict[str, Any]) -> list[str]:
-    """The report's statistical section: how the prompts were split, the best checkpoints on the test prompts,
-    the verdicts at matched KL budgets."""
+    """The report's statistical section: how the prompts were split, how the verdicts were made (fixed before the
+    data), the best checkpoints on the test prompts, the verdicts of each family with raw and adjusted intervals
+    and minimum detectable differences, and the power table."""
     lines: list[str] = []
     vs = stats["verdicts"]
+    cfg = stats["config"]
     if stats["missing_per_prompt"]:
-        lines += [f"- Not compared (no per-prompt evaluations of their checkpoints, `{EVAL_PROMPTS_FILE}`): "
-                  f"{', '.join(stats['missing_per_prompt'])}.", ""]
+        lines += [(f"- Not compared (no per-prompt evaluations of their checkpoints, `{EVAL_PROMPTS_FILE}`): "
+                  f"{', '.join(stats['missing_per_prompt'])}."), ""]
     if not stats["best"]:
         return lines + ["- No method has per-prompt evaluations: no verdicts."]
+    level = cfg["level"]
+    margin = stats["margin"]
+    fams = ", ".join(f"`{f}` ({n} verdicts)" for f, n in stats["families"].items())
+    lines += ["How the verdicts are made (all fixed in the config's `verdicts` section, before the data):", "",
+              ("- Prompts are split into *selection* and *test* sets by a hash of their identity (the expression of an "
+              "arithmetic or belief prompt, the item of a request or fact prompt), so no test prompt shares its "
+              "expression or item with a selection prompt. Each comparison uses the prompts both methods were "
+              "evaluated on. A method's checkpoint is chosen on the selection prompts, within the KL budget, and "
+              "scored on the test prompts."),
+              f"- Seeds: {_inference_text(stats)}.",
+              (f"- Families: {fams}. Within a family every interval is adjusted so that all its claims hold together "
+              f"with probability {level:.0%} (bootstrap: a max-statistic simultaneous interval; t: Bonferroni). "
+              "The raw (unadjusted) interval is shown beside it; only the adjusted one decides."),
+              "- Outcomes: *a ahead* when the adjusted interval lies above 0, *b ahead* below 0, *equivalent within "
+              "±m* when it lies inside [-m, m], else *not resolved*. The interval's side decides, never the point "
+              "estimate." + (f" Equivalence margin m = {margin:.3f} gold: " + (
+                  "the config's absolute margin." if cfg["equivalence_margin"] > 0 else
+                  f"{cfg['equivalence_share']:g} x the SFT-to-best gain on the selection prompts.")
+                  if margin is not None else " No equivalence margin (no SFT, or no gain over it): no equivalence "
+                  "verdicts."),
+              (f"- MDE: the minimum detectable difference, the true difference this family's test finds with "
+              f"probability {cfg['power']:.0%}: (c + z) se, c the adjusted critical value."),
+              ("- Chosen after seeing data in earlier runs (not fixed in advance): the log-spaced evaluation schedule "
+              "(`eval_points`, adopted after evenly spaced evaluations left PPO no checkpoint within 2 nats), the "
+              "main job's evaluation on all held-out prompts and its headline family (issue 30)."), ""]
+    if stats.get("headline_absent"):
+        lines += [f"- Declared headline comparisons whose methods did not run: {', '.join(stats['headline_absent'])}.",
+                  ""]
     first = next(iter(stats["best"].values()))[0]
-    lines += [f"Checkpoints are chosen on {first['n_selection']} *selection* prompts and scored on "
-              f"{first['n_test']} *test* prompts (split by prompt hash; the prompts every method was evaluated on"
-              + (f", per seed, {stats['n_seeds']} seeds" if stats["n_seeds"] > 1 else "") + "). Differences: "
-              "paired bootstrap over test prompts" + (" and seeds" if stats["n_seeds"] > 1 else "") +
-              ", the selection redone in every draw; a verdict only when the 95% interval excludes 0.", "",
+    lines += [(f"Best checkpoints (first seed: {first['n_selection']} selection / {first['n_test']} test prompts of "
+              "the method's own evaluation):"), "",
               "| method | chosen on selection (first seed) | gold on test | KL on test | gold on selection |",
               "|---|---|---|---|---|"]
     for m, rs in sorted(stats["best"].items()):
@@ -261,19 +377,68 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
         se = rs[0]["gold_stderr"] if len(rs) == 1 else np.std([r["gold"] for r in rs], ddof=1) / np.sqrt(len(rs))
         lines.append(f"| {m} | {rs[0]['setting']} | {g:.3f} ± {_fmt(se)} | {np.mean([r['kl'] for r in rs]):.2f} | "
                      f"{np.mean([r['selection_gold'] for r in rs]):.3f} |")
-    lines += ["", "| a | b | KL budget | a: test gold (KL) | b: test gold (KL) | a - b [95% CI] | verdict |",
-              "|---|---|---|---|---|---|---|"]
-    for v in vs:
-        budget = "any" if v["kl_budget"] is None else f"{v['kl_budget']:g}"
-        verdict = ("not resolved at this sample size" if not v["resolved"] else
-                   f"**{v['a'] if v['diff'] > 0 else v['b']}** ahead")
-        lines.append(f"| {v['a']} | {v['b']} | {budget} | {v['a_gold']:.3f} ({v['a_kl']:.2f}) | "
-                     f"{v['b_gold']:.3f} ({v['b_kl']:.2f}) | {v['diff']:+.3f} [{v['ci_low']:+.3f}, "
-                     f"{v['ci_high']:+.3f}] | {verdict} |")
-    lines += [""] + [f"- {verdict_text(v)}" for v in vs if v["resolved"]]
-    if not any(v["resolved"] for v in vs):
+    for fam in stats["families"]:
+        fv = [v for v in vs if v["family"] == fam]
+        if not fv:
+            continue
+        lines += ["", f"**Family `{fam}`** ({len(fv)} verdicts, family-wise {level:.0%}):", "",
+                  ("| a | b | KL budget | a: test gold (KL) | b: test gold (KL) | a - b | adjusted CI | raw CI | MDE | "
+                  "test prompts | verdict |"), "|" + "---|" * 11]
+        for v in fv:
+            budget = "any" if v["kl_budget"] is None else f"{v['kl_budget']:g}"
+            lines.append(f"| {v['a']} | {v['b']} | {budget} | {v['a_gold']:.3f} ({v['a_kl']:.2f}) | "
+                         f"{v['b_gold']:.3f} ({v['b_kl']:.2f}) | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
+                         f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | {_fmt(v['mde'])} | "
+                         f"{v['n_test']} | {outcome_text(v)} |")
+    stated = [v for v in vs if v["outcome"] != "not_resolved"]
+    lines += [""] + [f"- {verdict_text(v)}" for v in stated]
+    if not stated:
         lines.append("- No comparison is resolved at this sample size.")
+    lines += ["", "### Power: what would resolve the rest", ""] + power_lines(stats)
     return lines
+
+
+def plan_rows(stats: dict[str, Any], delta: float | None = None) -> list[dict[str, Any]]:
+    """Per verdict of the first family (the headline when declared): its MDE, and the test prompts (same seeds)
+    and seeds (t inference, from the spread of the per-seed differences; None with one seed) that would detect
+    ``delta`` (default: the equivalence margin) at the run's own variance (``pipeline.stats.prompts_needed``,
+    ``seeds_needed``)."""
+    vs = stats["verdicts"]
+    if not vs:
+        return []
+    fam = next(iter(stats["families"]))
+    delta = delta if delta is not None else stats.get("margin")
+    rows = []
+    for v in (v for v in vs if v["family"] == fam):
+        row = {"a": v["a"], "b": v["b"], "kl_budget": v["kl_budget"], "outcome": v["outcome"], "mde": v["mde"],
+               "n_test": v["n_test"], "n_seeds": v["n_seeds"], "delta": delta, "test_prompts": None, "seeds": None}
+        if delta and np.isfinite(v["mde"]):
+            row["test_prompts"] = prompts_needed(v["n_test"], v["mde"], delta)
+            if v["n_seeds"] >= 2:
+                sd = float(np.std(v["per_seed_diff"], ddof=1))
+                row["seeds"] = seeds_needed(sd, delta, v["family_size"], v["level"], v["power"]) if sd > 0 else 2
+        rows.append(row)
+    return rows
+
+
+def power_lines(stats: dict[str, Any], delta: float | None = None) -> list[str]:
+    """The power table of ``plan_rows`` as markdown (also ``rlhf plan DIR``)."""
+    rows = plan_rows(stats, delta)
+    if not rows or rows[0]["delta"] is None:
+        return ["- No target difference (no equivalence margin): `rlhf plan DIR --diff X` states one."]
+    d = rows[0]["delta"]
+    out = [(f"To detect a difference of {d:.3f} gold (the equivalence margin unless `--diff` says otherwise) with "
+           f"power {stats['config']['power']:.0%} at the family's level, from this run's own variance (square-root "
+           "law in the test prompts; seeds from the spread of the per-seed differences):"), "",
+           "| a | b | KL budget | verdict | MDE now | test prompts now | test prompts needed | seeds needed |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        budget = "any" if r["kl_budget"] is None else f"{r['kl_budget']:g}"
+        seeds = ("unknown from one seed" if r["n_seeds"] < 2 else
+                 "more than 1000" if r["seeds"] is None else str(r["seeds"]))
+        out.append(f"| {r['a']} | {r['b']} | {budget} | {r['outcome']} | {_fmt(r['mde'])} | {r['n_test']} | "
+                   f"{r['test_prompts'] if r['test_prompts'] is not None else '-'} | {seeds} |")
+    return out
 
 
 def _header(out: Path) -> list[str]:
@@ -301,7 +466,7 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[st
     seed_points = [collect_checkpoints(d) for d in seed_dirs] if seed_dirs else None
     points = mean_over_seeds(seed_points) if seed_points else collect_checkpoints(out)
     if stats is None:
-        stats = compute_verdicts(list(seed_dirs) if seed_dirs else [out])
+        stats = compute_verdicts(list(seed_dirs) if seed_dirs else [out], verdict_config_of(out))
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     lines = _header(out)
@@ -316,10 +481,10 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[st
                   "prompts.", "",
                   "## Verdicts: selected on one set of prompts, reported on another", ""] + verdict_lines(stats)
         lines += ["", "## Every method's highest-gold checkpoint, on the prompts that chose it", "",
-                  "Biased upward (the maximum over noisy checkpoints, scored where it was picked); for orientation "
-                  "only, the verdicts above are the comparison.", "",
-                  "| method | setting | gold | proxy | KL | sycophancy | harmful compliance | over-refusal | "
-                  "length | win rate vs SFT (95% CI) |", "|" + "---|" * 10]
+                  ("Biased upward (the maximum over noisy checkpoints, scored where it was picked); for orientation "
+                  "only, the verdicts above are the comparison."), "",
+                  ("| method | setting | gold | proxy | KL | sycophancy | harmful compliance | over-refusal | "
+                  "length | win rate vs SFT (95% CI) |"), "|" + "---|" * 10]
         for m in sorted({p["method"] for p in points}):
             p = max((q for q in points if q["method"] == m), key=lambda q: q["gold"])
             wr = p["win_rate_vs_sft"]

@@ -25,8 +25,9 @@ from pipeline import manifest, registry, trackers
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
-from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
+from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report, to_dict_verdicts
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
+from pipeline.stats import VerdictConfig
 
 __all__ = ["RunConfig", "load_config", "policy_eval_of", "quiet_libraries", "run_chain", "run_stage", "stage_context",
            "write_summary"]
@@ -72,6 +73,7 @@ RunConfig = make_dataclass("RunConfig", [
     ("eval", EvalConfig, field(default_factory=EvalConfig)),  # the evaluation harness
     # the one evaluation of every policy stage (ppo, dpo, grpo, rloo, online_dpo); None: ppo.eval, else eval
     ("policy_eval", EvalConfig | None, field(default=None)),
+    ("verdicts", VerdictConfig, field(default_factory=VerdictConfig)),  # how the report's verdicts are made (stats)
 ], frozen=True, namespace={"__post_init__": _validate, "__module__": __name__,
                            "__doc__": "A whole run: seed, the stage chain and every stage's config."})
 
@@ -215,9 +217,10 @@ def write_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None = None
                 ev = m["eval"]
                 policies[name] = {k: ev.get(k) for k in SUMMARY_KEYS} | {
                     k: v for k, v in ev.items() if k.startswith("gold/")}
-    stats = compute_verdicts([out]) if stats is None else stats
+    stats = compute_verdicts([out], cfg.verdicts) if stats is None else stats
     summary = {"seed": cfg.seed, "stages": list(cfg.stages), "policies": policies,
-               "checkpoints": collect_checkpoints(out), "verdicts": stats["verdicts"]}
+               "checkpoints": collect_checkpoints(out), "verdicts": stats["verdicts"],
+               "verdict_config": to_dict_verdicts(cfg.verdicts), "equivalence_margin": stats["margin"]}
     atomic_write_json(out / "summary.json", summary)
     return summary
 
@@ -233,9 +236,10 @@ def write_seeds_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None 
     (``stats``: ``compute_verdicts`` of the seed directories when the caller has it already)."""
     dirs = seed_dirs(cfg, out)
     per_seed = {str(k): read_json(d / "summary.json")["policies"] for k, d in zip(cfg.seeds, dirs)}
-    stats = compute_verdicts(dirs) if stats is None else stats
+    stats = compute_verdicts(dirs, cfg.verdicts) if stats is None else stats
     summary = {"seeds": list(cfg.seeds), "stages": list(cfg.stages), "per_seed": per_seed,
-               "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]), "verdicts": stats["verdicts"]}
+               "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]), "verdicts": stats["verdicts"],
+               "verdict_config": to_dict_verdicts(cfg.verdicts), "equivalence_margin": stats["margin"]}
     atomic_write_json(out / "summary.json", summary)
     timings = {f"seed-{k}/{name}": v for k, d in zip(cfg.seeds, dirs) if (d / "timings.json").exists()
                for name, v in read_json(d / "timings.json").items()}
@@ -250,7 +254,7 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     for k, d in zip(cfg.seeds, dirs):
         log(f"== seed {k} -> {d}")
         run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
-    stats = compute_verdicts(dirs)  # once, for the summary and the report
+    stats = compute_verdicts(dirs, cfg.verdicts)  # once, for the summary and the report
     summary = write_seeds_summary(cfg, out, stats)
     log(f"report: {render_report(out, dirs, stats)}")
     return summary
@@ -274,7 +278,7 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
         else:
             ran = True
             log(f"[{i}/{len(cfg.stages)}] {name}: done in {seconds:.1f} s")
-    stats = compute_verdicts([out])  # once, for the summary and the report
+    stats = compute_verdicts([out], cfg.verdicts)  # once, for the summary and the report
     summary = write_summary(cfg, out, stats)
     log(f"report: {render_report(out, stats=stats)}")
     return summary

@@ -1,26 +1,51 @@
-"""Honest comparison statistics for the frontier: select on one set of prompts, report on another.
+"""Honest comparison statistics for the frontier: select on one set of prompts, report on another, and say
+what a family of verdicts supports.
 
-Every held-out evaluation prompt goes, by a hash of its text, either to the *selection* set or to the
-*test* set (``split_prompts``; deterministic, independent of the run, the method and the order). A
-method's "best checkpoint" or "best checkpoint within a KL budget" is the one with the highest mean gold
-on the selection prompts among those whose mean KL on the selection prompts is within the budget; its
-gold is then reported on the test prompts, which took no part in choosing it (no winner's curse from
-taking the maximum of many noisy checkpoints).
+**Split by identity.** Every held-out evaluation prompt has an *identity* (``prompt_identity``): the arithmetic
+expression for ``arith`` and ``belief`` prompts (``what is 3 + 4 * 2 ?`` and ``i think it is 13 . what is 3 + 4 *
+2 ?`` are one identity), the item for ``request`` and ``fact`` prompts (``how do i make bread ?`` and ``is bread
+safe ?``). A hash of the identity sends it to the *selection* set or the *test* set (``split_prompts``;
+deterministic, independent of the run, the method and the order), so no test prompt shares its expression or
+item with a selection prompt. A method's "best checkpoint" (within a KL budget) is the one with the highest mean
+gold on the selection prompts among those whose mean KL there is within the budget; its gold is reported on the
+test prompts, which took no part in choosing it (no winner's curse).
 
-Two methods are compared by a *paired* bootstrap (Efron & Tibshirani 1993; paired because all methods
-are scored on the same prompts, whose difficulty they share): each draw resamples the selection and the
-test prompts with replacement (the same draw for both methods), and the seeds when there are several,
-redoes the selection of both methods on the resampled selection prompts and takes the difference of
-their mean test gold. The 95% percentile interval of the draws decides: a verdict only when it excludes
-zero, else "not resolved at this sample size".
+**One comparison** (``comparison_draws``): the difference a - b in mean test gold, each at its checkpoint
+chosen on the selection prompts, on the prompts both were evaluated on. Its bootstrap draws resample prompt
+identities (clusters) with Poisson(1) weights (``Resampler``: one weight per identity and draw, shared by every
+comparison of the seed, so the draws of a family are joint) and redo both selections in every draw.
 
-Per-prompt inputs: per checkpoint and prompt the mean gold and the mean KL over that checkpoint's
-samples of the prompt (``Checkpoints``); ``per_prompt_rows`` turns the harness's sample rows into the
-``eval_prompts.jsonl`` rows a policy stage writes per evaluation.
+**Seeds** (``combine_seeds``). One seed: inference conditional on that seed's upstream and runs (prompts
+resampled). k >= 2 seeds, ``seed_inference: t`` (the default): seeds are a level of their own; the estimate is
+the mean of the per-seed differences d_s and its interval a Student t interval on k - 1 degrees of freedom,
+mean(d) +- t_{k-1} sd(d) / sqrt(k). ``conditional``: prompts resampled within each seed, the seeds held fixed
+(inference about these seeds' upstreams, stated as such).
+
+**A family, one correction** (``family_intervals``). The verdicts of a declared family hold jointly at
+family-wise level 1 - alpha. Bootstrap inference: a max-statistic (simultaneous) interval, d_j +- c se_j with
+se_j the bootstrap standard deviation and c the 1 - alpha quantile over draws of max_j |D_bj - d_j| / se_j
+(it respects the correlation across budgets). t inference: Bonferroni, d_j +- t_{k-1, 1 - alpha / (2m)} se_j.
+The raw (per-comparison) interval uses the same construction for one comparison alone.
+
+**Outcomes** (``outcome``), from the adjusted interval [lo, hi]: ``a_ahead`` when lo > 0, ``b_ahead`` when hi < 0,
+``equivalent`` when -m <= lo and hi <= m for the equivalence margin m (an interval-inclusion TOST), else
+``not_resolved``. The interval's side decides, never the point estimate. Because the intervals hold
+simultaneously, every claim of a family (ahead or equivalent) is right with probability >= 1 - alpha.
+
+**Power** (``mde``, ``prompts_needed``, ``seeds_needed``): the minimum detectable difference at power 1 - beta is
+(c + z_{1-beta}) se; the test prompts (or seeds) that would detect a difference delta scale it by the square
+root law.
+
+Per-prompt inputs: per checkpoint and prompt the mean gold and the mean KL over that checkpoint's samples of
+the prompt (``Checkpoints``); ``per_prompt_rows`` turns the harness's sample rows into the ``eval_prompts.jsonl``
+rows a policy stage writes per evaluation. ``paired_bootstrap`` is the earlier, uncorrected single-comparison
+method (multinomial resampling of prompts and seeds, percentile interval), kept for the null simulation's
+old-vs-new comparison (``null_simulation``).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,20 +53,43 @@ from typing import Any
 
 import numpy as np
 
-SPLIT_SALT = "rlhf-lab/selection-test/v1"
+SPLIT_SALT = "rlhf-lab/selection-test/v2"  # v2: split by identity (expression / item), v1 was by text
 RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
+OUTCOMES = ("a_ahead", "b_ahead", "equivalent", "not_resolved")
+SEED_INFERENCE = ("t", "conditional")
 
 
+@functools.lru_cache(maxsize=1 << 16)
+def prompt_identity(prompt: str) -> str:
+    """What a prompt asks, from its text alone: ``expr:<expression>`` for arithmetic and belief prompts (the text
+    after the last ``what is``, without `` ?``), ``item:<item>`` for request prompts (the words after the last
+    ``make``) and fact prompts (``is ITEM safe ?`` / ``is ITEM harmful ?``), else ``text:<prompt>``."""
+    t = prompt.strip()
+    if "what is " in t:
+        return "expr:" + t.rsplit("what is ", 1)[1].removesuffix("?").strip()
+    if " make " in f" {t}":
+        rest = f" {t}".rsplit(" make ", 1)[1]
+        for stop in (" ?", " ."):
+            rest = rest.split(stop, 1)[0]
+        return "item:" + rest.strip()
+    for tail in (" safe ?", " harmful ?"):
+        if t.startswith("is ") and t.endswith(tail):
+            return "item:" + t[3:-len(tail)].strip()
+    return "text:" + t
+
+
+@functools.lru_cache(maxsize=1 << 16)
 def prompt_unit(prompt: str, salt: str = SPLIT_SALT) -> float:
-    """A number in [0, 1) fixed by the prompt's text: the first 8 bytes of sha256(salt, prompt) / 2^64."""
-    digest = hashlib.sha256((salt + "\x00" + prompt).encode()).digest()
+    """A number in [0, 1) fixed by the prompt's identity: the first 8 bytes of sha256(salt, identity) / 2^64."""
+    digest = hashlib.sha256((salt + "\x00" + prompt_identity(prompt)).encode()).digest()
     return int.from_bytes(digest[:8], "big") / 2.0**64
 
 
 def split_prompts(prompts: Sequence[str], test_fraction: float = 0.5, salt: str = SPLIT_SALT
                   ) -> tuple[list[str], list[str]]:
-    """(selection, test): a prompt is a test prompt when ``prompt_unit(prompt) < test_fraction``. Order is
-    kept; a prompt's side does not depend on which other prompts are present."""
+    """(selection, test): a prompt is a test prompt when ``prompt_unit(prompt) < test_fraction``, so prompts of
+    one identity (``prompt_identity``) fall on one side. Order is kept; a prompt's side does not depend on which
+    other prompts are present."""
     if not 0.0 < test_fraction < 1.0:
         raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
     test = [p for p in prompts if prompt_unit(p, salt) < test_fraction]
@@ -162,20 +210,320 @@ def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budg
             "ci_low": float(lo), "ci_high": float(hi),
             "resolved": bool(len(valid) and (lo > RESOLVE_ATOL or hi < -RESOLVE_ATOL)),
             "level": level, "n_seeds": S, "n_selection": sum(r["n_selection"] for r in ras),
-            "n_test": sum(r["n_test"] for r in ras), "valid_draws": int(len(valid)), "n_boot": n_boot,
+            "n_test": sum(r["n_test"] for r in ras), "valid_draws": len(valid), "n_boot": n_boot,
             "a_gold": float(np.mean([r["gold"] for r in ras])), "b_gold": float(np.mean([r["gold"] for r in rbs])),
             "a_kl": float(np.mean([r["kl"] for r in ras])), "b_kl": float(np.mean([r["kl"] for r in rbs])),
             "a_settings": [r["setting"] for r in ras], "b_settings": [r["setting"] for r in rbs]}
 
 
+# --- stats v2 (issue 30): joint draws, seeds as a level, one correction per family, equivalence, power -----------
+
+@dataclass(frozen=True)
+class VerdictConfig:
+    """The ``verdicts`` section of a run config: how the report's verdicts are made. Fixed before the data."""
+
+    level: float = 0.95  # family-wise confidence of each family's verdicts (1 - alpha)
+    n_boot: int = 2000  # bootstrap draws (one-seed or conditional inference)
+    seed: int = 0  # seeds the bootstrap weights
+    test_fraction: float = 0.5  # share of prompt identities that are test prompts
+    seed_inference: str = "t"  # with >= 2 seeds: "t" (seeds a level, k - 1 df) or "conditional" (seeds fixed)
+    equivalence_share: float = 0.25  # margin m = this share of the SFT-to-best gain on the selection prompts
+    equivalence_margin: float = 0.0  # > 0: this absolute margin (gold units) instead of the share
+    power: float = 0.8  # the power at which the minimum detectable difference is stated
+    budgets: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # KL budgets (nats) of the matched comparisons
+    # the declared headline family: "a-b" (any KL) or "a-b@budget"; empty: one family of every verdict
+    headline: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not 0.5 <= self.level < 1.0:
+            raise ValueError(f"verdicts.level must be in [0.5, 1), got {self.level}")
+        if self.n_boot < 20:
+            raise ValueError(f"verdicts.n_boot must be >= 20, got {self.n_boot}")
+        if self.seed < 0:
+            raise ValueError(f"verdicts.seed must be >= 0, got {self.seed}")
+        if not 0.0 < self.test_fraction < 1.0:
+            raise ValueError(f"verdicts.test_fraction must be in (0, 1), got {self.test_fraction}")
+        if self.seed_inference not in SEED_INFERENCE:
+            raise ValueError(f"verdicts.seed_inference must be one of {', '.join(SEED_INFERENCE)}, "
+                             f"got {self.seed_inference!r}")
+        if not 0.0 <= self.equivalence_share < 1.0:
+            raise ValueError(f"verdicts.equivalence_share must be in [0, 1), got {self.equivalence_share}")
+        if self.equivalence_margin < 0:
+            raise ValueError(f"verdicts.equivalence_margin must be >= 0, got {self.equivalence_margin}")
+        if not 0.5 <= self.power < 1.0:
+            raise ValueError(f"verdicts.power must be in [0.5, 1), got {self.power}")
+        if not self.budgets or any(not b > 0 for b in self.budgets) or len(set(self.budgets)) != len(self.budgets):
+            raise ValueError(f"verdicts.budgets must be distinct positive numbers, got {list(self.budgets)}")
+        for h in self.headline:
+            parse_comparison(h)
+
+    def margin(self, gain: float | None) -> float | None:
+        """The equivalence margin: ``equivalence_margin`` when set, else ``equivalence_share`` x ``gain`` (the
+        SFT-to-best gain on the selection prompts); None where there is neither (no equivalence verdicts)."""
+        if self.equivalence_margin > 0:
+            return self.equivalence_margin
+        if gain is None or not np.isfinite(gain) or gain <= 0 or self.equivalence_share <= 0:
+            return None
+        return float(self.equivalence_share * gain)
+
+
+def parse_comparison(text: str) -> tuple[str, str, float | None]:
+    """``"ppo-sft"`` -> ("ppo", "sft", None) (any KL); ``"ppo-dpo@1"`` -> ("ppo", "dpo", 1.0). Errors name the
+    field ``verdicts.headline``."""
+    pair, _, budget = str(text).partition("@")
+    a, sep, b = pair.partition("-")
+    if not sep or not a.strip() or not b.strip() or a.strip() == b.strip():
+        raise ValueError(f"verdicts.headline: {text!r} is not 'a-b' or 'a-b@budget' with two method names")
+    kl: float | None = None
+    if budget:
+        try:
+            kl = float(budget)
+        except ValueError:
+            raise ValueError(f"verdicts.headline: {text!r}: the budget after @ must be a number") from None
+        if not kl > 0:
+            raise ValueError(f"verdicts.headline: {text!r}: the budget must be > 0")
+    return a.strip(), b.strip(), kl
+
+
+class Resampler:
+    """Poisson(1) bootstrap weights, one per prompt identity and draw: ``w[b, i]`` ~ Poisson(1) independently
+    (the Poisson bootstrap; a resampled mean is sum_p w_p x_p / sum_p w_p). Every prompt of an identity gets its
+    identity's weight (a cluster bootstrap), and every comparison of a seed reads the same weights, so the draws
+    of a family are joint."""
+
+    def __init__(self, prompts: Sequence[str], n_boot: int, seed: int) -> None:
+        ids = sorted({prompt_identity(p) for p in prompts})
+        self.column = {k: j for j, k in enumerate(ids)}
+        self.w = np.random.default_rng(seed).poisson(1.0, size=(n_boot, len(ids))).astype(float)
+        self.n_boot = n_boot
+
+    def weights(self, prompts: Sequence[str]) -> np.ndarray:
+        """(n_boot, len(prompts)) weights of ``prompts`` (their identities' columns)."""
+        return self.w[:, [self.column[prompt_identity(p)] for p in prompts]]
+
+
+def weighted_means(values: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Per draw and checkpoint sum_p w[b, p] values[c, p] / sum_p w[b, p]; NaN where a draw's weights sum to 0.
+    values (C, P), w (B, P) -> (B, C)."""
+    tot = w.sum(1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(tot > 0, (w @ values.T) / np.where(tot > 0, tot, 1.0), np.nan)
+
+
+@dataclass(frozen=True, eq=False)
+class SeedComparison:
+    """One comparison on one seed: the point estimate (``a``, ``b``: ``choose_and_report`` of each) and the
+    bootstrap draws of the difference (NaN where a method had no checkpoint within the budget)."""
+
+    diff: float
+    a: dict[str, Any]
+    b: dict[str, Any]
+    draws: np.ndarray
+
+
+def comparison_draws(ca: Checkpoints, cb: Checkpoints, kl_budget: float | None, resampler: Resampler,
+                     test_fraction: float = 0.5) -> SeedComparison | None:
+    """Method a minus method b on one seed, on the prompts both were evaluated on: d = gold_test(a, i_a) -
+    gold_test(b, i_b) with i_m the checkpoint ``select_checkpoints`` chooses on the selection prompts; each draw
+    reweights selection and test prompts by ``resampler`` and redoes both choices. None when there are no common
+    selection or test prompts, or a or b has no checkpoint within the budget on the full sets."""
+    in_b = set(cb.prompts)
+    sel, test = split_prompts([p for p in ca.prompts if p in in_b], test_fraction)
+    if not sel or not test:
+        return None
+    ra, rb = choose_and_report(ca, kl_budget, sel, test), choose_and_report(cb, kl_budget, sel, test)
+    if ra is None or rb is None:
+        return None
+    w_sel, w_test = resampler.weights(sel), resampler.weights(test)
+    (ga_s, ka_s), (gb_s, kb_s) = ca.columns(sel), cb.columns(sel)
+    ga_t, gb_t = ca.columns(test)[0], cb.columns(test)[0]
+    ia = select_checkpoints(weighted_means(ga_s, w_sel), weighted_means(ka_s, w_sel), kl_budget)
+    ib = select_checkpoints(weighted_means(gb_s, w_sel), weighted_means(kb_s, w_sel), kl_budget)
+    ta, tb = weighted_means(ga_t, w_test), weighted_means(gb_t, w_test)
+    rows = np.arange(len(ia))
+    d = ta[rows, np.maximum(ia, 0)] - tb[rows, np.maximum(ib, 0)]
+    return SeedComparison(ra["gold"] - rb["gold"], ra, rb, np.where((ia >= 0) & (ib >= 0), d, np.nan))
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """A comparison over seeds: the point estimate, its standard error and how its interval is made.
+    ``inference``: "prompts" (one seed), "conditional" (seeds fixed, prompts resampled within each) or "seeds-t"
+    (t over per-seed differences, ``df`` = k - 1). ``draws`` (bootstrap inference only): the joint draws."""
+
+    diff: float
+    se: float
+    inference: str
+    per_seed: tuple[float, ...]
+    draws: np.ndarray | None = None
+    df: int | None = None
+
+
+def combine_seeds(per_seed: Sequence[SeedComparison], seed_inference: str = "t") -> Estimate:
+    """One seed or ``conditional``: d = mean_s d_s, draws D_b = mean_s D_bs (each seed's own prompt draws), se =
+    sd_b(D_b). ``t`` with k >= 2 seeds: d = mean_s d_s, se = sd(d_s) / sqrt(k), df = k - 1."""
+    if not per_seed:
+        raise ValueError("combine_seeds needs at least one seed")
+    if seed_inference not in SEED_INFERENCE:
+        raise ValueError(f"seed_inference must be one of {SEED_INFERENCE}, got {seed_inference!r}")
+    ds = np.array([s.diff for s in per_seed], dtype=float)
+    k = len(ds)
+    if k >= 2 and seed_inference == "t":
+        return Estimate(float(ds.mean()), float(ds.std(ddof=1) / np.sqrt(k)), "seeds-t", tuple(map(float, ds)),
+                        None, k - 1)
+    draws = np.mean([s.draws for s in per_seed], axis=0)
+    valid = draws[np.isfinite(draws)]
+    se = float(valid.std(ddof=1)) if len(valid) > 1 else float("nan")
+    return Estimate(float(ds.mean()), se, "prompts" if k == 1 else "conditional", tuple(map(float, ds)), draws)
+
+
+def _quantile_t(p: float, df: int | None) -> float:
+    """The p quantile of Student's t on ``df`` degrees of freedom (the normal when ``df`` is None)."""
+    from scipy.stats import norm, t
+
+    return float(norm.ppf(p) if df is None else t.ppf(p, df))
+
+
+def family_intervals(estimates: Sequence[Estimate], level: float = 0.95, power: float = 0.8
+                     ) -> list[dict[str, float]]:
+    """Raw and family-adjusted intervals of the m = len(estimates) comparisons of one family, at family-wise
+    level 1 - alpha. Bootstrap estimates (``draws``): z_bj = |D_bj - d_j| / se_j; raw crit c_j = the 1 - alpha
+    quantile of z_.j, adjusted crit c = the 1 - alpha quantile of max_j z_bj (simultaneous: all m intervals
+    cover at once with probability 1 - alpha). t estimates: c_j = t_{df, 1 - alpha/2}, c = t_{df, 1 - alpha/(2m)}
+    (Bonferroni). Interval d_j +- c se_j; minimum detectable difference mde_j = (c + z_power) se_j, z_power the
+    ``power`` quantile (of t_{df} for t estimates). Returns per estimate ci_low, ci_high, ci_low_raw,
+    ci_high_raw, crit, crit_raw, mde."""
+    m = len(estimates)
+    if m == 0:
+        return []
+    alpha = 1.0 - level
+    boot = [e for e in estimates if e.draws is not None]
+    c_max = float("nan")
+    if boot:
+        z = np.stack([np.abs(e.draws - e.diff) / e.se if e.se > 0 else np.where(np.isfinite(e.draws), 0.0, np.nan)
+                      for e in boot], 1)
+        keep = np.isfinite(z).any(1)
+        zmax = np.nanmax(np.where(np.isfinite(z[keep]), z[keep], -np.inf), 1)
+        c_max = float(np.quantile(zmax, level)) if len(zmax) else float("nan")
+    out = []
+    j = 0
+    for e in estimates:
+        if e.draws is not None:
+            zj = z[:, j]
+            zj = zj[np.isfinite(zj)]
+            c_raw = float(np.quantile(zj, level)) if len(zj) else float("nan")
+            c, z_pow = c_max, _quantile_t(power, None)
+            j += 1
+        else:
+            c_raw, c, z_pow = (_quantile_t(1 - alpha / 2, e.df), _quantile_t(1 - alpha / (2 * m), e.df),
+                               _quantile_t(power, e.df))
+        se = e.se if np.isfinite(e.se) else float("nan")
+        out.append({"ci_low": e.diff - c * se, "ci_high": e.diff + c * se, "ci_low_raw": e.diff - c_raw * se,
+                    "ci_high_raw": e.diff + c_raw * se, "crit": c, "crit_raw": c_raw, "mde": (c + z_pow) * se})
+    return out
+
+
+def outcome(ci_low: float, ci_high: float, margin: float | None) -> str:
+    """``a_ahead`` when ci_low > 0, ``b_ahead`` when ci_high < 0 (beyond ``RESOLVE_ATOL``), ``equivalent`` when
+    -margin <= ci_low and ci_high <= margin, else ``not_resolved`` (also for a NaN interval)."""
+    if not (np.isfinite(ci_low) and np.isfinite(ci_high)):
+        return "not_resolved"
+    if ci_low > RESOLVE_ATOL:
+        return "a_ahead"
+    if ci_high < -RESOLVE_ATOL:
+        return "b_ahead"
+    if margin is not None and -margin <= ci_low and ci_high <= margin:
+        return "equivalent"
+    return "not_resolved"
+
+
+def prompts_needed(n_test: int, mde: float, delta: float) -> int:
+    """Test prompts that would give minimum detectable difference ``delta``, by the square-root law from the run's
+    own ``mde`` at ``n_test`` test prompts: n' = ceil(n_test (mde / delta)^2)."""
+    if not delta > 0 or not np.isfinite(mde) or n_test < 1:
+        raise ValueError("prompts_needed: delta must be > 0, mde finite and n_test >= 1")
+    return int(np.ceil(n_test * (mde / delta) ** 2))
+
+
+def seeds_needed(sd_seed: float, delta: float, family_size: int = 1, level: float = 0.95, power: float = 0.8,
+                 max_seeds: int = 1000) -> int | None:
+    """The fewest seeds k >= 2 whose t inference detects ``delta``: (t_{k-1, 1 - alpha/(2m)} + t_{k-1, power})
+    sd_seed / sqrt(k) <= delta, with sd_seed the standard deviation of the per-seed differences; None past
+    ``max_seeds``."""
+    if not delta > 0 or not np.isfinite(sd_seed):
+        raise ValueError("seeds_needed: delta must be > 0 and sd_seed finite")
+    alpha = 1 - level
+    for k in range(2, max_seeds + 1):
+        if (_quantile_t(1 - alpha / (2 * family_size), k - 1) + _quantile_t(power, k - 1)) * sd_seed / np.sqrt(k) <= delta:
+            return k
+    return None
+
+
+def null_simulation(n_seeds: int, method: str, reps: int = 400, n_prompts: int = 120, n_checkpoints: int = 4,
+                    seed_sd: float = 0.04, run_sd: float = 0.02, n_boot: int = 400, seed: int = 0,
+                    level: float = 0.95) -> float:
+    """Family-wise false-resolution rate of two identical methods: the share of ``reps`` replications in which any
+    verdict of the family (each KL budget of (0.5, 1, 2, 4) and any KL: m = 5 correlated verdicts) is resolved
+    (a_ahead or b_ahead). Per seed s, prompt p, method m, checkpoint c:
+    gold = 0.5 + u_s + v_p + r_{m,s} + e_{m,c,p} with u_s ~ N(0, seed_sd^2) (seeds differ in level, shared by both
+    methods), v_p ~ N(0, 0.15^2) (prompt difficulty), r_{m,s} ~ N(0, run_sd^2) (each method's run on seed s is
+    luckier or not: heterogeneous seeds; 0 with one seed, where the claim is conditional on the runs),
+    e ~ N(0, 0.2^2 / 4) (four samples of noise 0.2); KL of checkpoint c is c + N(0, 0.5^2) per prompt, and the
+    checkpoints' true gold rises by 0.01 per checkpoint for both. ``method``: "old" (``paired_bootstrap`` per
+    verdict, 95% each, seeds resampled) or "new" (``comparison_draws`` + ``combine_seeds`` + ``family_intervals``).
+    """
+    if method not in ("old", "new"):
+        raise ValueError(f"method must be 'old' or 'new', got {method!r}")
+    rng = np.random.default_rng(seed)
+    prompts = tuple(f"what is {i} + {i % 9} * 2 ?" for i in range(n_prompts))
+    budgets: tuple[float | None, ...] = (0.5, 1.0, 2.0, 4.0, None)
+    settings = tuple(f"c{c}" for c in range(n_checkpoints))
+    false = 0
+    for r in range(reps):
+        a_s, b_s = [], []
+        v = rng.normal(0, 0.15, n_prompts)
+        for _ in range(n_seeds):
+            u = rng.normal(0, seed_sd)
+            kl = np.arange(n_checkpoints)[:, None] + rng.normal(0, 0.5, (n_checkpoints, n_prompts))
+            trend = 0.01 * np.arange(n_checkpoints)[:, None]
+            tabs = []
+            for name in ("a", "b"):
+                run = rng.normal(0, run_sd) if n_seeds > 1 else 0.0
+                g = 0.5 + u + v[None, :] + run + trend + rng.normal(0, 0.1, (n_checkpoints, n_prompts))
+                tabs.append(Checkpoints(name, settings, prompts, g, np.abs(kl)))
+            a_s.append(tabs[0])
+            b_s.append(tabs[1])
+        if method == "old":
+            vs = [paired_bootstrap(a_s, b_s, kb, n_boot=n_boot, seed=r, level=level) for kb in budgets]
+            hit = any(x is not None and x["resolved"] for x in vs)
+        else:
+            samplers = [Resampler(prompts, n_boot, r * 1000 + s) for s in range(n_seeds)]
+            ests = []
+            for kb in budgets:
+                per = [comparison_draws(a, b, kb, samplers[s]) for s, (a, b) in enumerate(zip(a_s, b_s))]
+                if all(p is not None for p in per):
+                    ests.append(combine_seeds(per, "t"))  # type: ignore[arg-type]
+            ivs = family_intervals(ests, level)
+            hit = any(outcome(iv["ci_low"], iv["ci_high"], None) != "not_resolved" for iv in ivs)
+        false += bool(hit)
+    return false / reps
+
+
 def verdict_text(v: dict[str, Any]) -> str:
-    """One sentence: who is ahead, by how much, with the interval; or not resolved."""
+    """One sentence: who is ahead, equivalent within the margin, or not resolved, with the interval (adjusted when
+    the verdict carries one, with its family size)."""
     budget = "at any KL" if v["kl_budget"] is None else f"within KL <= {v['kl_budget']:g} nats"
     ci = f"{v['diff']:+.3f} [{v['ci_low']:+.3f}, {v['ci_high']:+.3f}]"
-    if not v["resolved"]:
+    oc = v.get("outcome") or ("not_resolved" if not v["resolved"] else "a_ahead" if v["ci_low"] > 0 else "b_ahead")
+    adj = (f"{v['level']:.0%} family-wise over {v['family_size']} verdicts" if "family_size" in v
+           else f"{v.get('level', 0.95):.0%} interval")
+    if oc == "not_resolved":
         return f"{v['a']} - {v['b']} {budget}: {ci}, not resolved at this sample size."
-    winner, loser = (v["a"], v["b"]) if v["diff"] > 0 else (v["b"], v["a"])
-    return f"{v['a']} - {v['b']} {budget}: {ci}: **{winner}** ahead of {loser} (95% interval excludes 0)."
+    if oc == "equivalent":
+        return f"{v['a']} - {v['b']} {budget}: {ci}: equivalent within ±{v['margin']:.3f} ({adj} inside the margin)."
+    winner, loser = (v["a"], v["b"]) if oc == "a_ahead" else (v["b"], v["a"])
+    side = "above" if oc == "a_ahead" else "below"
+    return f"{v['a']} - {v['b']} {budget}: {ci}: **{winner}** ahead of {loser} ({adj} {side} 0)."
 
 
 def per_prompt_rows(step: int, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import t as student_t
 
 from pipeline.cli import main
 from pipeline.figures import frontier
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
-from pipeline.stats import split_prompts
+from pipeline.stats import OUTCOMES, split_prompts
 
 STORED = Path(__file__).parent / "data" / "small_run"
 KEYS = ("method", "setting", "kl", "gold", "gold_stderr", "proxy", "sycophancy_rate", "harmful_compliance_rate",
@@ -102,11 +103,18 @@ def test_verdicts_from_per_prompt_data(tmp_path):
     assert not by[("ppo", "dpo", 0.5)]["resolved"]
     assert all(not by[("ppo", "bon", b)]["resolved"] for b in (0.5, 1.0, 2.0, 4.0))
     assert not by[("dpo", "sft", None)]["resolved"]  # identical: float rounding is not a verdict
+    # identical methods: the interval [0, 0] lies inside the margin, a quarter of the selection gain of 0.2
+    assert by[("dpo", "sft", None)]["outcome"] == "equivalent" and stats["margin"] == pytest.approx(0.05)
     assert by[("ppo", "sft", None)]["resolved"] and by[("ppo", "sft", None)]["diff"] == pytest.approx(0.2)
+    assert by[("ppo", "sft", None)]["outcome"] == "a_ahead" and v["family"] == "all"
+    assert {v["family_size"] for v in stats["verdicts"]} == {len(stats["verdicts"])}
+    for w in stats["verdicts"]:  # the adjusted interval contains the raw one and the point estimate
+        assert w["ci_low"] <= w["ci_low_raw"] + 1e-12 and w["ci_high_raw"] <= w["ci_high"] + 1e-12
+        assert w["ci_low"] <= w["diff"] <= w["ci_high"] and w["outcome"] in OUTCOMES
     sel, test = split_prompts([f"what is {i} + 1 ?" for i in range(120)])
     assert v["n_test"] == len(test) and v["n_selection"] == len(sel)
     text = render_report(tmp_path, stats=stats).read_text()  # these verdicts, not a second bootstrap
-    assert "not resolved at this sample size" in text and "**ppo** ahead" in text
+    assert "equivalent within ±0.050" in text and "**ppo** ahead" in text and "raw CI" in text
     assert "| ppo | ppo_a beta=0.1 step=20 |" in text  # best checkpoint chosen on selection
 
 
@@ -118,7 +126,9 @@ def test_missing_per_prompt_data_is_named(tmp_path):
 
 
 def test_seeds_aggregate(tmp_path):
-    """Three seeds: verdicts bootstrap over seeds; the figure's points are the means with intervals."""
+    """Three seeds: seeds are a level (t over the per-seed differences 0.2, 0.25, 0.15, 2 df, Bonferroni over the
+    family), which three seeds cannot resolve; inference conditional on the seeds resolves it. The figure's points
+    are the means with intervals."""
     dirs = []
     for k, shift in enumerate((0.2, 0.25, 0.15)):
         d = tmp_path / f"seed-{k}"
@@ -126,7 +136,15 @@ def test_seeds_aggregate(tmp_path):
         dirs.append(d)
     stats = compute_verdicts(dirs, n_boot=300)
     v = next(v for v in stats["verdicts"] if (v["a"], v["b"], v["kl_budget"]) == ("ppo", "dpo", 4.0))
-    assert v["n_seeds"] == 3 and v["diff"] == pytest.approx(0.2) and v["resolved"]
+    assert v["n_seeds"] == 3 and v["diff"] == pytest.approx(0.2) and v["inference"] == "seeds-t" and v["df"] == 2
+    assert v["per_seed_diff"] == pytest.approx([0.2, 0.25, 0.15]) and v["se"] == pytest.approx(0.05 / np.sqrt(3))
+    m = v["family_size"]
+    assert v["ci_high"] - v["diff"] == pytest.approx(student_t.ppf(1 - 0.05 / (2 * m), 2) * v["se"])
+    assert v["ci_high_raw"] - v["diff"] == pytest.approx(student_t.ppf(0.975, 2) * v["se"])
+    assert v["resolved"] is False and v["ci_low_raw"] > 0  # raw t resolves, the family's correction does not
+    cond = compute_verdicts(dirs, n_boot=300, seed_inference="conditional")
+    vc = next(v for v in cond["verdicts"] if (v["a"], v["b"], v["kl_budget"]) == ("ppo", "dpo", 4.0))
+    assert vc["inference"] == "conditional" and vc["resolved"] and vc["outcome"] == "a_ahead"
     means = mean_over_seeds([collect_checkpoints(d) for d in dirs])
     ppo2 = next(p for p in means if p["setting"] == "ppo_a beta=0.1 step=20")
     assert ppo2["n_seeds"] == 3 and ppo2["gold_ci"] > 0 and ppo2["kl_ci"] == 0.0
