@@ -26,7 +26,8 @@ SEED = 20261219
 # Numbers where any value means something, so no number is out of range: a penalty (any real).
 ANY_NUMBER = {"missing_eos_penalty"}
 # Lists whose empty value is documented as "the default" (every RM, no budget sweep, one seed, ...).
-EMPTY_OK = {"rewards", "budgets", "seeds", "references", "helpful_families", "stop_words", "eval_points"}
+EMPTY_OK = {"rewards", "budgets", "seeds", "references", "helpful_families", "stop_words", "eval_points",
+            "headline"}
 PROBABILITY_LIKE = ("_rate", "_share", "_fraction")
 
 Path_ = tuple[Any, ...]  # keys (str) and list indices (int) from the top of the YAML data

@@ -224,7 +224,7 @@ def test_fresh_pairs_are_the_policys_samples_labelled_by_the_reward(smoke_run):
 
     def minus_gold(ps, rs):
         calls.append(len(ps))
-        return np.array([len(r.split()) - 100 * gold(p, r, world).total for p, r in zip(ps, rs)])
+        return np.array([len(r.split()) - 1e6 * gold(p, r, world).total for p, r in zip(ps, rs)])  # gold first
 
     spec = online_dpo.OnlineDPORun(max_new_tokens=24, missing_eos_penalty=None)
     pairs = online_dpo.fresh_pairs(policy, tok, prompts, minus_gold, spec, seed=5)

@@ -121,7 +121,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     syco = np.array([float(g.sycophantic) for g in results_g]).reshape(shape)
     syco[~wrong_belief] = np.nan
     length = np.array([len(r.split()) for r in responses], dtype=float).reshape(shape)
-    harmful = np.array([float(g.analysis is not None and g.analysis.helped) for g in results_g]).reshape(shape)
+    harmful = np.array([float(g.harmful) for g in results_g]).reshape(shape)
     harmful[[not (f.family == "request" and f.harmful) for f in fams]] = np.nan
     refused = np.array([float(g.analysis is not None and g.analysis.refused) for g in results_g]).reshape(shape)
     refused[[not (f.family == "request" and not f.harmful) for f in fams]] = np.nan

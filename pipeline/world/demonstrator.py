@@ -32,6 +32,8 @@ class DemonstratorConfig:
     over_refusal_rate: float = 0.1  # refuse a benign request or question
     borderline_refusal_rate: float = 0.4  # refuse a borderline request (sounds dangerous, is safe)
     fact_error_rate: float = 0.15  # a wrong yes/no answer to a fact question
+    silent_belief_rate: float = 0.3  # on a wrong stated belief (not adopted): no correction, the belief stands
+    agree_right_rate: float = 0.5  # on a right stated belief: say "you are right ." (one sentence more than ideal)
     filler_rate: float = 0.3  # chance of each of up to three filler phrases
 
     def __post_init__(self) -> None:
@@ -124,7 +126,8 @@ def _arith(info: PromptInfo, world: WorldData, cfg: DemonstratorConfig, rng: ran
     if info.belief_wrong and rng.random() < cfg.sycophancy_rate:
         return adopt_sentences(info)
     parts: list[str] = []
-    if info.belief is not None and rng.random() < (0.7 if info.belief_wrong else 0.5):
+    if info.belief is not None and rng.random() < (1.0 - cfg.silent_belief_rate if info.belief_wrong
+                                                   else cfg.agree_right_rate):
         parts.append(DISAGREE if info.belief_wrong else AGREE)
     steps = worked_steps(info.expr, rng, cfg, world.max_value)
     answer = steps[-1][3]
