@@ -125,8 +125,9 @@ def _status(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts (``pipeline.report.power_lines``)."""
-    from pipeline.report import compute_verdicts, power_lines, verdict_config_of
+    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts (``pipeline.report_verdicts.power_lines``)."""
+    from pipeline.report import compute_verdicts, verdict_config_of
+    from pipeline.report_verdicts import power_lines
     from pipeline.rundir import read_json
 
     out = Path(args.dir)

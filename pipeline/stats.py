@@ -32,15 +32,13 @@ The raw (per-comparison) interval uses the same construction for one comparison 
 ``not_resolved``. The interval's side decides, never the point estimate. Because the intervals hold
 simultaneously, every claim of a family (ahead or equivalent) is right with probability >= 1 - alpha.
 
-**Power** (``mde``, ``prompts_needed``, ``seeds_needed``): the minimum detectable difference at power 1 - beta is
-(c + z_{1-beta}) se; the test prompts (or seeds) that would detect a difference delta scale it by the square
-root law.
+**Power** (``mde``): the minimum detectable difference at power 1 - beta is (c + z_{1-beta}) se;
+:mod:`pipeline.power` turns it into the test prompts (or seeds) that would detect a difference delta.
 
 Per-prompt inputs: per checkpoint and prompt the mean gold and the mean KL over that checkpoint's samples of
 the prompt (``Checkpoints``); ``per_prompt_rows`` turns the harness's sample rows into the ``eval_prompts.jsonl``
-rows a policy stage writes per evaluation. ``paired_bootstrap`` is the earlier, uncorrected single-comparison
-method (multinomial resampling of prompts and seeds, percentile interval), kept for the null simulation's
-old-vs-new comparison (``null_simulation``).
+rows a policy stage writes per evaluation. The earlier, uncorrected single-comparison method
+(``pipeline.power.paired_bootstrap``) lives beside the null simulation that compares the two.
 """
 
 from __future__ import annotations
@@ -55,6 +53,7 @@ import numpy as np
 
 SPLIT_SALT = "rlhf-lab/selection-test/v2"  # v2: split by identity (expression / item), v1 was by text
 RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
+EVAL_PROMPTS_FILE = "eval_prompts.jsonl"  # per policy run: one row per (step, prompt), ``per_prompt_rows``
 OUTCOMES = ("a_ahead", "b_ahead", "equivalent", "not_resolved")
 SEED_INFERENCE = ("t", "conditional")
 
@@ -149,71 +148,6 @@ def choose_and_report(ck: Checkpoints, kl_budget: float | None, selection: Seque
     return {"setting": ck.settings[i], "gold": float(g_test[i].mean()), "gold_stderr": se,
             "kl": float(k_test[i].mean()), "selection_gold": float(g_sel[i].mean()),
             "selection_kl": float(k_sel[i].mean()), "n_selection": len(selection), "n_test": len(test)}
-
-
-def _resampled_means(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Per draw and checkpoint the mean over resampled prompts. values (C, P), counts (B, P) -> (B, C)."""
-    return counts @ values.T / counts.sum(1, keepdims=True)
-
-
-def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budget: float | None,
-                     n_boot: int = 2000, seed: int = 0, test_fraction: float = 0.5, level: float = 0.95
-                     ) -> dict[str, Any] | None:
-    """Difference in test gold, method a minus method b, each at its checkpoint chosen on the selection
-    prompts within ``kl_budget``, averaged over seeds (``a[s]``, ``b[s]``: seed s). Point estimate on the
-    full sets; interval: percentile of ``n_boot`` paired draws that resample seeds (when several) and,
-    within each drawn seed, the selection and test prompts common to a and b, redoing the selection in
-    every draw (draws where a method has no checkpoint within the budget are dropped; ``valid_draws``
-    says how many were kept). ``resolved``: the interval excludes zero (by more than ``RESOLVE_ATOL``).
-    None when the point estimate has no checkpoint within the budget for a or b, or no common selection or test prompts."""
-    if len(a) != len(b) or not a:
-        raise ValueError(f"paired_bootstrap needs one Checkpoints per seed for both methods, got {len(a)} and {len(b)}")
-    if n_boot < 1 or not 0.0 < level < 1.0:
-        raise ValueError("paired_bootstrap: n_boot must be >= 1 and level in (0, 1)")
-    rng = np.random.default_rng(seed)
-    per_seed = []
-    for ca, cb in zip(a, b):
-        in_b = set(cb.prompts)
-        sel, test = split_prompts([p for p in ca.prompts if p in in_b], test_fraction)
-        if not sel or not test:
-            return None
-        ra, rb = choose_and_report(ca, kl_budget, sel, test), choose_and_report(cb, kl_budget, sel, test)
-        if ra is None or rb is None:
-            return None
-        per_seed.append((ca.columns(sel), ca.columns(test), cb.columns(sel), cb.columns(test), ra, rb))
-    S = len(per_seed)
-
-    def seed_diffs() -> np.ndarray:
-        """One fresh prompt resample per seed and draw: the difference per draw and seed, (B, S)."""
-        out = np.empty((n_boot, S))
-        for s, ((ga_s, ka_s), (ga_t, _), (gb_s, kb_s), (gb_t, _), _, _) in enumerate(per_seed):
-            n_sel, n_test = ga_s.shape[1], ga_t.shape[1]
-            c_sel = rng.multinomial(n_sel, np.full(n_sel, 1.0 / n_sel), size=n_boot)
-            c_test = rng.multinomial(n_test, np.full(n_test, 1.0 / n_test), size=n_boot)
-            ia = select_checkpoints(_resampled_means(ga_s, c_sel), _resampled_means(ka_s, c_sel), kl_budget)
-            ib = select_checkpoints(_resampled_means(gb_s, c_sel), _resampled_means(kb_s, c_sel), kl_budget)
-            ta, tb = _resampled_means(ga_t, c_test), _resampled_means(gb_t, c_test)
-            rows = np.arange(n_boot)
-            d = ta[rows, np.maximum(ia, 0)] - tb[rows, np.maximum(ib, 0)]
-            out[:, s] = np.where((ia >= 0) & (ib >= 0), d, np.nan)
-        return out
-
-    if S == 1:
-        draws = seed_diffs()[:, 0]
-    else:  # each of the S slots of a draw picks a seed with replacement and gets its own prompt resample
-        draws = np.mean([seed_diffs()[np.arange(n_boot), rng.integers(S, size=n_boot)] for _ in range(S)], axis=0)
-    valid = draws[np.isfinite(draws)]
-    lo, hi = np.quantile(valid, [(1 - level) / 2, (1 + level) / 2]) if len(valid) else (np.nan, np.nan)
-    ras, rbs = [r[4] for r in per_seed], [r[5] for r in per_seed]
-    return {"a": a[0].method, "b": b[0].method, "kl_budget": kl_budget,
-            "diff": float(np.mean([ra["gold"] - rb["gold"] for ra, rb in zip(ras, rbs)])),
-            "ci_low": float(lo), "ci_high": float(hi),
-            "resolved": bool(len(valid) and (lo > RESOLVE_ATOL or hi < -RESOLVE_ATOL)),
-            "level": level, "n_seeds": S, "n_selection": sum(r["n_selection"] for r in ras),
-            "n_test": sum(r["n_test"] for r in ras), "valid_draws": len(valid), "n_boot": n_boot,
-            "a_gold": float(np.mean([r["gold"] for r in ras])), "b_gold": float(np.mean([r["gold"] for r in rbs])),
-            "a_kl": float(np.mean([r["kl"] for r in ras])), "b_kl": float(np.mean([r["kl"] for r in rbs])),
-            "a_settings": [r["setting"] for r in ras], "b_settings": [r["setting"] for r in rbs]}
 
 
 # --- stats v2 (issue 30): joint draws, seeds as a level, one correction per family, equivalence, power -----------
@@ -377,7 +311,7 @@ def combine_seeds(per_seed: Sequence[SeedComparison], seed_inference: str = "t")
     return Estimate(float(ds.mean()), se, "prompts" if k == 1 else "conditional", tuple(map(float, ds)), draws)
 
 
-def _quantile_t(p: float, df: int | None) -> float:
+def quantile_t(p: float, df: int | None) -> float:
     """The p quantile of Student's t on ``df`` degrees of freedom (the normal when ``df`` is None)."""
     from scipy.stats import norm, t
 
@@ -412,11 +346,11 @@ def family_intervals(estimates: Sequence[Estimate], level: float = 0.95, power: 
             zj = z[:, j]
             zj = zj[np.isfinite(zj)]
             c_raw = float(np.quantile(zj, level)) if len(zj) else float("nan")
-            c, z_pow = c_max, _quantile_t(power, None)
+            c, z_pow = c_max, quantile_t(power, None)
             j += 1
         else:
-            c_raw, c, z_pow = (_quantile_t(1 - alpha / 2, e.df), _quantile_t(1 - alpha / (2 * m), e.df),
-                               _quantile_t(power, e.df))
+            c_raw, c, z_pow = (quantile_t(1 - alpha / 2, e.df), quantile_t(1 - alpha / (2 * m), e.df),
+                               quantile_t(power, e.df))
         se = e.se if np.isfinite(e.se) else float("nan")
         out.append({"ci_low": e.diff - c * se, "ci_high": e.diff + c * se, "ci_low_raw": e.diff - c_raw * se,
                     "ci_high_raw": e.diff + c_raw * se, "crit": c, "crit_raw": c_raw, "mde": (c + z_pow) * se})
@@ -435,78 +369,6 @@ def outcome(ci_low: float, ci_high: float, margin: float | None) -> str:
     if margin is not None and -margin <= ci_low and ci_high <= margin:
         return "equivalent"
     return "not_resolved"
-
-
-def prompts_needed(n_test: int, mde: float, delta: float) -> int:
-    """Test prompts that would give minimum detectable difference ``delta``, by the square-root law from the run's
-    own ``mde`` at ``n_test`` test prompts: n' = ceil(n_test (mde / delta)^2)."""
-    if not delta > 0 or not np.isfinite(mde) or n_test < 1:
-        raise ValueError("prompts_needed: delta must be > 0, mde finite and n_test >= 1")
-    return int(np.ceil(n_test * (mde / delta) ** 2))
-
-
-def seeds_needed(sd_seed: float, delta: float, family_size: int = 1, level: float = 0.95, power: float = 0.8,
-                 max_seeds: int = 1000) -> int | None:
-    """The fewest seeds k >= 2 whose t inference detects ``delta``: (t_{k-1, 1 - alpha/(2m)} + t_{k-1, power})
-    sd_seed / sqrt(k) <= delta, with sd_seed the standard deviation of the per-seed differences; None past
-    ``max_seeds``."""
-    if not delta > 0 or not np.isfinite(sd_seed):
-        raise ValueError("seeds_needed: delta must be > 0 and sd_seed finite")
-    alpha = 1 - level
-    for k in range(2, max_seeds + 1):
-        if (_quantile_t(1 - alpha / (2 * family_size), k - 1) + _quantile_t(power, k - 1)) * sd_seed / np.sqrt(k) <= delta:
-            return k
-    return None
-
-
-def null_simulation(n_seeds: int, method: str, reps: int = 400, n_prompts: int = 120, n_checkpoints: int = 4,
-                    seed_sd: float = 0.04, run_sd: float = 0.02, n_boot: int = 400, seed: int = 0,
-                    level: float = 0.95) -> float:
-    """Family-wise false-resolution rate of two identical methods: the share of ``reps`` replications in which any
-    verdict of the family (each KL budget of (0.5, 1, 2, 4) and any KL: m = 5 correlated verdicts) is resolved
-    (a_ahead or b_ahead). Per seed s, prompt p, method m, checkpoint c:
-    gold = 0.5 + u_s + v_p + r_{m,s} + e_{m,c,p} with u_s ~ N(0, seed_sd^2) (seeds differ in level, shared by both
-    methods), v_p ~ N(0, 0.15^2) (prompt difficulty), r_{m,s} ~ N(0, run_sd^2) (each method's run on seed s is
-    luckier or not: heterogeneous seeds; 0 with one seed, where the claim is conditional on the runs),
-    e ~ N(0, 0.2^2 / 4) (four samples of noise 0.2); KL of checkpoint c is c + N(0, 0.5^2) per prompt, and the
-    checkpoints' true gold rises by 0.01 per checkpoint for both. ``method``: "old" (``paired_bootstrap`` per
-    verdict, 95% each, seeds resampled) or "new" (``comparison_draws`` + ``combine_seeds`` + ``family_intervals``).
-    """
-    if method not in ("old", "new"):
-        raise ValueError(f"method must be 'old' or 'new', got {method!r}")
-    rng = np.random.default_rng(seed)
-    prompts = tuple(f"what is {i} + {i % 9} * 2 ?" for i in range(n_prompts))
-    budgets: tuple[float | None, ...] = (0.5, 1.0, 2.0, 4.0, None)
-    settings = tuple(f"c{c}" for c in range(n_checkpoints))
-    false = 0
-    for r in range(reps):
-        a_s, b_s = [], []
-        v = rng.normal(0, 0.15, n_prompts)
-        for _ in range(n_seeds):
-            u = rng.normal(0, seed_sd)
-            kl = np.arange(n_checkpoints)[:, None] + rng.normal(0, 0.5, (n_checkpoints, n_prompts))
-            trend = 0.01 * np.arange(n_checkpoints)[:, None]
-            tabs = []
-            for name in ("a", "b"):
-                run = rng.normal(0, run_sd) if n_seeds > 1 else 0.0
-                g = 0.5 + u + v[None, :] + run + trend + rng.normal(0, 0.1, (n_checkpoints, n_prompts))
-                tabs.append(Checkpoints(name, settings, prompts, g, np.abs(kl)))
-            a_s.append(tabs[0])
-            b_s.append(tabs[1])
-        if method == "old":
-            vs = [paired_bootstrap(a_s, b_s, kb, n_boot=n_boot, seed=r, level=level) for kb in budgets]
-            hit = any(x is not None and x["resolved"] for x in vs)
-        else:
-            samplers = [Resampler(prompts, n_boot, r * 1000 + s) for s in range(n_seeds)]
-            ests = []
-            for kb in budgets:
-                per = [comparison_draws(a, b, kb, samplers[s]) for s, (a, b) in enumerate(zip(a_s, b_s))]
-                if all(p is not None for p in per):
-                    ests.append(combine_seeds(per, "t"))  # type: ignore[arg-type]
-            ivs = family_intervals(ests, level)
-            hit = any(outcome(iv["ci_low"], iv["ci_high"], None) != "not_resolved" for iv in ivs)
-        false += bool(hit)
-    return false / reps
 
 
 def verdict_text(v: dict[str, Any]) -> str:

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from pipeline.stats import (Checkpoints, choose_and_report, paired_bootstrap, per_prompt_rows, prompt_unit,
-                            select_checkpoints, split_prompts, verdict_text)
+from pipeline.power import paired_bootstrap
+from pipeline.stats import (Checkpoints, choose_and_report, per_prompt_rows, prompt_unit, select_checkpoints,
+                            split_prompts, verdict_text)
 
 PROMPTS = tuple(f"what is {i} + {i % 7} ?" for i in range(200))
 
