@@ -105,7 +105,8 @@ class MCEResult:
     gaps: list[float] = field(default_factory=list)  # occupancy L1 gap per accepted step
     feature_gap: float = 0.0  # |mu_E - mu_theta|_1 in expected (discounted) counts
     nll: float = 0.0  # negative log-likelihood of the expert, per episode
-    converged: bool = False  # max |gradient| < gtol
+    converged: bool = False  # stop_reason is "tolerance" or "stagnated"
+    stop_reason: str = "max_iter"  # "tolerance", "stagnated", "line_search" or "max_iter"
 
 
 @dataclass
@@ -119,12 +120,12 @@ class _Fit:
 
 def _soft_fit(
     *, mdp: MDP, features: np.ndarray, mu_E: np.ndarray, theta: np.ndarray,
-    horizon: int | None, backup: Backup, V0: np.ndarray | None,
+    horizon: int | None, backup: Backup, V0: np.ndarray | None, vi_tol: float = 1e-10,
 ) -> _Fit:
     """NLL ``mu0^T V_theta - theta^T mu_E`` and its gradient ``mu_theta - mu_E``."""
     m = mdp.with_reward(state_reward(mdp=mdp, r=features @ theta))
     if horizon is None:
-        Q, V, pi = soft_value_iteration(mdp=m, V0=V0, backup=backup, on_fail="raise")
+        Q, V, pi = soft_value_iteration(mdp=m, V0=V0, backup=backup, tol=vi_tol, on_fail="raise")
         V_start, V_warm = V, V
         P_model = mdp.P if backup == "mce" else tilted_dynamics(mdp=m, Q=Q, V_next=V)
         d_model, _ = occupancy(mdp=dataclasses.replace(mdp, P=P_model), policy=pi)
@@ -152,20 +153,27 @@ def mce_irl(
     iters: int = 200,
     gtol: float = 3e-8,
     memory: int = 10,
+    vi_tol: float = 1e-10,
+    window: int = 10,
 ) -> MCEResult:
     """Maximum causal entropy IRL (Ziebart, Bagnell & Dey 2010) for a state reward ``phi theta``.
 
     The learner is the soft-optimal policy of :func:`soft_value_iteration` (discounted,
-    ``horizon=None``) or :func:`soft_value_iteration_fh` (``T = horizon`` actions).  The
-    expert's discounted log-likelihood ``sum_{s,a} rho_E(s,a) log pi_theta(a|s)`` equals
-    ``theta^T mu_E - mu0^T V_theta`` (telescoping), concave, with gradient
+    ``horizon=None``, to ``vi_tol``) or :func:`soft_value_iteration_fh` (``T = horizon``
+    actions).  The expert's discounted log-likelihood ``sum_{s,a} rho_E(s,a) log pi_theta(a|s)``
+    equals ``theta^T mu_E - mu0^T V_theta`` (telescoping), concave, with gradient
     ``mu_E - mu_theta``, ``mu = sum_s d(s) phi(s)`` and ``d`` the :func:`state_visits` of
     each side (terminal arrivals counted on both).  No ``(1 - gamma)`` factor: any
     ``gamma`` in [0, 1] works.  Minimised by L-BFGS (Nocedal 1980) with a backtracking
-    line search that also backs off where soft VI diverges (``gamma = 1``).  Converged means
-    ``max |gradient| < gtol``; soft VI stops at value changes of 1e-10, which bounds how exact the
-    gradient is, and a ``gtol`` of 1e-9 sat under that floor on one machine (200 iterations crawling
-    at 1e-8 on rounding), hence 3e-8.
+    line search that also backs off where soft VI diverges (``gamma = 1``).
+
+    The NLL is only as exact as soft VI (``eps_f = vi_tol`` plus rounding), so the Armijo test
+    is relaxed by ``2 eps_f`` (Berahas, Byrd & Nocedal 2019).  Stops (``stop_reason``):
+    ``"tolerance"``, ``max |gradient| < gtol``; ``"stagnated"``, at the accuracy floor:
+    ``max |gradient|`` has not improved by 1% in ``window`` steps while the step's predicted
+    decrease ``-grad^T step`` is below ``1e3 eps_f`` (the gradient is only as exact as soft VI,
+    the expert's included, so a residual no reward removes remains); ``"line_search"``, no step
+    accepted; ``"max_iter"``.  ``converged`` is true for the first two.
 
     ``backup="maxent2008"`` fits Ziebart et al. (2008), ``P(xi) ~ exp(theta^T f_xi) prod P``,
     by exact maximum likelihood: ``mu_theta`` is then taken in the tilted dynamics
@@ -182,8 +190,8 @@ def mce_irl(
 
     def fit(th: np.ndarray) -> _Fit | None:
         try:
-            return _soft_fit(mdp=mdp, features=features, mu_E=mu_E, theta=th,
-                             horizon=horizon, backup=backup, V0=V)
+            return _soft_fit(mdp=mdp, features=features, mu_E=mu_E, theta=th, horizon=horizon,
+                             backup=backup, V0=V, vi_tol=vi_tol)
         except SoftVIConvergenceError:
             return None
 
@@ -195,8 +203,11 @@ def mce_irl(
     gaps = [occupancy_gap(rho_a=cur.rho, rho_b=expert_rho)]
     s_hist: list[np.ndarray] = []
     y_hist: list[np.ndarray] = []
+    best = [float(np.max(np.abs(cur.grad)))]  # best max |gradient| so far, per step
+    reason = "max_iter"
     for _ in range(iters):
         if np.max(np.abs(cur.grad)) < gtol:
+            reason = "tolerance"
             break
         step = -_two_loop(grad=cur.grad, s_hist=s_hist, y_hist=y_hist)
         if not s_hist:
@@ -206,13 +217,19 @@ def mce_irl(
             s_hist.clear()
             y_hist.clear()
             step, slope = -cur.grad, -float(cur.grad @ cur.grad)
+        eps_f = _nll_accuracy(fit=cur, theta=theta, mu_E=mu_E, horizon=horizon, vi_tol=vi_tol)
+        stuck = len(best) > window and best[-1] > 0.99 * best[-1 - window]
+        if stuck and -slope < 1e3 * eps_f:  # at the floor: the NLL is within 1e3 eps_f of its optimum
+            reason = "stagnated"
+            break
         t, new = 1.0, None
-        for _ in range(40):  # Armijo backtracking; divergent soft VI counts as failure
+        for _ in range(40):  # relaxed Armijo backtracking; divergent soft VI counts as failure
             new = fit(theta + t * step)
-            if new is not None and new.nll <= cur.nll + 1e-4 * t * slope:
+            if new is not None and new.nll <= cur.nll + 1e-4 * t * slope + 2 * eps_f:
                 break
             t, new = t / 2, None
         if new is None:
+            reason = "line_search"
             break
         s, y = t * step, new.grad - cur.grad
         if s @ y > 1e-12:  # keep the curvature pair (the last ``memory`` of them)
@@ -220,9 +237,19 @@ def mce_irl(
             y_hist[:] = [*y_hist, y][-memory:]
         theta, cur, V = theta + s, new, new.V
         gaps.append(occupancy_gap(rho_a=cur.rho, rho_b=expert_rho))
+        best.append(min(best[-1], float(np.max(np.abs(cur.grad)))))
     return MCEResult(theta=theta, policy=cur.policy, gaps=gaps,
                      feature_gap=float(np.abs(cur.grad).sum()), nll=cur.nll,
-                     converged=bool(np.max(np.abs(cur.grad)) < gtol))
+                     converged=reason in ("tolerance", "stagnated"), stop_reason=reason)
+
+
+def _nll_accuracy(
+    *, fit: _Fit, theta: np.ndarray, mu_E: np.ndarray, horizon: int | None, vi_tol: float
+) -> float:
+    """Absolute accuracy ``eps_f`` of the NLL: soft VI's tolerance plus summation rounding."""
+    scale = 1.0 + abs(fit.nll + float(theta @ mu_E)) + abs(float(theta @ mu_E))
+    rounding = 4 * np.finfo(float).eps * (horizon or 10) * scale
+    return (vi_tol if horizon is None else 0.0) + rounding
 
 
 def _two_loop(

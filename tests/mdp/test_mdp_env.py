@@ -35,18 +35,22 @@ def test_random_mdp_env_passes_checker():
 def test_model_arrays_via_unwrapped_have_peer_shapes(grid):
     env = TimeLimit(TabularEnv(grid.mdp), max_episode_steps=50)
     u, n = env.unwrapped, grid.mdp.n_states
-    assert u.transition_matrix is grid.mdp.P and u.transition_matrix.shape == (n, 4, n)
-    assert u.reward_matrix.shape == (n,)  # the state reward peers read
-    assert u.reward_matrix[grid.index[(2, 2)]] == pytest.approx(1 / 0.9)  # paid on arrival
+    m = n + 1  # the goal is terminal: the view adds its absorbing state
+    assert u.transition_matrix.shape == (m, 4, m)
+    assert np.array_equal(u.transition_matrix[:n, :, :n][~grid.mdp.terminal], grid.mdp.P[~grid.mdp.terminal])
+    assert u.reward_matrix.shape == (m,)  # the state reward peers read
+    goal = grid.index[(2, 2)]
+    assert u.reward_matrix[goal] == pytest.approx(1 / 0.9 - np.log(4))  # arrival, less the entropy
+    assert u.reward_matrix[n] == pytest.approx(-np.log(4))
     assert np.allclose(u.reward_matrix_sa, (grid.mdp.P * grid.mdp.R).sum(axis=2))
     assert u.reward_matrix_sa.shape == (n, 4) and u.reward_matrix_sas.shape == (n, 4, n)
-    assert u.initial_state_dist.shape == (n,)
-    assert np.array_equal(u.initial_state_dist, grid.mdp.init)
+    assert u.initial_state_dist.shape == (m,)
+    assert np.array_equal(u.initial_state_dist[:n], grid.mdp.init)
     assert u.horizon == 30
-    assert u.observation_matrix.shape == (n, n) and np.array_equal(u.observation_matrix, np.eye(n))
-    assert u.feature_matrix.shape == (n, n)
-    assert (u.state_dim, u.n_states, u.obs_dim, u.action_dim, u.n_actions) == (n, n, n, 4, 4)
-    assert u.state_space.n == n and u.terminal.shape == (n,)
+    assert u.observation_matrix.shape == (m, m) and np.array_equal(u.observation_matrix, np.eye(m))
+    assert u.feature_matrix.shape == (m, m)
+    assert (u.state_dim, u.n_states, u.obs_dim, u.action_dim, u.n_actions) == (m, m, m, 4, 4)
+    assert u.state_space.n == m and u.terminal_mask.shape == (n,) and u.terminal(0, 30)
     assert env.observation_space.n == grid.mdp.n_states and env.action_space.n == 4
 
 

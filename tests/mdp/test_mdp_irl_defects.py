@@ -89,3 +89,25 @@ def test_soft_vi_warns_or_raises_when_values_diverge():
         soft_value_iteration(mdp=m, on_fail="raise")
     with pytest.raises(SoftVIConvergenceError, match="theta0"):
         irl.mce_irl(mdp=mdp, features=phi, expert_rho=np.zeros((mdp.n_states, 4)))
+
+
+def _small_world():
+    """Issue 34 item 8: a 15-state (3x5) grid at gamma = 1 whose fit used to crawl 200 steps."""
+    grid = make_grid(("S....", ".~~..", "....G"), gamma=1.0, terminal_kinds="G")
+    phi = irl.kind_features(grid=grid)
+    pi_E = irl.soft_expert(mdp=grid.mdp, features=phi, theta=THETA)
+    _, rho_E = occupancy(mdp=grid.mdp, policy=pi_E)
+    return grid.mdp, phi, rho_E
+
+
+def test_mce_irl_stops_at_soft_vi_accuracy():
+    mdp, phi, rho_E = _small_world()
+    res = irl.mce_irl(mdp=mdp, features=phi, expert_rho=rho_E, theta0=np.full(3, -2.0))
+    assert res.converged and res.stop_reason == "tolerance" and len(res.gaps) - 1 <= 30
+    assert res.gaps[-1] < 1e-8
+    # Below the floor no gradient tolerance is reachable: it stops as stagnated, not at iters.
+    res = irl.mce_irl(mdp=mdp, features=phi, expert_rho=rho_E, theta0=np.full(3, -2.0), gtol=0.0)
+    assert res.converged and res.stop_reason == "stagnated" and len(res.gaps) - 1 < 100
+    assert res.gaps[-1] < 1e-9
+    res = irl.mce_irl(mdp=mdp, features=phi, expert_rho=rho_E, theta0=np.full(3, -2.0), iters=2)
+    assert not res.converged and res.stop_reason == "max_iter"
