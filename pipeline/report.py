@@ -12,6 +12,7 @@ from pipeline.config import from_dict
 from pipeline.figures import plot_frontier
 from pipeline.registry import POLICY_STAGES
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
+from pipeline.report_html import write_report_html
 from pipeline.report_verdicts import fmt, verdict_lines
 from pipeline.stats import (EVAL_PROMPTS_FILE, Checkpoints, Resampler, VerdictConfig, choose_and_report, combine_seeds,
                             comparison_draws, family_intervals, outcome, parse_comparison, split_prompts)
@@ -361,4 +362,5 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[st
             lines += ["", note + body.replace("# ", "## ", 1)]
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
+    write_report_html(out, points, sub_root)  # DIR/report.html: the same report as one self-contained page
     return path
