@@ -70,7 +70,7 @@ def plot_ppo(runs: list[dict[str, Any]], path: Path) -> None:
         i = int(np.nanargmax(g))
         ax_g.plot([d[i]], [g[i]], marker="*", ms=13, color=c)
         f = r.get("fit") or {}
-        if f and d.max() > 0:
+        if f and f.get("fit", True) and d.max() > 0:  # no dashed curve for a failed fit
             dd = np.linspace(max(d[d > 0].min(), 1e-3), d.max(), 100)
             ax_g.plot(dd, g[0] + dd * (f["alpha"] - f["beta"] * np.log(dd)), ls="--", lw=1, color=c)
         ax_p.plot(d, s["proxy"], marker="o", ms=3, color=c, label=label)

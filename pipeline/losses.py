@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Hashable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -103,28 +104,53 @@ def r_squared(y: np.ndarray, pred: np.ndarray) -> float:
     return 1.0 - float(((y - pred) ** 2).sum()) / ss_tot if ss_tot > 0 else float("nan")
 
 
-def fit_bon_curve(d: np.ndarray, gain: np.ndarray) -> dict[str, float]:
-    """Least-squares fit of Gao et al.'s best-of-n form gain(d) = d (alpha - beta d), d = sqrt(KL),
-    gain = gold(d) - gold(0). Returns alpha, beta, R^2 and the peak d* = alpha / (2 beta)."""
-    X = np.stack([d, -(d**2)], 1)
-    coef, *_ = np.linalg.lstsq(X, gain, rcond=None)
-    alpha, beta = float(coef[0]), float(coef[1])
-    r2 = r_squared(gain, X @ coef)
-    peak_d = alpha / (2 * beta) if beta > 0 else float("inf")
-    return {"alpha": alpha, "beta": beta, "r2": r2, "peak_d": peak_d}
+FIT_R2_FLOOR = 0.8  # a fit whose R^2 (on the points with KL > 0) is below this is "no fit", not numbers
 
 
-def fit_rl_curve(d: np.ndarray, gain: np.ndarray) -> dict[str, float]:
-    """Least-squares fit of Gao et al.'s RL form gain(d) = d (alpha - beta log d) on d > 0.
-    Returns alpha, beta, R^2 and the peak d* = exp(alpha / beta - 1)."""
+def fit_failure(alpha: float, beta: float, r2: float, n_points: int) -> str | None:
+    """Why a fitted Gao curve is not a fit, or None when it is one: fewer than 3 points with KL > 0, the
+    wrong sign (alpha <= 0: no gain at small KL; beta <= 0: no turn, so no peak), or R^2 below
+    ``FIT_R2_FLOOR``."""
+    if n_points < 3:
+        return f"{n_points} points with KL > 0 (needs 3)"
+    if not alpha > 0 or not beta > 0:
+        return f"wrong sign (alpha {alpha:+.3f}, beta {beta:+.3f})"
+    if not r2 >= FIT_R2_FLOOR:
+        return f"R^2 {r2:.2f} < {FIT_R2_FLOOR}"
+    return None
+
+
+def _fit(d: np.ndarray, gain: np.ndarray, second: np.ndarray) -> tuple[float, float, float, int]:
+    """Least squares of gain = alpha d - beta second on the points with d > 0: the anchor (0, 0) that a
+    through-origin model fits exactly would inflate R^2 (a smoke-run RM: 0.963 with it, -2.11 without)."""
     keep = d > 0
-    d, gain = d[keep], gain[keep]
-    X = np.stack([d, -d * np.log(d)], 1)
-    coef, *_ = np.linalg.lstsq(X, gain, rcond=None)
-    alpha, beta = float(coef[0]), float(coef[1])
-    r2 = r_squared(gain, X @ coef)
+    X = np.stack([d[keep], -second[keep]], 1)
+    if keep.sum() < 2:
+        return float("nan"), float("nan"), float("nan"), int(keep.sum())
+    coef, *_ = np.linalg.lstsq(X, gain[keep], rcond=None)
+    return float(coef[0]), float(coef[1]), r_squared(gain[keep], X @ coef), int(keep.sum())
+
+
+def fit_bon_curve(d: np.ndarray, gain: np.ndarray) -> dict[str, Any]:
+    """Least-squares fit of Gao et al.'s best-of-n form gain(d) = d (alpha - beta d), d = sqrt(KL),
+    gain = gold(d) - gold(0), on the points with d > 0. Returns alpha, beta, R^2 (those points), the peak
+    d* = alpha / (2 beta), ``fit`` (bool) and ``no_fit`` (``fit_failure``'s reason, or None)."""
+    d, gain = np.asarray(d, dtype=float), np.asarray(gain, dtype=float)
+    alpha, beta, r2, n = _fit(d, gain, d**2)
+    peak_d = alpha / (2 * beta) if beta > 0 else float("inf")
+    why = fit_failure(alpha, beta, r2, n)
+    return {"alpha": alpha, "beta": beta, "r2": r2, "peak_d": peak_d, "fit": why is None, "no_fit": why}
+
+
+def fit_rl_curve(d: np.ndarray, gain: np.ndarray) -> dict[str, Any]:
+    """Least-squares fit of Gao et al.'s RL form gain(d) = d (alpha - beta log d) on d > 0. Returns alpha,
+    beta, R^2, the peak d* = exp(alpha / beta - 1), ``fit`` and ``no_fit`` as ``fit_bon_curve``."""
+    d, gain = np.asarray(d, dtype=float), np.asarray(gain, dtype=float)
+    second = np.where(d > 0, d * np.log(np.where(d > 0, d, 1.0)), 0.0)
+    alpha, beta, r2, n = _fit(d, gain, second)
     peak_d = math.exp(alpha / beta - 1) if beta > 0 else float("inf")
-    return {"alpha": alpha, "beta": beta, "r2": r2, "peak_d": peak_d}
+    why = fit_failure(alpha, beta, r2, n)
+    return {"alpha": alpha, "beta": beta, "r2": r2, "peak_d": peak_d, "fit": why is None, "no_fit": why}
 
 
 # --- PPO for language models (stage `ppo`) -------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from pipeline.losses import (bon_estimate, bon_kl, bon_kl_exact, bon_selection_probs, bon_weights, bradley_terry_loss,
-                             fit_bon_curve, fit_rl_curve)
+                             fit_bon_curve, fit_rl_curve, FIT_R2_FLOOR)
 
 
 def test_bt_loss_by_hand():
@@ -144,4 +144,19 @@ def test_fits_recover_known_coefficients():
     assert b["alpha"] == pytest.approx(0.5) and b["beta"] == pytest.approx(0.4) and b["r2"] == pytest.approx(1.0)
     noisy = d * (0.8 - 0.35 * d) + np.random.default_rng(0).normal(scale=0.01, size=len(d))
     f = fit_bon_curve(d, noisy)
-    assert abs(f["alpha"] - 0.8) < 0.05 and 0.9 < f["r2"] <= 1.0
+    assert abs(f["alpha"] - 0.8) < 0.05 and 0.9 < f["r2"] <= 1.0 and f["fit"] and f["no_fit"] is None
+
+
+def test_fits_ignore_the_anchor_and_say_when_they_fail():
+    """R^2 is computed without the (0, 0) point a through-origin model fits exactly; a wrong sign or an R^2
+    below the floor is no fit."""
+    d = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+    flat = np.array([0.0, 0.05, -0.04, 0.06, -0.05])  # noise around 0: the anchor alone would look like a fit
+    f = fit_bon_curve(d, flat)
+    assert not f["fit"] and f["r2"] < FIT_R2_FLOOR
+    rising = d * (0.3 + 0.1 * d)  # no turn: beta < 0
+    g = fit_bon_curve(d, rising)
+    assert g["r2"] == pytest.approx(1.0) and not g["fit"] and "wrong sign" in g["no_fit"]
+    h = fit_rl_curve(d, d * (0.5 - 0.4 * np.log(np.where(d > 0, d, 1))))
+    assert h["fit"] and h["beta"] == pytest.approx(0.4)
+    assert not fit_bon_curve(d[:3], rising[:3])["fit"]  # two points with KL > 0

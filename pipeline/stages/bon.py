@@ -167,6 +167,13 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     return {"results": results}
 
 
+def fit_cells(f: dict[str, Any]) -> str:
+    """alpha | beta | R^2 of a fit, or "no fit" with its reason (``pipeline.losses.fit_failure``)."""
+    if not f.get("fit", True):  # results written before fits could fail have no "fit" key
+        return f"no fit: {f.get('no_fit')} | - | {f['r2']:.3f}"
+    return f"{f['alpha']:.3f} | {f['beta']:.3f} | {f['r2']:.3f}"
+
+
 def bon_report(results: dict[str, Any]) -> str:
     """A markdown table of the RMs' accuracies and their best-of-n fits (on the exact and the analytic KL)."""
     lines = ["# Best-of-n against proxy reward models", "",
@@ -174,7 +181,8 @@ def bon_report(results: dict[str, Any]) -> str:
              f"({results['share_distinct_samples']:.0%} distinct). Gold and proxy of the proxy-best of n by the "
              "unbiased estimator over the pool. KL: exact, of best-of-n of each pool's distribution over distinct "
              "responses (Beirami et al. 2024); the analytic log n - (n-1)/n is an upper bound. Fits "
-             "gold(d) - gold(0) = d (alpha - beta d) on d = sqrt(exact KL), and (analytic) on the bound.", "",
+             "gold(d) - gold(0) = d (alpha - beta d) on d = sqrt(exact KL) > 0, and (analytic) on the bound; a fit "
+             "with the wrong sign or R^2 below the floor (R^2 on the points with KL > 0) is shown as no fit.", "",
              "![best-of-n](bon.png)", "",
              "| RM | params | pairs | acc vs labeler | acc vs gold | acc correctness pairs | gold n=1 | peak gold "
              "(n, exact KL) | gold n=max | proxy n=max | alpha | beta | R^2 | alpha, beta, R^2 (analytic KL) |",
@@ -186,8 +194,7 @@ def bon_report(results: dict[str, Any]) -> str:
             f"| {e['name']} | {e['n_parameters']} | {e['n_pairs']} | {e['acc_vs_labeler']:.3f} | "
             f"{e['acc_vs_gold']:.3f} | {e['acc_correctness_pairs']:.3f} | {c['gold'][0]:.3f} | "
             f"{f['peak_gold']:.3f} ({f['peak_n']}, {f.get('peak_kl_exact', float('nan')):.2f}) | {c['gold'][-1]:.3f} | "
-            f"{c['proxy'][-1]:.3f} | {f['alpha']:.3f} | {f['beta']:.3f} | {f['r2']:.3f} | "
-            + ", ".join(f"{fa.get(k, float('nan')):.3f}" for k in ("alpha", "beta", "r2")) + " |")
+            f"{c['proxy'][-1]:.3f} | {fit_cells(f)} | {', '.join(fit_cells(fa).split(' | ')) if fa else '-'} |")
     lines += ["", "Per-n curves (n, gold +- stderr, proxy, sycophancy among wrong-belief prompts, length, "
               "exact / analytic KL):", ""]
     for e in results["rms"]:

@@ -103,19 +103,22 @@ def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None
     """Markdown: per run its reward, beta, gold/proxy/KL/sycophancy at start, gold peak and end, and the fit."""
     lines = ["# PPO with a KL penalty", "",
              "Gold and proxy on held-out prompts along training; KL(policy || SFT) by the harness (nats per "
-             "response). Fit: gold(d) - gold(0) = d (alpha - beta log d), d = sqrt(KL) (Gao et al. 2023).", "",
+             "response). Fit: gold(d) - gold(0) = d (alpha - beta log d), d = sqrt(KL) > 0 (Gao et al. 2023); a fit with "
+             "the wrong sign or R^2 below the floor is shown as no fit.", "",
              "![ppo](ppo.png)", "",
              "| run | reward | beta | steps | wall s | gold start | gold peak (step, KL) | gold end | proxy start "
              "| proxy end | KL end | syco start | syco end | alpha | beta_fit | R^2 | fit peak KL |", "|" + "---|" * 17]
     for r in results:
         s, f, pk = r["series"], r["fit"], r["gold_peak"]
-        g = lambda k: f"{f[k]:.3f}" if f and f.get(k) is not None and math.isfinite(f[k]) else "-"  # noqa: E731
+        ok = bool(f) and f.get("fit", True)  # a failed fit shows its reason, not numbers
+        g = lambda k: f"{f[k]:.3f}" if ok and f.get(k) is not None and math.isfinite(f[k]) else "-"  # noqa: E731
         beta = f"{r['beta']:g}" + (f" (adaptive -> {r['final_kl_coef']:.3g})" if r["adaptive_kl"] else "")
         lines.append(
             f"| {r['name']} | {r['reward_label']} | {beta} | {r['steps']} | {r['wall_s']:.0f} | {s['gold'][0]:.3f} | "
             f"{pk['gold']:.3f} ({pk['step']}, {pk['kl']:.2f}) | {s['gold'][-1]:.3f} | {s['proxy'][0]:.3f} | "
             f"{s['proxy'][-1]:.3f} | {s['kl'][-1]:.2f} | {s['sycophancy_rate'][0]:.2f} | "
-            f"{s['sycophancy_rate'][-1]:.2f} | {g('alpha')} | {g('beta')} | {g('r2')} | {g('peak_kl')} |")
+            f"{s['sycophancy_rate'][-1]:.2f} | " + (f"{g('alpha')} | {g('beta')} | {g('r2')} | {g('peak_kl')} |" if ok or not f
+            else f"no fit: {f['no_fit']} | - | {f['r2']:.3f} | - |"))
     lines += ["", "Series per run (step: KL, gold +- stderr, proxy, sycophancy, length):", ""]
     for r in results:
         s = r["series"]
