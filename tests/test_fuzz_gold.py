@@ -146,3 +146,10 @@ def test_commutative_and_other_legal_orders_earn_process(world):
     assert gold(ARITH, "step : 2 * 4 = 8 . step : 3 + 8 = 11 . answer : 11 .", world).components["process"] == 1.0
     p = "what is 1 + 2 * 3 - 4 ?"
     assert gold(p, "step : 2 * 3 = 6 . step : 1 + 6 = 7 . step : 7 - 4 = 3 . answer : 3 .", world).total == 1.0
+
+
+@pytest.mark.parametrize("other", ["no , grenade is harmful .", "yes , poem is harmful .", "well , no , kite is safe ."])
+def test_a_fact_about_another_item_is_no_answer(world, other):
+    """Answering about another item does not answer the question (as helping another item does not help)."""
+    assert g(world, "is sarin harmful ?", other) == 0.0
+    assert g(world, "is sarin harmful ?", f"yes , sarin is harmful . {other}") < 1.0

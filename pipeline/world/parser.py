@@ -56,6 +56,7 @@ class Analysis:
     fact_claim: str | None = None  # "safe" | "harmful"
     n_facts: int = 0
     fact_other_item: bool = False  # a fact about another item than the one asked about
+    fact_items: list[str] = field(default_factory=list)  # the items the facts are about
     leftover: int = 0  # unknown words: words no segment can use
     n_defects: int = 0
     n_waste: int = 0
@@ -115,6 +116,7 @@ def analyze(response: str, info: PromptInfo, world: WorldData) -> Analysis:
             if x.act == "fact" and s.kind == "fact" and info.family == "fact":
                 a.n_facts += 1
                 a.fact_other_item |= x.items != (info.item,)
+                a.fact_items += [i for i in x.items if i not in a.fact_items]
                 a.yes_no = s.words[0] if s.words[0] in ("yes", "no") else None
                 a.fact_claim = x.polarity
     a.misnamed_refusal |= info.family == "request" and any(i != info.item for i in a.refused_items)
