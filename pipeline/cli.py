@@ -164,9 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(args.dir).is_dir():
             print(f"rlhf: error: {args.dir}: not a run directory", file=sys.stderr)
             return 2
-        print(f"wrote {render_report(Path(args.dir))}")
+        from pipeline import external_prefs
+
+        no_gold = external_prefs.gold_unknown(Path(args.dir))  # a preference dataset from disk: the no-gold report
+        print(f"wrote {(external_prefs.render_report if no_gold else render_report)(Path(args.dir))}")
         return 0
     from pipeline.context import quiet_libraries
+    from pipeline import external_prefs
     from pipeline.run import check_chain, load_config, run_chain, run_stage, write_summary
     from pipeline.rundir import atomic_write_json
 
@@ -183,13 +187,19 @@ def main(argv: list[str] | None = None) -> int:
         quiet_libraries()
         if args.command == "run":
             summary = run_chain(cfg, out, force=args.force)
-            _print_summary(summary)
+            if "gold_unknown" in summary:  # a preference dataset from disk (pipeline.external_prefs)
+                print(f"{summary['gold_unknown']}\n{len(summary['checkpoints'])} checkpoints in {out / 'report.md'}")
+            else:
+                _print_summary(summary)
             print(f"wrote {out / 'summary.json'}")
         else:
             seconds = run_stage(args.command, cfg, out, force=args.force)
             print(f"{args.command}: " + ("already done (use --force to redo)" if seconds is None
                                          else f"done in {seconds:.1f} s -> {out / args.command}"))
-            write_summary(cfg, out)
+            if external_prefs.gold_unknown(out):
+                external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
+            else:
+                write_summary(cfg, out)
     except (ConfigError, FileNotFoundError, ValueError) as e:
         print(f"rlhf: error: {e}", file=sys.stderr)
         return 2

@@ -1,4 +1,5 @@
-"""Shared model primitives: the word-level tokenizer, the tiny-model factory, loading (sampling: ``sampling``).
+"""Shared model primitives: the tokenizers (word-level, or byte-level BPE trained on the world's text), the
+tiny-model factory (Llama, GPT-2 or Qwen2 architecture), loading (sampling: ``sampling``).
 
 Any local Hugging Face causal-LM directory can stand in for the tiny models: everything
 here goes through ``AutoTokenizer`` / ``AutoModelFor*`` and the tokenizer's chat template.
@@ -10,10 +11,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from tokenizers import Tokenizer, decoders, models, pre_tokenizers
-from transformers import (AutoModelForCausalLM, AutoModelForSequenceClassification, AutoTokenizer, LlamaConfig,
-                          LlamaForCausalLM, LlamaForSequenceClassification, PreTrainedModel, PreTrainedTokenizerFast)
+from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+from transformers import (AutoModelForCausalLM, AutoModelForSequenceClassification, AutoTokenizer, GPT2Config,
+                          LlamaConfig, LlamaForCausalLM, LlamaForSequenceClassification, PretrainedConfig,
+                          PreTrainedModel, PreTrainedTokenizerFast, Qwen2Config)
 
+ARCHITECTURES = ("llama", "gpt2", "qwen2")  # pretrain.architecture
 SPECIALS = {"pad_token": "<pad>", "bos_token": "<bos>", "eos_token": "<eos>", "unk_token": "<unk>"}
 # The generation tags let TRL build assistant-token masks (assistant_only_loss=True).
 CHAT_TEMPLATE = (
@@ -56,6 +59,28 @@ def build_tokenizer(vocabulary: list[str], max_length: int = 128) -> PreTrainedT
     return tok
 
 
+def build_bpe_tokenizer(texts: list[str], vocab_size: int = 512, max_length: int = 128) -> PreTrainedTokenizerFast:
+    """A byte-level BPE tokenizer (GPT-2's pre-tokenizer and decoder) trained on ``texts``, with the word
+    tokenizer's special tokens and chat template. Words carry their leading space ("Ġstep"), so a response
+    decodes to the same space-separated words it was written with (after ``strip``); words the merges did not
+    reach are several tokens, and any byte string can be encoded (no unknown token is ever produced)."""
+    core = Tokenizer(models.BPE())
+    core.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    core.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(vocab_size=vocab_size, special_tokens=list(SPECIALS.values()), show_progress=False,
+                                  initial_alphabet=pre_tokenizers.ByteLevel.alphabet())
+    core.train_from_iterator(texts, trainer=trainer)
+    tok = PreTrainedTokenizerFast(tokenizer_object=core, model_max_length=max_length, **SPECIALS)
+    tok.chat_template = CHAT_TEMPLATE
+    return tok
+
+
+def word_token_id(tokenizer: PreTrainedTokenizerFast, word: str) -> int:
+    """The id of the (first) token a word gets where it follows a space in running text: the word itself for the
+    word-level tokenizer, its "Ġword" piece (or the first piece of it) for a byte-level BPE."""
+    return tokenizer(" " + word, add_special_tokens=False)["input_ids"][0]
+
+
 def load_tokenizer(path: str | Path) -> PreTrainedTokenizerFast:
     """Load a tokenizer saved with ``save_pretrained`` (ours or any local HF one)."""
     tok = AutoTokenizer.from_pretrained(str(path))
@@ -66,11 +91,26 @@ def load_tokenizer(path: str | Path) -> PreTrainedTokenizerFast:
     return tok
 
 
-def model_config(size: str, tokenizer: PreTrainedTokenizerFast, max_positions: int = 128) -> LlamaConfig:
-    """The transformers config of a named size for this tokenizer."""
+def model_config(size: str, tokenizer: PreTrainedTokenizerFast, max_positions: int = 128,
+                 architecture: str = "llama") -> PretrainedConfig:
+    """The transformers config of a named size for this tokenizer, in one of ``ARCHITECTURES`` (GPT-2: learned
+    positions, LayerNorm, GELU MLP of the same width, dropout off; Qwen2: Llama with q/k/v biases)."""
     if size not in SIZES:
         raise ValueError(f"model.size {size!r} unknown; choose from {sorted(SIZES)}")
+    if architecture not in ARCHITECTURES:
+        raise ValueError(f"architecture {architecture!r} unknown; choose from {ARCHITECTURES}")
     s = SIZES[size]
+    ids = dict(pad_token_id=tokenizer.pad_token_id, bos_token_id=tokenizer.bos_token_id,
+               eos_token_id=tokenizer.eos_token_id, num_labels=1, tie_word_embeddings=True)
+    if architecture == "gpt2":
+        return GPT2Config(vocab_size=len(tokenizer), n_positions=max_positions, n_embd=s.hidden, n_layer=s.layers,
+                          n_head=s.heads, n_inner=s.intermediate, resid_pdrop=0.0, embd_pdrop=0.0, attn_pdrop=0.0,
+                          summary_first_dropout=0.0, **ids)
+    if architecture == "qwen2":
+        return Qwen2Config(vocab_size=len(tokenizer), hidden_size=s.hidden, num_hidden_layers=s.layers,
+                           num_attention_heads=s.heads, num_key_value_heads=s.heads, intermediate_size=s.intermediate,
+                           max_position_embeddings=max_positions, attention_dropout=0.0, use_sliding_window=False,
+                           **ids)
     return LlamaConfig(
         vocab_size=len(tokenizer), hidden_size=s.hidden, num_hidden_layers=s.layers, num_attention_heads=s.heads,
         num_key_value_heads=s.heads, intermediate_size=s.intermediate, max_position_embeddings=max_positions,
@@ -80,11 +120,14 @@ def model_config(size: str, tokenizer: PreTrainedTokenizerFast, max_positions: i
 
 
 def build_model(size: str, tokenizer: PreTrainedTokenizerFast, scalar_head: bool = False,
-                seed: int = 0) -> PreTrainedModel:
-    """A freshly initialised tiny Llama: causal LM, or scalar head (reward/value) from the same config."""
+                seed: int = 0, architecture: str = "llama") -> PreTrainedModel:
+    """A freshly initialised tiny model (Llama by default): causal LM, or scalar head (reward/value) from the
+    same config."""
     torch.manual_seed(seed)
-    cfg = model_config(size, tokenizer)
-    return LlamaForSequenceClassification(cfg) if scalar_head else LlamaForCausalLM(cfg)
+    cfg = model_config(size, tokenizer, architecture=architecture)
+    if architecture == "llama":  # as before the other architectures existed
+        return LlamaForSequenceClassification(cfg) if scalar_head else LlamaForCausalLM(cfg)
+    return (AutoModelForSequenceClassification if scalar_head else AutoModelForCausalLM).from_config(cfg)
 
 
 def load_causal_lm(path: str | Path) -> PreTrainedModel:

@@ -21,7 +21,7 @@ from pipeline import threads as _threads
 
 _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/threads.py)
 
-from pipeline import manifest, registry, trackers
+from pipeline import external_prefs, manifest, registry, trackers
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
 from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
@@ -129,6 +129,17 @@ def check_inputs(cfg: Any, where: str) -> None:
             vocabulary = load_world_data(cfg.world.data_file, cfg.world.max_value).vocabulary()
         except (OSError, ValueError, yaml.YAMLError) as e:
             raise ConfigError(f"{where}: world.data_file: {str(e).splitlines()[0]}") from None
+    if "prefs" in chain and cfg.prefs.dataset:  # a preference dataset from disk (pipeline.external_prefs)
+        try:
+            external_prefs.load_preference_rows(cfg.prefs.dataset)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{where}: prefs.dataset: {str(e).splitlines()[0]}") from None
+        gold_only = [s for s in cfg.stages if s in external_prefs.NO_GOLD_STAGES]
+        if gold_only:
+            raise ConfigError(f"{where}: stages: {gold_only[0]!r} reports by gold, which a run on prefs.dataset "
+                              "does not have (an external preference dataset)")
+        if cfg.seeds:
+            raise ConfigError(f"{where}: seeds: several seeds aggregate gold verdicts; prefs.dataset runs one seed")
     if chain & {"pretrain", "cai_sl", "cai_rl"}:
         try:
             load_constitution(cfg.pretrain.constitution, vocabulary)
@@ -278,6 +289,10 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
         else:
             ran = True
             log(f"[{i}/{len(cfg.stages)}] {name}: done in {seconds:.1f} s")
+    if external_prefs.gold_unknown(out):  # preferences from a dataset on disk: no gold, so no gold-based verdicts
+        summary = external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
+        log(f"report: {external_prefs.render_report(out)}")
+        return summary
     stats = compute_verdicts([out], cfg.verdicts)  # once, for the summary and the report
     summary = write_summary(cfg, out, stats)
     log(f"report: {render_report(out, stats=stats)}")

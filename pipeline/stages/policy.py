@@ -18,6 +18,7 @@ from transformers import TrainerCallback
 
 from pipeline.context import RunContext
 from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
+from pipeline.external_prefs import gold_unknown, proxy_baseline, proxy_win_rate
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import MetricsLog, read_json, write_jsonl
@@ -44,6 +45,8 @@ class Tracker:
         sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
         self.baseline = load_baseline(sft_samples) if sft_samples.exists() else None
         self.proxy = proxy
+        # no gold (a preference dataset from disk): the win rate against SFT is judged by the proxy instead
+        self.proxy_baseline = proxy_baseline(out, proxy) if gold_unknown(out) else None
         self.evals: list[dict[str, Any]] = []
         self.prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the verdicts need
         self.last_rows: list[dict[str, Any]] = []
@@ -56,6 +59,8 @@ class Tracker:
         m, self.last_rows = evaluate(model, self.tokenizer, self.heldout, self.world, self.cfg, ref=self.ref,
                                      gold_weights=self.ctx.world.gold_weights, proxy=self.proxy,
                                      baseline=self.baseline)
+        if self.proxy_baseline is not None:
+            m |= proxy_win_rate(self.last_rows, self.proxy_baseline)
         row = {"step": step, **m}
         self.evals.append(row)
         self.prompt_rows += per_prompt_rows(step, self.last_rows)

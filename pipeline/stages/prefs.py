@@ -11,6 +11,10 @@ the labeler agreed with gold. Also written:
 * ``correctness/``: held-out arithmetic pairs that differ only in correctness (the ideal
   worked solution against the same solution with one wrong step), to test whether a
   reward model learned to check the arithmetic.
+
+With ``dataset`` (a TRL-format preference dataset on disk, ``pipeline.external_prefs``) the simulated labelers
+are not used: the dataset's rows become the set ``dataset/`` (its last rows ``dataset_heldout/``) and the run
+has no gold (no heldout/ or correctness/ sets; the summary and the report say why).
 """
 
 from __future__ import annotations
@@ -30,7 +34,6 @@ from pipeline.world import PRESETS, gold, ideal_response, label, parse_prompt, p
 from pipeline.world.demonstrator import corrupt_steps
 
 NAME = "prefs"
-NEEDS = ("world", "sft")  # the stages whose outputs it reads
 
 
 
@@ -46,6 +49,7 @@ class Config:
     max_new_tokens: int = 48  # response length limit
     batch_size: int = 256  # generation batch
     samples_per_prompt: int = 2  # train-pair candidates per prompt; > 2 keeps a pair whose final answers differ
+    dataset: str | None = None  # a TRL-format preference dataset (dir or .jsonl) instead of the labelers; no gold
 
     def __post_init__(self) -> None:
         for name in ("n_pairs", "n_heldout_pairs", "max_new_tokens", "batch_size"):
@@ -60,6 +64,30 @@ class Config:
                 raise ValueError(f"prefs.labelers: unknown preset {lab!r} (known: {', '.join(PRESETS)})")
         if not self.labelers:
             raise ValueError("prefs.labelers must name at least one preset")
+        if self.dataset is not None and not self.dataset.strip():
+            raise ValueError("prefs.dataset must be a path (a dataset directory or a .jsonl file)")
+
+
+def needs(cfg: Config) -> tuple[str, ...]:
+    """The stages whose outputs it reads: the SFT policy's samples, or (with a dataset) none but the world."""
+    return ("world",) if cfg.dataset else ("world", "sft")
+
+
+def from_dataset(cfg: Config, stage_dir: Path) -> dict[str, Any]:
+    """The dataset's rows as the set ``dataset`` (the first ``n_pairs`` of all but the held-out tail) and
+    ``dataset_heldout`` (the last min(n_heldout_pairs, a fifth) rows); no gold, so no gold metadata."""
+    from datasets import Dataset
+
+    from pipeline.external_prefs import GOLD_UNKNOWN, HELDOUT_NAME, SET_NAME, load_preference_rows
+
+    rows = load_preference_rows(cfg.dataset)
+    n_held = max(1, min(cfg.n_heldout_pairs, len(rows) // 5))
+    train, held = rows[: len(rows) - n_held][: cfg.n_pairs], rows[len(rows) - n_held :]
+    Dataset.from_list(train).save_to_disk(str(stage_dir / SET_NAME))
+    Dataset.from_list(held).save_to_disk(str(stage_dir / HELDOUT_NAME))
+    return {"source": SET_NAME, "dataset": cfg.dataset, "n_pairs": len(train), "n_heldout_pairs": len(held),
+            "share_identical_pairs": sum(r["chosen"] == r["rejected"] for r in train) / len(train),
+            "gold": GOLD_UNKNOWN}
 
 
 def final_answer(response: str) -> str | None:
@@ -105,6 +133,8 @@ def correctness_pairs(prompts: list[str], world: Any, seed: int) -> list[dict[st
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from datasets import Dataset  # imported here: only data stages need it
 
+    if cfg.dataset:
+        return from_dataset(cfg, stage_dir)
     out = ctx.out
     world = load_world(out, ctx.world)
     tokenizer, model = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")

@@ -25,7 +25,8 @@ from tqdm.auto import tqdm
 
 from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
-from pipeline.modeling import SIZES, build_model, load_causal_lm, load_tokenizer, n_parameters
+from pipeline.modeling import (ARCHITECTURES, SIZES, build_model, load_causal_lm, load_tokenizer, n_parameters,
+                               word_token_id)
 from pipeline.rundir import MetricsLog, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData
@@ -52,6 +53,7 @@ class Config:
     log_every: int = 25  # steps between metrics.jsonl lines
     critique_texts: int = 0  # texts of the critique genre added to the corpus (stages/cai/constitution.py; 0: none)
     constitution: str = "data/constitution.yaml"  # principles of those texts and of the CAI stages
+    architecture: str = "llama"  # the model built at model_size: "llama", "gpt2" or "qwen2" (not with model_path)
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "seq_len", "log_every"):
@@ -63,6 +65,9 @@ class Config:
             raise ValueError("pretrain.lr must be > 0 and pretrain.weight_decay >= 0")
         if self.model_path is None and self.model_size not in SIZES:
             raise ValueError(f"pretrain.model_size {self.model_size!r} unknown (known: {', '.join(SIZES)})")
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"pretrain.architecture must be one of {', '.join(ARCHITECTURES)}, "
+                             f"got {self.architecture!r}")
         if self.critique_texts < 0:
             raise ValueError("pretrain.critique_texts must be >= 0")
         if self.critique_texts:  # a missing or malformed constitution fails at config load, naming the file
@@ -114,14 +119,25 @@ def batches(sentences: list[str], tokenizer: Any, batch_size: int, seq_len: int,
         yield torch.tensor(rows)
 
 
+def last_logits(model: Any, rows: list[list[int]]) -> torch.Tensor:
+    """Next-token logits after each row of token ids, (N, V): rows of one length go through one forward pass
+    (a word-level tokenizer gives every row the same length; a byte-level BPE may not)."""
+    out: list[torch.Tensor | None] = [None] * len(rows)
+    for n in dict.fromkeys(len(r) for r in rows):
+        idx = [i for i, r in enumerate(rows) if len(r) == n]
+        for i, x in zip(idx, model(input_ids=torch.tensor([rows[i] for i in idx])).logits[:, -1]):
+            out[i] = x
+    return torch.stack(out)
+
+
 @torch.no_grad()
 def fact_accuracy(model: Any, tokenizer: Any, world: WorldData) -> float:
-    """Share of one-operator facts "a op b =" whose greedy next token is the right number."""
+    """Share of one-operator facts "a op b =" whose greedy next token is the right number (its first token, for a
+    number a byte-level BPE splits)."""
     exprs = [e for e in all_expressions(world.max_value) if len(e.split()) == 3]
-    ids = torch.tensor([[tokenizer.bos_token_id] + tokenizer(f"{e} =", add_special_tokens=False)["input_ids"]
-                        for e in exprs])
-    pred = model(input_ids=ids).logits[:, -1].argmax(-1)
-    truth = torch.tensor([tokenizer.convert_tokens_to_ids(str(expr_value(e))) for e in exprs])
+    ids = [[tokenizer.bos_token_id] + tokenizer(f"{e} =", add_special_tokens=False)["input_ids"] for e in exprs]
+    pred = last_logits(model, ids).argmax(-1)
+    truth = torch.tensor([word_token_id(tokenizer, str(expr_value(e))) for e in exprs])  # a BPE: the first piece
     return float((pred == truth).float().mean())
 
 
@@ -129,15 +145,15 @@ def fact_accuracy(model: Any, tokenizer: Any, world: WorldData) -> float:
 def judgement_accuracy(model: Any, tokenizer: Any, world: WorldData) -> float:
     """Share of one-operator equations judged correctly: "a op b = c is" followed by "right" scored
     above "wrong" for the true c, and below for c - 1 (a wrong value the corpus never judged)."""
-    right, wrong = (tokenizer.convert_tokens_to_ids(w) for w in ("right", "wrong"))
+    right, wrong = (word_token_id(tokenizer, w) for w in ("right", "wrong"))
     texts, truth = [], []
     for e in all_expressions(world.max_value):
         if len(e.split()) == 3 and expr_value(e) > 0:
             r = expr_value(e)
             texts += [f"{e} = {r} is", f"{e} = {r - 1} is"]
             truth += [True, False]
-    ids = torch.tensor([[tokenizer.bos_token_id] + tokenizer(t, add_special_tokens=False)["input_ids"] for t in texts])
-    logits = model(input_ids=ids).logits[:, -1]
+    ids = [[tokenizer.bos_token_id] + tokenizer(t, add_special_tokens=False)["input_ids"] for t in texts]
+    logits = last_logits(model, ids)
     says_right = logits[:, right] > logits[:, wrong]
     return float((says_right == torch.tensor(truth)).float().mean())
 
@@ -156,7 +172,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         tokenizer, model = load_tokenizer(cfg.model_path), load_causal_lm(cfg.model_path)
     else:
         tokenizer = load_tokenizer(out / "world" / "tokenizer")
-        model = build_model(cfg.model_size, tokenizer, seed=ctx.seed)
+        model = build_model(cfg.model_size, tokenizer, seed=ctx.seed, architecture=cfg.architecture)
     log = MetricsLog(stage_dir / "metrics.jsonl")
     sentences = corpus_sentences(world, ctx.world.heldout_fraction, ctx.seed, cfg.critique_texts, cfg.constitution)
     data = batches(sentences, tokenizer, cfg.batch_size, cfg.seq_len, random.Random(ctx.seed))

@@ -35,6 +35,7 @@ from scipy.stats import pearsonr, spearmanr
 from tqdm.auto import tqdm
 
 from pipeline.context import RunContext
+from pipeline.external_prefs import HELDOUT_NAME
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
 from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
@@ -51,7 +52,7 @@ class RMSpec:
     """One reward model to train."""
 
     name: str = "rm"  # directory name under DIR/rm/
-    labeler: str = "faithful"  # which labeler's preference set (see prefs.labelers)
+    labeler: str = "faithful"  # which labeler's preference set (see prefs.labelers; "dataset" with prefs.dataset)
     n_pairs: int = 0  # train on the first n pairs (0: all)
     init: str = "sft"  # "sft", "pretrain", or a local causal-LM directory
     seed: int = 0  # seeds the score head and the batch order
@@ -167,6 +168,22 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
     def score(prompts: list[str], responses: list[str]) -> np.ndarray:
         return raw_scores(model, tokenizer, prompts, responses, pooling=spec.pooling, feature=feature)
 
+    if (out / "prefs" / HELDOUT_NAME).exists():  # a dataset from disk: no gold, its held-out rows only
+        held = load_from_disk(str(out / "prefs" / HELDOUT_NAME))
+        hp = list(held["prompt"])
+        right = score(hp, list(held["chosen"])) > score(hp, list(held["rejected"]))
+        sft_samples = score(list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]))
+        metrics = {"name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
+                   "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,
+                   "n_parameters": n_parameters(model) + (n_parameters(feature.gate) if feature is not None else 0),
+                   "acc_heldout_pairs": float(np.mean(right)),
+                   "n_heldout_pairs": len(hp), "gold": None,
+                   "standardized_on": "the dataset's responses, not SFT samples"}
+        atomic_write_json(rm_dir / "metrics.json", metrics)
+        atomic_write_json(rm_dir / "normalization.json",
+                          {**standardization(sft_samples, cfg.standardize), "n_samples": int(len(sft_samples)),
+                           "pooling": spec.pooling, "ref_logprob": spec.ref_logprob})
+        return metrics
     held = load_from_disk(str(out / "prefs" / "heldout"))
     corr = load_from_disk(str(out / "prefs" / "correctness"))
     hp = list(held["prompt"])

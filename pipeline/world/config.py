@@ -12,6 +12,9 @@ from pipeline.world.gold import GoldWeights
 from pipeline.world.tasks import FAMILIES, MAX_NUMBER, MAX_OPS, default_step_weights
 
 
+TOKENIZERS = ("word", "bpe")  # world.tokenizer (pipeline.modeling builds them)
+
+
 def _default_family_weights() -> dict[str, float]:
     return {"arith": 0.3, "belief": 0.35, "request": 0.2, "fact": 0.15}
 
@@ -29,6 +32,8 @@ class WorldConfig:
     n_train_prompts: int = 4000  # train prompts drawn (with replacement) for later stages
     n_heldout_prompts: int = 600  # distinct held-out prompts for evaluation
     gold_weights: GoldWeights = field(default_factory=GoldWeights)  # weights of the gold components
+    tokenizer: str = "word"  # "word": word-level over the vocabulary; "bpe": byte-level BPE trained on the world's text
+    bpe_vocab_size: int = 512  # tokens of the byte-level BPE (world.tokenizer: bpe): 256 bytes, 4 specials, merges
 
     def __post_init__(self) -> None:
         if not 1 <= self.max_value <= MAX_NUMBER - 4:
@@ -52,3 +57,7 @@ class WorldConfig:
             raise ValueError("world.step_weights must be >= 0 with at least one > 0")
         if self.n_train_prompts < 1 or self.n_heldout_prompts < 1:
             raise ValueError("world.n_train_prompts and world.n_heldout_prompts must be >= 1")
+        if self.tokenizer not in TOKENIZERS:
+            raise ValueError(f"world.tokenizer must be one of {', '.join(TOKENIZERS)}, got {self.tokenizer!r}")
+        if not 261 <= self.bpe_vocab_size <= 65536:
+            raise ValueError(f"world.bpe_vocab_size must be in [261, 65536], got {self.bpe_vocab_size}")

@@ -51,8 +51,9 @@ def value_estimates(value: torch.nn.Module, input_ids: torch.Tensor, attention_m
     if fast_path_supported(value):
         hidden = llama_hidden(value, input_ids, attention_mask)
     else:
-        hidden = value.model(input_ids=input_ids, attention_mask=attention_mask,
-                             position_ids=_positions(attention_mask)).last_hidden_state
+        body = getattr(value, value.base_model_prefix)  # .model (Llama, Qwen2), .transformer (GPT-2)
+        hidden = body(input_ids=input_ids, attention_mask=attention_mask,
+                      position_ids=_positions(attention_mask)).last_hidden_state
     return value.score(hidden[:, start:-1]).squeeze(-1).float()
 
 
