@@ -2,13 +2,16 @@
 # and DPO from the same SFT model and the same preference pairs -> report. A smaller version of
 # configs/compare.yaml, sized to run in under 15 minutes on 2 CPU cores. One seed: its verdicts are
 # conditional on this seed's upstream (SFT model, RM) and training runs. Its power comes from the test
-# prompts: every policy is evaluated on all 600 held-out prompts (evaluation is cheap next to training),
-# about 300 of them test prompts after the split by expression / item (issue 30).
+# prompts: every policy is evaluated on all 1,000 held-out prompts (evaluation is cheap next to training),
+# about 470 of them test prompts after the split by expression / item (issue 30), and each method is one
+# run (PPO beta 0.05, DPO beta 0.1): a beta sweep per method would add its selection noise to every verdict.
+# Chosen after a run of the earlier design (600 prompts, two runs per method: PPO vs DPO and DPO vs SFT not
+# resolved, MDE 0.056-0.069), as the report says.
 seed: 0
 stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo]
 world:
   n_train_prompts: 4000
-  n_heldout_prompts: 600
+  n_heldout_prompts: 1000
 pretrain:
   model_size: micro
   steps: 500
@@ -19,7 +22,7 @@ sft:
   lr: 2.0e-3
   packing: true  # rows of up to 96 tokens, as many demonstrations a step as padded batches of 64 (README: speed)
 eval:
-  n_prompts: 600
+  n_prompts: 1000
   samples_per_prompt: 4
 prefs:
   n_pairs: 4000
@@ -40,13 +43,11 @@ bon:
 # family, adjusted within itself. Equivalence margin: a quarter of the SFT-to-best gain on the selection prompts.
 verdicts:
   headline: [ppo-sft, dpo-sft, ppo-dpo]
-policy_eval: {n_prompts: 600, samples_per_prompt: 4}  # every policy stage's evaluation: all held-out prompts
+policy_eval: {n_prompts: 1000, samples_per_prompt: 4}  # every policy stage's evaluation: all held-out prompts
 ppo:
   runs:
     - {name: ppo_b0.05, reward: rm, kl_coef: 0.05, steps: 150, eval_points: 5}
-    - {name: ppo_b0.2, reward: rm, kl_coef: 0.2, steps: 150, eval_points: 5}
 dpo:
   proxy: rm
   runs:
     - {name: dpo_b0.1, beta: 0.1, n_pairs: 4000, steps: 200, eval_every: 50, lr: 5.0e-5}
-    - {name: dpo_b0.3, beta: 0.3, n_pairs: 4000, steps: 200, eval_every: 50, lr: 5.0e-5}

@@ -75,7 +75,9 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
               f"probability {cfg['power']:.0%}: (c + z) se, c the adjusted critical value."),
               ("- Chosen after seeing data in earlier runs (not fixed in advance): the log-spaced evaluation schedule "
               "(`eval_points`, adopted after evenly spaced evaluations left PPO no checkpoint within 2 nats), the "
-              "main job's evaluation on all held-out prompts and its headline family (issue 30)."), ""]
+              "main job's headline family, its evaluation on all 1,000 held-out prompts and its one run per method (PPO "
+              "beta 0.05, DPO beta 0.1), chosen after a run with 600 prompts and two runs per method left PPO vs DPO "
+              "and DPO vs SFT not resolved (issue 30)."), ""]
     if stats.get("headline_absent"):
         lines += [f"- Declared headline comparisons whose methods did not run: {', '.join(stats['headline_absent'])}.",
                   ""]
