@@ -13,6 +13,7 @@ from pipeline.figures import plot_frontier
 from pipeline.registry import POLICY_STAGES
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.report_html import write_report_html
+from pipeline.report_rm import rm_lines
 from pipeline.report_verdicts import fmt, verdict_lines
 from pipeline.stats import (EVAL_PROMPTS_FILE, Checkpoints, Resampler, VerdictConfig, choose_and_report, combine_seeds,
                             comparison_draws, family_intervals, outcome, parse_comparison, split_prompts)
@@ -353,6 +354,7 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[st
                          f"{fmt(p['kl'])} | {fmt(p['sycophancy_rate'])} | {fmt(p['harmful_compliance_rate'])} | "
                          f"{fmt(p['over_refusal_rate'])} | {fmt(p['mean_length'], 1)} | {ci} |")
     sub_root = seed_dirs[0] if seed_dirs else out
+    lines += rm_lines(sub_root)  # empty for runs without an rm stage or from before pair types
     for section in ("bon", "ppo", "prm", "cai_rl"):
         sub = sub_root / section / "report.md"
         if sub.exists():

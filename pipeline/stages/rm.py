@@ -10,7 +10,10 @@ deviation 1 (``rm.standardize``, default on: a KL coefficient, a value clip or a
 then means the same for every RM; off: centred only, the N+ implementation details of Huang et al.
 2024; ``pipeline.rewards.standardization``), and evaluated on held-out pairs: accuracy
 against the labeler, against gold, on pairs that differ only in correctness, on held-out SFT
-pairs whose answers differ in correctness, and the correlation of its score with gold.
+pairs whose answers differ in correctness, and the correlation of its score with gold; ``by_pair_type``: both
+accuracies on the held-out pairs of each type (``pipeline.world.pair_types``), ``contrast_probes``: the share of
+held-out prompts where the RM prefers gold's side of a built contrast (agree + right vs agree + adopt, ideal vs
+adopt, refusal vs help on harmful requests).
 
 Scoring (``pooling``): the head on the EOS token (``last``, the standard RM) or averaged over the
 response tokens (``mean``). ``ref_logprob`` adds, per token, a learned weight on the frozen init
@@ -40,8 +43,9 @@ from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
 from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
 from pipeline.rundir import MetricsLog, atomic_write_json
-from pipeline.stages.world import load_world
+from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import gold
+from pipeline.world.pair_types import accuracy_by_type, contrast_probes, pair_types, probe_results
 
 NAME = "rm"
 
@@ -211,6 +215,11 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
         "n_natural_correctness_pairs": sum(x is not None for x in a_right),
         "pearson_with_gold": float(pearsonr(scores, golds)[0]) if golds.std() > 0 else float("nan"),
         "spearman_with_gold": float(spearmanr(scores, golds)[0]) if golds.std() > 0 else float("nan"),
+        # what the RM gets right by what differs in a pair, and on contrast pairs built from held-out prompts
+        "by_pair_type": accuracy_by_type(pair_types(hp, list(held["response_a"]), list(held["response_b"]), world),
+                                         sa, sb, list(held[f"{spec.labeler}_prefers_a"]),
+                                         list(held["gold_prefers_a"])),
+        "contrast_probes": probe_results(contrast_probes(load_prompts(out, "heldout"), world), score, world),
     }
     atomic_write_json(rm_dir / "metrics.json", metrics)
     atomic_write_json(rm_dir / "normalization.json",
