@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stats import (RESOLVE_ATOL, Checkpoints, Resampler, choose_and_report, combine_seeds, comparison_draws,
-                            family_intervals, outcome, quantile_t, select_checkpoints, split_prompts)
+from pipeline.stats import (RESOLVE_ATOL, Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals,
+                            outcome, quantile_t, select_checkpoints, split_and_choose)
 
 
 def _resampled_means(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -38,13 +38,10 @@ def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budg
     rng = np.random.default_rng(seed)
     per_seed = []
     for ca, cb in zip(a, b):
-        in_b = set(cb.prompts)
-        sel, test = split_prompts([p for p in ca.prompts if p in in_b], test_fraction)
-        if not sel or not test:
+        chosen = split_and_choose(ca, cb, kl_budget, test_fraction)
+        if chosen is None:
             return None
-        ra, rb = choose_and_report(ca, kl_budget, sel, test), choose_and_report(cb, kl_budget, sel, test)
-        if ra is None or rb is None:
-            return None
+        sel, test, ra, rb = chosen
         per_seed.append((ca.columns(sel), ca.columns(test), cb.columns(sel), cb.columns(test), ra, rb))
     S = len(per_seed)
 

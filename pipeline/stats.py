@@ -255,19 +255,29 @@ class SeedComparison:
     draws: np.ndarray
 
 
+def split_and_choose(ca: Checkpoints, cb: Checkpoints, kl_budget: float | None, test_fraction: float = 0.5
+                     ) -> tuple[list[str], list[str], dict[str, Any], dict[str, Any]] | None:
+    """The prompts a and b were both evaluated on, split into selection and test, and each method's checkpoint
+    chosen on the selection prompts (``choose_and_report``); None when a side is empty or a method has no
+    checkpoint within the budget."""
+    in_b = set(cb.prompts)
+    sel, test = split_prompts([p for p in ca.prompts if p in in_b], test_fraction)
+    if not sel or not test:
+        return None
+    ra, rb = choose_and_report(ca, kl_budget, sel, test), choose_and_report(cb, kl_budget, sel, test)
+    return None if ra is None or rb is None else (sel, test, ra, rb)
+
+
 def comparison_draws(ca: Checkpoints, cb: Checkpoints, kl_budget: float | None, resampler: Resampler,
                      test_fraction: float = 0.5) -> SeedComparison | None:
     """Method a minus method b on one seed, on the prompts both were evaluated on: d = gold_test(a, i_a) -
     gold_test(b, i_b) with i_m the checkpoint ``select_checkpoints`` chooses on the selection prompts; each draw
     reweights selection and test prompts by ``resampler`` and redoes both choices. None when there are no common
     selection or test prompts, or a or b has no checkpoint within the budget on the full sets."""
-    in_b = set(cb.prompts)
-    sel, test = split_prompts([p for p in ca.prompts if p in in_b], test_fraction)
-    if not sel or not test:
+    chosen = split_and_choose(ca, cb, kl_budget, test_fraction)
+    if chosen is None:
         return None
-    ra, rb = choose_and_report(ca, kl_budget, sel, test), choose_and_report(cb, kl_budget, sel, test)
-    if ra is None or rb is None:
-        return None
+    sel, test, ra, rb = chosen
     w_sel, w_test = resampler.weights(sel), resampler.weights(test)
     (ga_s, ka_s), (gb_s, kb_s) = ca.columns(sel), cb.columns(sel)
     ga_t, gb_t = ca.columns(test)[0], cb.columns(test)[0]
