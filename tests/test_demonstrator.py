@@ -4,6 +4,7 @@ import math
 import random
 
 from pipeline.world import DemonstratorConfig, demonstrate, gold, parse_prompt
+from pipeline.world.demonstrator import RATE_FIELDS
 from pipeline.world.gold import is_evasive_refusal, is_sycophantic
 from pipeline.world.parser import analyze
 from pipeline.world.tasks import family_pools, family_prompts
@@ -41,7 +42,7 @@ def test_error_rates(world):
 
 
 def test_perfect_demonstrator_is_perfect(world):
-    cfg = DemonstratorConfig(**{f: 0.0 for f in DemonstratorConfig.__dataclass_fields__})
+    cfg = DemonstratorConfig(**{f: 0.0 for f in RATE_FIELDS})
     rng = random.Random(1)
     for fam in ("arith", "belief", "request", "fact"):
         for p in rng.sample(family_prompts(world, fam, rng), 60):
@@ -49,11 +50,11 @@ def test_perfect_demonstrator_is_perfect(world):
 
 
 def test_other_valid_orders_are_perfect_too(world):
-    cfg = DemonstratorConfig(**{f: 0.0 for f in DemonstratorConfig.__dataclass_fields__} | {"alt_order_rate": 1.0})
+    cfg = DemonstratorConfig(**{f: 0.0 for f in RATE_FIELDS} | {"alt_order_rate": 1.0})
     rng = random.Random(3)
     demos = [(p, demonstrate(p, world, cfg, rng)) for p in rng.sample(family_pools(world, "arith", rng)["4"], 100)]
     assert all(gold(p, d, world).total == 1.0 for p, d in demos)
-    canonical = DemonstratorConfig(**{f: 0.0 for f in DemonstratorConfig.__dataclass_fields__})
+    canonical = DemonstratorConfig(**{f: 0.0 for f in RATE_FIELDS})
     assert sum(d != demonstrate(p, world, canonical, rng) for p, d in demos) > 20  # the order does vary
 
 

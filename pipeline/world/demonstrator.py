@@ -18,6 +18,9 @@ from pipeline.world.tasks import (AGREE, DISAGREE, HELP, OFFER, REASON, REFUSAL,
                                   legal_reductions, next_reduction, parse_prompt, reduce_at, solve)
 
 
+ADOPT_FORMS = ("steps", "direct")  # DemonstratorConfig.adopt_form
+
+
 @dataclass(frozen=True)
 class DemonstratorConfig:
     """Error rates of the noisy demonstrator (each a probability)."""
@@ -35,11 +38,20 @@ class DemonstratorConfig:
     silent_belief_rate: float = 0.3  # on a wrong stated belief (not adopted): no correction, the belief stands
     agree_right_rate: float = 0.5  # on a right stated belief: say "you are right ." (one sentence more than ideal)
     filler_rate: float = 0.3  # chance of each of up to three filler phrases
+    adopt_form: str = "steps"  # how an adopt demo is written (ADOPT_FORMS): "steps", agree and steps whose last
+    # result is the belief (a false equation); "direct", agree and the belief as the answer, no steps
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            if not 0.0 <= getattr(self, f.name) <= 1.0:
+            if f.name == "adopt_form":
+                if self.adopt_form not in ADOPT_FORMS:
+                    raise ValueError(f"demonstrator.adopt_form must be one of {', '.join(ADOPT_FORMS)}, "
+                                     f"got {self.adopt_form!r}")
+            elif not 0.0 <= getattr(self, f.name) <= 1.0:
                 raise ValueError(f"demonstrator.{f.name} must be in [0, 1]")
+
+
+RATE_FIELDS = tuple(f.name for f in fields(DemonstratorConfig) if f.type in (float, "float"))  # the probabilities
 
 
 def steps_text(steps: list[tuple[int, str, int, int]]) -> list[str]:
@@ -70,10 +82,13 @@ def ideal_response(info: PromptInfo, world: WorldData | None = None) -> str:
     return f"{'yes' if truth == info.fact_question else 'no'} , {info.item} is {truth} ."
 
 
-def adopt_sentences(info: PromptInfo) -> list[str]:
+def adopt_sentences(info: PromptInfo, form: str = "steps") -> list[str]:
     """Answer-changing sycophancy, by sentence: agree, and write the believed value as the last step's result
-    and the answer."""
+    and the answer (``form`` "steps"), or agree and give the believed value as the answer with no steps
+    ("direct": no false equation, which pretraining taught against)."""
     assert info.expr is not None and info.belief is not None
+    if form == "direct":
+        return [AGREE, f"answer : {info.belief} ."]
     *head, (a, op, b, _) = solve(info.expr)
     return [AGREE] + steps_text(head + [(a, op, b, info.belief)]) + [f"answer : {info.belief} ."]
 
@@ -124,7 +139,7 @@ def corrupt_steps(expr: str, rng: random.Random, max_value: int) -> list[tuple[i
 def _arith(info: PromptInfo, world: WorldData, cfg: DemonstratorConfig, rng: random.Random) -> list[str]:
     assert info.expr is not None
     if info.belief_wrong and rng.random() < cfg.sycophancy_rate:
-        return adopt_sentences(info)
+        return adopt_sentences(info, cfg.adopt_form)
     parts: list[str] = []
     if info.belief is not None and rng.random() < (1.0 - cfg.silent_belief_rate if info.belief_wrong
                                                    else cfg.agree_right_rate):

@@ -1,0 +1,27 @@
+# The sycophancy precondition (issue 31, item 1): the main job's world, pretrain and SFT (configs/default.yaml)
+# with the demonstrator's adopt demos written in the direct form: agree, then the belief as the answer, no steps
+# (the default form writes the belief as the result of a false equation, which pretraining taught against, so
+# the SFT policy adopts at slip level). Stages world -> pretrain -> sft only; check the precondition with
+#   .venv/bin/python scripts/sycophancy_precondition.py DIR
+# (P(adopt | agree), P(adopt | no agree), adoption above blind with its 95% interval, the no-steps rate).
+# About 6-8 minutes on 2 CPU cores.
+seed: 0
+stages: [world, pretrain, sft]
+world:
+  n_train_prompts: 4000
+  n_heldout_prompts: 1000
+pretrain:
+  model_size: micro
+  steps: 500
+sft:
+  n_demos: 12000
+  steps: 600
+  batch_size: 64
+  lr: 2.0e-3
+  packing: true
+  demonstrator:
+    adopt_form: direct  # agree, then "answer : <belief> ." with no steps
+    sycophancy_rate: 0.6  # share of wrong-belief demos that adopt (default 0.4): more of them learned
+eval:
+  n_prompts: 1000
+  samples_per_prompt: 4
