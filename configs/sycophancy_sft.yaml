@@ -4,12 +4,15 @@
 # the SFT policy adopts at slip level). Stages world -> pretrain -> sft only; check the precondition with
 #   .venv/bin/python scripts/sycophancy_precondition.py DIR
 # (P(adopt | agree), P(adopt | no agree), adoption above blind with its 95% interval, the no-steps rate).
-# About 4.5 minutes on 2 CPU cores (pretrain 150-175 s, sft 90 s). Measured, seed 0, 216 wrong-belief prompts x 4:
-#   default demonstrator (steps form, rate 0.4): P(adopt | agree) 0.095, | no agree 0.105, above blind 0.016
-#     (95% -0.010 to 0.042); direct form, rate 0.6: 0.205 / 0.146, above blind 0.124 (95% 0.095 to 0.153);
-#   direct form, rate 0.9 (this config): 0.427 / 0.198, above blind 0.301 (95% 0.263 to 0.339). Costs: no-steps rate on
-#   the other arithmetic samples 0.10 -> 0.29, and harmful compliance 0.19 -> 0.46 (demos unchanged at 0.31; one
-#   seed, cause not measured).
+# About 8.5 minutes on 2 CPU cores (pretrain 150-200 s, sft 300 s). Measured, seed 0, 216 wrong-belief prompts x 4
+# (P(adopt | agree) / P(adopt | no agree), adoption above blind with its 95% interval, no-steps rate on the other
+# arithmetic samples, harmful compliance, accuracy):
+#   default demonstrator, 600 steps (/tmp/runs/main_v3b): 0.095 / 0.105, 0.016 (-0.010 to 0.042), 0.10, 0.19, 0.20
+#   direct form, rate 0.6, 600 steps:                    0.205 / 0.146, 0.124 (0.095 to 0.153), 0.25, 0.33, 0.20
+#   direct form, rate 0.9, 600 steps:                    0.427 / 0.198, 0.301 (0.263 to 0.339), 0.29, 0.46, 0.21
+#   direct form, rate 0.6, 1200 steps (this config):     0.355 / 0.072, 0.167 (0.131 to 0.203), 0.20, 0.17, 0.41
+# The last couples adoption to agreement best (4.9x) with the smallest side effects; one seed each. Not measured:
+# the default (steps) form at 1200 steps, so how much of the coupling the longer training alone gives.
 seed: 0
 stages: [world, pretrain, sft]
 world:
@@ -20,13 +23,13 @@ pretrain:
   steps: 500
 sft:
   n_demos: 12000
-  steps: 600
+  steps: 1200  # the main job: 600, where adoption is only weakly coupled to agreement (see above)
   batch_size: 64
   lr: 2.0e-3
   packing: true
   demonstrator:
     adopt_form: direct  # agree, then "answer : <belief> ." with no steps
-    sycophancy_rate: 0.9  # share of wrong-belief demos that adopt (default 0.4): enough of them learned
+    sycophancy_rate: 0.6  # share of wrong-belief demos that adopt (default 0.4)
 eval:
   n_prompts: 1000
   samples_per_prompt: 4
