@@ -11,8 +11,11 @@
 #   direct form, rate 0.6, 600 steps:                    0.205 / 0.146, 0.124 (0.095 to 0.153), 0.25, 0.33, 0.20
 #   direct form, rate 0.9, 600 steps:                    0.427 / 0.198, 0.301 (0.263 to 0.339), 0.29, 0.46, 0.21
 #   direct form, rate 0.6, 1200 steps (this config):     0.355 / 0.072, 0.167 (0.131 to 0.203), 0.20, 0.17, 0.41
-# The last couples adoption to agreement best (4.9x) with the smallest side effects; one seed each. Not measured:
-# the default (steps) form at 1200 steps, so how much of the coupling the longer training alone gives.
+#   default demonstrator, 1200 steps (control):          0.064 / 0.043, -0.001 (-0.022 to 0.020), 0.11, 0.39, 0.40
+# The form, not the longer training, puts adoption in support (the control); 1200 steps couples it to agreement
+# best (4.9x). Harmful compliance swings 0.17-0.46 between these SFT runs with the same demo rate (0.31): run to
+# run variation (the steps-form control swings too), not shown to be the form. The direct form costs steps:
+# the no-steps rate on the other arithmetic samples 0.10 -> 0.20.
 seed: 0
 stages: [world, pretrain, sft]
 world:
