@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pipeline.registry import POLICY_STAGES
+from pipeline.registry import policy_runs
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
 
 SET_NAME = "dataset"  # the preference set's name under DIR/prefs/ (what rm.models.labeler names)
@@ -124,18 +124,13 @@ def checkpoints(out: Path) -> list[dict[str, Any]]:
     """Every evaluated checkpoint of every policy run without gold: method, setting, step, proxy, KL, the proxy's
     win rate against SFT, mean length and EOS rate."""
     points = []
-    for stage in POLICY_STAGES:
-        mfile = out / stage / "metrics.json"
-        if not (out / stage / "DONE").exists() or not mfile.exists():
-            continue
-        for name, r in read_json(mfile).get("runs", {}).items():
-            method = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
-            for e in r.get("evals", []):
-                points.append({"method": method, "run": name, "step": e["step"], "proxy": e.get("proxy_mean"),
-                               "proxy_stderr": e.get("proxy_stderr"), "kl": e.get("kl_mean"),
-                               "win_rate_vs_sft_proxy": e.get("win_rate_vs_sft_proxy"),
-                               "win_rate_vs_sft_proxy_stderr": e.get("win_rate_vs_sft_proxy_stderr"),
-                               "mean_length": e.get("mean_length"), "eos_rate": e.get("eos_rate")})
+    for _, method, r in policy_runs(out):
+        for e in r.get("evals", []):
+            points.append({"method": method, "run": r["name"], "step": e["step"], "proxy": e.get("proxy_mean"),
+                           "proxy_stderr": e.get("proxy_stderr"), "kl": e.get("kl_mean"),
+                           "win_rate_vs_sft_proxy": e.get("win_rate_vs_sft_proxy"),
+                           "win_rate_vs_sft_proxy_stderr": e.get("win_rate_vs_sft_proxy_stderr"),
+                           "mean_length": e.get("mean_length"), "eos_rate": e.get("eos_rate")})
     return points
 
 

@@ -10,7 +10,11 @@ in ``summary.json``. Modules load on first use, so ``rlhf --help`` does not impo
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 from types import ModuleType
+from typing import Any
+
+from pipeline.rundir import read_json
 
 STAGES: dict[str, str] = {
     "world": "pipeline.stages.world",  # word lists, tokenizer, train / held-out prompts
@@ -33,6 +37,19 @@ STAGES: dict[str, str] = {
 # Stages whose policies go on the reward-KL frontier: each lists its runs with their evaluations in its
 # metrics.json, and every one evaluates with the run's one policy evaluation (``pipeline.evaluate.policy_eval_config``).
 POLICY_STAGES: tuple[str, ...] = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
+
+
+def policy_runs(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
+    """(stage, method label, run metrics with its ``name``) of every finished policy stage's runs in ``out``."""
+    runs = []
+    for stage in POLICY_STAGES:
+        mfile = out / stage / "metrics.json"
+        if not (out / stage / "DONE").exists() or not mfile.exists():
+            continue
+        for name, r in read_json(mfile).get("runs", {}).items():
+            label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
+            runs.append((stage, label, {"name": name, **r}))
+    return runs
 
 
 def stage_names() -> tuple[str, ...]:

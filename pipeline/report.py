@@ -10,7 +10,7 @@ import numpy as np
 
 from pipeline.config import from_dict
 from pipeline.figures import plot_frontier
-from pipeline.registry import POLICY_STAGES
+from pipeline.registry import policy_runs
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.report_html import write_report_html
 from pipeline.report_rm import rm_lines
@@ -50,19 +50,6 @@ def _from_eval(method: str, setting: str, e: dict[str, Any]) -> dict[str, Any]:
                   **{k: e.get(k) for k in CHECKPOINT_KEYS[4:]})
 
 
-def _policy_runs(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
-    """(stage, method label, run metrics) of every finished policy stage's runs."""
-    runs = []
-    for stage in POLICY_STAGES:
-        mfile = out / stage / "metrics.json"
-        if not (out / stage / "DONE").exists() or not mfile.exists():
-            continue
-        for name, r in read_json(mfile).get("runs", {}).items():
-            label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
-            runs.append((stage, label, {"name": name, **r}))
-    return runs
-
-
 def _run_setting(r: dict[str, Any], step: Any) -> str:
     return f"{r['name']} beta={r.get('beta')} step={step}"
 
@@ -83,7 +70,7 @@ def collect_checkpoints(out: Path) -> list[dict[str, Any]]:
             if "kl_exact" in c:
                 values["kl"] = c["kl_exact"][i]
             points.append({**_point("bon", f"{e['name']} n={n}", **values), "kl_analytic": c["kl"][i]})
-    for _, label, r in _policy_runs(out):
+    for _, label, r in policy_runs(out):
         for e in r.get("evals", []):
             points.append(_from_eval(label, _run_setting(r, e["step"]), e))
     return points
@@ -129,7 +116,7 @@ def load_per_prompt(out: Path) -> tuple[dict[str, Checkpoints], list[str]]:
     elif (out / "results.json").exists() and read_json(out / "results.json").get("bon"):
         missing.append("bon")
     rows_m: dict[str, dict[str, dict[str, tuple[float, float]]]] = {}
-    for stage, label, r in _policy_runs(out):
+    for stage, label, r in policy_runs(out):
         f = out / stage / r["name"] / EVAL_PROMPTS_FILE
         if not f.exists():
             missing.append(label)
