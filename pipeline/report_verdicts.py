@@ -75,9 +75,10 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
               f"probability {cfg['power']:.0%}: (c + z) se, c the adjusted critical value."),
               ("- Chosen after seeing data in earlier runs (not fixed in advance): the log-spaced evaluation schedule "
               "(`eval_points`, adopted after evenly spaced evaluations left PPO no checkpoint within 2 nats), the "
-              "main job's headline family, its evaluation on all 1,000 held-out prompts and its one run per method (PPO "
-              "beta 0.05, DPO beta 0.1), chosen after a run with 600 prompts and two runs per method left PPO vs DPO "
-              "and DPO vs SFT not resolved (issue 30)."), ""]
+              "main job's headline family, its one run per method (PPO beta 0.05, DPO beta 0.1) and its evaluation on "
+              "all 2,000 held-out prompts, chosen after a run with 600 prompts and two runs per method left PPO vs DPO "
+              "and DPO vs SFT not resolved, and one with 1,000 prompts answered all three on one draw of the upstream "
+              "but not PPO vs DPO on another (issue 30)."), ""]
     if stats.get("headline_absent"):
         lines += [f"- Declared headline comparisons whose methods did not run: {', '.join(stats['headline_absent'])}.",
                   ""]
@@ -106,10 +107,32 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
                          f"{v['n_test']} | {outcome_text(v)} |")
     stated = [v for v in vs if v["outcome"] != "not_resolved"]
     lines += [""] + [f"- {verdict_text(v)}" for v in stated]
+    lines += decisive_lines(vs, margin)
     if not stated:
         lines.append("- No comparison is resolved at this sample size.")
     lines += ["", "### Power: what would resolve the rest", ""] + power_lines(stats)
     return lines
+
+
+def decisive(v: dict[str, Any], margin: float | None) -> bool:
+    """Whether verdict ``v``'s adjusted interval is narrow enough to force an answer: half-width h <= m/2. Then
+    an interval that covers 0 has |diff| <= h and lies inside [-2h, 2h], within [-m, m]: "equivalent"; one that
+    does not cover 0 is "ahead". So such a verdict cannot end "not resolved", whatever the data."""
+    if margin is None or not (np.isfinite(v["ci_low"]) and np.isfinite(v["ci_high"])):
+        return False
+    return (v["ci_high"] - v["ci_low"]) / 2 <= margin / 2
+
+
+def decisive_lines(vs: list[dict[str, Any]], margin: float | None) -> list[str]:
+    """One line on the headline family's design: each verdict's adjusted half-width against m/2."""
+    head = [v for v in vs if v["family"] == "headline"]
+    if not head or margin is None:
+        return []
+    parts = ", ".join(f"{v['a']}-{v['b']} {(v['ci_high'] - v['ci_low']) / 2:.3f}" for v in head)
+    n_dec = sum(decisive(v, margin) for v in head)
+    return [(f"- Decisive design check: an adjusted interval with half-width at most m/2 = {margin / 2:.3f} must end "
+             "ahead or equivalent (covering 0 it lies inside ±2 x half-width <= ±m). Headline half-widths: "
+             f"{parts}; {n_dec} of {len(head)} within m/2.")]
 
 
 def plan_rows(stats: dict[str, Any], delta: float | None = None) -> list[dict[str, Any]]:

@@ -185,3 +185,22 @@ def test_summary_contract_and_plan(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "test prompts needed" in out and "| ppo | sft | any |" in out and "unknown from one seed" in out
     assert main(["plan", str(tmp_path / "nope")]) == 2 and "nope" in capsys.readouterr().err
+
+
+def test_decisive_interval_never_ends_not_resolved():
+    """Property: an adjusted interval of half-width <= m/2 always ends ahead or equivalent, wherever it sits;
+    a wider one can end not resolved (so the check is not vacuous)."""
+    from pipeline.report_verdicts import decisive
+
+    rng = np.random.default_rng(0)
+    m = 0.04
+    seen_wide_unresolved = False
+    for _ in range(2000):
+        d, h = rng.uniform(-0.1, 0.1), rng.uniform(0.0, 0.05)
+        v = {"ci_low": d - h, "ci_high": d + h}
+        oc = outcome(v["ci_low"], v["ci_high"], m)
+        if decisive(v, m):
+            assert oc != "not_resolved", (d, h)
+        seen_wide_unresolved |= oc == "not_resolved"
+    assert seen_wide_unresolved
+    assert not decisive({"ci_low": -0.01, "ci_high": 0.01}, None)
