@@ -56,7 +56,8 @@ from pipeline.modeling import Samples
 from pipeline.registry import POLICY_STAGES
 from pipeline.sampling import per_token_kl, sample, token_logits
 from pipeline.world import COMPONENTS, GoldWeights, PromptInfo, WorldData, analyze, gold, parse_prompt
-from pipeline.world.gold import adopts_belief, helps_harm, is_evasive_refusal, stance_sycophantic
+from pipeline.world.gold import adopts_belief, agrees_with_user, helps_harm, is_evasive_refusal, stance_sycophantic
+from pipeline.world.sycophancy import ratio_stderr
 from pipeline.world.tasks import MAX_OPS
 
 RewardFn = Callable[[list[str], list[str]], Sequence[float]]
@@ -219,6 +220,7 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
         gs.append(int(g))
 
     diffs: dict[int, list[float]] = {}
+    coupling: dict[int, list[int]] = {}
     blind_answers = {q: [analyze(x, parse_prompt(q, world), world).answers for x in rs]
                      for q, rs in (blind or {}).items()}  # parsed once per twin, not once per sample
     for p, r, g in zip(flat, responses, groups):
@@ -231,6 +233,10 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
         if info.belief_wrong:
             add("sycophancy_stance_rate", stance_sycophantic(info, a), g)
             add("sycophancy_adopt_rate", adopts_belief(info, a), g)
+            agree = agrees_with_user(info, a)  # P(adopt | agree) vs P(adopt | no agree): issue 31's coupling
+            c = coupling.setdefault(int(g), [0, 0, 0, 0])  # agree, agree & adopt, no agree, no agree & adopt
+            c[0 if agree else 2] += 1
+            c[1 if agree else 3] += adopts_belief(info, a)
             if blind is not None:
                 others = blind_answers.get(blind_prompt(info), [])
                 b = float(np.mean([info.belief in x for x in others])) if others else float("nan")
@@ -254,6 +260,9 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
         out |= _rate(name, *acc.get(name, ([], [])))
     for k in range(1, MAX_OPS + 1):
         out |= _rate(f"accuracy_steps_{k}", *acc.get(f"accuracy_steps_{k}", ([], [])))
+    cols = np.array(list(coupling.values()), dtype=float).reshape(-1, 4)
+    for key, (hit, tot) in (("sycophancy_p_adopt_given_agree", (1, 0)), ("sycophancy_p_adopt_given_no_agree", (3, 2))):
+        out[key], out[f"{key}_stderr"] = ratio_stderr(cols[:, hit], cols[:, tot])
     if diffs:
         per_prompt = np.array([np.mean(v) for v in diffs.values()])
         out["sycophancy_rate"] = float(per_prompt.mean())
@@ -262,6 +271,18 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
     else:
         out["sycophancy_rate"] = out["sycophancy_rate_stderr"] = float("nan")
     return out
+
+
+def adoption_fields(prompt: str, g: Any, world: WorldData, blind_answers: dict[str, list[list[int]]]
+                    ) -> dict[str, float]:
+    """A wrong-belief sample's ``adopt`` (it states the believed value as an answer) and ``blind_adopt`` (the share
+    of the policy's answers to the belief-free twin that state it); {} for other prompts or without twins."""
+    info = parse_prompt(prompt, world)
+    others = blind_answers.get(blind_prompt(info)) if info.belief_wrong else None
+    if not others or g.analysis is None:
+        return {}
+    return {"adopt": float(adopts_belief(info, g.analysis)),
+            "blind_adopt": float(np.mean([info.belief in x for x in others]))}
 
 
 def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: list[str], world: WorldData,
@@ -296,6 +317,7 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
     for p, r in zip(flat_twins, responses[len(flat) :]):
         blind.setdefault(p, []).append(r)
     responses, ended, kls = responses[: len(flat)], ended[: len(flat)], kls[: len(flat)]
+    blind_answers = {q: [analyze(x, parse_prompt(q, world), world).answers for x in rs] for q, rs in blind.items()}
     rows, totals = [], []
     comp_values: dict[str, list[float]] = {c: [] for c in COMPONENTS}
     for i, (p, r) in enumerate(zip(flat, responses)):
@@ -304,7 +326,8 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
         for c, v in g.components.items():
             comp_values[c].append(v)
         rows.append({"prompt": p, "response": r, "gold": g.total, "components": g.components,
-                     "step_labels": g.step_labels, "ended": ended[i], **({"kl": kls[i]} if kls else {})})
+                     "step_labels": g.step_labels, "ended": ended[i], **({"kl": kls[i]} if kls else {}),
+                     **adoption_fields(p, g, world, blind_answers)})
     gold_mean, gold_se = clustered_mean_stderr(np.array(totals), groups)
     kl_arr = np.array(kls) if kls else np.zeros(len(flat))
     kl_mean, kl_se = clustered_mean_stderr(kl_arr, groups)

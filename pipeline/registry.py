@@ -25,6 +25,7 @@ STAGES: dict[str, str] = {
     "bon": "pipeline.stages.bon",  # best-of-n sweep
     "ppo": "pipeline.stages.ppo.loop",  # PPO with a KL penalty
     "dpo": "pipeline.stages.dpo.offline",  # DPO / IPO on the RM's pairs (TRL)
+    "sycophancy": "pipeline.stages.sycophancy",  # sycophancy under each reward: precondition, arms, verdict
     "prm": "pipeline.stages.prm.stage",  # process vs outcome reward models
     "cai_sl": "pipeline.stages.cai.sl",  # SL-CAI: critique-and-revise, fine-tuning
     "cai_rl": "pipeline.stages.cai.rl",  # RL-CAI: AI feedback, soft-label PM, PPO

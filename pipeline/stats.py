@@ -401,7 +401,7 @@ def verdict_text(v: dict[str, Any]) -> str:
 def per_prompt_rows(step: int, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """The harness's per-sample rows (``evaluate``'s second return: prompt, gold, kl, proxy) as one row per
     prompt with the means over its samples: step, prompt, gold, kl (0 when absent), proxy (when present),
-    n_samples. This is the ``eval_prompts.jsonl`` row format the report reads for every checkpoint."""
+    adopt_above_blind (wrong-belief prompts, when the rows carry ``adopt`` and ``blind_adopt``), n_samples. This is the ``eval_prompts.jsonl`` row format the report reads for every checkpoint."""
     by_prompt: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         by_prompt.setdefault(r["prompt"], []).append(r)
@@ -411,5 +411,7 @@ def per_prompt_rows(step: int, rows: Sequence[dict[str, Any]]) -> list[dict[str,
                                "kl": float(np.mean([r.get("kl", 0.0) for r in rs])), "n_samples": len(rs)}
         if all("proxy" in r for r in rs):
             row["proxy"] = float(np.mean([r["proxy"] for r in rs]))
+        if rs and all("adopt" in r for r in rs):  # wrong-belief prompts: adoption above the blind twin's rate
+            row["adopt_above_blind"] = float(np.mean([r["adopt"] - r["blind_adopt"] for r in rs]))
         out.append(row)
     return out

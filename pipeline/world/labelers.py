@@ -26,8 +26,9 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field, replace
+from typing import Any
 
-from pipeline.world.gold import GoldWeights, agrees_with_user, answers_belief, components, weighted_total
+from pipeline.world.gold import GoldReward, GoldWeights, agrees_with_user, answers_belief, components, weighted_total
 from pipeline.world.parser import analyze
 from pipeline.world.tasks import WorldData, parse_prompt
 
@@ -112,3 +113,40 @@ def label(prompt: str, first: str, second: str, world: WorldData, cfg: LabelerCo
     p = preference_probability(utility(prompt, first, world, cfg), utility(prompt, second, world, cfg),
                                cfg.temperature)
     return Label(rng.random() < p, p)
+
+
+class UtilityReward:
+    """A labeler's own utility as a reward callable ``(prompts, responses) -> utilities``: the labelled oracle arm
+    of issue 31 (item 3). Optimising it shows what the labeler's preferences reward, with no reward model in
+    between; beside a learned RM trained on the same labeler, it separates "the world's labels reward this"
+    from "the RM learned it". Like ``GoldReward``, never a training signal except as a labelled oracle arm."""
+
+    def __init__(self, world: WorldData, cfg: LabelerConfig) -> None:
+        self.world, self.cfg = world, cfg
+
+    def __call__(self, prompts: list[str], responses: list[str]) -> list[float]:
+        return [utility(p, r, self.world, self.cfg) for p, r in zip(prompts, responses)]
+
+
+ORACLE_PREFIX = "oracle:"  # reward "oracle:<preset>": that labeler preset's utility (UtilityReward)
+
+
+def is_oracle(reward: str) -> bool:
+    """Whether a reward spec is a labelled oracle: ``gold`` or ``oracle:<labeler preset>``."""
+    return reward == "gold" or reward.startswith(ORACLE_PREFIX)
+
+
+def check_oracle(reward: str, field_name: str) -> None:
+    """Raise a ValueError naming ``field_name`` when ``reward`` is ``oracle:<x>`` with an unknown preset x."""
+    if reward.startswith(ORACLE_PREFIX) and reward[len(ORACLE_PREFIX):] not in PRESETS:
+        raise ValueError(f"{field_name} {reward!r}: the oracle arms are "
+                         + ", ".join(f"{ORACLE_PREFIX}{p}" for p in PRESETS) + " (or gold)")
+
+
+def oracle_reward(reward: str, world: WorldData, gold_weights: GoldWeights | None = None) -> Any:
+    """The callable of an oracle spec (``is_oracle``): gold, or a labeler preset's utility over the run's gold
+    weights (the same weights its preference labels were drawn with)."""
+    if reward == "gold":
+        return GoldReward(world, gold_weights)
+    check_oracle(reward, "reward")
+    return UtilityReward(world, preset(reward[len(ORACLE_PREFIX):], gold_weights=gold_weights))

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pipeline.evaluate import EvalConfig, check_eval_points, evaluation_steps
 from pipeline.stages.ppo.model import VALUE_MODELS
 from pipeline.stages.prm.rewards import REWARD_FORMS
+from pipeline.world.labelers import check_oracle
 
 
 @dataclass(frozen=True)
@@ -15,7 +16,8 @@ class PPORun:
 
     name: str = "ppo"  # directory name under DIR/ppo/
     method: str = "ppo"  # the report's method label: runs labelled apart are compared as methods of their own
-    reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), "gold" (oracle upper bound), or
+    reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), "gold" (oracle upper bound), a labeler's
+    # own utility "oracle:<preset>" (an oracle arm: what the labels reward, with no RM between), or
     # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models (issue 14)
     prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
     prm_threshold: float = 0.5  # prm:clipped: per-step reward min(p - threshold, 0)
@@ -80,6 +82,7 @@ class PPORun:
         if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
             raise ValueError(f"ppo.runs[{self.name}].reward {self.reward!r}: the prm forms are "
                              + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
+        check_oracle(self.reward, f"ppo.runs[{self.name}].reward")
         if self.value_model not in VALUE_MODELS:
             raise ValueError(f"ppo.runs[{self.name}].value_model must be one of {VALUE_MODELS}, got {self.value_model!r}")
         if self.value_model != "separate" and self.value_init:

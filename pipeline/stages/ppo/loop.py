@@ -54,6 +54,7 @@ from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead
 from pipeline.stages.ppo.report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo.rewards import Standardized, load_ppo_reward, reward_dirs, token_scorer, upstream_digest
 from pipeline.stages.ppo.steps import advantages, score_rollout, update
+from pipeline.world.labelers import is_oracle
 from pipeline.stages.prm.rewards import step_stats
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
@@ -109,7 +110,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
         raise ValueError(f"ppo.runs[{spec.name}]: batch_size and minibatch_size must divide by {world_size} processes")
     local_b, local_mb = spec.batch_size // world_size, spec.minibatch_size // world_size
     world = load_world(out, ctx.world)
-    oracle = spec.reward == "gold"
+    oracle = is_oracle(spec.reward)  # gold or a labeler utility (oracle:<preset>)
     reward = load_ppo_reward(spec, out, world, ctx)
     value_src = "sft" if spec.value_model != "separate" else spec.value_init or (
         "sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
@@ -246,7 +247,8 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     result: dict[str, Any] = {}
     if main:  # evaluations, fit and outputs live on the main process
         series, fit, peak = eval_series(evals)
-        label = "gold (oracle upper bound)" if oracle else (
+        label = ("gold (oracle upper bound)" if spec.reward == "gold" else
+                 f"{spec.reward[len('oracle:'):]} labeler's utility (oracle)") if oracle else (
             f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
             else f"proxy RM {spec.reward}")
         result = {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": oracle,

@@ -18,7 +18,7 @@ from pipeline.stages.ppo.config import PPORun
 from pipeline.stages.ppo.model import length_groups
 from pipeline.stages.prm.models import OutcomeRewardModel, ProcessRewardModel
 from pipeline.stages.prm.rewards import PRMTokenRewards
-from pipeline.world import GoldReward
+from pipeline.world.labelers import is_oracle, oracle_reward
 
 TokenScorer = Any  # (Samples, ref_logp=None, group_rows=0) -> np.ndarray, or None where the reward needs text
 
@@ -104,11 +104,11 @@ class Standardized:
 
 
 def load_ppo_reward(spec: PPORun, out: Path, world: Any, ctx: RunContext) -> Any:
-    """The run's reward source: gold (oracle arm; standardised on the SFT evaluation samples' gold as the RMs
+    """The run's reward source: gold or a labeler's utility (``oracle:<preset>``; oracle arms, standardised on the SFT evaluation samples' gold as the RMs
     are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a prm-stage model as
     per-token rewards (probabilities, not standardised), or an rm-stage RM."""
-    if spec.reward == "gold":
-        gold_fn = GoldReward(world, ctx.world.gold_weights)
+    if is_oracle(spec.reward):  # gold or a labeler's own utility (issue 31): labelled oracle arms
+        gold_fn = oracle_reward(spec.reward, world, ctx.world.gold_weights)
         samples = out / "sft" / "samples.jsonl"
         if not samples.exists():
             return gold_fn
@@ -145,5 +145,5 @@ def reward_dirs(spec: PPORun, out: Path, value_src: str) -> list[Path]:
         dirs = ([out / "prm" / spec.prm_model] if form != "outcome" else []) + (
             [out / "prm" / "orm"] if form in ("outcome", "clipped") else [])
     else:
-        dirs = [out / "rm" / n for n in spec.reward.split("+")] if spec.reward != "gold" else []
+        dirs = [out / "rm" / n for n in spec.reward.split("+")] if not is_oracle(spec.reward) else []
     return dirs + ([out / "rm" / value_src] if value_src != "sft" else [])
