@@ -265,6 +265,9 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     for k, d in zip(cfg.seeds, dirs):
         log(f"== seed {k} -> {d}")
         run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
+    for name in cfg.stages:  # stages with results of their own over seeds (e.g. sycophancy's verdict, t over seeds)
+        if callable(agg := getattr(STAGE_MODULES[name], "aggregate_seeds", None)):
+            agg(dirs, out)
     stats = compute_verdicts(dirs, cfg.verdicts)  # once, for the summary and the report
     summary = write_seeds_summary(cfg, out, stats)
     log(f"report: {render_report(out, dirs, stats)}")
