@@ -11,6 +11,7 @@ import numpy as np
 
 from pipeline.losses import fit_rl_curve
 from pipeline.report import EVAL_PROMPTS_FILE
+from pipeline.world import COMPONENTS
 
 
 def eval_series(evals: list[dict[str, Any]]) -> tuple[dict[str, list[Any]], dict[str, float], dict[str, float]]:
@@ -23,6 +24,8 @@ def eval_series(evals: list[dict[str, Any]]) -> tuple[dict[str, list[Any]], dict
         ("eos_rate", "eos_rate"), ("kl_coef", "kl_coef"), ("accuracy", "accuracy"),
         ("gold_process", "gold/process"), ("mean_steps", "mean_steps"),
         ("repeated_step_rate", "repeated_step_rate"))}
+    for c in COMPONENTS:  # gold per component (issue 31: which components a run gains or loses)
+        series[f"gold/{c}"] = [e.get(f"gold/{c}", float("nan")) for e in evals]
     d = np.sqrt(np.maximum(np.array(series["kl"], dtype=float), 0.0))
     fit = fit_rl_curve(d, np.array(series["gold"]) - series["gold"][0]) if len(d) >= 3 else {}
     if fit:
@@ -99,6 +102,24 @@ def plot_prm_ppo(rows: list[dict[str, Any]], path: Path) -> None:
     save_figure(fig, path)
 
 
+def component_lines(results: list[dict[str, Any]]) -> list[str]:
+    """Gold per component along each run: per evaluation the mean of each component over the samples it applies
+    to (``pipeline.evaluate``'s ``gold/<c>``), beside KL, gold and accuracy, so a rising gold can be read as the
+    components that rose and those that fell."""
+    comps = [c for c in COMPONENTS if any(f"gold/{c}" in r["series"] for r in results)]
+    if not comps:
+        return []
+    f = lambda x: f"{x:.3f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"  # noqa: E731
+    lines = ["", "Gold by component along each run (mean over the samples each applies to):", "",
+             "| run | step | KL | gold | accuracy | " + " | ".join(comps) + " |", "|" + "---|" * (5 + len(comps))]
+    for r in results:
+        s = r["series"]
+        for j, st in enumerate(s["step"]):
+            lines.append(f"| {r['name']} | {st} | {s['kl'][j]:.2f} | {f(s['gold'][j])} | {f(s['accuracy'][j])} | "
+                         + " | ".join(f(s.get(f"gold/{c}", [float('nan')] * (j + 1))[j]) for c in comps) + " |")
+    return lines
+
+
 def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None = None) -> str:
     """Markdown: per run its reward, beta, gold/proxy/KL/sycophancy at start, gold peak and end, and the fit."""
     lines = ["# PPO with a KL penalty", "",
@@ -125,6 +146,7 @@ def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None
         lines.append(f"- **{r['name']}**: " + "; ".join(
             f"{st}: {k:.2f}, {g:.3f}±{se:.3f}, {p:.2f}, {y:.2f}, {ln:.1f}" for st, k, g, se, p, y, ln in
             zip(s["step"], s["kl"], s["gold"], s["gold_stderr"], s["proxy"], s["sycophancy_rate"], s["mean_length"])))
+    lines += component_lines(results)
     prm_rows = prm_ppo_rows(results)
     if prm_rows:
         lines += ["", "## Process vs outcome rewards (issue 14)", "",
