@@ -6,7 +6,8 @@
 # utility as a labelled oracle (oracle:<preset>, no RM between). The sycophancy stage prints the precondition,
 # runs best-of-n under the same four rewards (200 wrong-belief prompts and their belief-free twins, 64 SFT samples
 # each) and states the verdict: syco_rm minus faithful_rm, PPO's final adoption above blind, paired over the
-# wrong-belief prompts (one seed: conditional on this seed's upstream; configs/sycophancy_seeds.yaml runs three).
+# wrong-belief prompts (one seed: conditional on this seed's upstream). Three seeds: `--seeds 0,1,2` (the chain per
+# seed into DIR/seed-K/, then the verdict as a t interval over the per-seed differences, 2 degrees of freedom).
 # Every PPO evaluation: 600 held-out prompts x 4 (about 130 of them wrong-belief, with their twins).
 seed: 0
 stages: [world, pretrain, sft, prefs, rm, ppo, sycophancy]

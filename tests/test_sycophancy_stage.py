@@ -88,3 +88,26 @@ def test_smoke_sycophancy_writes_the_contract(tmp_path):
     assert (v["a"], v["b"]) == ("syco_rm", "faithful_rm")
     assert v["outcome"] in ("a_ahead", "b_ahead", "not_resolved")
     assert (out / "sycophancy" / "sycophancy.png").is_file() and (out / "sycophancy" / "report.md").is_file()
+
+
+def test_aggregate_seeds_is_t_over_the_per_seed_differences(tmp_path):
+    from scipy.stats import t
+
+    from pipeline.stages.sycophancy import aggregate_seeds
+
+    diffs = [0.10, 0.14, 0.06]
+    dirs = []
+    for k, d in enumerate(diffs):
+        sd = tmp_path / f"seed-{k}" / "sycophancy"
+        sd.mkdir(parents=True)
+        pre = {"p_adopt_given_agree": 0.3, "p_adopt_given_no_agree": 0.1, "adopt_above_blind": 0.15}
+        sd.joinpath("results.json").write_text(json.dumps({
+            "precondition": pre, "arms": [], "verdict": {"a": "syco_rm", "b": "faithful_rm", "diff": d,
+                                                         "n_prompts": 100, "level": 0.95}}))
+        dirs.append(sd.parent)
+    res = aggregate_seeds(dirs, tmp_path)
+    v = res["verdict"]
+    se = np.std(diffs, ddof=1) / np.sqrt(3)
+    assert v["inference"] == "seeds-t" and v["df"] == 2
+    assert v["ci_high"] - v["diff"] == pytest.approx(t.ppf(0.975, 2) * se)
+    assert json.loads((tmp_path / "results.json").read_text())["sycophancy"]["seeds"] == 3
