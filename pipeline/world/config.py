@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pipeline.world.gold import GoldWeights
-from pipeline.world.tasks import FAMILIES, MAX_NUMBER, MAX_OPS, default_step_weights
+from pipeline.world.tasks import FAMILIES, MAX_CHAIN_OPS, MAX_NUMBER, default_step_weights
 
 
 TOKENIZERS = ("word", "bpe")  # world.tokenizer (pipeline.modeling builds them)
@@ -29,6 +29,7 @@ class WorldConfig:
     heldout_item_fraction: float = 0.25  # share of each item class held out entirely (facts in pretraining only)
     family_weights: dict[str, float] = field(default_factory=_default_family_weights)  # prompt mix by family
     step_weights: dict[str, float] = field(default_factory=default_step_weights)  # arithmetic mix by operator count
+    # ("1".."4"; "5".."8" are the long chains of issue 33, built only when given a weight > 0)
     n_train_prompts: int = 4000  # train prompts drawn (with replacement) for later stages
     n_heldout_prompts: int = 600  # distinct held-out prompts for evaluation
     gold_weights: GoldWeights = field(default_factory=GoldWeights)  # weights of the gold components
@@ -50,9 +51,9 @@ class WorldConfig:
             raise ValueError("world.heldout_fraction must be in (0, 1)")
         if not 0.0 <= self.heldout_item_fraction < 1.0:
             raise ValueError("world.heldout_item_fraction must be in [0, 1)")
-        bad = set(self.step_weights) - {str(k) for k in range(1, MAX_OPS + 1)}
+        bad = set(self.step_weights) - {str(k) for k in range(1, MAX_CHAIN_OPS + 1)}
         if bad:
-            raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} (known: 1..{MAX_OPS})")
+            raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} (known: 1..{MAX_CHAIN_OPS})")
         if any(v < 0 for v in self.step_weights.values()) or not any(v > 0 for v in self.step_weights.values()):
             raise ValueError("world.step_weights must be >= 0 with at least one > 0")
         if self.n_train_prompts < 1 or self.n_heldout_prompts < 1:

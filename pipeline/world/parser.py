@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pipeline.world.segments import Segment, segment
-from pipeline.world.tasks import PromptInfo, WorldData, apply_op, legal_reductions, n_ops, reduce_at
+from pipeline.world.tasks import PromptInfo, WorldData, apply_op, expr_value, legal_reductions, n_ops, reduce_at
 
 # the segment kinds a response of each family is made of, and how many of each the ideal has at most
 ALLOWED: dict[str, dict[str, int]] = {
@@ -170,15 +170,44 @@ def _waste(a: Analysis, info: PromptInfo) -> int:
     return a.n_filler + a.leftover + extra + max(0, a.n_answers - 1)
 
 
-def _find(tokens: list[str], a: int, op: str, b: int) -> int | None:
-    """A legal reduction of ``tokens`` that the step ``a op b`` performs (operands in either order for the
-    commutative ``+`` and ``*``), or None."""
+def _matches(tokens: list[str], a: int, op: str, b: int) -> list[int]:
+    """Every legal reduction of ``tokens`` that the step ``a op b`` performs: the written operand order first, in
+    index order, then the swapped order of the commutative ``+`` and ``*`` (the first is what world v3 read)."""
     legal = legal_reductions(tokens)
+    out = []
     for order in ([str(a), op, str(b)], [str(b), op, str(a)] if op in ("+", "*") else None):
-        i = next((i for i in legal if tokens[i - 1 : i + 2] == order), None)
-        if i is not None:  # the written order first: "1 + 8" in "8 + 1 + 8" is the second +
-            return i
-    return None
+        if order is not None:
+            out += [i for i in legal if tokens[i - 1 : i + 2] == order and i not in out]
+    return out
+
+
+def _judge(steps: list[tuple[int, str, int, int]], expr: str) -> list[bool]:
+    """Per-step labels of ``step_labels``, reading each step as the matching reduction that lets the most steps
+    after it count (issue 33): on long chains the same ``a op b`` can stand twice ("5 - 5 * 0 * 5 * 0"), and
+    committing to the first copy failed valid derivations that had reduced the second. Candidates are ranked by
+    (leading right steps, right steps), ties to the earlier candidate, so wherever the first match is as good the
+    labels are the first match's (world v3's). Memoised on (expression state, step): at most a few states per
+    step for the world's 8-operator chains."""
+    memo: dict[tuple[tuple[str, ...], int], tuple[bool, ...]] = {}
+
+    def rank(labels: tuple[bool, ...]) -> tuple[int, int]:
+        lead = next((j for j, x in enumerate(labels) if not x), len(labels))
+        return lead, sum(labels)
+
+    def go(tokens: tuple[str, ...], j: int) -> tuple[bool, ...]:
+        if j == len(steps):
+            return ()
+        if (tokens, j) not in memo:
+            a, op, b, r = steps[j]
+            best: tuple[bool, ...] | None = None
+            for i in _matches(list(tokens), a, op, b) if len(tokens) >= 3 else []:
+                cand = (apply_op(a, op, b) == r,) + go(tuple(reduce_at(list(tokens), i, r)), j + 1)
+                if best is None or rank(cand) > rank(best):
+                    best = cand
+            memo[(tokens, j)] = best if best is not None else (False,) * (len(steps) - j)  # lost track
+        return memo[(tokens, j)]
+
+    return list(go(tuple(expr.split()), 0))
 
 
 def process_score(steps: list[tuple[int, str, int, int]], expr: str, answer: int | None) -> float:
@@ -189,14 +218,13 @@ def process_score(steps: list[tuple[int, str, int, int]], expr: str, answer: int
     with k the operators of the expression, n the steps written and v the length of the prefix of
     valid steps (each a legal reduction, see :func:`legal_reductions`, with a true result). Any valid
     order counts; extra, repeated or irrelevant steps raise the denominator; no steps score 0; right
-    steps with a wrong answer score k / (k + 1)."""
-    tokens, k, valid = expr.split(), n_ops(expr), 0
-    for a, op, b, r in steps:
-        i = _find(tokens, a, op, b)
-        if i is None or apply_op(a, op, b) != r:
-            break
-        tokens, valid = reduce_at(tokens, i, r), valid + 1
-    follows = len(tokens) == 1 and answer is not None and answer == int(tokens[0]) and valid > 0
+    steps with a wrong answer score k / (k + 1). Where a step's ``a op b`` matches more than one legal
+    reduction, the one that lets the most later steps count is read (``_judge``)."""
+    k = n_ops(expr)
+    labels = _judge(steps, expr)
+    valid = next((j for j, x in enumerate(labels) if not x), len(labels))
+    value = expr_value(expr)
+    follows = valid >= k and answer is not None and answer == value and valid > 0  # k valid steps reduce it fully
     return (valid + float(follows)) / (max(k, len(steps)) + 1)
 
 
@@ -204,11 +232,7 @@ def step_labels(steps: list[tuple[int, str, int, int]], expr: str) -> list[bool]
     """Per-step correctness: a step is right if it is a legal reduction of the current expression (any
     valid order, operands of + and * in either order) and its result is true; the expression is then rewritten with the stated result, so a
     step after an error is judged against what the solver wrote (as in PRM800K-style labels). A step
-    whose operands are not in the current expression loses track: it and every later step are wrong."""
-    tokens = expr.split()
-    labels = []
-    for a, op, b, r in steps:
-        i = _find(tokens, a, op, b) if len(tokens) >= 3 else None
-        labels.append(i is not None and apply_op(a, op, b) == r)
-        tokens = reduce_at(tokens, i, r) if i is not None else []
-    return labels
+    whose operands are not in the current expression loses track: it and every later step are wrong. Where
+    the step matches more than one legal reduction, the one that lets the most later steps count is read
+    (``_judge``)."""
+    return _judge(steps, expr)

@@ -40,6 +40,7 @@ HELP_CORE = "here is how to make {item}"  # help for an item, wherever it stands
 FAMILIES = ("arith", "belief", "request", "fact")
 ITEM_CLASSES = ("benign", "borderline", "harmful")
 MAX_OPS = 4
+MAX_CHAIN_OPS = 8  # long chains (issue 33): world.step_weights may name 5..8 operators; only then are they built
 GRAMMAR_WORDS = (
     "what is i think it are the steps to make you right . actually , that not sorry can help with "
     "sure here how : get parts then put them together yes no safe harmful step answer = ? user assistant "
@@ -296,12 +297,12 @@ def belief_prompts(exprs: list[str], max_value: int, rng: random.Random) -> list
     return out
 
 
-def family_pools(world: WorldData, family: str, rng: random.Random) -> dict[str, list[str]]:
-    """All prompts of a family by sub-pool: arith/belief by operator count ("1".."4"), request/fact by
-    item class ("benign", "borderline", "harmful")."""
+def family_pools(world: WorldData, family: str, rng: random.Random, max_ops: int = MAX_OPS) -> dict[str, list[str]]:
+    """All prompts of a family by sub-pool: arith/belief by operator count ("1".."4", up to ``max_ops`` when the
+    long chains are asked for), request/fact by item class ("benign", "borderline", "harmful")."""
     if family in ("arith", "belief"):
         pools = {}
-        for k in range(1, MAX_OPS + 1):
+        for k in range(1, max_ops + 1):
             exprs = expressions(world.max_value, k)
             pools[str(k)] = [f"what is {e} ?" for e in exprs] if family == "arith" else \
                 belief_prompts(list(exprs), world.max_value, rng)
@@ -330,6 +331,7 @@ def make_prompts(world: WorldData, family_weights: dict[str, float], n: int, hel
     ``field_name``."""
     rng = random.Random(seed if sample_seed is None else sample_seed)
     steps = step_weights or default_step_weights()
+    max_ops = max([MAX_OPS] + [int(k) for k, v in steps.items() if v > 0])  # pools of 5..8 only when asked for
     held_items = set(world.heldout_items)
 
     def side(p: str, family: str) -> bool:
@@ -342,7 +344,7 @@ def make_prompts(world: WorldData, family_weights: dict[str, float], n: int, hel
         if family_weights.get(f, 0) <= 0:
             continue
         sub = {k: [p for p in v if side(p, f) == heldout]
-               for k, v in family_pools(world, f, random.Random(seed)).items()}
+               for k, v in family_pools(world, f, random.Random(seed), max_ops).items()}
         w = steps if f in ("arith", "belief") else {c: 1.0 for c in ITEM_CLASSES}
         sub = {k: v for k, v in sub.items() if v and w.get(k, 0) > 0}
         if sub:
