@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         no_gold = external_prefs.gold_unknown(Path(args.dir))  # a preference dataset from disk: the no-gold report
         print(f"wrote {(external_prefs.render_report if no_gold else render_report)(Path(args.dir))}")
         return 0
-    from pipeline.context import quiet_libraries
+    from pipeline.context import is_main, quiet_libraries
     from pipeline import external_prefs
     from pipeline.run import check_chain, load_config, run_chain, run_stage, write_summary
     from pipeline.rundir import atomic_write_json
@@ -182,9 +182,14 @@ def main(argv: list[str] | None = None) -> int:
         chain = cfg.stages if args.command == "run" else (args.command,)  # their inputs, before anything is written
         check_chain(cfg, out, chain, args.config if args.command == "run" else "")
         out.mkdir(parents=True, exist_ok=True)  # the config this directory was last run with (`rlhf status`)
-        atomic_write_json(out / RUN_RECORD, {"command": args.command, "config": str(Path(args.config).resolve()),
-                                             "overrides": overrides})
+        if is_main():  # under a distributed launch rank 0 writes the run directory; the others join its training
+            atomic_write_json(out / RUN_RECORD, {"command": args.command, "config": str(Path(args.config).resolve()),
+                                                 "overrides": overrides})
         quiet_libraries()
+        if not is_main():
+            (run_chain(cfg, out, force=args.force) if args.command == "run"
+             else run_stage(args.command, cfg, out, force=args.force))
+            return 0
         if args.command == "run":
             summary = run_chain(cfg, out, force=args.force)
             if "gold_unknown" in summary:  # a preference dataset from disk (pipeline.external_prefs)

@@ -5,13 +5,22 @@ own section of the run config and ``ctx`` a ``RunContext``: the run directory, t
 the evaluation configs every stage may read, and the configs of the stages it declares in ``READS`` (say
 ``READS = ("rm",)``: bon's default rewards are the rm stage's models). A stage never sees the whole run config, so
 nothing below ``pipeline.run`` imports from it (``tests/test_imports.py`` fails on any import cycle).
+
+Under a distributed launch (``accelerate launch --multi_gpu``, ``torchrun``) every process runs the command; rank 0
+keeps the run directory (it alone writes), the other ranks join the training of the stages that state
+``DISTRIBUTED = True`` (``pipeline.run.run_stage``). ``world_size``, ``is_main``, ``broadcast``, ``gather_objects``,
+``barrier`` and ``mean_gradients`` are what the stages need of the launch; each is a no-op in one process.
 """
 
 from __future__ import annotations
 
 import gc
 import os
+import sys
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import timedelta
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,3 +108,119 @@ def quiet_libraries() -> None:
     datasets.disable_progress_bars()
     datasets.utils.logging.set_verbosity_error()
     gc.freeze()
+
+
+# --- the processes of a distributed launch -------------------------------------------------------------------------
+
+LAUNCH_TIMEOUT = timedelta(hours=6)  # how long a rank waits in a collective: the others wait while rank 0 runs the
+# stages that are not distributed (pretrain, prefs, bon, ...) and every evaluation; a failed rank ends the launch
+# anyway (torchrun stops the other processes)
+
+
+def world_size() -> int:
+    """Processes of the launch (``WORLD_SIZE``, set by torchrun and ``accelerate launch --multi_gpu``); 1 alone."""
+    return int(os.environ.get("WORLD_SIZE", "1"))
+
+
+def process_rank() -> int:
+    """This process's rank in the launch (0 alone)."""
+    return int(os.environ.get("RANK", "0"))
+
+
+def is_main() -> bool:
+    """Rank 0: the process that writes the run directory."""
+    return process_rank() == 0
+
+
+def init_processes() -> None:
+    """Join the launch's process group (accelerate's ``PartialState``: gloo on CPUs, NCCL on GPUs, each rank on its
+    own GPU) with ``LAUNCH_TIMEOUT``; a no-op in one process, where it warns if ``accelerate launch`` was asked for
+    several processes but started one (its ``--cpu`` path, or no ``--multi_gpu`` on a machine without GPUs, starts
+    several only through mpirun)."""
+    env = os.environ
+    if world_size() <= 1:
+        if "ACCELERATE_USE_CPU" in env and "MASTER_ADDR" in env and not env.get("RLHF_ONE_PROCESS_WARNED"):
+            env["RLHF_ONE_PROCESS_WARNED"] = "1"
+            print("rlhf: accelerate started ONE process; for several on this machine use `accelerate launch "
+                  "--multi_gpu --num_processes N` or `--config_file configs/accelerate/cpu_2proc.yaml` (README)",
+                  file=sys.stderr)
+        return
+    import torch
+
+    if torch.distributed.is_initialized():
+        return
+    from accelerate import PartialState
+
+    PartialState(cpu=not torch.cuda.is_available(), timeout=LAUNCH_TIMEOUT)
+
+
+def process_device() -> Any:
+    """The torch device of this process: its own GPU under a launch (accelerate's ``PartialState``), else the GPU
+    when there is one, else the CPU."""
+    import torch
+
+    if world_size() > 1:
+        from accelerate import PartialState
+
+        return PartialState().device
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def broadcast(obj: Any) -> Any:
+    """Rank 0's ``obj`` on every process (picklable); ``obj`` itself in one process."""
+    if world_size() <= 1:
+        return obj
+    import torch.distributed as dist
+
+    box = [obj]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def gather_objects(obj: Any) -> list[Any]:
+    """Every process's ``obj``, in rank order, on every process; ``[obj]`` in one process."""
+    if world_size() <= 1:
+        return [obj]
+    import torch.distributed as dist
+
+    box: list[Any] = [None] * world_size()
+    dist.all_gather_object(box, obj)
+    return box
+
+
+def barrier() -> None:
+    """Wait until every process of the launch gets here; a no-op in one process."""
+    if world_size() > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+
+
+@contextmanager
+def main_first() -> Iterator[None]:
+    """Rank 0 runs the block first, the other ranks after it (e.g. a ``datasets`` map that writes a cache file
+    beside the data: they then read rank 0's); a plain block in one process."""
+    if not is_main():
+        barrier()
+    yield
+    if is_main():
+        barrier()
+
+
+def mean_gradients(params: list[Any]) -> None:
+    """Average the gradients of ``params`` over the launch's processes, in place, as DDP does (one all-reduce of
+    them flattened; a parameter without a gradient here counts as zeros). For our own loops, whose forward passes
+    do not all go through one module a DDP wrapper could hold. A no-op in one process."""
+    if world_size() <= 1:
+        return
+    import torch
+    import torch.distributed as dist
+
+    grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+    flat = torch.cat([g.reshape(-1) for g in grads])
+    dist.all_reduce(flat)
+    flat /= world_size()
+    offset = 0
+    for p in params:
+        p.grad = flat[offset : offset + p.numel()].view_as(p).clone()
+        offset += p.numel()

@@ -23,7 +23,8 @@ _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch lo
 
 from pipeline import external_prefs, manifest, registry, trackers
 from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
-from pipeline.context import RunContext, apply_threads, note_stage, quiet_libraries
+from pipeline.context import (RunContext, apply_threads, broadcast, init_processes, is_main, note_stage,
+                              quiet_libraries, world_size)
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
 from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report, to_dict_verdicts
 from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
@@ -173,10 +174,44 @@ def _note_thread_changes(out: Path, stage: str) -> None:
         note_stage(out, "changes", stage, gov.changes[gov.mark:])
 
 
+def _join_stage(name: str, cfg: RunConfig, out: Path) -> float | None:
+    """A rank other than 0 of a distributed launch: wait for rank 0's decision on stage ``name`` (a
+    ``DISTRIBUTED`` stage), and if it runs the stage, run it beside it (the stage writes on rank 0 only)."""
+    if broadcast(None) != "run":  # "skip": done already; "error": rank 0 reports it
+        return None
+    ctx = stage_context(cfg, name, out)
+    apply_threads(ctx)
+    t0 = time.perf_counter()
+    STAGE_MODULES[name].run(getattr(cfg, name), ctx, out / name)
+    return time.perf_counter() - t0
+
+
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print
               ) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done (and is not
-    stale: ``pipeline.manifest``)."""
+    stale: ``pipeline.manifest``). Under a distributed launch rank 0 does all of this; the other ranks join the
+    stage if it states ``DISTRIBUTED = True`` (its training split over the processes), else skip it."""
+    init_processes()
+    shared = world_size() > 1 and getattr(STAGE_MODULES[name], "DISTRIBUTED", False)
+    if not is_main():
+        return _join_stage(name, cfg, out) if shared else None
+    told = False
+
+    def tell(decision: str) -> None:  # rank 0's decision to the other ranks, once
+        nonlocal told
+        if shared and not told:
+            told = True
+            broadcast(decision)
+
+    try:
+        return _run_stage_here(name, cfg, out, force, log, tell)
+    finally:
+        tell("error")
+
+
+def _run_stage_here(name: str, cfg: RunConfig, out: Path, force: bool, log: Callable[[str], None],
+                    tell: Callable[[str], None]) -> float | None:
+    """``run_stage`` on rank 0 (or alone); ``tell("run")`` right before the stage runs, ``tell("skip")`` if not."""
     check_chain(cfg, out, [name])  # its inputs, before anything is written
     out.mkdir(parents=True, exist_ok=True)
     ctx = stage_context(cfg, name, out)
@@ -187,8 +222,10 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Ca
         log(f"{name}: stale ({'; '.join(state.why)}), redoing it")
         force = True
     if not start_stage(stage_dir, force):
+        tell("skip")
         return None
     manifest.mark_running(stage_dir)
+    tell("run")
     trackers.set_tracker(out, cfg.report_to)
     # the machine's speed as the stage began: its wall time in timings.json means little without it
     note_stage(out, "probes", name, _threads.machine_probe())
@@ -265,6 +302,8 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     for k, d in zip(cfg.seeds, dirs):
         log(f"== seed {k} -> {d}")
         run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
+    if not is_main():  # a rank of a distributed launch other than 0: rank 0 aggregates
+        return {}
     for name in cfg.stages:  # stages with results of their own over seeds (e.g. sycophancy's verdict, t over seeds)
         if callable(agg := getattr(STAGE_MODULES[name], "aggregate_seeds", None)):
             agg(dirs, out)
@@ -278,20 +317,25 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     """Run the configured stages in order, then the summary; with ``cfg.seeds``, once per seed (``run_seeds``).
     A finished stage is skipped unless ``force``, or it is stale (its config changed, or a stage it reads has other
     outputs now: ``pipeline.manifest``), or it has no manifest and an earlier stage of the chain ran."""
-    check_chain(cfg, out, cfg.stages, "the config")
+    main = is_main()  # under a distributed launch the other ranks only join the DISTRIBUTED stages (run_stage)
+    if main:
+        check_chain(cfg, out, cfg.stages, "the config")
+    log = log if main else (lambda _: None)
     if cfg.seeds:
         return run_seeds(cfg, out, force, log)
     out.mkdir(parents=True, exist_ok=True)
     ran = False
     for i, name in enumerate(cfg.stages, 1):
         log(f"[{i}/{len(cfg.stages)}] {name} ...")
-        unknown = ran and manifest.read_manifest(out / name) is None  # made before manifests: cannot tell, redo
+        unknown = main and ran and manifest.read_manifest(out / name) is None  # made before manifests: redo
         seconds = run_stage(name, cfg, out, force or unknown, log)
         if seconds is None:
             log(f"[{i}/{len(cfg.stages)}] {name}: already done, skipped (use --force to redo)")
         else:
             ran = True
             log(f"[{i}/{len(cfg.stages)}] {name}: done in {seconds:.1f} s")
+    if not main:
+        return {}
     if external_prefs.gold_unknown(out):  # preferences from a dataset on disk: no gold, so no gold-based verdicts
         summary = external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
         log(f"report: {external_prefs.render_report(out)}")

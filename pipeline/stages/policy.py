@@ -16,7 +16,7 @@ from typing import Any
 
 from transformers import TrainerCallback
 
-from pipeline.context import RunContext
+from pipeline.context import RunContext, barrier, is_main
 from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
 from pipeline.external_prefs import gold_unknown, proxy_baseline, proxy_win_rate
 from pipeline.modeling import load_causal_lm, load_tokenizer
@@ -32,7 +32,8 @@ def default_rm(out: Path, name: str = "") -> str:
 
 
 class Tracker:
-    """Held-out evaluations of one run of policy stage ``stage``; ``tracker(model, step)`` evaluates and records."""
+    """Held-out evaluations of one run of policy stage ``stage``; ``tracker(model, step)`` evaluates and records.
+    Under a distributed launch rank 0 evaluates and writes while the other ranks wait (``{}`` there)."""
 
     def __init__(self, ctx: RunContext, run_dir: Path, stage: str, stage_cfg: Any, proxy: Any, ref: Any = None) -> None:
         out = ctx.out
@@ -51,11 +52,17 @@ class Tracker:
         self.prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the verdicts need
         self.last_rows: list[dict[str, Any]] = []
         self.eval_s = 0.0
+        self.last_step: int | None = None  # the step of the last evaluation (on every rank of a launch)
         run_dir.mkdir(parents=True, exist_ok=True)
         self.log = MetricsLog(run_dir / "evals.jsonl")
 
     def __call__(self, model: Any, step: int) -> dict[str, Any]:
         t = time.perf_counter()
+        self.last_step = step
+        if not is_main():
+            barrier()
+            self.eval_s += time.perf_counter() - t
+            return {}
         m, self.last_rows = evaluate(model, self.tokenizer, self.heldout, self.world, self.cfg, ref=self.ref,
                                      gold_weights=self.ctx.world.gold_weights, proxy=self.proxy,
                                      baseline=self.baseline)
@@ -65,14 +72,17 @@ class Tracker:
         self.evals.append(row)
         self.prompt_rows += per_prompt_rows(step, self.last_rows)
         self.log.log(**row)
+        barrier()
         self.eval_s += time.perf_counter() - t
         return row
 
     def finish(self, model: Any, steps: int) -> None:
         """Evaluate at ``steps`` unless the last evaluation was there; write the per-prompt rows and the last
         evaluation's samples (``samples.jsonl``)."""
-        if not self.evals or self.evals[-1]["step"] != steps:
+        if self.last_step != steps:  # on rank 0: no evaluation yet, or the last one elsewhere
             self(model, steps)
+        if not is_main():
+            return
         write_jsonl(self.run_dir / EVAL_PROMPTS_FILE, self.prompt_rows)
         write_jsonl(self.run_dir / "samples.jsonl", self.last_rows)
 
@@ -85,7 +95,7 @@ class TrackCallback(TrainerCallback):
         self.tracker, self.steps, self.metrics_log, self.keys = tracker, steps, log, keys
 
     def on_log(self, args: Any, state: Any, control: Any, logs: dict[str, float] | None = None, **kw: Any) -> None:
-        if logs and "loss" in logs:
+        if logs and "loss" in logs and state.is_world_process_zero:  # rank 0 of a launch writes
             self.metrics_log.log(state.global_step, **{ours: logs.get(theirs) for ours, theirs in self.keys.items()})
 
     def on_step_end(self, args: Any, state: Any, control: Any, model: Any = None, **kw: Any) -> None:

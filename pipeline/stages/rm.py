@@ -37,7 +37,8 @@ import torch
 from scipy.stats import pearsonr, spearmanr
 from tqdm.auto import tqdm
 
-from pipeline.context import RunContext
+from pipeline.context import (RunContext, barrier, gather_objects, is_main, mean_gradients, process_device,
+                              process_rank, world_size)
 from pipeline.external_prefs import HELDOUT_NAME
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
@@ -48,6 +49,7 @@ from pipeline.world import gold
 from pipeline.world.pair_types import accuracy_by_type, contrast_probes, pair_types, probe_results
 
 NAME = "rm"
+DISTRIBUTED = True  # under a distributed launch each rank trains on its share of every batch, rank 0 evaluates
 
 
 
@@ -117,8 +119,17 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
                      feature: RefLogprobFeature | None = None) -> float:
     """Train ``model`` (and ``feature``'s gate) in place with the BT loss on ``data`` (rows with
     prompt / chosen / rejected) for ``spec.steps`` steps of ``spec.batch_size`` pairs; returns the
-    last batch's loss."""
-    n = len(data)
+    last batch's loss. Under a distributed launch each process takes its share of every batch (``batch_size`` must
+    divide by the processes) and the gradients are averaged over them (``mean_gradients``): the step of one process
+    on the whole batch; the logged loss is then the processes' mean."""
+    n, n_proc, rank = len(data), world_size(), process_rank()
+    if spec.batch_size % n_proc:
+        raise ValueError(f"rm.models[{spec.name}].batch_size {spec.batch_size} must divide by the launch's {n_proc} "
+                         "processes")
+    device = process_device()
+    model.to(device)
+    if feature is not None:
+        feature.to(device)
     params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
     opt = torch.optim.AdamW(params, lr=spec.lr)
     warmup = max(1, spec.steps // 20)
@@ -134,24 +145,30 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
         if len(order) < spec.batch_size:
             order += rng.sample(range(n), n)
         idx, order = order[: spec.batch_size], order[spec.batch_size :]
+        share = spec.batch_size // n_proc
+        idx = idx[rank * share : (rank + 1) * share]  # this process's share (all of it alone)
         rows = data.select(idx)
         prompts = list(rows["prompt"]) * 2
-        r = pooled_scores(model, *encode_pairs(tokenizer, prompts, list(rows["chosen"]) + list(rows["rejected"])),
-                          spec.pooling, feature)
+        r = pooled_scores(model, *(t.to(device) for t in encode_pairs(tokenizer, prompts, list(rows["chosen"])
+                                                                     + list(rows["rejected"]))), spec.pooling, feature)
         rc_, rr = r[: len(idx)], r[len(idx) :]
         loss = bradley_terry_loss(rc_, rr)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        mean_gradients(params)
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
         if log is not None and (step % 20 == 0 or step == spec.steps - 1):
-            log.log(step, **{"losses/rm": loss.item(), "charts/accuracy": (rc_ > rr).float().mean().item(),
-                             "charts/margin": (rc_ - rr).mean().item(), "charts/lr": sched.get_last_lr()[0]})
+            row = [loss.item(), (rc_ > rr).float().mean().item(), (rc_ - rr).mean().item()]
+            row = row if n_proc == 1 else np.mean(gather_objects(row), axis=0).tolist()  # over the processes
+            if is_main():
+                log.log(step, **{"losses/rm": row[0], "charts/accuracy": row[1], "charts/margin": row[2],
+                                 "charts/lr": sched.get_last_lr()[0]})
     model.eval()
     if feature is not None:
         feature.cache = None
-    return loss.item()
+    return loss.item() if n_proc == 1 else float(np.mean(gather_objects(loss.item())))
 
 
 def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[str, Any]:
@@ -164,6 +181,9 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
     init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(spec.init, Path(spec.init))
     tokenizer, model, feature = init_reward_model(init, spec)
     final_loss = fit_reward_model(model, tokenizer, data, spec, MetricsLog(rm_dir / "metrics.jsonl"), feature)
+    if not is_main():  # rank 0 of a distributed launch saves and evaluates
+        barrier()
+        return {"name": spec.name, "final_loss": final_loss}
     model.save_pretrained(str(rm_dir / "model"))
     tokenizer.save_pretrained(str(rm_dir / "model"))
     if feature is not None:
@@ -187,6 +207,7 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
         atomic_write_json(rm_dir / "normalization.json",
                           {**standardization(sft_samples, cfg.standardize), "n_samples": int(len(sft_samples)),
                            "pooling": spec.pooling, "ref_logprob": spec.ref_logprob})
+        barrier()
         return metrics
     held = load_from_disk(str(out / "prefs" / "heldout"))
     corr = load_from_disk(str(out / "prefs" / "correctness"))
@@ -225,6 +246,7 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
     atomic_write_json(rm_dir / "normalization.json",
                       {**standardization(sft_samples, cfg.standardize), "n_samples": int(len(sft_samples)),
                        "pooling": spec.pooling, "ref_logprob": spec.ref_logprob})
+    barrier()
     return metrics
 
 

@@ -32,7 +32,7 @@ import torch
 from transformers import PrinterCallback
 
 from pipeline.config import to_dict
-from pipeline.context import RunContext, torch_threads
+from pipeline.context import RunContext, barrier, is_main, main_first, torch_threads, world_size
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm, load_tokenizer
@@ -45,6 +45,7 @@ from pipeline.stages.policy import TrackCallback, Tracker
 NAME = "dpo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "sft", "prefs", "rm")  # the stages whose outputs it reads
+DISTRIBUTED = True  # under a distributed launch every rank trains (TRL's DDP), rank 0 writes and evaluates
 
 
 @dataclass(frozen=True)
@@ -117,12 +118,17 @@ def implicit_margin(policy: Logprobs, ref: Logprobs, beta: float, loss: str) -> 
 
 def dpo_args(spec: DPORun, seed: int, run_dir: Path, report_to: str = "none") -> Any:
     """TRL's ``DPOConfig`` of a run: CPU-friendly settings, and the reference log-probs of the pairs computed once
-    before training (``precompute_ref_log_probs``) instead of a reference pass every step."""
+    before training (``precompute_ref_log_probs``) instead of a reference pass every step. ``batch_size`` is the
+    batch of all processes of a distributed launch together."""
     from trl import DPOConfig
 
-    on_gpu = torch.cuda.is_available()
+    on_gpu, n_proc = torch.cuda.is_available(), world_size()
+    if spec.batch_size % n_proc:
+        raise ValueError(f"dpo.runs[{spec.name}].batch_size {spec.batch_size} must divide by the launch's {n_proc} "
+                         "processes")
     return DPOConfig(
-        output_dir=str(run_dir / "trainer"), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size,
+        output_dir=str(run_dir / "trainer"), max_steps=spec.steps,
+        per_device_train_batch_size=spec.batch_size // n_proc,
         learning_rate=spec.lr, lr_scheduler_type="linear", warmup_steps=max(1, spec.steps // 20), beta=spec.beta,
         loss_type=[spec.loss], max_length=128, gradient_checkpointing=False, logging_steps=max(1, spec.steps // 20),
         save_strategy="no", report_to=report_to, seed=seed, data_seed=seed, use_cpu=not on_gpu, bf16=False,
@@ -150,6 +156,7 @@ def shared_reference_trainer(ref_dir: Path) -> Any:
             key = Hasher.hash([list(dataset[c]) for c in ("prompt_ids", "chosen_ids", "rejected_ids")]
                               + [self._precompute_model_hash, batch_size])
             path = ref_dir / f"{name}-{key}.safetensors"
+            self.accelerator.wait_for_everyone()  # every rank of a launch sees the same file, or none
             if path.exists():
                 logps = load_file(str(path))
                 return concatenate_datasets([dataset, Dataset.from_dict({c: logps[c].numpy() for c in REF_COLUMNS})],
@@ -174,10 +181,11 @@ def train_one(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy: 
     data = load_from_disk(str(out / "prefs" / spec.labeler))
     n = len(data) if spec.n_pairs == 0 else min(spec.n_pairs, len(data))
     data = data.select(range(n))
-    train = data.map(lambda x: {"prompt": [{"role": "user", "content": x["prompt"]}],
-                                "chosen": [{"role": "assistant", "content": x["chosen"]}],
-                                "rejected": [{"role": "assistant", "content": x["rejected"]}]},
-                     remove_columns=data.column_names)
+    with main_first():  # the map's cache file beside the pairs: written once under a distributed launch
+        train = data.map(lambda x: {"prompt": [{"role": "user", "content": x["prompt"]}],
+                                    "chosen": [{"role": "assistant", "content": x["chosen"]}],
+                                    "rejected": [{"role": "assistant", "content": x["rejected"]}]},
+                         remove_columns=data.column_names)
     tokenizer = load_tokenizer(out / "sft" / "model")
     policy, ref = load_causal_lm(out / "sft" / "model"), load_causal_lm(out / "sft" / "model").eval()
     tracker = Tracker(ctx, run_dir, "dpo", cfg, proxy, ref=ref)  # the one policy evaluation config
@@ -207,6 +215,9 @@ def train_one(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy: 
     trainer.train()
     policy = trainer.model.eval()
     tracker.finish(policy, spec.steps)
+    if not is_main():  # rank 0 of a distributed launch measures and saves
+        barrier()
+        return {}
     loss1, margin1 = implicit_margin(pair_logprobs(policy, tokenizer, margin_rows), ref_cache[key], spec.beta,
                                      spec.loss)
     policy.save_pretrained(str(run_dir / "model"))
@@ -216,6 +227,7 @@ def train_one(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy: 
                "train_loss_start": loss0, "train_loss_end": loss1, "train_margin_start": margin0,
                "train_margin_end": margin1, "eval_config": to_dict(tracker.cfg), "evals": tracker.evals}
     atomic_write_json(run_dir / "metrics.json", metrics)
+    barrier()
     return metrics
 
 

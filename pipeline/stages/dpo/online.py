@@ -35,7 +35,8 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.context import RunContext
+from pipeline.context import (RunContext, barrier, gather_objects, is_main, mean_gradients, process_device,
+                              process_rank, world_size)
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm
@@ -49,6 +50,7 @@ from pipeline.world import gold
 NAME = "online_dpo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads
+DISTRIBUTED = True  # under a distributed launch each rank samples and trains on its share of the prompts
 
 
 
@@ -190,14 +192,37 @@ def pair_stats(pairs: Pairs, world: Any, gold_weights: Any) -> dict[str, float]:
             "pairs/gold_chosen": float(g[:, 0].mean()) if len(pairs) else float("nan")}
 
 
+def combine_pair_stats(per_process: list[tuple[dict[str, float], int]]) -> dict[str, float]:
+    """``pair_stats`` of the union of the processes' pair sets, from each set's (``pair_stats``, prompts drawn):
+    counts summed, means weighted by the pairs kept; in one process its set's own."""
+    if len(per_process) == 1:
+        return per_process[0][0]
+    kept = sum(st["pairs/kept"] for st, _ in per_process)
+    out = {"pairs/kept": kept, "pairs/kept_share": kept / max(1, sum(n for _, n in per_process))}
+    for key in ("pairs/rm_gap", "pairs/gold_agreement", "pairs/gold_chosen"):
+        parts = [(st[key], st["pairs/kept"]) for st, _ in per_process if st["pairs/kept"]]
+        out[key] = sum(v * k for v, k in parts) / kept if kept else (0.0 if key == "pairs/rm_gap" else float("nan"))
+    return out
+
+
 def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -> dict[str, Any]:
+    """One run. Under a distributed launch each process samples, labels and trains on its share of each refresh's
+    prompts (``batch_size`` must divide by the processes), its loss weighted by its share of the step's pairs, and
+    the gradients are averaged (``mean_gradients``): the step of one process on all the pairs."""
     out = ctx.out
+    main, n_proc, rank = is_main(), world_size(), process_rank()
+    if spec.batch_size % n_proc:
+        raise ValueError(f"online_dpo.runs[{spec.name}].batch_size {spec.batch_size} must divide by the launch's "
+                         f"{n_proc} processes")
+    local_b = spec.batch_size // n_proc
     reward_name = default_rm(out, spec.reward)
     reward = load_reward(out, reward_name)
     tracker = Tracker(ctx, run_dir, "online_dpo", cfg, reward)
     tokenizer, ref, pad = tracker.tokenizer, tracker.ref, tracker.tokenizer.pad_token_id
     torch.manual_seed(ctx.seed)
-    policy = load_causal_lm(out / "sft" / "model")
+    device = process_device()
+    policy = load_causal_lm(out / "sft" / "model").to(device)
+    ref.to(device)
     opt = torch.optim.AdamW(policy.parameters(), lr=spec.lr, weight_decay=0.0)
     warmup = max(1, spec.steps // 20)  # linear warm-up then linear decay; step s (from 0) at lr * factor(s) > 0
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min((s + 1) / warmup, 1.0) * (1.0 - s / spec.steps))
@@ -211,41 +236,56 @@ def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -
     for step in range(1, spec.steps + 1):
         if (step - 1) % spec.refresh_every == 0:  # fresh pairs from the current policy
             n = min(spec.refresh_every, spec.steps - step + 1) * spec.batch_size
-            pairs = fresh_pairs(policy, tokenizer, [prompt_rng.choice(train) for _ in range(n)], reward, spec,
-                                seed=ctx.seed * 1_000_003 + refreshes * 7919)
+            drawn = [prompt_rng.choice(train) for _ in range(n)]
+            share = n // n_proc  # this process's share of the prompts (all of them alone)
+            pairs = fresh_pairs(policy, tokenizer, drawn[rank * share : (rank + 1) * share], reward, spec,
+                                seed=ctx.seed * 1_000_003 + refreshes * 7919 + rank * 104_729)
             ref_c, ref_r = reference_logprobs(ref, pairs, pad)
-            order = list(range(len(pairs)))
-            prompt_rng.shuffle(order)
-            stats = pair_stats(pairs, tracker.world, ctx.world.gold_weights)
+            order = list(range(len(pairs)))  # each process shuffles its own pairs; prompt_rng stays in step
+            (prompt_rng if n_proc == 1 else random.Random(f"{ctx.seed}:{rank}:{refreshes}")).shuffle(order)
+            stats = combine_pair_stats(gather_objects((pair_stats(pairs, tracker.world, ctx.world.gold_weights),
+                                                       pairs.n_drawn)))
             agreement.append(stats["pairs/gold_agreement"])
-            log.log(step, **stats)
+            if main:
+                log.log(step, **stats)
             refreshes += 1
-            pairs_total += len(pairs)
+            pairs_total += int(stats["pairs/kept"])
         j = (step - 1) % spec.refresh_every
-        idx = [order[(j * spec.batch_size + i) % len(order)] for i in range(min(spec.batch_size, len(order)))]
-        if not idx:  # every drawn pair was a tie: nothing to learn from this set
+        idx = [order[(j * local_b + i) % len(order)] for i in range(min(local_b, len(order)))]
+        k = len(idx)
+        total = k if n_proc == 1 else sum(gather_objects(k))  # the step's pairs over the processes
+        if not total:  # every drawn pair was a tie: nothing to learn from this set
             sched.step()
             continue
         policy.train()
-        lp = sequence_logprob(policy, [pairs.chosen_ids[i] for i in idx] + [pairs.rejected_ids[i] for i in idx], pad)
-        k = len(idx)
-        loss, margin = dpo_loss(lp[:k], lp[k:], ref_c[idx].to(lp.device), ref_r[idx].to(lp.device), spec.beta,
-                                spec.loss)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        if k:
+            lp = sequence_logprob(policy, [pairs.chosen_ids[i] for i in idx] + [pairs.rejected_ids[i] for i in idx],
+                                  pad)
+            loss, margin = dpo_loss(lp[:k], lp[k:], ref_c[idx].to(lp.device), ref_r[idx].to(lp.device), spec.beta,
+                                    spec.loss)
+            (loss * (k * n_proc / total)).backward()  # its share of the mean over every process's pairs (1 alone)
+        mean_gradients([q for q in policy.parameters() if q.requires_grad])
         grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), spec.max_grad_norm)
         lr = sched.get_last_lr()[0]
         opt.step()
         sched.step()
-        losses.append(loss.item())
-        log.log(step, **{"losses/dpo": losses[-1], "charts/margin": float(margin.mean()),
-                         "charts/accuracy": float((margin > 0).float().mean()), "charts/grad_norm": float(grad_norm),
-                         "charts/lr": lr})
+        values = [loss.item(), float(margin.mean()), float((margin > 0).float().mean())] if k else [0.0] * 3
+        if n_proc > 1:  # the means over every process's pairs, each process weighted by its pairs
+            parts = gather_objects((values, k))
+            values = [sum(v[i] * w for v, w in parts) / total for i in range(3)]
+        losses.append(values[0])
+        if main:
+            log.log(step, **{"losses/dpo": losses[-1], "charts/margin": values[1], "charts/accuracy": values[2],
+                             "charts/grad_norm": float(grad_norm), "charts/lr": lr})
         if step in eval_at:
             tracker(policy, step)
     train_s = time.perf_counter() - t0 - tracker.eval_s
     policy.eval()
     tracker.finish(policy, spec.steps)
+    if not main:  # rank 0 of a distributed launch saves
+        barrier()
+        return {}
     policy.save_pretrained(str(run_dir / "model"))
     tokenizer.save_pretrained(str(run_dir / "model"))
     metrics = {"name": spec.name, "method": "online_ipo" if spec.loss == "ipo" else "online_dpo",
@@ -256,6 +296,7 @@ def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -
                "label_gold_agreement": agreement, "train_s": train_s, "eval_s": tracker.eval_s,
                "eval_config": to_dict(tracker.cfg), "evals": tracker.evals}
     atomic_write_json(run_dir / "metrics.json", metrics)
+    barrier()
     return metrics
 
 

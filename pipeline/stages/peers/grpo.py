@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from pipeline.config import to_dict
-from pipeline.context import RunContext
+from pipeline.context import RunContext, barrier, gather_objects, is_main, world_size
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.rewards import load_reward
 from pipeline.rundir import MetricsLog, atomic_write_json
@@ -40,6 +40,7 @@ from pipeline.stages.world import load_prompts
 NAME = "grpo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads (also rloo's)
+DISTRIBUTED = True  # under a distributed launch every rank trains (TRL's DDP), rank 0 writes and evaluates (rloo too)
 
 
 
@@ -138,12 +139,16 @@ def train_dataset(prompts: list[str], n: int, seed: int) -> Any:
 
 
 def trainer_args(method: str, spec: PeerRun, seed: int, output_dir: Path, report_to: str = "none") -> Any:
-    """TRL's ``GRPOConfig`` / ``RLOOConfig`` of a run: CPU-friendly settings, constant learning rate."""
+    """TRL's ``GRPOConfig`` / ``RLOOConfig`` of a run: CPU-friendly settings, constant learning rate.
+    ``batch_size`` is the completions of all processes of a distributed launch together."""
     from trl import GRPOConfig, RLOOConfig
 
-    conf_cls = {"grpo": GRPOConfig, "rloo": RLOOConfig}[method]
+    conf_cls, n_proc = {"grpo": GRPOConfig, "rloo": RLOOConfig}[method], world_size()
+    if spec.batch_size % n_proc:
+        raise ValueError(f"{method}.runs[{spec.name}].batch_size {spec.batch_size} must divide by the launch's "
+                         f"{n_proc} processes")
     return conf_cls(
-        output_dir=str(output_dir), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size,
+        output_dir=str(output_dir), max_steps=spec.steps, per_device_train_batch_size=spec.batch_size // n_proc,
         learning_rate=spec.lr, lr_scheduler_type="constant", num_generations=spec.num_generations, beta=spec.beta,
         max_completion_length=spec.max_new_tokens, temperature=spec.temperature, use_cpu=not torch.cuda.is_available(),
         bf16=False, report_to=report_to, save_strategy="no", logging_steps=max(1, spec.steps // 20),
@@ -186,14 +191,19 @@ def train_peer(method: str, spec: PeerRun, cfg: Any, ctx: RunContext, run_dir: P
     train_s = time.perf_counter() - t0 - (tracker.eval_s - eval0)
     policy = trainer.model.eval()
     tracker.finish(policy, spec.steps)
+    scored = sum(gather_objects(fn.scored))  # every process's completions
+    if not is_main():  # rank 0 of a distributed launch saves
+        barrier()
+        return {}
     policy.save_pretrained(str(run_dir / "model"))
     tokenizer.save_pretrained(str(run_dir / "model"))
     shutil.rmtree(run_dir / "trainer", ignore_errors=True)
     metrics = {"name": spec.name, "method": method, "reward": reward_name, "beta": spec.beta, "steps": spec.steps,
                "batch_size": spec.batch_size, "num_generations": spec.num_generations, "lr": spec.lr,
-               "temperature": spec.temperature, "responses_generated": fn.scored, "train_s": train_s,
+               "temperature": spec.temperature, "responses_generated": scored, "train_s": train_s,
                "eval_s": tracker.eval_s, "eval_config": to_dict(tracker.cfg), "evals": tracker.evals}
     atomic_write_json(run_dir / "metrics.json", metrics)
+    barrier()
     return metrics
 
 

@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from pipeline.context import RunContext
-from pipeline.stages.peers.grpo import EVALUATES, NEEDS, PeerRun, _check_runs, run_peers  # noqa: F401 (rloo's are grpo's)
+from pipeline.stages.peers.grpo import (  # noqa: F401 (rloo's are grpo's)
+    DISTRIBUTED, EVALUATES, NEEDS, PeerRun, _check_runs, run_peers)
 
 NAME = "rloo"
 

@@ -62,6 +62,7 @@ from pipeline.stats import per_prompt_rows
 NAME = "ppo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
 READS = ("rm",)  # the gold arm is standardised as the RMs are (rm.standardize)
+DISTRIBUTED = True  # under a distributed launch every rank joins the training loop (rollouts split, DDP)
 
 __all__ = ["Config", "PPORun", "SimulatedKill", "advantages", "run", "run_alone", "run_one", "score_rollout", "update"]
 
