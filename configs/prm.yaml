@@ -1,16 +1,17 @@
-# Process vs outcome reward models (issue 14; Lightman et al. 2023, "Let's verify step by step"):
-# arithmetic only, SFT on a noisy demonstrator, then the `prm` stage: step labels from a simulated
-# annotator and from Monte Carlo rollouts on train problems, a PRM and an ORM on the same SFT backbone
-# and labelled solutions, best-of-N up to 256 on held-out problems; then PPO from SFT paid by the four
-# reward forms (ORM at EOS, raw PRM step scores, potential-based, clipped + ORM), same beta, steps and
-# evaluation. Every model reads its SFT reference's likelihood per segment (`ref_logprob`): the plain heads
-# cannot check the arithmetic, and PPO against them only loses gold (README). Target: under 15 minutes on 2 cores.
+# Process vs outcome supervision, a fair test (issue 33; Uesato et al. 2022, Lightman et al. 2023): long chains of
+# 5-8 operators (world.step_weights "5".."8") whose demonstrations carry compensating slips (right answer, wrong
+# process), SFT on them, then the `prm` stage: step labels from a simulated annotator (5% noise) and from Monte
+# Carlo rollouts, outcome labels at the same noise; per replicate seed a PRM and an ORM with and without the SFT
+# log-likelihood feature and a PRM on MC labels; best-of-N on held-out chains from one pool shared by the seeds;
+# verdicts prm_min - orm and prm_min - majority (t over seeds); the label-budget curve; PPO from SFT paid by the
+# papers' reward forms. Sizes and wall time: docs/results.md "Process vs outcome supervision, a fair test".
 seed: 0
-stages: [world, pretrain, sft, prm, ppo]
+stages: [world, pretrain, sft, prm]
 world:
   n_train_prompts: 4000
   n_heldout_prompts: 400
   family_weights: {arith: 1.0}
+  step_weights: {"5": 1.0, "6": 1.0, "7": 1.0, "8": 1.0}
 pretrain:
   model_size: micro
   steps: 500
@@ -19,30 +20,35 @@ sft:
   steps: 500
   batch_size: 64
   lr: 2.0e-3
+  max_length: 128
+  demonstrator: {compensate_rate: 0.5}
 eval:
   n_prompts: 128
-  samples_per_prompt: 2
+  samples_per_prompt: 1
+  max_new_tokens: 80
 prm:
-  n_train_problems: 400
+  min_ops: 5
+  n_train_problems: 750
   samples_per_problem: 4
   annotator_error_rate: 0.05
   mc_rollouts: 4
-  mc_label: soft
+  mc_solutions: 500
   ref_logprob: true
-  budgets: [600]
+  budget_solutions: [100, 250, 500, 1000, 3000]
+  budget_problems: 64
+  budget_n: 16
   steps: 250
   batch_size: 32
   lr: 3.0e-4
-  n_bon_problems: 48
+  n_bon_problems: 200
   pool_size: 256
   ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
+  auc_solutions: 4000
   majority_subsets: 32
-  shift_temperature: 0.5
-  shift_samples: 16
-policy_eval: {n_prompts: 128, samples_per_prompt: 2}  # every policy stage's evaluation
-ppo:
-  runs:
-    - {name: orm, reward: "prm:outcome", kl_coef: 0.05, steps: 100, eval_every: 20}
-    - {name: prm_step, reward: "prm:step", kl_coef: 0.05, steps: 100, eval_every: 20}
-    - {name: prm_potential, reward: "prm:potential", kl_coef: 0.05, steps: 100, eval_every: 20}
-    - {name: prm_clipped, reward: "prm:clipped", kl_coef: 0.05, steps: 100, eval_every: 20}
+  seeds: [0, 1, 2]
+  ppo_forms: [success, success+shaped_prm, success+clipped_prm, prm_product, orm]
+  ppo_steps: 60
+  ppo_batch_size: 32
+  ppo_eval_every: 30
+  max_new_tokens: 80
+policy_eval: {n_prompts: 128, samples_per_prompt: 1, max_new_tokens: 80}  # every policy stage's evaluation

@@ -179,6 +179,22 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert float(bare.sum()) == pytest.approx(-1.0, abs=1e-6) and bare[0, 8] != 0  # the terminal term at EOS
     for form, extra in (("potential", None), ("step", None), ("clipped", orm)):  # positions past width dropped
         assert PRMTokenRewards(prm, form, extra).token_rewards(prompts, responses, 4).shape == (2, 4)
+    # issue 33's forms: success (the answer check), + shaped PRM (sums to 0: success-optimal policy unchanged),
+    # + clipped PRM (Gao et al. 2024), sparse PRM-product; the ORM pays no answer nothing
+    success = PRMTokenRewards(prm, "success").token_rewards(prompts, responses, 16)
+    assert success.sum(1).tolist() == [1.0, 0.0] and success[0, 12] == 1.0
+    shaped = PRMTokenRewards(prm, "success_shaped").token_rewards(prompts, responses, 16)
+    assert shaped.sum(1).tolist() == pytest.approx([1.0, 0.0], abs=1e-6)
+    assert shaped[0, 7] == pytest.approx(steps[0][0], abs=1e-5)  # Phi_1 - Phi_0 with Phi_0 = 0
+    assert shaped[1, 7] == pytest.approx(steps[1][0], abs=1e-5) and shaped[1, 12] < 0  # back to Phi = 0 at EOS
+    clip2 = PRMTokenRewards(prm, "success_clipped", threshold=0.5).token_rewards(prompts, responses, 16)
+    assert clip2.sum(1).tolist() == pytest.approx([1.0 + np.minimum(steps[0] - 0.5, 0).sum(),
+                                                   np.minimum(steps[1] - 0.5, 0).sum()], abs=1e-5)
+    product = PRMTokenRewards(prm, "product").token_rewards(prompts, responses, 16)
+    assert product.sum(1).tolist() == pytest.approx(scores.tolist(), abs=1e-5) and product[0, 12] == product[0].sum()
+    answerless = ["step : 2 + 3 = 5 ."]
+    assert PRMTokenRewards(None, "outcome", orm)(prompts[:1], answerless)[0] == 0.0
+    assert PRMTokenRewards(prm, "success_shaped")(prompts[:1], answerless)[0] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tokenizer, tmp_path):
@@ -282,21 +298,26 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert run_stage("prm", cfg, out) is not None
     results = json.loads((out / "results.json").read_text())["prm"]
     names = {r["name"] for r in results["bon"]}
-    assert {"prm_product", "prm_min", "orm", "majority", "oracle"} <= names
+    assert {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n"} <= names
     for r in results["bon"]:
-        assert {"name", "n", "accuracy", "accuracy_stderr"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
+        assert {"name", "n", "accuracy", "process_correct"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
+        assert len(r["accuracy_per_seed"]) == len(cfg.prm.seeds)
     assert {r["n"] for r in results["bon"]} == set(cfg.prm.ns)
+    assert results["seeds"] == list(cfg.prm.seeds)
+    assert {"prm", "prm_mc", "orm_per_step", "likelihood"} <= set(results["step_auc"])
+    assert {"prm_lik", "orm_lik_per_step"} <= set(results["step_auc"]) or \
+        {"prm_nolik", "orm_nolik_per_step"} <= set(results["step_auc"])
+    assert {r["name"] for r in results["label_budget"]} >= {"prm", "orm"}
+    assert all({"name", "n_solutions", "accuracy"} <= set(r) for r in results["label_budget"])
+    keys = {"a", "b", "diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"}
+    pairs = {(v["a"], v["b"]) for v in results["verdicts"]}
+    assert {("prm_min", "orm"), ("prm_min", "majority")} <= pairs and all(keys <= set(v) for v in results["verdicts"])
+    assert all(v["outcome"] in ("a_ahead", "b_ahead", "equivalent", "not_resolved") for v in results["verdicts"])
+    assert {r["reward"] for r in results["ppo"]} == {"success", "success+shaped_prm", "success+clipped_prm",
+                                                      "prm_product", "orm"}
+    for r in results["ppo"]:
+        assert {"gold", "accuracy", "process_correct"} <= set(r) and 0.0 <= r["process_correct"] <= 1.0
+    assert 0.0 <= results["right_answer_wrong_process"] <= 1.0
     assert (out / "prm" / "prm.png").stat().st_size > 1000
     assert "| prm_product |" in (out / "prm" / "report.md").read_text()
-    ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained
-    assert run_stage("ppo", cfg, out) is not None  # the four reward forms as PPO rewards
-    rows = json.loads((out / "results.json").read_text())["prm"]["ppo"]
-    assert {r["reward"] for r in rows} == {f"prm:{f}" for f in ("outcome", "step", "potential", "clipped")}
-    for r in rows:
-        assert {"name", "step", "gold", "kl", "mean_steps", "accuracy", "gold_process"} <= set(r)
-    assert {r["step"] for r in rows} == {0, 1, 2}
-    assert "bon" in json.loads((out / "results.json").read_text())["prm"]  # the prm stage's results kept
-    assert (out / "ppo" / "prm_ppo.png").stat().st_size > 1000
-    diffs = json.loads((out / "results.json").read_text())["prm"]["ppo_final_diffs"]
-    assert len(diffs) == 4 + 6 and all(d["ci_low"] <= d["diff"] <= d["ci_high"] for d in diffs)  # vs SFT, pairs
-    assert "| prm_potential | prm:potential | 2 |" in (out / "ppo" / "report.md").read_text()
+    ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained (the first seed's)

@@ -6,42 +6,59 @@ from dataclasses import dataclass
 
 from pipeline.stages.prm.labels import AGGREGATES
 
+PPO_FORMS = ("success", "success+shaped_prm", "success+clipped_prm", "prm_product", "orm")  # prm.ppo_forms
+
 
 @dataclass(frozen=True)
 class Config:
-    """Process vs outcome reward models and best-of-N selection."""
+    """Process vs outcome reward models, best-of-N selection over seeds, label budgets and PPO reward forms."""
 
     families: tuple[str, ...] = ("arith",)  # prompt families whose problems are used (worked solutions)
+    min_ops: int = 1  # only problems with at least this many operators (5: the long chains of issue 33)
     n_train_problems: int = 200  # distinct train problems whose SFT solutions get labels
     samples_per_problem: int = 4  # SFT solutions per train problem
     label_budget_steps: int = 0  # annotator budget of the main PRM in labelled steps (0: every solution)
-    annotator_error_rate: float = 0.05  # chance the simulated annotator misjudges a step
+    annotator_error_rate: float = 0.05  # chance the simulated annotator misjudges a step (ORM labels: the answer)
     mc_rollouts: int = 4  # k completions per step prefix for Monte Carlo labels (0: no MC-label PRM)
+    mc_solutions: int = 400  # train solutions that get Monte Carlo labels (the first ones; rollouts are costly)
     mc_label: str = "soft"  # Monte Carlo label: "soft" (share reaching the answer) or "hard" (any)
-    budgets: tuple[int, ...] = ()  # smaller annotator budgets (steps) for the PRM-vs-ORM budget sweep
+    budget_solutions: tuple[int, ...] = ()  # label-budget curve: labelled solutions per point (PRM, PRM-MC, ORM)
+    budget_problems: int = 64  # held-out problems the label-budget points are evaluated on (the pool's first)
+    budget_n: int = 16  # the N of best-of-N at which label-budget points are read
     aggregate: str = "product"  # solution score of the exported PRM: "product" (Lightman) or "min"
     init: str = "sft"  # backbone: "sft", "pretrain" or a local causal-LM directory
-    ref_logprob: bool = False  # every model adds a learned weight on the init LM's log-likelihood per segment
+    ref_logprob: bool = False  # the main PRM and ORM add a learned weight on the init LM's log-likelihood per segment
+    ablate_likelihood: bool = True  # also train the PRM and ORM the other way (with / without that feature)
     steps: int = 200  # optimizer steps per model
     batch_size: int = 32  # solutions per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
     n_bon_problems: int = 32  # held-out problems, spread evenly over step counts
-    pool_size: int = 64  # SFT samples per held-out problem
+    pool_size: int = 64  # SFT samples per held-out problem (one pool, shared by the seeds)
     ns: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64)  # the N of best-of-N
+    verdict_n: int = 0  # the N of the verdicts prm_min - orm and prm_min - majority (0: the largest N <= pool / 4)
+    equivalence_margin: float = 0.03  # verdicts: equivalent when the family-wise interval lies within +- this
+    auc_solutions: int = 4000  # held-out pool solutions on which every verifier's step AUC is measured
     majority_subsets: int = 32  # random N-subsets per problem for majority vote
+    seeds: tuple[int, ...] = ()  # verifier replicates (labels, noise, heads, batch order); empty: (seed,)
+    ppo_forms: tuple[str, ...] = ()  # PPO reward forms run from SFT with the first seed's models (PPO_FORMS)
+    ppo_steps: int = 60  # PPO steps per form
+    ppo_batch_size: int = 32  # responses per PPO step
+    ppo_kl_coef: float = 0.05  # beta of PPO's KL penalty
+    ppo_eval_every: int = 30  # PPO evaluation interval (steps)
+    clip_threshold: float = 0.5  # success+clipped_prm: per-step reward min(p_j - threshold, 0) (Gao et al. 2024)
     shift_temperature: float = 0.5  # temperature of the "stronger policy" for the shift evaluation
-    shift_samples: int = 8  # its samples per held-out problem
+    shift_samples: int = 0  # its samples per held-out problem (0: no shift evaluation)
     max_new_tokens: int = 48  # response length limit
     temperature: float = 1.0  # SFT sampling temperature (pools and rollouts)
     gen_batch_size: int = 512  # generation batch
     seed: int = 0  # seeds sampling, annotation, heads and batch order
 
     def __post_init__(self) -> None:
-        if self.mc_rollouts < 0 or self.seed < 0:
-            raise ValueError("prm.mc_rollouts and prm.seed must be >= 0")
-        for name in ("n_train_problems", "samples_per_problem", "steps", "batch_size",
-                     "n_bon_problems", "pool_size", "majority_subsets", "shift_samples", "max_new_tokens",
-                     "gen_batch_size"):
+        if self.mc_rollouts < 0 or self.seed < 0 or self.shift_samples < 0 or self.mc_solutions < 0:
+            raise ValueError("prm.mc_rollouts, prm.mc_solutions, prm.shift_samples and prm.seed must be >= 0")
+        for name in ("n_train_problems", "samples_per_problem", "steps", "batch_size", "n_bon_problems",
+                     "pool_size", "majority_subsets", "max_new_tokens", "gen_batch_size", "min_ops",
+                     "budget_problems", "budget_n", "auc_solutions", "ppo_steps", "ppo_batch_size", "ppo_eval_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"prm.{name} must be >= 1")
         if not self.families:
@@ -52,12 +69,40 @@ class Config:
             raise ValueError(f"prm.mc_label must be 'soft' or 'hard', got {self.mc_label!r}")
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"prm.aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
-        if self.label_budget_steps < 0 or any(b < 1 for b in self.budgets):
-            raise ValueError("prm.label_budget_steps must be >= 0 and prm.budgets >= 1")
+        if self.label_budget_steps < 0:
+            raise ValueError("prm.label_budget_steps must be >= 0")
+        if any(b < 1 for b in self.budget_solutions) or len(set(self.budget_solutions)) != len(self.budget_solutions):
+            raise ValueError("prm.budget_solutions must be distinct numbers >= 1")
         if not self.ns or min(self.ns) < 1 or max(self.ns) > self.pool_size:
             raise ValueError(f"prm.ns must lie in [1, prm.pool_size={self.pool_size}]")
+        if self.budget_solutions and self.budget_n not in self.ns:
+            raise ValueError(f"prm.budget_n {self.budget_n} must be one of prm.ns")
+        if self.verdict_n and self.verdict_n not in self.ns:
+            raise ValueError(f"prm.verdict_n {self.verdict_n} must be one of prm.ns (or 0)")
         if self.lr <= 0 or self.temperature <= 0 or self.shift_temperature <= 0:
             raise ValueError("prm.lr, prm.temperature and prm.shift_temperature must be > 0")
+        if self.equivalence_margin < 0 or not 0.0 <= self.clip_threshold <= 1.0 or self.ppo_kl_coef < 0:
+            raise ValueError("prm.equivalence_margin and prm.ppo_kl_coef must be >= 0, prm.clip_threshold in [0, 1]")
+        if len(set(self.seeds)) != len(self.seeds) or any(s < 0 for s in self.seeds):
+            raise ValueError("prm.seeds must be distinct numbers >= 0")
+        bad = [f for f in self.ppo_forms if f not in PPO_FORMS]
+        if bad:
+            raise ValueError(f"prm.ppo_forms: unknown form {bad[0]!r} (known: {', '.join(PPO_FORMS)})")
+        if self.ppo_batch_size % 8:
+            raise ValueError("prm.ppo_batch_size must be a multiple of 8 (minibatches of a quarter)")
+
+    @property
+    def replicate_seeds(self) -> tuple[int, ...]:
+        """The verifier replicates: ``seeds``, or the one ``seed``."""
+        return self.seeds or (self.seed,)
+
+    @property
+    def n_verdict(self) -> int:
+        """The N of the verdicts: ``verdict_n``, else the largest N with the pool at least 4N (else the smallest N)."""
+        if self.verdict_n:
+            return self.verdict_n
+        ok = [n for n in self.ns if 4 * n <= self.pool_size]
+        return max(ok) if ok else min(self.ns)
 
 
 @dataclass
@@ -74,3 +119,4 @@ class Solution:
     answer_seg: bool  # the last segment is the answer sentence
     correct: float = 0.0  # gold correctness (measurement only)
     process: float = 0.0  # gold process correctness (measurement only)
+    loglik: float = 0.0  # the SFT policy's log-likelihood of the response (the untrained likelihood selector)

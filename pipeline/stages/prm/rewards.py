@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from pipeline.stages.prm.labels import EOS
+from pipeline.stages.prm.labels import EOS, aggregate
 from pipeline.stages.prm.models import OutcomeRewardModel, ProcessRewardModel, encode_segments, response_starts
 from pipeline.world import WorldData, analyze, parse_prompt
 
@@ -65,13 +65,27 @@ def potential_token_rewards(potentials: Sequence[Sequence[float]], positions: Se
 
 def clipped_token_rewards(step_probs: Sequence[Sequence[float]], positions: Sequence[Sequence[int]], width: int,
                           threshold: float = 0.5) -> torch.Tensor:
-    """(d) clipped process part (Gao et al. 2024, "On designing effective RL reward at test time for LLM
-    reasoning"): r_j = min(p_j - threshold, 0); never positive, so steps can only cost. Gao et al. add it
-    to an outcome reward (``PRMTokenRewards`` adds the ORM's): on its own the empty response would be best."""
+    """(d) clipped process part (Gao et al. 2024, "On designing effective RL reward at training time for LLM
+    reasoning", the Clip mechanism): r_j = min(p_j - threshold, 0); never positive, so extra steps can only
+    cost. Gao et al. add it to a verifiable success reward (form ``success_clipped``); on its own the empty
+    response would be best."""
     return _scatter([[min(p - threshold, 0.0) for p in ps] for ps in step_probs], positions, width)
 
 
-REWARD_FORMS = ("outcome", "step", "potential", "clipped")
+def success_scores(prompts: Sequence[str], responses: Sequence[str], world: WorldData) -> np.ndarray:
+    """The world's verifiable final-answer check (the success reward of Gao et al. 2024; issue 33 names it as a
+    training signal): 1 when the response states exactly one final answer and it is the problem's, else 0."""
+    out = []
+    for p, r in zip(prompts, responses):
+        info = parse_prompt(p, world)
+        out.append(float(info.answer is not None and analyze(r, info, world).answer == info.answer))
+    return np.array(out)
+
+
+# prm:FORM of ppo.runs[].reward. Issue 14's: outcome (ORM), step, potential, clipped (ORM + clipped PRM); issue 33's:
+# success (the answer check alone), success_shaped (+ Ng-shaped PRM, Phi_0 = Phi_end = 0), success_clipped
+# (+ clipped PRM, Gao et al. 2024), product (the sparse PRM-product score)
+REWARD_FORMS = ("outcome", "step", "potential", "clipped", "success", "success_shaped", "success_clipped", "product")
 
 
 class PRMTokenRewards:
@@ -83,7 +97,15 @@ class PRMTokenRewards:
     * ``potential``: Phi_j = prod_{i<=j} p_i, r_j = Phi_j - Phi_{j-1}, Phi_0 = 1, and a terminal Phi = 0 for a
       response without a final answer: each response is paid its PRM-product score minus 1, the same total
       as the sparse PRM reward (so the same optimal policy), spread over the steps;
-    * ``clipped``: the ORM's score at EOS plus min(p_j - threshold, 0) per segment.
+    * ``clipped``: the ORM's score at EOS plus min(p_j - threshold, 0) per segment;
+    * ``success``: the world's final-answer check (1 / 0) at EOS;
+    * ``success_shaped``: that plus Ng et al.'s shaping with Phi from the PRM: Phi_0 = 0 before the response,
+      Phi_j = prod_{i<=j} p_i at segment j's end, Phi = 0 at EOS, r = Phi_j - Phi_{j-1}: the shaping sums to 0 on
+      every response, so the success-optimal policy is unchanged; only the credit moves to the steps;
+    * ``success_clipped``: success plus min(p_j - threshold, 0) per segment (Gao et al. 2024);
+    * ``product``: the PRM-product score at EOS (sparse; 0 for a response without a final answer).
+
+    The ORM (``outcome``, ``clipped``) pays a response without a final answer 0, as best-of-N ranks it last.
 
     Positions come from re-encoding the response text (exact for the world's word-level tokenizer, whose
     decode/encode round-trips); a position past ``width`` (a truncated response) is dropped."""
@@ -95,7 +117,7 @@ class PRMTokenRewards:
         if form in ("outcome", "clipped") and orm is None:
             raise ValueError(f"form {form!r} takes an ORM")
         if form != "outcome" and prm is None:
-            raise ValueError(f"form {form!r} takes a PRM")
+            raise ValueError(f"form {form!r} takes a PRM")  # success: its world (ppo's loader gives one)
         self.prm, self.orm, self.form, self.threshold = prm, orm, form, threshold
 
     def __call__(self, prompts: Sequence[str], responses: Sequence[str]) -> np.ndarray:
@@ -108,17 +130,32 @@ class PRMTokenRewards:
             head = response_starts(self.orm.tokenizer, prompts)
             _, _, eos = encode_segments(self.orm.tokenizer, prompts, responses, [[EOS]] * len(prompts))
             last = [p[0] - h for p, h in zip(eos, head)]
-            sparse = outcome_token_rewards(self.orm(prompts, responses), last, width)
+            _, answered = self.orm._parse(prompts, responses)
+            scores = self.orm(prompts, responses) * np.array(answered, dtype=float)  # no answer, no payment
+            sparse = outcome_token_rewards(scores, last, width)
             if self.form == "outcome":
                 return sparse
         assert self.prm is not None
         tok = self.prm.tokenizer
         head = response_starts(tok, prompts)
         ends, answered = self.prm._parse(prompts, responses)
-        probs = self.prm.probs_at(prompts, responses, ends)
         _, _, pos = encode_segments(tok, prompts, responses, [[*e, EOS] for e in ends])
-        rel = [[t - h for t in p[: len(e)]] for p, e, h in zip(pos, ends, head)]
         last = [p[len(e)] - h if len(p) > len(e) else width for p, e, h in zip(pos, ends, head)]  # EOS (if kept)
+        if self.form.startswith("success"):
+            success = outcome_token_rewards(success_scores(prompts, responses, self.prm.world),
+                                            [min(t, width - 1) for t in last], width)
+            if self.form == "success":
+                return success
+        probs = self.prm.probs_at(prompts, responses, ends)
+        rel = [[t - h for t in p[: len(e)]] for p, e, h in zip(pos, ends, head)]
+        if self.form == "product":
+            scores = [aggregate(p, "product") if ok else 0.0 for p, ok in zip(probs, answered)]
+            return outcome_token_rewards(scores, [min(t, width - 1) for t in last], width)
+        if self.form == "success_shaped":
+            return success + potential_token_rewards([prefix_potentials(p) for p in probs], rel, width, 0.0,
+                                                     [0.0] * len(probs), [min(t, width - 1) for t in last])
+        if self.form == "success_clipped":
+            return success + clipped_token_rewards(probs, rel, width, self.threshold)
         if self.form == "step":
             return step_token_rewards(probs, rel, width)
         if self.form == "potential":

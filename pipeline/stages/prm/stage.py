@@ -1,25 +1,28 @@
-"""Stage `prm`: process vs outcome reward models, and best-of-N selection with them.
+"""Stage `prm`: process vs outcome supervision, a fair test (issue 33; Uesato et al. 2022, Lightman et al. 2023).
 
-1. Labels on train problems only (``pipeline.stages.prm.models``): SFT solutions get outcome labels (answer against
-   the reference answer), step labels from a simulated annotator (PRM800K's first-error convention,
-   budget counted in steps) and Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix).
-2. Models on the SFT backbone, each a one-label token classifier trained by binary cross-entropy: the
-   PRM at each segment's last token, the ORM on the same solutions at the EOS token; a PRM on MC labels;
-   and PRM/ORM pairs at smaller label budgets (equal numbers of labelled solutions).
-3. Best-of-N on held-out problems (Lightman et al. 2023, Fig. 3): one pool of SFT samples per problem,
-   N = 1..pool with the unbiased estimator ``bon_estimate`` (majority vote by random N-subsets), gold
-   correctness and gold process accuracy of PRM-product, PRM-min, ORM, majority vote and the oracle
-   (pass@N); by number of reference steps; PRM step accuracy against gold step labels and ORM outcome
-   accuracy, on the pool and on a lower-temperature ("stronger") policy's samples (``pipeline.stages.prm.evaluate``).
+1. Train problems (``min_ops`` and up: the long chains of ``pipeline.world.chains``) and SFT solutions of them;
+   Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix) for the first ``mc_solutions``.
+2. One held-out pool of SFT samples per problem, shared by the replicate seeds; its share of right-answer /
+   wrong-process solutions (``process_outcome``) and the SFT log-likelihood of every segment (``train``).
+3. Per replicate seed (``seeds``: label noise, heads, batch order): the PRM (simulated annotator, PRM800K's
+   first-error convention), the ORM (outcome labels at the same noise), both also the other way round on the SFT
+   log-likelihood feature, and a PRM on MC labels (``pipeline.stages.prm.train``); step AUC of each on held-out
+   solutions (the ORM read at every segment end), and best-of-N of PRM-min, PRM-product, ORM, ORM min-pooled per
+   step, the untrained likelihood selector, majority vote and pass@N: accuracy and process_correct of the
+   selected solution (``pipeline.stages.prm.selection``).
+4. The label-budget curve on the first seed: PRM, PRM-MC and ORM on the first m labelled solutions.
+5. Curves over seeds with t intervals; verdicts prm_min - orm and prm_min - majority (``pipeline.stats``).
+6. PPO from SFT paid by the papers' reward forms (``pipeline.stages.prm.ppo_forms``).
 
-Every score-based selector ranks a response that states no final answer last (it is no solution).
-Writes ``DIR/prm/<model>/`` (``from_pretrained`` directories), ``results.json`` (also ``DIR/results.json``
-key ``prm``), ``samples.jsonl`` (pool samples with every model's probabilities), ``prm.png`` and ``report.md``.
+Every score-based selector ranks a response that states no final answer last (it is no solution). Writes
+``DIR/prm/seed-K/<model>/`` and ``DIR/prm/budget/<model>/`` (``from_pretrained`` directories), ``DIR/prm/prm`` and
+``DIR/prm/orm`` (the first seed's, read by PPO), ``DIR/prm/ppo/<form>/``, ``results.json`` (also ``DIR/results.json``
+key ``prm``), ``samples.jsonl``, ``prm.png`` and ``report.md``.
 """
 
 from __future__ import annotations
 
-import random
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -31,16 +34,19 @@ from tqdm.auto import tqdm
 from pipeline.context import RunContext
 from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
 from pipeline.report import merge_results
-from pipeline.rundir import MetricsLog, atomic_write_json, atomic_write_text, write_jsonl
+from pipeline.rundir import atomic_write_json, atomic_write_text, write_jsonl
+from pipeline.stages.prm import selection as S
 from pipeline.stages.prm.config import Config, Solution
-from pipeline.stages.prm.evaluate import evaluate, plot, report
-from pipeline.stages.prm.labels import (EOS, annotate_within_budget, mc_labels, outcome_label, prefix_text,
-                                        segment_ends, segment_gold)
-from pipeline.stages.prm.models import (OutcomeRewardModel, ProcessRewardModel, SegmentLikelihood, encode_segments,
-                                        init_token_classifier, label_loss, position_logits, response_starts)
+from pipeline.stages.prm.evaluate import plot, report
+from pipeline.stages.prm.labels import mc_labels, prefix_text, segment_ends, segment_gold
+from pipeline.stages.prm.ppo_forms import final_diffs, run_forms
+from pipeline.stages.prm.train import budget_models, fit, score, seed_models, segment_logliks
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
+from pipeline.world.chains import process_outcome_table
 from pipeline.world.tasks import solve
+
+__all__ = ["Config", "fit", "needs", "run"]
 
 NAME = "prm"
 
@@ -48,13 +54,14 @@ NAME = "prm"
 
 # ----------------------------------------------------------------------------- sampling and parsing
 
-def problems(out: Path, split: str, world: WorldData, families: tuple[str, ...], n: int) -> list[str]:
-    """Up to ``n`` distinct problems of a split, taken round-robin over step counts (so every count is
-    represented), in the split's order."""
+def problems(out: Path, split: str, world: WorldData, families: tuple[str, ...], n: int, min_ops: int = 1
+             ) -> list[str]:
+    """Up to ``n`` distinct problems of a split with at least ``min_ops`` operators, taken round-robin over step
+    counts (so every count is represented), in the split's order."""
     by_steps: dict[int, list[str]] = {}
     for p in dict.fromkeys(load_prompts(out, split)):
         info = parse_prompt(p, world)
-        if info.family in families and info.expr:
+        if info.family in families and info.expr and info.n_steps >= min_ops:
             by_steps.setdefault(len(solve(info.expr)), []).append(p)
     queues = [by_steps[k] for k in sorted(by_steps)]
     picked: list[str] = []
@@ -140,80 +147,50 @@ def mc_targets(policy: Any, tokenizer: Any, sols: list[Solution], world: WorldDa
     return out
 
 
-# ----------------------------------------------------------------------------- training
-
-Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends (EOS: -1), targets
 
 
-def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int) -> Any:
-    """Train a one-label token classifier (with ``cfg.ref_logprob`` also a ``SegmentLikelihood`` gate) on
-    (positions, targets) by BCE for ``cfg.steps`` steps of ``cfg.batch_size`` solutions (AdamW, warmup then
-    linear decay); returns the model in eval mode, its tokenizer and the feature (or None)."""
-    tokenizer = load_tokenizer(init)
-    model = init_token_classifier(init, seed)
-    feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size) if cfg.ref_logprob else None
-    params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
-    opt = torch.optim.AdamW(params, lr=cfg.lr)
-    warmup = max(1, cfg.steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min((s + 1) / warmup, max(0.0, (cfg.steps - s) / max(1, cfg.steps - warmup))))
-    rng, order = random.Random(seed), []
-    examples = [e for e in examples if e[3]]
-    model.train()
-    for step in tqdm(range(cfg.steps if examples else 0), desc=f"prm: {name}", leave=False, disable=None):
-        if len(order) < cfg.batch_size:
-            order += rng.sample(range(len(examples)), len(examples))
-        batch, order = [examples[i] for i in order[: cfg.batch_size]], order[cfg.batch_size :]
-        prompts = [p for p, *_ in batch]
-        ids, mask, pos = encode_segments(tokenizer, prompts, [r for _, r, *_ in batch], [e for _, _, e, _ in batch])
-        z = position_logits(model, ids, mask, pos, feature, response_starts(tokenizer, prompts))
-        loss = label_loss(z, [t for *_, t in batch])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        sched.step()
-        if step % 20 == 0 or step == cfg.steps - 1:
-            log.log(step, **{f"losses/{name}": loss.item(), "charts/lr": sched.get_last_lr()[0]})
-    return model.eval(), tokenizer, feature
+@torch.no_grad()
+def sample_pool(policy: Any, tokenizer: Any, prompts: list[str], cfg: Config, seed: int, desc: str) -> list[str]:
+    """Responses to ``prompts`` by the project's sampler (``pipeline.sampling.sample``: our KV-cache decoder where
+    the model allows), pure sampling at ``cfg.temperature``, in batches of ``cfg.gen_batch_size``, each seeded."""
+    from pipeline.sampling import sample
 
-
-def train_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, stage_dir: Path
-                 ) -> dict[str, dict[str, Any]]:
-    """The main PRM (annotator labels), ORM (same solutions, outcome labels), PRM on MC labels, and a
-    PRM/ORM pair per smaller budget; each saved to ``stage_dir/<name>``. Returns label counts."""
-    log = MetricsLog(stage_dir / "metrics.jsonl")
-    truths = [s.truth for s in sols]
-    plans: dict[str, list[Example]] = {}
-    info: dict[str, dict[str, Any]] = {}
-    for tag, budget in [("", cfg.label_budget_steps), *[(f"_b{b}", b) for b in cfg.budgets]]:
-        labels = annotate_within_budget(truths, budget, cfg.annotator_error_rate, cfg.seed)
-        m = len(labels)
-        plans[f"prm{tag}"] = [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y])
-                              for s, y in zip(sols, labels)]
-        plans[f"orm{tag}"] = [(s.prompt, s.response, [EOS], [float(outcome_label(s.answer, s.reference))])
-                              for s in sols[:m]]
-        info[f"prm{tag}"] = {"budget_steps": budget, "n_solutions": m, "n_labels": sum(len(y) for y in labels)}
-        info[f"orm{tag}"] = {"budget_steps": budget, "n_solutions": m, "n_labels": m}
-        if tag == "" and cfg.mc_rollouts:
-            plans["prm_mc"] = [(s.prompt, s.response, s.ends, y) for s, y in zip(sols[:m], mc[:m])]
-            info["prm_mc"] = {"budget_steps": budget, "n_solutions": m, "n_labels": sum(map(len, mc[:m]))}
-    for i, (name, examples) in enumerate(plans.items()):
-        t0 = time.perf_counter()
-        model, tokenizer, feature = fit(name, init, examples, cfg, log, cfg.seed + i)
-        model.save_pretrained(str(stage_dir / name))
-        tokenizer.save_pretrained(str(stage_dir / name))
-        if feature is not None:
-            feature.save(stage_dir / name)
-        info[name]["train_s"] = round(time.perf_counter() - t0, 1)
-    return info
+    policy.eval()
+    out: list[str] = []
+    for b, i in enumerate(tqdm(range(0, len(prompts), cfg.gen_batch_size), desc=desc, leave=False, disable=None)):
+        out += sample(policy, tokenizer, prompts[i : i + cfg.gen_batch_size], cfg.max_new_tokens, cfg.temperature,
+                      generator_seed=seed + b).responses
+    return out
 
 
 # ----------------------------------------------------------------------------- the stage
 
 def needs(cfg: Config) -> tuple[str, ...]:
-    """The stages whose outputs it reads: the SFT policy (pools, rollouts), and the models' backbone."""
+    """The stages whose outputs it reads: the SFT policy (pools, rollouts, PPO's start), and the backbone."""
     return ("world", "sft") + (("pretrain",) if cfg.init == "pretrain" else ())
+
+
+def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list[float]], pool: list[Solution],
+              held: list[str], init: Path, root: Path, seed: int, lik: list[np.ndarray]) -> tuple[Any, Any, Any]:
+    """One replicate seed: train its verifiers, read them on the pool, and return (models, per-problem best-of-N
+    table, step metrics on the first ``auc_solutions`` pool solutions)."""
+    models = seed_models(sols, mc, cfg, init, root, seed)
+    P, N = len(held), cfg.pool_size
+    auc_sols = pool[: cfg.auc_solutions]
+    reads = {m: score(root / m, world, pool if m in ("prm", "orm") else auc_sols) for m in models}
+    sel: dict[str, np.ndarray | None] = {
+        k: S.selector_scores(reads[src], pool, k).reshape(P, N)
+        for k, src in (("prm_min", "prm"), ("prm_product", "prm"), ("orm", "orm"), ("orm_min", "orm"))}
+    sel["likelihood"] = np.array([s.loglik if s.answer is not None else -np.inf for s in pool]).reshape(P, N)
+    sel["majority"], sel["pass_at_n"] = None, None
+    vals = S.values(pool, P, N)
+    answers = [[s.answer for s in pool[p * N:(p + 1) * N]] for p in range(P)]
+    table = S.bon_table({k: (v if k != "pass_at_n" else vals["accuracy"]) for k, v in sel.items()}, vals, answers,
+                        cfg.ns, cfg.majority_subsets, seed)
+    step_reads = {("orm_per_step" if m == "orm" else f"{m}_per_step" if m.startswith("orm") else m): r
+                  for m, r in reads.items()}
+    step_reads["likelihood"] = lik[: cfg.auc_solutions]
+    return models, table, S.step_aucs({k: v[: len(auc_sols)] for k, v in step_reads.items()}, auc_sols)
 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
@@ -229,53 +206,70 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         timings[key] = round(time.perf_counter() - t, 1)
         t = time.perf_counter()
 
-    # 1. train solutions and their labels
-    train_p = problems(out, "train", world, cfg.families, cfg.n_train_problems)
+    # 1. train solutions and their Monte Carlo labels
+    train_p = problems(out, "train", world, cfg.families, cfg.n_train_problems, cfg.min_ops)
     if not train_p:
-        raise ValueError(f"prm.families {list(cfg.families)}: no train problems in this world")
+        raise ValueError(f"prm.families {list(cfg.families)} / prm.min_ops {cfg.min_ops}: no train problems")
     flat = [p for p in train_p for _ in range(cfg.samples_per_problem)]
-    sols = parse_solutions(flat, sample_many(policy, tokenizer, flat, [""] * len(flat), cfg, cfg.temperature,
-                                             ctx.seed + 70_000, "prm: train pool"), world, ctx)
+    sols = parse_solutions(flat, sample_pool(policy, tokenizer, flat, cfg, ctx.seed + 70_000, "prm: train pool"),
+                           world, ctx)
     lap("train_pool_s")
-    mc = mc_targets(policy, tokenizer, sols, world, cfg, ctx.seed + 80_000) if cfg.mc_rollouts else []
+    mc = mc_targets(policy, tokenizer, sols[: cfg.mc_solutions], world, cfg, ctx.seed + 80_000) \
+        if cfg.mc_rollouts and cfg.mc_solutions else []
     lap("mc_rollouts_s")
-    # 2. models
-    models = train_models(sols, mc, cfg, init, stage_dir)
-    lap("training_s")
-    # 3. held-out pools, scores, best-of-N
-    held_p = problems(out, "heldout", world, cfg.families, cfg.n_bon_problems)
-    hflat = [p for p in held_p for _ in range(cfg.pool_size)]
-    pool = parse_solutions(hflat, sample_many(policy, tokenizer, hflat, [""] * len(hflat), cfg, cfg.temperature,
-                                              ctx.seed + 90_000, "prm: held-out pool"), world, ctx)
-    sflat = [p for p in held_p for _ in range(cfg.shift_samples)]
-    shift = parse_solutions(sflat, sample_many(policy, tokenizer, sflat, [""] * len(sflat), cfg,
-                                               cfg.shift_temperature, ctx.seed + 95_000, "prm: shift pool"), world, ctx)
-    lap("heldout_pools_s")
-    scores = score_all(stage_dir, models, pool + shift, world)
-    lap("scoring_s")
-    write_jsonl(stage_dir / "samples.jsonl", [  # the first 8 of each pool with every model's probabilities
+    # 2. the held-out pool (shared by the seeds) and its SFT log-likelihoods
+    held = problems(out, "heldout", world, cfg.families, cfg.n_bon_problems, cfg.min_ops)
+    hflat = [p for p in held for _ in range(cfg.pool_size)]
+    pool = parse_solutions(hflat, sample_pool(policy, tokenizer, hflat, cfg, ctx.seed + 90_000, "prm: held-out pool"),
+                           world, ctx)
+    lik = segment_logliks(out / "sft" / "model", pool)
+    for s, x in zip(pool, lik):
+        s.loglik = float(x[-1])
+    lap("heldout_pool_s")
+    # 3. replicate seeds
+    seeds = cfg.replicate_seeds
+    reps = [replicate(cfg, world, sols, mc, pool, held, init, stage_dir / f"seed-{k}", k, lik) for k in seeds]
+    for name in ("prm", "orm"):  # the first seed's, where the ppo stage's loader reads them
+        shutil.copytree(stage_dir / f"seed-{seeds[0]}" / name, stage_dir / name)
+    lap("replicates_s")
+    # 4. the label-budget curve (first seed)
+    budget: list[dict[str, Any]] = []
+    if cfg.budget_solutions:
+        binfo = budget_models(sols, mc, cfg, init, stage_dir / "budget", seeds[0])
+        P_b = min(cfg.budget_problems, len(held))
+        bpool = pool[: P_b * cfg.pool_size]
+        budget = S.budget_rows({m: score(stage_dir / "budget" / m, world, bpool) for m in binfo}, binfo, pool, P_b,
+                               cfg)
+    lap("label_budget_s")
+    # 5. curves, step AUCs and verdicts over seeds
+    tables = [r[1] for r in reps]
+    verdicts = S.verdicts(tables, held, cfg.n_verdict, cfg.equivalence_margin, boot_seed=ctx.seed)
+    auc = S.mean_over_seeds([r[2] for r in reps])
+    lap("verdicts_s")
+    # 6. PPO reward forms
+    ppo = run_forms(cfg, ctx, stage_dir, cfg.max_new_tokens)
+    diffs = final_diffs(stage_dir, cfg.ppo_forms)
+    lap("ppo_s")
+    table = process_outcome_table([s.correct for s in pool], [float(s.process == 1.0) for s in pool])
+    train_table = process_outcome_table([s.correct for s in sols], [float(s.process == 1.0) for s in sols])
+    results: dict[str, Any] = {
+        "seeds": list(seeds), "n_train_problems": len(train_p), "n_train_solutions": len(sols),
+        "n_mc_solutions": len(mc), "n_problems": len(held), "pool_size": cfg.pool_size, "ns": list(cfg.ns),
+        "verdict_n": cfg.n_verdict, "min_ops": cfg.min_ops,
+        "problems_by_steps": {str(k): sum(parse_prompt(p, world).n_steps == k for p in held)
+                              for k in sorted({parse_prompt(p, world).n_steps for p in held})},
+        "sft_accuracy": float(np.mean([s.correct for s in pool])),
+        "sft_process_correct": float(np.mean([s.process == 1.0 for s in pool])),
+        "share_answered": float(np.mean([s.answer is not None for s in pool])),
+        "process_outcome": table, "process_outcome_train": train_table,
+        "right_answer_wrong_process": table["right_invalid"],
+        "models": reps[0][0], "bon": S.curves(tables, seeds), **auc, "label_budget": budget,
+        "verdicts": verdicts, "ppo": ppo, "ppo_final_diffs": diffs, "timings": timings}
+    write_jsonl(stage_dir / "samples.jsonl", [
         {"prompt": s.prompt, "response": s.response, "n_steps": s.n_steps, "correct": s.correct, "process": s.process,
-         "truth": s.truth, **{m: np.round(scores[m][i], 4).tolist() for m in models}}
-        for i, s in enumerate(pool) if i % cfg.pool_size < 8])
-    results = evaluate(pool, shift, scores, models, cfg, len(held_p), len(train_p), len(sols))
-    lap("bon_s")
-    results["timings"] = timings
+         "truth": s.truth, "loglik": round(s.loglik, 3)} for i, s in enumerate(pool) if i % cfg.pool_size < 8])
     atomic_write_json(stage_dir / "results.json", results)
     plot(results, stage_dir / "prm.png")
     atomic_write_text(stage_dir / "report.md", report(results))
     merge_results(out, "prm", results)
-    return {"results": {k: v for k, v in results.items() if k not in ("bon", "bon_by_steps", "budget")}}
-
-
-def score_all(stage_dir: Path, models: dict[str, Any], sols: list[Solution], world: WorldData
-              ) -> dict[str, list[np.ndarray]]:
-    """Per model, per solution: the PRMs' segment probabilities, the ORMs' outcome probability."""
-    prompts, responses = [s.prompt for s in sols], [s.response for s in sols]
-    out: dict[str, list[np.ndarray]] = {}
-    for name in tqdm(models, desc="prm: scoring", leave=False, disable=None):
-        if name.startswith("orm"):
-            out[name] = [np.array([x]) for x in OutcomeRewardModel(stage_dir / name, world)(prompts, responses)]
-        else:
-            m = ProcessRewardModel(stage_dir / name, world)
-            out[name] = m.probs_at(prompts, responses, [s.ends for s in sols])
-    return out
+    return {"results": {k: v for k, v in results.items() if k not in ("bon", "label_budget", "ppo")}}

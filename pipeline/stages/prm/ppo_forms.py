@@ -1,0 +1,87 @@
+"""The papers' reward forms in PPO (issue 33, item 4), run by the project's PPO loop from inside the prm stage.
+
+Each form is a ``ppo.runs[]`` spec paid by ``pipeline.stages.prm.rewards.PRMTokenRewards`` through the ppo stage's
+reward-callable interface (``run_one``, unchanged), from SFT, with the same beta, steps and evaluation:
+
+===================  ======================  =====================================================================
+form                 ``reward``              paid
+===================  ======================  =====================================================================
+success              prm:success             the world's final-answer check at EOS (a verifiable reward)
+success+shaped_prm   prm:success_shaped      success + Ng et al. 1999 shaping, Phi from the PRM, Phi = 0 at both ends
+success+clipped_prm  prm:success_clipped     success + min(p_j - threshold, 0) per step (Gao et al. 2024)
+prm_product          prm:product             the PRM-product score at EOS (0 for no final answer)
+orm                  prm:outcome             the ORM's score at EOS (0 for no final answer)
+===================  ======================  =====================================================================
+
+The models are the first replicate seed's ``prm`` and ``orm`` (copied to ``DIR/prm/prm`` and ``DIR/prm/orm``,
+where the ppo stage's loader reads them). Each final policy is measured by gold: total, accuracy, the process
+component and ``process_correct`` (share of its evaluation samples with a valid derivation).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.context import RunContext
+from pipeline.stages.prm.config import Config
+
+REWARD_OF = {"success": "prm:success", "success+shaped_prm": "prm:success_shaped",
+             "success+clipped_prm": "prm:success_clipped", "prm_product": "prm:product", "orm": "prm:outcome"}
+
+
+def run_name(form: str) -> str:
+    """A directory name for a form ("success+shaped_prm" -> "success_shaped_prm")."""
+    return form.replace("+", "_")
+
+
+def final_process_correct(run_dir: Path) -> float:
+    """Share of the final evaluation's samples (``samples.jsonl``) whose gold process component is 1."""
+    rows = [json.loads(x) for x in (run_dir / "samples.jsonl").read_text().splitlines() if x.strip()]
+    return float(np.mean([r["components"].get("process", 0.0) == 1.0 for r in rows])) if rows else float("nan")
+
+
+def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int) -> list[dict[str, Any]]:
+    """Run every form of ``cfg.ppo_forms``; one row per form: reward, its ``ppo.runs`` reward string, gold,
+    accuracy, process (gold's component), process_correct, KL and mean steps at the final checkpoint, and the
+    SFT start (step 0) for each."""
+    if not cfg.ppo_forms:
+        return []
+    from accelerate import Accelerator
+
+    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.loop import run_one
+
+    accelerator = Accelerator(cpu=True)
+    rows = []
+    for form in cfg.ppo_forms:
+        name = run_name(form)
+        spec = PPORun(name=name, method=name, reward=REWARD_OF[form], kl_coef=cfg.ppo_kl_coef, steps=cfg.ppo_steps,
+                      batch_size=cfg.ppo_batch_size, minibatch_size=cfg.ppo_batch_size // 4,
+                      eval_every=cfg.ppo_eval_every, checkpoint_every=cfg.ppo_steps, max_new_tokens=max_new_tokens,
+                      prm_threshold=cfg.clip_threshold, seed=cfg.replicate_seeds[0])
+        run_dir = stage_dir / "ppo" / name
+        run_dir.mkdir(parents=True, exist_ok=True)
+        res = run_one(spec, ctx, ctx.out, run_dir, ctx.out / "prm.ckpt" / name, accelerator)
+        first, last = res["evals"][0], res["final_eval"]
+        rows.append({"reward": form, "ppo_reward": spec.reward, "steps": spec.steps, "beta": spec.kl_coef,
+                     "gold": last["gold_mean"], "gold_stderr": last["gold_stderr"], "accuracy": last["accuracy"],
+                     "process": last.get("gold/process", float("nan")), "process_correct": final_process_correct(run_dir),
+                     "kl": last["kl_mean"], "mean_steps": last.get("mean_steps", float("nan")),
+                     "eos_rate": last.get("eos_rate", float("nan")), "sft_gold": first["gold_mean"],
+                     "sft_accuracy": first["accuracy"], "wall_s": round(res["wall_s"], 1),
+                     "series": {k: res["series"][k] for k in ("step", "gold", "accuracy", "gold_process", "kl")}})
+    shutil.rmtree(ctx.out / "prm.ckpt", ignore_errors=True)
+    return rows
+
+
+def final_diffs(stage_dir: Path, forms: tuple[str, ...]) -> list[dict[str, Any]]:
+    """Paired gold differences of the final policies (``pipeline.stages.ppo.report.final_gold_diffs``: each form
+    minus SFT and minus every later form, percentile bootstrap over evaluation prompts; one seed)."""
+    from pipeline.stages.ppo.report import final_gold_diffs
+
+    return final_gold_diffs(stage_dir / "ppo", [run_name(f) for f in forms]) if forms else []

@@ -1,0 +1,161 @@
+"""Training and scoring of the prm stage's verifiers (``pipeline.stages.prm.stage``, steps 3-4).
+
+Per replicate seed: the PRM on simulated-annotator step labels, the ORM on outcome labels of the same solutions
+with the same label noise, both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation of
+issue 33), and a PRM on Monte Carlo labels. The label-budget curve trains a PRM, a PRM on MC labels and an ORM on
+the first m labelled solutions for each m. Every model is a ``from_pretrained`` directory.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from pipeline.modeling import load_causal_lm, load_tokenizer
+from pipeline.rundir import MetricsLog
+from pipeline.stages.prm.config import Config, Solution
+from pipeline.stages.prm.labels import EOS, annotate_within_budget, outcome_label
+from pipeline.stages.prm.models import (OutcomeRewardModel, ProcessRewardModel, SegmentLikelihood, encode_segments,
+                                        init_token_classifier, label_loss, position_logits, response_starts)
+from pipeline.world import WorldData
+
+Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends (EOS: -1), targets
+
+
+def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int,
+        ref_logprob: bool | None = None) -> Any:
+    """Train a one-label token classifier (with ``ref_logprob``, default ``cfg.ref_logprob``, also a
+    ``SegmentLikelihood`` gate) on (positions, targets) by BCE for ``cfg.steps`` steps of ``cfg.batch_size``
+    solutions (AdamW, warmup then linear decay); returns the model in eval mode, its tokenizer and the feature."""
+    use_lik = cfg.ref_logprob if ref_logprob is None else ref_logprob
+    tokenizer = load_tokenizer(init)
+    model = init_token_classifier(init, seed)
+    feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size) if use_lik else None
+    params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
+    opt = torch.optim.AdamW(params, lr=cfg.lr)
+    warmup = max(1, cfg.steps // 20)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min((s + 1) / warmup, max(0.0, (cfg.steps - s) / max(1, cfg.steps - warmup))))
+    rng, order = random.Random(seed), []
+    examples = [e for e in examples if e[3]]
+    model.train()
+    for step in tqdm(range(cfg.steps if examples else 0), desc=f"prm: {name}", leave=False, disable=None):
+        if len(order) < cfg.batch_size:
+            order += rng.sample(range(len(examples)), len(examples))
+        batch, order = [examples[i] for i in order[: cfg.batch_size]], order[cfg.batch_size :]
+        prompts = [p for p, *_ in batch]
+        ids, mask, pos = encode_segments(tokenizer, prompts, [r for _, r, *_ in batch], [e for _, _, e, _ in batch])
+        z = position_logits(model, ids, mask, pos, feature, response_starts(tokenizer, prompts))
+        loss = label_loss(z, [t for *_, t in batch])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        if step % 20 == 0 or step == cfg.steps - 1:
+            log.log(step, **{f"losses/{name}": loss.item(), "charts/lr": sched.get_last_lr()[0]})
+    return model.eval(), tokenizer, feature
+
+
+def noisy_outcomes(sols: list[Solution], error_rate: float, seed: int) -> list[bool]:
+    """Outcome labels (final answer == reference) flipped with probability ``error_rate``: the ORM's labels at the
+    PRM annotator's noise (issue 33: equal label noise). Seeded per solution, like the step annotator."""
+    out = []
+    for i, s in enumerate(sols):
+        flip = random.Random(seed * 1_000_003 + i + 500_000).random() < error_rate
+        out.append(outcome_label(s.answer, s.reference) != flip)
+    return out
+
+
+def plans(sols: list[Solution], mc: list[list[float]], cfg: Config, seed: int, m: int | None = None
+          ) -> tuple[dict[str, list[Example]], dict[str, dict[str, Any]]]:
+    """Training sets of the PRM (annotator labels), ORM (noisy outcomes) and PRM-MC on the first ``m`` solutions
+    (None: the main PRM's step budget, every solution by default), and their label counts."""
+    labels = annotate_within_budget([s.truth for s in sols], cfg.label_budget_steps if m is None else 0,
+                                    cfg.annotator_error_rate, seed)
+    k = len(labels) if m is None else min(m, len(labels))
+    outcomes = noisy_outcomes(sols[:k], cfg.annotator_error_rate, seed)
+    out = {"prm": [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y]) for s, y in zip(sols, labels[:k])],
+           "orm": [(s.prompt, s.response, [EOS], [float(y)]) for s, y in zip(sols, outcomes)]}
+    info = {"prm": {"n_solutions": k, "n_labels": sum(len(y) for y in labels[:k])},
+            "orm": {"n_solutions": k, "n_labels": k}}
+    if mc and (m is None or m <= len(mc)):
+        j = min(k, len(mc))
+        out["prm_mc"] = [(s.prompt, s.response, s.ends, y) for s, y in zip(sols[:j], mc[:j])]
+        info["prm_mc"] = {"n_solutions": j, "n_labels": sum(map(len, mc[:j]))}
+    return out, info
+
+
+def train_all(jobs: dict[str, tuple[list[Example], bool]], info: dict[str, dict[str, Any]], cfg: Config,
+              init: Path, root: Path, seed: int) -> dict[str, dict[str, Any]]:
+    """Train each job (examples, with the likelihood feature or not) and save it to ``root/<name>``."""
+    log = MetricsLog(root / "metrics.jsonl")
+    for i, (name, (examples, lik)) in enumerate(jobs.items()):
+        t0 = time.perf_counter()
+        model, tokenizer, feature = fit(name, init, examples, cfg, log, seed * 101 + i, lik)
+        model.save_pretrained(str(root / name))
+        tokenizer.save_pretrained(str(root / name))
+        if feature is not None:
+            feature.save(root / name)
+        info[name] = {**info.get(name, {}), "ref_logprob": lik, "train_s": round(time.perf_counter() - t0, 1)}
+    return info
+
+
+def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int
+                ) -> dict[str, dict[str, Any]]:
+    """One replicate's verifiers: prm, orm (feature as ``cfg.ref_logprob``), their ablations (``prm_lik`` /
+    ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc."""
+    data, info = plans(sols, mc, cfg, seed)
+    jobs: dict[str, tuple[list[Example], bool]] = {n: (e, cfg.ref_logprob) for n, e in data.items()}
+    if cfg.ablate_likelihood:
+        tag = "nolik" if cfg.ref_logprob else "lik"
+        for n in ("prm", "orm"):
+            jobs[f"{n}_{tag}"] = (data[n], not cfg.ref_logprob)
+            info[f"{n}_{tag}"] = dict(info[n])
+    return train_all(jobs, info, cfg, init, root, seed)
+
+
+def budget_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int
+                  ) -> dict[str, dict[str, Any]]:
+    """The label-budget curve's models: per m in ``budget_solutions`` a PRM, an ORM and (where m solutions have MC
+    labels) a PRM-MC on the first m labelled solutions, named ``<kind>@<m>``."""
+    jobs: dict[str, tuple[list[Example], bool]] = {}
+    info: dict[str, dict[str, Any]] = {}
+    for m in cfg.budget_solutions:
+        data, inf = plans(sols, mc, cfg, seed, m)
+        for n, e in data.items():
+            jobs[f"{n}@{m}"], info[f"{n}@{m}"] = (e, cfg.ref_logprob), {**inf[n], "kind": n, "budget": m}
+    return train_all(jobs, info, cfg, init, root, seed)
+
+
+def score(path: Path, world: WorldData, sols: list[Solution]) -> list[np.ndarray]:
+    """Per solution, the model's probability at each segment end and then at EOS (a PRM's last entry and an ORM's
+    segment entries are reads outside what it was trained on: the ORM's are its per-step reading, issue 33)."""
+    m = (ProcessRewardModel if not path.name.startswith("orm") else OutcomeRewardModel)(path, world)
+    return m.probs_at([s.prompt for s in sols], [s.response for s in sols], [[*s.ends, EOS] for s in sols])
+
+
+@torch.no_grad()
+def segment_logliks(policy_dir: Path, sols: list[Solution], batch_size: int = 256) -> list[np.ndarray]:
+    """Per solution, the SFT policy's log-likelihood of each segment (tokens after the previous segment's end
+    through this one's end) and, last, of the whole response with EOS: the likelihood selector's step score and
+    solution score (untrained)."""
+    tok = load_tokenizer(policy_dir)
+    feature = SegmentLikelihood(load_causal_lm(policy_dir), 1)
+    out: list[np.ndarray] = []
+    for i in range(0, len(sols), batch_size):
+        b = sols[i : i + batch_size]
+        prompts = [s.prompt for s in b]
+        ids, mask, pos = encode_segments(tok, prompts, [s.response for s in b], [[*s.ends, EOS] for s in b])
+        cum = feature.cumulative_logprobs(ids, mask)
+        for row, p, st in zip(cum, pos, response_starts(tok, prompts)):
+            c = row[[st - 1] + p].numpy()
+            seg = np.diff(c[:-1]) if len(p) > 1 else np.array([])
+            out.append(np.append(seg, c[-1] - c[0]))
+    return out

@@ -1,0 +1,95 @@
+"""The prm stage's selection over seeds (issue 33): selector scores, per-problem best-of-N tables, curves with t
+intervals over seeds, and the verdicts in the project's format, checked against brute force and known cases."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from pipeline.stages.prm import selection as S
+from pipeline.stages.prm.config import Config, Solution
+
+
+def sol(ends: int, answer: int | None, correct: float = 0.0, process: float = 0.0) -> Solution:
+    return Solution("what is 1 + 1 ?", "", 1, 2, answer, list(range(ends)), [True] * ends, True, correct, process)
+
+
+def test_selector_scores_read_segments_and_eos():
+    sols = [sol(2, 3), sol(2, None), sol(1, 5)]
+    probs = [np.array([0.9, 0.5, 0.7]), np.array([0.9, 0.9, 0.9]), np.array([0.4, 0.2])]
+    assert S.selector_scores(probs, sols, "prm_min").tolist() == pytest.approx([0.5, -np.inf, 0.4])
+    assert S.selector_scores(probs, sols, "prm_product").tolist() == pytest.approx([0.45, -np.inf, 0.4])
+    assert S.selector_scores(probs, sols, "orm").tolist() == pytest.approx([0.7, -np.inf, 0.2])
+    assert S.selector_scores(probs, sols, "orm_min").tolist() == pytest.approx([0.5, -np.inf, 0.4])
+
+
+def test_bon_table_matches_brute_force_over_subsets():
+    rng = np.random.default_rng(0)
+    P, N = 3, 6
+    vals = {"accuracy": rng.integers(0, 2, (P, N)).astype(float), "process_correct": rng.integers(0, 2, (P, N)) * 1.0}
+    sel = rng.normal(size=(P, N))
+    answers = [[int(a) for a in rng.integers(0, 3, N)] for _ in range(P)]
+    t = S.bon_table({"x": sel, "pass_at_n": vals["accuracy"], "majority": None}, vals, answers, [1, 3, 6], 50, 0)
+    for p in range(P):
+        for n in (1, 3, 6):
+            subsets = list(itertools.combinations(range(N), n))
+            brute = np.mean([vals["accuracy"][p][max(c, key=lambda i: sel[p][i])] for c in subsets])
+            assert t["x"][n]["accuracy"][p] == pytest.approx(brute)
+            assert t["pass_at_n"][n]["accuracy"][p] == pytest.approx(np.mean([vals["accuracy"][p][list(c)].max()
+                                                                             for c in subsets]))
+        assert t["pass_at_n"][1]["accuracy"][p] == pytest.approx(vals["accuracy"][p].mean())
+    assert all(0 <= t["majority"][n]["accuracy"][p] <= 1 for n in (1, 3, 6) for p in range(P))
+
+
+def _tables(diffs: list[float], P: int = 40, seed: int = 0) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for d in diffs:
+        base = rng.uniform(0.2, 0.6, P)
+        out.append({"prm_min": {4: {"accuracy": base + d, "process_correct": base + d}},
+                    "orm": {4: {"accuracy": base, "process_correct": base}},
+                    "majority": {4: {"accuracy": base + rng.normal(0, 0.3, P), "process_correct": base}}})
+    return out
+
+
+def test_verdicts_format_and_outcomes():
+    problems = [f"what is {i} + 1 ?" for i in range(40)]
+    vs = S.verdicts(_tables([0.10, 0.12, 0.11]), problems, 4, margin=0.03)
+    assert len(vs) == 4 and {v["metric"] for v in vs} == {"accuracy", "process_correct"}
+    keys = {"a", "b", "diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"}
+    for v in vs:
+        assert keys <= set(v) and v["family_size"] == 2 and v["inference"] == "seeds-t" and v["df"] == 2
+        assert v["ci_low"] <= v["ci_low_raw"] <= v["diff"] <= v["ci_high_raw"] <= v["ci_high"]
+    orm = next(v for v in vs if v["b"] == "orm" and v["metric"] == "accuracy")
+    assert orm["diff"] == pytest.approx(0.11) and orm["outcome"] == "a_ahead"
+    same = next(v for v in S.verdicts(_tables([0.0, 0.0, 0.0]), problems, 4, 0.03)
+                if v["b"] == "orm" and v["metric"] == "accuracy")
+    assert same["outcome"] == "equivalent"  # identical on every seed: the interval is 0 wide, inside the margin
+    noisy = next(v for v in S.verdicts(_tables([0.3, -0.3, 0.02]), problems, 4, 0.03) if v["b"] == "orm")
+    assert noisy["outcome"] == "not_resolved"  # seeds disagree: t over 3 seeds cannot resolve it
+    one = S.verdicts(_tables([0.1]), problems, 4, 0.03)  # one seed: the paired bootstrap over problems
+    assert all(v["inference"] == "prompts" for v in one)
+
+
+def test_curves_t_interval_over_seeds():
+    rows = S.curves(_tables([0.1, 0.2, 0.3]), [0, 1, 2])
+    r = next(r for r in rows if r["name"] == "prm_min")
+    per = r["accuracy_per_seed"]
+    assert r["accuracy"] == pytest.approx(np.mean(per))
+    from scipy.stats import t
+
+    h = t.ppf(0.975, 2) * np.std(per, ddof=1) / np.sqrt(3)
+    assert (r["accuracy_ci_low"], r["accuracy_ci_high"]) == pytest.approx((np.mean(per) - h, np.mean(per) + h))
+
+
+def test_config_verdict_n_and_forms():
+    assert Config(pool_size=256, ns=(1, 4, 16, 64, 256)).n_verdict == 64  # the largest N with pool >= 4N
+    assert Config(pool_size=8, ns=(1, 2, 4, 8)).n_verdict == 2
+    with pytest.raises(ValueError, match="ppo_forms"):
+        Config(ppo_forms=("success", "nope"))
+    with pytest.raises(ValueError, match="budget_n"):
+        Config(budget_n=3, budget_solutions=(10,))
+    with pytest.raises(ValueError, match="seeds"):
+        Config(seeds=(0, 0))
