@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pipeline.context import world_size
 from pipeline.losses import clipped_policy_loss, clipped_value_loss, gae, kl_k1, masked_mean, whiten
 from pipeline.modeling import Samples
 from pipeline.stages.ppo.config import PPORun
@@ -92,7 +93,25 @@ def advantages(b: Batch, kl_coef: float, spec: PPORun) -> tuple[torch.Tensor, to
     kl = kl_k1(b.old_logp, b.ref_logp) * b.mask
     rewards = -kl_coef * kl + b.paid
     adv, returns = gae(rewards, b.old_values, b.mask, spec.gamma, spec.lam)
-    return kl, whiten(adv, b.mask), returns
+    return kl, whiten_over_processes(adv, b.mask), returns
+
+
+def whiten_over_processes(x: torch.Tensor, mask: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """``pipeline.losses.whiten`` with the mean and (Bessel-corrected) variance of the masked entries of every
+    process's share of the batch under a distributed launch (one all-reduce of their sums, in float64), so that
+    the advantages are those of one process on the whole batch; ``whiten`` itself in one process. Per-process
+    whitening over 4 responses each (configs/smoke_compare.yaml's PPO in two processes) ended 4 steps at gold
+    0.094 on average over 4 seeds against 0.133 in one process (seed sd 0.007)."""
+    if world_size() <= 1:
+        return whiten(x, mask)
+    import torch.distributed as dist
+
+    sums = torch.stack([(x * mask).sum(), (x * x * mask).sum(), mask.sum()]).double()
+    dist.all_reduce(sums)
+    total, squares, n = sums.tolist()
+    mean = total / max(n, 1.0)
+    var = (squares - n * mean * mean) / max(n - 1.0, 1.0)
+    return (x - mean) * (var + eps) ** -0.5 * mask
 
 
 def _columns(attn: torch.Tensor, mask: torch.Tensor, prompt_width: int) -> tuple[int, int]:
