@@ -1,15 +1,18 @@
 """Every trainer stage in one process against two processes of a distributed launch, side by side (issue 34, item 5).
 
     python scripts/bench_multiproc.py [--config configs/smoke_compare.yaml] [--out runs/bench_multiproc]
-        [--stages sft,rm,dpo,ppo,grpo,rloo,online_dpo] [--seeds 0,1,2,3] [--processes 2] [--json FILE]
+        [--stages sft,rm,dpo,ppo,grpo,rloo,online_dpo] [--seeds 0,1,2,3] [--two-process-seeds 0] [--processes 2]
+        [--json FILE]
 
 Builds the upstream once in one process (world, pretrain, sft, prefs, rm of the config), then per trainer stage, in
 turn: the stage on a copy of it in one process (`python -m pipeline STAGE --force --set seed=K`) for every seed K of
-``--seeds``, and once (seed 0) under `accelerate launch --config_file configs/accelerate/cpu_2proc.yaml` with
-``--processes`` processes, each a fresh command (imports included). Writes ``DIR/bench_multiproc.json``: per stage
+``--seeds``, and for every seed of ``--two-process-seeds`` under `accelerate launch --config_file
+configs/accelerate/cpu_2proc.yaml` with ``--processes`` processes, each a fresh command (imports included); the
+first seed's two commands run back to back. Writes ``DIR/bench_multiproc.json``: per stage
 the wall time of each command and the stage's own time (its ``timings.json``), its key metrics (``KEY_METRICS``), the
-one-process seed-to-seed mean and standard deviation of each, and the two-process value's distance to the
-one-process seed-0 value in those standard deviations; the host probe (``pipeline.threads.machine_probe``) before and
+one-process seed-to-seed mean and standard deviation of each, the two-process first seed's distance to the
+one-process first seed's value in those standard deviations, and (several two-process seeds) the difference of the
+two means with its standard error; the host probe (``pipeline.threads.machine_probe``) before and
 after, and the hypervisor's steal share. The seed spread is what ``tests/test_multiproc.py`` takes its noise bands
 from. On a 2-core machine two processes are not expected to be faster: they split the same two cores.
 """
@@ -105,18 +108,25 @@ def one(stage: str, config: Path, base: Path, work: Path, seed: int, processes: 
     return {"wall_s": round(wall, 2), "stage_s": timings.get(stage), "metrics": key_metrics(stage, work / stage)}
 
 
-def spread(one_process: dict[int, dict[str, Any]], two: dict[str, Any]) -> dict[str, Any]:
-    """Per key metric: the one-process seeds' mean and standard deviation, and the two-process value's distance to
-    the one-process seed-0 value, raw and in those standard deviations."""
+def spread(one_process: dict[int, dict[str, Any]], two_process: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """Per key metric: the one-process seeds' mean and standard deviation; the two-process first seed's distance to
+    the one-process first seed's value, raw and in that standard deviation; the two-process seeds' values, and with
+    several, the difference of the means and its standard error (Welch)."""
     out = {}
-    first = min(one_process)
-    for key in two["metrics"]:
+    first, first_two = next(iter(one_process)), next(iter(two_process))
+    for key in two_process[first_two]["metrics"]:
         values = [r["metrics"][key] for r in one_process.values()]
+        twos = [r["metrics"][key] for r in two_process.values()]
         sd = statistics.stdev(values) if len(values) > 1 else float("nan")
-        diff = two["metrics"][key] - one_process[first]["metrics"][key]
-        out[key] = {"one_process_values": values, "mean": statistics.fmean(values), "sd": sd,
-                    "two_process": two["metrics"][key], "diff_to_seed0": diff,
-                    "diff_in_sd": diff / sd if sd and sd == sd else None}
+        diff = twos[0] - one_process[first]["metrics"][key]
+        row = {"one_process_values": values, "mean": statistics.fmean(values), "sd": sd,
+               "two_process_values": twos, "two_process": twos[0], "diff_to_seed0": diff,
+               "diff_in_sd": diff / sd if sd and sd == sd else None}
+        if len(twos) > 1 and len(values) > 1:
+            se = (statistics.variance(values) / len(values) + statistics.variance(twos) / len(twos)) ** 0.5
+            row |= {"two_process_mean": statistics.fmean(twos), "two_process_sd": statistics.stdev(twos),
+                    "mean_diff": statistics.fmean(twos) - row["mean"], "mean_diff_se": se}
+        out[key] = row
     return out
 
 
@@ -126,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/bench_multiproc", help="working directory")
     p.add_argument("--stages", default=",".join(TRAINERS))
     p.add_argument("--seeds", default="0,1,2,3", help="one-process seeds (the noise the two-process run is judged by)")
+    p.add_argument("--two-process-seeds", default="0", help="seeds of the runs under the launch")
     p.add_argument("--processes", type=int, default=2)
     p.add_argument("--timeout", type=float, default=600.0, help="seconds per command")
     p.add_argument("--json", default=None, help="output file (default DIR/bench_multiproc.json)")
@@ -135,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
 
     config, out = (REPO / args.config).resolve(), Path(args.out).resolve()
     seeds = [int(s) for s in args.seeds.split(",")]
+    two_seeds = [int(s) for s in args.two_process_seeds.split(",")]
     stages = [s for s in args.stages.split(",") if s]
     probe_before, cpu_before, t0 = _threads.machine_probe(), _threads.cpu_times(), time.perf_counter()
     base = out / "base"
@@ -144,19 +156,26 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {}
     for stage in stages:
         one_process = {seeds[0]: one(stage, config, base, out / f"{stage}-1p-s{seeds[0]}", seeds[0], 1, args.timeout)}
-        two = one(stage, config, base, out / f"{stage}-{args.processes}p", seeds[0], args.processes, args.timeout)
+        two_process = {k: one(stage, config, base, out / f"{stage}-{args.processes}p-s{k}", k, args.processes,
+                              args.timeout) for k in two_seeds[:1]}
         for k in seeds[1:]:
             one_process[k] = one(stage, config, base, out / f"{stage}-1p-s{k}", k, 1, args.timeout)
-        results[stage] = {"one_process": {str(k): v for k, v in one_process.items()}, "two_process": two,
+        for k in two_seeds[1:]:
+            two_process[k] = one(stage, config, base, out / f"{stage}-{args.processes}p-s{k}", k, args.processes,
+                                 args.timeout)
+        two = two_process[two_seeds[0]]
+        results[stage] = {"one_process": {str(k): v for k, v in one_process.items()},
+                          "two_process": {str(k): v for k, v in two_process.items()},
                           "wall_ratio_two_to_one": round(two["wall_s"] / one_process[seeds[0]]["wall_s"], 3),
                           "stage_ratio_two_to_one": (round(two["stage_s"] / one_process[seeds[0]]["stage_s"], 3)
                                                      if two["stage_s"] and one_process[seeds[0]]["stage_s"] else None),
-                          "spread": spread(one_process, two)}
+                          "spread": spread(one_process, two_process)}
         print(f"{stage}: 1 process {one_process[seeds[0]]['wall_s']:.1f} s (stage "
               f"{one_process[seeds[0]]['stage_s']} s), {args.processes} processes {two['wall_s']:.1f} s (stage "
               f"{two['stage_s']} s)", flush=True)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    report = {"config": args.config, "seeds": seeds, "processes": args.processes, "commit": commit,
+    report = {"config": args.config, "seeds": seeds, "two_process_seeds": two_seeds, "processes": args.processes,
+              "commit": commit,
               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "upstream_wall_s": round(up_wall, 2),
               "total_wall_s": round(time.perf_counter() - t0, 1), "probe_before": probe_before,
               "probe_after": _threads.machine_probe(),

@@ -171,3 +171,21 @@ def test_trainer_in_two_processes(stage, one_process_run, tmp_path):
     m1, m2 = (_bench().key_metrics(stage, d) for d in (one, two))
     for key, band in BANDS[stage].items():
         assert abs(m2[key] - m1[key]) <= band, f"{stage} {key}: one process {m1[key]}, two {m2[key]}, band {band}"
+
+
+@pytest.mark.slow
+def test_the_whole_chain_in_two_processes(tmp_path):
+    """``rlhf run`` under a launch: rank 0 runs the stages that are not distributed alone (the other rank waits), every
+    trainer stage in both processes; one summary, one report."""
+    pytest.importorskip("accelerate")
+    if not ACCELERATE.exists():
+        pytest.skip("no accelerate command beside this Python")
+    out = tmp_path / "chain"
+    proc = subprocess.run([str(ACCELERATE), "launch", "--config_file", str(REPO / "configs/accelerate/cpu_2proc.yaml"),
+                           "-m", "pipeline", "run", "--config", str(CONFIG), "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=900,
+                          env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("[1/11] world ...") == 1 and proc.stdout.count("report: ") == 1  # rank 0 reports, once
+    stages = json.loads((out / "summary.json").read_text())["stages"]
+    assert all((out / s / "DONE").is_file() for s in stages) and (out / "report.md").is_file()
