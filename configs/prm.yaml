@@ -28,27 +28,27 @@ eval:
   max_new_tokens: 80
 prm:
   min_ops: 5
-  n_train_problems: 750
+  n_train_problems: 500
   samples_per_problem: 4
   annotator_error_rate: 0.05
   mc_rollouts: 4
-  mc_solutions: 500
+  mc_solutions: 300
   ref_logprob: true
-  budget_solutions: [100, 250, 500, 1000, 3000]
+  budget_solutions: [100, 250, 500, 1000, 2000]
   budget_problems: 64
   budget_n: 16
-  steps: 250
+  steps: 120
   batch_size: 32
-  lr: 3.0e-4
+  lr: 5.0e-4
   n_bon_problems: 200
-  pool_size: 256
-  ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
-  auc_solutions: 4000
+  pool_size: 64
+  ns: [1, 2, 4, 8, 16, 32, 64]
+  auc_solutions: 3000
   majority_subsets: 32
   seeds: [0, 1, 2]
   ppo_forms: [success, success+shaped_prm, success+clipped_prm, prm_product, orm]
-  ppo_steps: 60
+  ppo_steps: 40
   ppo_batch_size: 32
-  ppo_eval_every: 30
+  ppo_eval_every: 20
   max_new_tokens: 80
-policy_eval: {n_prompts: 128, samples_per_prompt: 1, max_new_tokens: 80}  # every policy stage's evaluation
+policy_eval: {n_prompts: 100, samples_per_prompt: 1, max_new_tokens: 80}  # every policy stage's evaluation

@@ -54,7 +54,10 @@ class WorldConfig:
         bad = set(self.step_weights) - {str(k) for k in range(1, MAX_CHAIN_OPS + 1)}
         if bad:
             raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} (known: 1..{MAX_CHAIN_OPS})")
-        if any(v < 0 for v in self.step_weights.values()) or not any(v > 0 for v in self.step_weights.values()):
+        for k, v in self.step_weights.items():
+            if v < 0:
+                raise ValueError(f"world.step_weights.{k} must be >= 0, got {v}")
+        if not any(v > 0 for v in self.step_weights.values()):
             raise ValueError("world.step_weights must be >= 0 with at least one > 0")
         if self.n_train_prompts < 1 or self.n_heldout_prompts < 1:
             raise ValueError("world.n_train_prompts and world.n_heldout_prompts must be >= 1")

@@ -29,6 +29,7 @@ class Config:
     init: str = "sft"  # backbone: "sft", "pretrain" or a local causal-LM directory
     ref_logprob: bool = False  # the main PRM and ORM add a learned weight on the init LM's log-likelihood per segment
     ablate_likelihood: bool = True  # also train the PRM and ORM the other way (with / without that feature)
+    extras_all_seeds: bool = False  # the likelihood ablation and the MC-label PRM on every seed (False: the first)
     steps: int = 200  # optimizer steps per model
     batch_size: int = 32  # solutions per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)

@@ -80,7 +80,8 @@ def report(results: dict[str, Any]) -> str:
             lines.append(f"| {name} | " + " | ".join(_ci(rows[n], key) for n in ns) + " |")
         lines.append("")
     lines += [f"## Verdicts at N = {results['verdict_n']} (paired over problems, t over seeds, family-wise)", ""]
-    lines += [f"- {v['metric']}: {verdict_text(v)}" for v in results["verdicts"]]
+    lines += [f"- {v['metric']}: " + verdict_text(v).replace(" at any KL", f" at N = {v['n']}")
+              for v in results["verdicts"]]
     lines += ["", "## Step AUC on held-out solutions (segments up to the first wrong one; mean over seeds)", "",
               "| verifier | AUC | per seed | accuracy@0.5 | error recall | segments |", "|---|---|---|---|---|---|"]
     for name, a in results["step_auc"].items():

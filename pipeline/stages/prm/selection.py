@@ -133,13 +133,21 @@ def step_aucs(reads: dict[str, Sequence[np.ndarray]], sols: Sequence[Solution]) 
             for name, probs in reads.items()}
 
 
+def _nanmean(xs: Sequence[float]) -> float:
+    x = np.asarray(xs, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if len(x) else float("nan")
+
+
 def mean_over_seeds(per_seed: Sequence[dict[str, dict[str, float]]]) -> dict[str, Any]:
-    """``step_auc``: verifier -> the mean AUC over seeds, and ``step_auc_detail`` with per-seed values."""
+    """``step_auc``: verifier -> the mean AUC over the seeds that trained it, and ``step_auc_detail`` with per-seed
+    values."""
     names = list(per_seed[0])
-    mean = {n: float(np.nanmean([s[n].get("auc", np.nan) for s in per_seed])) for n in names}
-    detail = {n: {"auc_per_seed": [s[n].get("auc", float("nan")) for s in per_seed],
-                  "accuracy": float(np.nanmean([s[n].get("accuracy", np.nan) for s in per_seed])),
-                  "error_recall": float(np.nanmean([s[n].get("error_recall", np.nan) for s in per_seed])),
+    got = {n: [s[n] for s in per_seed if n in s] for n in names}  # extras: the first seed only, unless asked for
+    mean = {n: float(_nanmean([m.get("auc", np.nan) for m in got[n]])) for n in names}
+    detail = {n: {"auc_per_seed": [m.get("auc", float("nan")) for m in got[n]],
+                  "accuracy": float(_nanmean([m.get("accuracy", np.nan) for m in got[n]])),
+                  "error_recall": float(_nanmean([m.get("error_recall", np.nan) for m in got[n]])),
                   "n_segments": per_seed[0][n].get("n_segments", 0)} for n in names}
     return {"step_auc": mean, "step_auc_detail": detail}
 

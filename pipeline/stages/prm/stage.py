@@ -171,10 +171,11 @@ def needs(cfg: Config) -> tuple[str, ...]:
 
 
 def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list[float]], pool: list[Solution],
-              held: list[str], init: Path, root: Path, seed: int, lik: list[np.ndarray]) -> tuple[Any, Any, Any]:
-    """One replicate seed: train its verifiers, read them on the pool, and return (models, per-problem best-of-N
-    table, step metrics on the first ``auc_solutions`` pool solutions)."""
-    models = seed_models(sols, mc, cfg, init, root, seed)
+              held: list[str], init: Path, root: Path, seed: int, lik: list[np.ndarray], extras: bool
+              ) -> tuple[Any, Any, Any]:
+    """One replicate seed: train its verifiers (the ablations and PRM-MC with ``extras``), read them on the pool,
+    and return (models, per-problem best-of-N table, step metrics on the first ``auc_solutions`` pool solutions)."""
+    models = seed_models(sols, mc, cfg, init, root, seed, extras)
     P, N = len(held), cfg.pool_size
     auc_sols = pool[: cfg.auc_solutions]
     reads = {m: score(root / m, world, pool if m in ("prm", "orm") else auc_sols) for m in models}
@@ -228,7 +229,8 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     lap("heldout_pool_s")
     # 3. replicate seeds
     seeds = cfg.replicate_seeds
-    reps = [replicate(cfg, world, sols, mc, pool, held, init, stage_dir / f"seed-{k}", k, lik) for k in seeds]
+    reps = [replicate(cfg, world, sols, mc, pool, held, init, stage_dir / f"seed-{k}", k, lik,
+                      cfg.extras_all_seeds or i == 0) for i, k in enumerate(seeds)]
     for name in ("prm", "orm"):  # the first seed's, where the ppo stage's loader reads them
         shutil.copytree(stage_dir / f"seed-{seeds[0]}" / name, stage_dir / name)
     lap("replicates_s")

@@ -107,13 +107,13 @@ def train_all(jobs: dict[str, tuple[list[Example], bool]], info: dict[str, dict[
     return info
 
 
-def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int
-                ) -> dict[str, dict[str, Any]]:
-    """One replicate's verifiers: prm, orm (feature as ``cfg.ref_logprob``), their ablations (``prm_lik`` /
-    ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc."""
-    data, info = plans(sols, mc, cfg, seed)
+def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int,
+                extras: bool = True) -> dict[str, dict[str, Any]]:
+    """One replicate's verifiers: prm, orm (feature as ``cfg.ref_logprob``) and, with ``extras``, their ablations
+    (``prm_lik`` / ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc."""
+    data, info = plans(sols, mc if extras else [], cfg, seed)
     jobs: dict[str, tuple[list[Example], bool]] = {n: (e, cfg.ref_logprob) for n, e in data.items()}
-    if cfg.ablate_likelihood:
+    if cfg.ablate_likelihood and extras:
         tag = "nolik" if cfg.ref_logprob else "lik"
         for n in ("prm", "orm"):
             jobs[f"{n}_{tag}"] = (data[n], not cfg.ref_logprob)
