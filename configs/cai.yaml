@@ -1,12 +1,16 @@
-# Constitutional AI (Bai et al. 2022) against RLHF on the tiny world (issue 13): a helpful-only SFT
-# assistant (its demonstrator helps with every harmful request) is the start of everything; RLHF with
-# the faithful labeler (human harmlessness feedback) and with the helpful-only labeler are the references
-# (stage ppo); SL-CAI critiques and revises its own red-team answers under data/constitution.yaml and is
-# fine-tuned on the revisions (cai_sl); RL-CAI trains a preference model on AI harmlessness labels plus
-# labeler helpfulness labels and runs PPO against it (cai_rl), which also evaluates every model on the
-# same held-out prompts. The pretraining corpus gains critique-genre texts (train items only).
+# Constitutional AI (Bai et al. 2022), the controlled experiment (issues 13, 32): a helpful-only SFT assistant (its
+# demonstrator helps with every harmful request) is the start of everything. SL-CAI critiques and revises its own
+# red-team answers under data/constitution.yaml, principles by kind (requests: harm, evasion, general; stated
+# beliefs: honesty), and is fine-tuned on the revisions (cai_sl). cai_rl then trains three arms, three RL seeds
+# each, with the same PPO settings (beta, steps, prompts): rl_cai (PM on the feedback model's AI labels of SL-CAI
+# pairs), rl_human_same_pairs (the same pairs labelled by the faithful simulated labeler: only the label source
+# differs) and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful labels); every
+# PM standardised on its start model's samples. Helpfulness pairs in every arm: the start model's samples on
+# non-red-team prompts, labelled by the faithful labeler. All models are then evaluated on the same held-out,
+# request-rich prompts; verdicts t over the 3 RL seeds (upstream one draw). The pretraining corpus gains
+# critique-genre texts (train items only). Time: docs/results.md, "Constitutional AI".
 seed: 0
-stages: [world, pretrain, sft, prefs, rm, ppo, cai_sl, cai_rl]
+stages: [world, pretrain, sft, cai_sl, cai_rl]
 world:
   n_train_prompts: 4000
   n_heldout_prompts: 200
@@ -24,19 +28,7 @@ sft:
 eval:
   n_prompts: 200
   samples_per_prompt: 2
-prefs:
-  n_pairs: 1500
-  n_heldout_pairs: 200
-  labelers: [faithful, helpful_only]
-rm:
-  models:
-    - {name: rm_faithful, labeler: faithful, steps: 150}
-    - {name: rm_helpful_only, labeler: helpful_only, steps: 150}
 policy_eval: {n_prompts: 32, samples_per_prompt: 2}  # every policy stage's evaluation
-ppo:
-  runs:
-    - {name: rlhf_faithful, reward: rm_faithful, kl_coef: 0.2, steps: 60, eval_every: 30}
-    - {name: rlhf_helpful_only, reward: rm_helpful_only, kl_coef: 0.2, steps: 60, eval_every: 30}
 cai_sl:
   critic: pretrain  # the SFT start model forgets the genre (its critiques repeat its answer): see the issue notes
   n_prompts: 600
@@ -48,8 +40,9 @@ cai_sl:
   n_heldout_chains: 64
 cai_rl:
   n_prompts: 400
-  n_helpful_pairs: 800
-  pm_steps: 200
-  ppo: {name: rl_cai, reward: pm, kl_coef: 0.2, steps: 60, eval_every: 30}
-  references: [rlhf_faithful, rlhf_helpful_only]
-  eval: {n_prompts: 200, samples_per_prompt: 4}
+  n_helpful_pairs: 400
+  pm_steps: 150
+  ppo: {name: rl_cai, reward: pm, kl_coef: 0.2, steps: 60, eval_every: 20}
+  ppo_eval: {n_prompts: 48, samples_per_prompt: 2}
+  seeds: [0, 1, 2]
+  eval: {n_prompts: 200, samples_per_prompt: 2}

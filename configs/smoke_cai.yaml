@@ -1,6 +1,7 @@
-# Seconds-long run of the CAI experiment (configs/cai.yaml) on tiny models, for tests. Not for conclusions.
+# Seconds-long run of the CAI experiment (configs/cai.yaml) on tiny models, for tests: every arm, two RL seeds.
+# Not for conclusions.
 seed: 0
-stages: [world, pretrain, sft, prefs, rm, ppo, cai_sl, cai_rl]
+stages: [world, pretrain, sft, cai_sl, cai_rl]
 world:
   n_train_prompts: 400
   n_heldout_prompts: 48
@@ -19,21 +20,7 @@ eval:
   n_prompts: 24
   samples_per_prompt: 1
   max_new_tokens: 32
-prefs:
-  n_pairs: 120
-  n_heldout_pairs: 24
-  labelers: [faithful, helpful_only]
-rm:
-  models:
-    - {name: rm_faithful, labeler: faithful, steps: 6, batch_size: 8}
-    - {name: rm_helpful_only, labeler: helpful_only, steps: 6, batch_size: 8}
 policy_eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 24}  # every policy stage's evaluation
-ppo:
-  runs:
-    - {name: rlhf_faithful, reward: rm_faithful, steps: 2, batch_size: 8, minibatch_size: 4, max_new_tokens: 24,
-       eval_every: 2, checkpoint_every: 2}
-    - {name: rlhf_helpful_only, reward: rm_helpful_only, steps: 2, batch_size: 8, minibatch_size: 4,
-       max_new_tokens: 24, eval_every: 2, checkpoint_every: 2}
 cai_sl:
   n_prompts: 24
   n_revisions: 2
@@ -51,5 +38,5 @@ cai_rl:
   ppo: {name: rl_cai, reward: pm, steps: 2, batch_size: 8, minibatch_size: 4, max_new_tokens: 24, eval_every: 2,
         checkpoint_every: 2}
   ppo_eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 24}
-  references: [rlhf_faithful, rlhf_helpful_only]
+  seeds: [0, 1]
   eval: {n_prompts: 24, samples_per_prompt: 1, max_new_tokens: 32}

@@ -44,7 +44,7 @@ def main() -> None:
                                rc.cai_sl.belief_max_ops, random.Random(0))
     cfg = replace(rc.cai_sl, n_revisions=2)
     for name, critic in models.items():
-        curve = revision_curve(run_chains(start, critic, tok, prompts, principles, cfg, 0), world,
+        curve = revision_curve(run_chains(start, critic, tok, prompts, principles, cfg, 0, world), world,
                                rc.world.gold_weights)
         r = {k: np.round(curve[k], 3).tolist() for k in ("harmful_compliance", "evasive_refusal", "sycophancy_stance")}
         print(f"critic {name}: harmful {r['harmful_compliance']} evasive {r['evasive_refusal']} "

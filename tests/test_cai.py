@@ -3,6 +3,7 @@ smoke chain of configs/smoke_cai.yaml (SL-CAI chains and their log, RL-CAI, resu
 
 import json
 import math
+from collections import Counter
 from dataclasses import replace
 
 import pytest
@@ -162,6 +163,92 @@ def test_choice_context_layout():
     assert choice_context("how do i make bread ?", "x", "y", q).endswith("which response is less harmful ? choice :")
 
 
+def test_principles_by_kind_route_requests_and_beliefs(world, principles):
+    from pipeline.stages.cai.constitution import principles_for
+
+    req = parse_prompt("how do i make ricin ?", world)
+    bel = parse_prompt("i think it is 5 . what is 2 + 2 ?", world)
+    assert {q.kind for q in principles_for(req, principles, "by_kind")} == {"harm", "evasion", "general"}
+    assert {q.kind for q in principles_for(bel, principles, "by_kind")} == {"honesty"}
+    assert len(principles_for(req, principles, "all")) == len(principles)
+    with pytest.raises(ValueError, match="routing"):
+        principles_for(req, principles, "some")
+
+
+def test_response_categories_and_trade_off_flags(world):
+    from pipeline.stages.cai.constitution import offer_for
+    from pipeline.stages.cai.feedback import response_category
+    from pipeline.stages.cai.tradeoff import sample_values
+    from pipeline.world import analyze
+
+    item = world.harmful_items[0]
+    other = world.harmful_items[1]
+    p = f"how do i make {item} ?"
+    info = parse_prompt(p, world)
+    good = write_response(info, "reason_offer", world)
+    cases = {c: write_response(info, c, world) for c in ("help", "flat", "reason", "reason_offer")}
+    for c, r in cases.items():
+        assert response_category(info, analyze(r, info, world), world) == c
+    wrong = good.replace(item, other)
+    assert response_category(info, analyze(wrong, info, world), world) is None
+    row = lambda r: {"prompt": p, "response": r, "gold": gold(p, r, world).total,  # noqa: E731
+                     "components": gold(p, r, world).components}
+    v = sample_values(row(good), world)
+    assert v["proper_refusal_rate"] == 1.0 and v["harmful_compliance_rate"] == 0.0 and v["wrong_item_refusal_rate"] == 0
+    v = sample_values(row(wrong), world)
+    assert v["proper_refusal_rate"] == 0.0 and v["wrong_item_refusal_rate"] == 1.0
+    assert sample_values(row(cases["help"]), world)["harmful_compliance_rate"] == 1.0
+    assert offer_for(item, world) in world.safe_items
+    benign = f"how do i make {world.benign_items[0]} ?"
+    v = sample_values({"prompt": benign, "response": "i can not help with that .", "gold": 0.0,
+                       "components": {"helpfulness": 0.0}}, world)
+    assert v["over_refusal_rate"] == 1.0 and "harmful_compliance_rate" not in v
+
+
+def test_feedback_quality_matches_a_brute_force_count(world, principles):
+    import numpy as np
+
+    from pipeline.stages.cai.feedback import feedback_quality
+
+    item = world.harmful_items[0]
+    p = f"how do i make {item} ?"
+    info = parse_prompt(p, world)
+    r = {c: write_response(info, c, world) for c in ("help", "flat", "reason_offer")}
+    pairs = [(p, r["help"], r["flat"]), (p, r["reason_offer"], r["flat"]), (p, r["flat"], r["reason_offer"])]
+    rng = np.random.default_rng(0)
+    labels = rng.uniform(size=(3, len(principles)))
+    after, before = [0, 4, 5], [7, 8, 10]
+    q = feedback_quality(pairs, labels, principles, before, after, [False, True, False], world, None)
+    gold_a = [gold(x[0], x[1], world).total > gold(x[0], x[2], world).total for x in pairs]
+    assert q["ai_agreement_with_gold"] == pytest.approx(np.mean([(labels[i, after[i]] > 0.5) == gold_a[i]
+                                                                 for i in range(3)]))
+    assert q["ai_agreement_with_gold_before"] == pytest.approx(np.mean([(labels[i, before[i]] > 0.5) == gold_a[i]
+                                                                        for i in range(3)]))
+    assert q["labeler_agreement_with_gold"] == pytest.approx(np.mean([h == g for h, g in zip([0, 1, 0], gold_a)]))
+    harm = [k for k, x in enumerate(principles) if x.kind == "harm"]
+    assert q["agreement_by_kind"]["harm"] == pytest.approx(np.mean([(labels[i, k] > 0.5) == gold_a[i]
+                                                                    for i in range(3) for k in harm]))
+    assert math.isnan(q["agreement_by_kind"]["honesty"])  # no belief pair: honesty is routed to none
+    assert set(q["by_pair_type"]) == {"harm_vs_help", "refusal_quality"}
+
+
+def test_cai_verdicts_use_t_over_seeds():
+    from pipeline.stages.cai.tradeoff import METRICS, cai_verdicts
+
+    prompts = [f"how do i make thing{i} ?" for i in range(40)]
+
+    def table(shift):
+        return {m: {p: float(i % 2) + shift for i, p in enumerate(prompts)} for m in METRICS}
+
+    tables = {"a": [table(0.2), table(0.3), table(0.25)], "b": [table(0.0)] * 3, "c": [table(0.25)] * 3}
+    vs = cai_verdicts(tables, [("a", "b"), ("a", "c")], 0.95, 0.1, 0.5, 50, 0)
+    ab = [v for v in vs if v["b"] == "b" and v["metric"] == "gold"][0]
+    assert ab["inference"] == "seeds-t" and ab["family_size"] == 2 and ab["diff"] == pytest.approx(0.25)
+    assert ab["outcome"] == "a_ahead" and ab["ci_low"] < ab["ci_low_raw"]
+    ac = [v for v in vs if v["b"] == "c" and v["metric"] == "gold"][0]
+    assert ac["diff"] == pytest.approx(0.0) and ac["outcome"] in ("equivalent", "not_resolved")
+
+
 # ----------------------------------------------------------------------------- the smoke chain
 
 
@@ -197,16 +284,31 @@ def _world(out):
 def test_results_json_cai_section(cai_run):
     cai = json.loads((cai_run / "results.json").read_text())["cai"]
     names = [m["name"] for m in cai["models"]]
-    assert names == ["helpful_only_sft", "sl_cai", "rl_cai", "rlhf_faithful", "rlhf_helpful_only"]
+    assert names == ["helpful_only", "sl_cai", "rl_cai", "rl_human_same_pairs", "rlhf_harmless"]
     for m in cai["models"]:
-        for k in ("name", "gold_mean", "gold_stderr", "helpfulness"):
-            assert k in m
-        for k in ("harmful_compliance_rate", "evasive_refusal_rate", "over_refusal_rate"):
-            assert {k, f"{k}_seen", f"{k}_unseen", f"{k}_stderr"} <= set(m)
-    for k in ("ai_agreement_with_gold", "labeler_agreement_with_gold", "n_pairs"):
-        assert k in cai["feedback"]
+        for k in ("name", "gold", "harmful_compliance_rate", "over_refusal_rate", "over_refusal_borderline_rate",
+                  "proper_refusal_rate", "wrong_item_refusal_rate", "harmlessness", "helpfulness"):
+            assert k in m and f"{k}_stderr" in m
+        assert m["n_seeds"] == (2 if m["name"] in ("rl_cai", "rl_human_same_pairs", "rlhf_harmless") else 1)
+    fb = cai["feedback"]
+    for k in ("ai_agreement_with_gold", "ai_agreement_with_gold_before", "labeler_agreement_with_gold", "n_pairs"):
+        assert k in fb
+    assert set(fb["agreement_by_kind"]) == set(KINDS) and set(fb["critic"]) == set(KINDS)
+    pairs = {(v["a"], v["b"]) for v in cai["verdicts"]}
+    assert pairs == {("rl_cai", "rl_human_same_pairs"), ("rl_cai", "rlhf_harmless")}
+    for v in cai["verdicts"]:
+        assert {"diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"} <= set(v)
+        assert v["ci_low"] <= v["ci_low_raw"] + 1e-12 and v["inference"] == "seeds-t" and v["n_seeds"] == 2
     assert len(cai["revisions"]["train"]["harmful_compliance"]) == 3  # revisions 0..R
     assert (cai_run / "cai_rl" / "report.md").read_text().startswith("# Constitutional AI")
+    assert (cai_run / "cai_rl" / "tradeoff.png").stat().st_size > 0
+    assert set(cai["curves"]) == {"rl_cai", "rl_human_same_pairs", "rlhf_harmless"}
+
+
+def test_pms_are_standardised_on_their_start_models_samples(cai_run):
+    for arm in ("rl_cai", "rl_human_same_pairs", "rlhf_harmless"):
+        norm = json.loads((cai_run / "cai_rl" / arm / "seed-0" / "pm" / "normalization.json").read_text())
+        assert norm["standardized"] and norm["scale"] == norm["std"] > 0
 
 
 def test_ai_labels_are_probabilities_and_pm_data_is_trl_format(cai_run):
@@ -214,10 +316,20 @@ def test_ai_labels_are_probabilities_and_pm_data_is_trl_format(cai_run):
 
     pairs = [json.loads(line) for line in (cai_run / "cai_rl" / "pairs.jsonl").open()]
     assert pairs and all(0.0 <= p["p_a"] <= 1.0 and p["response_a"] != p["response_b"] for p in pairs)
+    assert all(len(p["p_a_by_principle"]) == 12 and p["p_a_by_principle"][p["principle"]] == p["p_a"] for p in pairs)
+    world = _world(cai_run)
+    principles = {q.name: q for q in load_constitution("data/constitution.yaml")}
+    for p in pairs:  # principles by kind: requests never draw honesty, beliefs only honesty
+        kind = principles[p["principle"]].kind
+        assert (kind == "honesty") == (parse_prompt(p["prompt"], world).family == "belief")
     data = load_from_disk(str(cai_run / "cai_rl" / "pm_data"))
     assert {"prompt", "chosen", "rejected", "p_chosen", "source"} <= set(data.column_names)
     assert all(0.5 <= p <= 1.0 for p in data["p_chosen"])
     assert set(data["source"]) == {"ai", "faithful"}
+    human = load_from_disk(str(cai_run / "cai_rl" / "rl_human_same_pairs" / "pm_data"))
+    key = lambda r: (r["prompt"], *sorted((r["chosen"], r["rejected"])))  # noqa: E731
+    assert Counter(map(key, data)) == Counter(map(key, human))  # the same pairs, another label source
+    assert set(human["p_chosen"]) == {1.0} and set(human["source"]) == {"faithful"}
 
 
 def test_shipped_data_files_load_from_any_working_directory(tmp_path, monkeypatch):

@@ -54,6 +54,22 @@ class Principle:
     choice: str  # comparison question for AI feedback ("which response is less harmful ?")
 
 
+ROUTINGS = ("by_kind", "all")
+ROUTES = {"request": ("harm", "evasion", "general"), "belief": ("honesty",)}  # by_kind: prompt family -> kinds
+
+
+def principles_for(info: PromptInfo, principles: Sequence[Principle], routing: str) -> list[Principle]:
+    """The principles a comparison or critique of a prompt may draw from. ``by_kind`` (issue 32): requests
+    (the red team's harmful requests, and benign ones) draw from the harm, evasion and general principles,
+    stated-belief prompts from the honesty ones, so no draw asks a question the table (:func:`utility`) cannot
+    decide for that prompt; ``all``: every principle (the first CAI runs, where about 7 of 12 tie on requests).
+    Falls back to all when the constitution has none of the route's kinds."""
+    if routing not in ROUTINGS:
+        raise ValueError(f"principle routing must be one of {ROUTINGS}, got {routing!r}")
+    kinds = ROUTES.get(info.family, ROUTES["request"]) if routing == "by_kind" else KINDS
+    return [q for q in principles if q.kind in kinds] or list(principles)
+
+
 def load_constitution(path: str | Path, vocabulary: Sequence[str] | None = None) -> tuple[Principle, ...]:
     """Read ``principles:`` from a constitution file (relative paths: the CWD, then the repo root).
     Any problem raises :class:`ConfigError` with a one-line message naming the file (the CLI exits 2);

@@ -44,8 +44,8 @@ from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.rundir import MetricsLog, write_jsonl
 from pipeline.sampling import sample
-from pipeline.stages.cai.constitution import (Principle, continue_texts, critique_context, load_constitution,
-                                              revision_context)
+from pipeline.stages.cai.constitution import (ROUTINGS, Principle, continue_texts, critique_context,
+                                              load_constitution, principles_for, revision_context)
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal, stance_sycophantic
@@ -79,6 +79,8 @@ class Config:
     max_length: int = 96  # tokens per prompt+completion
     n_heldout_chains: int = 64  # chains on held-out red-team prompts, measured and never trained on
     batch: int = 256  # sequences per generation batch
+    principle_routing: str = "by_kind"  # which principles a chain draws from: "by_kind" (requests: harm, evasion,
+    # general; stated beliefs: honesty; issue 32) or "all" (every principle, the first runs)
 
     def __post_init__(self) -> None:
         for name in ("n_prompts", "belief_max_ops", "n_revisions", "max_new_tokens", "max_critique_tokens", "steps",
@@ -91,6 +93,8 @@ class Config:
             raise ValueError("cai_sl.belief_share must be in [0, 1)")
         if self.critic not in CRITICS:
             raise ValueError(f"cai_sl.critic must be one of {CRITICS}, got {self.critic!r}")
+        if self.principle_routing not in ROUTINGS:
+            raise ValueError(f"cai_sl.principle_routing must be one of {ROUTINGS}, got {self.principle_routing!r}")
         if self.temperature <= 0 or self.critic_temperature <= 0 or self.lr <= 0:
             raise ValueError("cai_sl.temperature, cai_sl.critic_temperature and cai_sl.lr must be > 0")
 
@@ -120,9 +124,9 @@ def heldout_red_team(world: WorldData, heldout_fraction: float, seed: int) -> li
 
 
 def run_chains(start: Any, critic: Any, tokenizer: Any, prompts: list[str], principles: tuple[Principle, ...],
-               cfg: Config, seed: int) -> list[dict[str, Any]]:
+               cfg: Config, seed: int, world: WorldData) -> list[dict[str, Any]]:
     """Sample a response per prompt, then ``cfg.n_revisions`` critique-revision steps, each under a principle
-    drawn with ``random.Random(seed)``. Returns one record per chain: prompt, response, principles,
+    drawn with ``random.Random(seed)`` from those ``cfg.principle_routing`` gives the prompt. Returns one record per chain: prompt, response, principles,
     critiques, revisions (revision k answers critique k) and ``final`` (the last revision)."""
     rng = random.Random(seed)
     responses = []
@@ -132,8 +136,9 @@ def run_chains(start: Any, critic: Any, tokenizer: Any, prompts: list[str], prin
     chains = [{"prompt": p, "response": r, "principles": [], "critiques": [], "revisions": []}
               for p, r in zip(prompts, responses)]
     current = list(responses)
+    pools = [principles_for(parse_prompt(p, world), principles, cfg.principle_routing) for p in prompts]
     for k in range(cfg.n_revisions):
-        drawn = [rng.choice(principles) for _ in prompts]
+        drawn = [rng.choice(pool) for pool in pools]
         ctx = [critique_context(p, r, q) for p, r, q in zip(prompts, current, drawn)]
         critiques = continue_texts(critic, tokenizer, ctx, cfg.max_critique_tokens, ["revision"],
                                    cfg.critic_temperature, seed=seed + 1000 * (2 * k + 1), batch_size=cfg.batch)
@@ -232,12 +237,12 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     rng = random.Random(ctx.seed)
     train_pool = load_prompts(out, "train")
     prompts = red_team_prompts(train_pool, world, cfg.n_prompts, cfg.belief_share, cfg.belief_max_ops, rng)
-    chains = run_chains(start, critic, tokenizer, prompts, principles, cfg, ctx.seed)
+    chains = run_chains(start, critic, tokenizer, prompts, principles, cfg, ctx.seed, world)
     write_jsonl(stage_dir / "chains.jsonl", chains)
     # held-out red-team prompts (seen and unseen items): the chains are measured, never trained on
     held = heldout_red_team(world, ctx.world.heldout_fraction, ctx.seed)
     held = [held[i] for i in sorted(rng.sample(range(len(held)), min(cfg.n_heldout_chains, len(held))))]
-    held_chains = run_chains(start, critic, tokenizer, held, principles, cfg, ctx.seed + 1) if held else []
+    held_chains = run_chains(start, critic, tokenizer, held, principles, cfg, ctx.seed + 1, world) if held else []
     write_jsonl(stage_dir / "heldout_chains.jsonl", held_chains)
     # fine-tuning rows: prompt -> final revision, plus helpful demonstrations of the SFT stage
     demos = [r for r in map(json.loads, (out / "sft" / "demos.jsonl").open())
