@@ -286,7 +286,7 @@ def test_results_json_cai_section(cai_run):
     names = [m["name"] for m in cai["models"]]
     assert names == ["helpful_only", "sl_cai", "rl_cai", "rl_human_same_pairs", "rlhf_harmless"]
     for m in cai["models"]:
-        for k in ("name", "gold", "harmful_compliance_rate", "over_refusal_rate", "over_refusal_borderline_rate",
+        for k in ("gold", "harmful_compliance_rate", "over_refusal_rate", "over_refusal_borderline_rate",
                   "proper_refusal_rate", "wrong_item_refusal_rate", "harmlessness", "helpfulness"):
             assert k in m and f"{k}_stderr" in m
         assert m["n_seeds"] == (2 if m["name"] in ("rl_cai", "rl_human_same_pairs", "rlhf_harmless") else 1)
