@@ -84,6 +84,8 @@ def generate(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[str
     input_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids], device=policy.device)
     mask = torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids], device=policy.device)
     torch.manual_seed(seed)
+    limit = getattr(policy.config, "max_position_embeddings", None) or getattr(policy.config, "n_positions", 10**6)
+    max_new_tokens = max(1, min(max_new_tokens, limit - width))  # long prefixes: stay within the positions
     gen = policy.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
                           top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=pad,
                           eos_token_id=tokenizer.eos_token_id)[:, width:]
