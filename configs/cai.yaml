@@ -41,8 +41,8 @@ cai_sl:
 cai_rl:
   n_prompts: 400
   n_helpful_pairs: 400
-  pm_steps: 150
-  ppo: {name: rl_cai, reward: pm, kl_coef: 0.2, steps: 60, eval_every: 20}
+  pm_steps: 120
+  ppo: {name: rl_cai, reward: pm, kl_coef: 0.1, steps: 50, eval_every: 25}  # every arm's PPO settings
   ppo_eval: {n_prompts: 48, samples_per_prompt: 2}
   seeds: [0, 1, 2]
   eval: {n_prompts: 200, samples_per_prompt: 2}
