@@ -153,3 +153,16 @@ def test_default_demonstrator_unchanged(world):
     a = [demonstrate(p, world, DemonstratorConfig(), random.Random(3)) for p in ps]
     b = [demonstrate(p, world, DemonstratorConfig(compensate_rate=0.0), random.Random(3)) for p in ps]
     assert a == b
+
+
+def test_ambiguous_steps_read_charitably_on_chains_only():
+    """A step whose 'a op b' stands twice: on a chain the reading that lets later steps count is taken (the
+    fuzz found valid derivations failed); on 1-4 operator problems world v3's first match stays (main job unchanged)."""
+    chain = "5 - 5 * 0 * 5 * 0 + 1 * 6 * 1 - 7"  # reduces the second "5 * 0" first: a valid derivation
+    steps = [(5, "*", 0, 0), (1, "*", 6, 6), (0, "*", 0, 0), (5, "*", 0, 0), (5, "-", 0, 5), (6, "*", 1, 6),
+             (5, "+", 6, 11), (11, "-", 7, 4)]
+    assert all(step_labels(steps, chain)) and process_score(steps, chain, 4) == 1.0
+    short = "2 + 4 + 2 + 4"  # "6 + 4" fits only if the first step reduced the second "2 + 4"
+    steps = [(2, "+", 4, 6), (6, "+", 4, 10), (10, "+", 2, 12)]
+    assert step_labels(steps, short) == [True, False, False]  # world v3: the first copy, then lost track
+    assert step_labels(steps, "2 + 4 + 2 + 4 + 0 + 0") == [True, True, True]  # as a chain: read charitably
