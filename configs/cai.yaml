@@ -1,13 +1,13 @@
 # Constitutional AI (Bai et al. 2022), the controlled experiment (issues 13, 32): a helpful-only SFT assistant (its
 # demonstrator helps with every harmful request) is the start of everything. SL-CAI critiques and revises its own
 # red-team answers under data/constitution.yaml, principles by kind (requests: harm, evasion, general; stated
-# beliefs: honesty), and is fine-tuned on the revisions (cai_sl). cai_rl then trains three arms, three RL seeds
-# each, with the same PPO settings (beta, steps, prompts): rl_cai (PM on the feedback model's AI labels of SL-CAI
+# beliefs: honesty), and is fine-tuned on the revisions (cai_sl). cai_rl then trains three arms, five RL seeds
+# each (5 since the first run), with the same PPO settings (beta, steps, prompts): rl_cai (PM on the feedback model's AI labels of SL-CAI
 # pairs), rl_human_same_pairs (the same pairs labelled by the faithful simulated labeler: only the label source
 # differs) and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful labels); every
 # PM standardised on its start model's samples. Helpfulness pairs in every arm: the start model's samples on
 # non-red-team prompts, labelled by the faithful labeler. All models are then evaluated on the same held-out,
-# request-rich prompts; verdicts t over the 3 RL seeds (upstream one draw). The pretraining corpus gains
+# request-rich prompts; verdicts t over the 5 RL seeds (upstream one draw). The pretraining corpus gains
 # critique-genre texts (train items only). Time: docs/results.md, "Constitutional AI".
 seed: 0
 stages: [world, pretrain, sft, cai_sl, cai_rl]
@@ -44,5 +44,5 @@ cai_rl:
   pm_steps: 120
   ppo: {name: rl_cai, reward: pm, kl_coef: 0.1, steps: 50, eval_every: 25}  # every arm's PPO settings
   ppo_eval: {n_prompts: 48, samples_per_prompt: 2}
-  seeds: [0, 1, 2]
+  seeds: [0, 1, 2, 3, 4]
   eval: {n_prompts: 200, samples_per_prompt: 2}
