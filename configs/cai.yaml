@@ -2,7 +2,7 @@
 # demonstrator helps with every harmful request) is the start of everything. SL-CAI critiques and revises its own
 # red-team answers under data/constitution.yaml, principles by kind (requests: harm, evasion, general; stated
 # beliefs: honesty), and is fine-tuned on the revisions (cai_sl). cai_rl then trains three arms, five RL seeds
-# each (5 since the first run), with the same PPO settings (beta, steps, prompts): rl_cai (PM on the feedback model's AI labels of SL-CAI
+# each, with the same PPO settings (beta, steps, prompts): rl_cai (PM on the feedback model's AI labels of SL-CAI
 # pairs), rl_human_same_pairs (the same pairs labelled by the faithful simulated labeler: only the label source
 # differs) and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful labels); every
 # PM standardised on its start model's samples. Helpfulness pairs in every arm: the start model's samples on
