@@ -54,10 +54,10 @@ from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead
 from pipeline.stages.ppo.report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo.rewards import Standardized, load_ppo_reward, reward_dirs, token_scorer, upstream_digest
 from pipeline.stages.ppo.steps import advantages, score_rollout, update
-from pipeline.world.labelers import is_oracle
 from pipeline.stages.prm.rewards import step_stats
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import per_prompt_rows
+from pipeline.world.labelers import is_oracle
 
 NAME = "ppo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
