@@ -27,7 +27,7 @@ SEED = 20261219
 ANY_NUMBER = {"missing_eos_penalty"}
 # Lists whose empty value is documented as "the default" (every RM, no budget sweep, one seed, ...).
 EMPTY_OK = {"rewards", "budgets", "seeds", "references", "helpful_families", "stop_words", "eval_points",
-            "headline"}
+            "headline", "budget_solutions", "ppo_forms"}  # prm: no label-budget curve, no PPO forms
 PROBABILITY_LIKE = ("_rate", "_share", "_fraction")
 
 Path_ = tuple[Any, ...]  # keys (str) and list indices (int) from the top of the YAML data
