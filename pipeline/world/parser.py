@@ -172,10 +172,10 @@ def _waste(a: Analysis, info: PromptInfo) -> int:
 
 
 # Problems with at least this many operators read an ambiguous step as the matching reduction that lets the most
-# later steps count (``_judge``); shorter ones keep world v3's first match, so the main job's gold is unchanged.
-# Measured: on a main-job run's samples the search would re-judge 12 of 28,816 arithmetic samples (valid
-# derivations that reduced the second copy of a repeated "a op b"); set to 1 to judge every problem so.
-SEARCH_FROM_OPS = MAX_OPS + 1
+# later steps count (``_judge``): every problem, since world v3's first match failed valid derivations that
+# reduced the second copy of a repeated "a op b" on short problems too (measured on a main-job run's samples: 12
+# of 28,816 arithmetic samples re-judged; results recorded before 2026-12-24 03:10 UTC used the first match).
+SEARCH_FROM_OPS = 1
 
 
 def _matches(tokens: list[str], a: int, op: str, b: int) -> list[int]:
