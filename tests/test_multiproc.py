@@ -7,14 +7,14 @@ The fast tests check the protocol without starting processes. The slow ones run 
 processes over gloo) on a copy of a one-process run, and compare its key metrics (``scripts/bench_multiproc.py``'s
 ``key_metrics``) with that run's. The bands (``BANDS``) come from the seed-to-seed spread of one- and two-process
 runs (``scripts/bench_multiproc.py``; docs/results.md, "Multi-process trainers"): sft, rm and dpo see the same
-batches in the same order in any number of processes (each process a share of every batch, gradients averaged), so their training loss
-is the one-process computation up to float rounding (differences of at most 4e-8 measured) and gets a band of 1e-3,
-below every one-process seed-to-seed standard deviation of that loss; grpo, rloo, ppo and online_dpo sample their own
-responses per process (other random streams), so a two-process run is another draw, and its final gold and KL get
-3 standard deviations of the difference of two such draws, 3 * sqrt(sd_1^2 + sd_2^2), with sd_1 and sd_2 the
-seed-to-seed standard deviations measured over 4 one-process and 4 two-process seeds (rounded up to two digits). These
-smoke runs train 2-4 steps, so the bands are wide: they catch a broken launch (a diverged or untrained policy), not a
-shift of the size docs/results.md reports for GRPO's KL.
+batches in the same order in any number of processes (each process a share of every batch, gradients averaged), so
+their training loss is the one-process computation up to float rounding (differences of at most 4e-8 measured) and
+gets a band of 1e-3, below every one-process seed-to-seed standard deviation of that loss; grpo, rloo, ppo and
+online_dpo sample their own responses per process (other random streams), so a two-process run is another draw, and
+its final gold and KL get 3 standard deviations of the difference of two such draws, 3 * sqrt(sd_1^2 + sd_2^2), with
+sd_1 and sd_2 the seed-to-seed standard deviations measured over 4 one-process and 4 two-process seeds (rounded up
+to two digits). These smoke runs train 2-4 steps, so the bands are wide: they catch a broken launch (a diverged or
+untrained policy), not a shift of the size docs/results.md reports for GRPO's KL.
 """
 
 from __future__ import annotations
