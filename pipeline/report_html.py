@@ -4,8 +4,8 @@ The page holds ``report.md`` converted to HTML (headings, tables, lists, paragra
 ``data:`` URIs), the reward-KL frontier as an inline SVG whose points show their values on hover (``<title>``
 and a small tooltip), and the run's evaluation samples browsable per method and checkpoint with their gold
 components and behaviour flags, recomputed by ``pipeline.world.gold`` on the run's own world. Policy stages
-keep the samples of their last evaluation only (``DIR/<stage>/<run>/samples.jsonl``), so each run's final
-checkpoint is browsable; SFT's from ``DIR/sft/samples.jsonl``.
+keep the first samples of every evaluation (``DIR/<stage>/<run>/checkpoint_samples.jsonl``, the same prompts at
+each checkpoint), so every checkpoint is browsable; SFT's from ``DIR/sft/samples.jsonl``.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import yaml
 
 from pipeline.registry import POLICY_STAGES
 from pipeline.rundir import atomic_write_text, read_json
+from pipeline.stats import CHECKPOINT_SAMPLES_FILE
 
 SAMPLES_PER_CHECKPOINT = 20
 SECTIONS = ("report", "frontier", "figures", "samples")  # the page's section ids, in order
@@ -243,9 +244,10 @@ def _flags(prompt: str, response: str, world: Any, weights: Any) -> tuple[float,
 
 
 def sample_sets(root: Path, limit: int = SAMPLES_PER_CHECKPOINT) -> list[tuple[str, str, list[dict[str, Any]]]]:
-    """(method, checkpoint, samples) of SFT and of every finished policy run's final checkpoint, at most
+    """(method, checkpoint, samples) of SFT and of every evaluated checkpoint of every finished policy run
+    (``CHECKPOINT_SAMPLES_FILE``; the final checkpoint's ``samples.jsonl`` for older runs), at most
     ``limit`` samples each, every sample with ``gold``, ``components`` and ``flags`` from the run's world."""
-    sets: list[tuple[str, str, Path]] = []
+    sets: list[tuple[str, str, Path | list[dict[str, Any]]]] = []
     if (root / "sft" / "samples.jsonl").exists():
         sets.append(("sft", "sft", root / "sft" / "samples.jsonl"))
     for stage in POLICY_STAGES:
@@ -253,15 +255,22 @@ def sample_sets(root: Path, limit: int = SAMPLES_PER_CHECKPOINT) -> list[tuple[s
         if not (root / stage / "DONE").exists() or not mfile.exists():
             continue
         for name, r in read_json(mfile).get("runs", {}).items():
-            f = root / stage / name / "samples.jsonl"
-            if f.exists():
+            label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
+            ckf, f = root / stage / name / CHECKPOINT_SAMPLES_FILE, root / stage / name / "samples.jsonl"
+            if ckf.exists():  # every evaluation's first samples
+                by_step: dict[Any, list[dict[str, Any]]] = {}
+                for line in ckf.open():
+                    if line.strip():
+                        row = json.loads(line)
+                        by_step.setdefault(row.get("step"), []).append(row)
+                sets += [(label, f"{name} beta={r.get('beta')} step={st}", rows) for st, rows in by_step.items()]
+            elif f.exists():  # runs written before checkpoint samples were kept: the final checkpoint's
                 step = (r.get("evals") or [{}])[-1].get("step", r.get("steps"))
-                label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
                 sets.append((label, f"{name} beta={r.get('beta')} step={step}", f))
     wd = _world(root)
     out = []
-    for method, ck, f in sets:
-        rows = [json.loads(line) for line in f.open() if line.strip()][:limit]
+    for method, ck, src in sets:
+        rows = src[:limit] if isinstance(src, list) else [json.loads(line) for line in src.open() if line.strip()][:limit]
         for row in rows:
             if wd is not None and "prompt" in row and "response" in row:
                 try:
@@ -293,7 +302,7 @@ def samples_html(sets: list[tuple[str, str, list[dict[str, Any]]]]) -> str:
                     f"<tbody>{''.join(trs)}</tbody></table></div>")
     return (f'<p><label>Method and checkpoint: <select id="ck-select">{"".join(opts)}</select></label> '
             f"(at most {SAMPLES_PER_CHECKPOINT} samples each; gold components and flags recomputed from the "
-            "run's world; policy runs keep their final checkpoint's samples)</p>" + "\n".join(divs))
+            "run's world; every evaluated checkpoint of a policy run, the same prompts at each)</p>" + "\n".join(divs))
 
 
 # ---------------------------------------------------------------- the page

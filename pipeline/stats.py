@@ -54,6 +54,8 @@ import numpy as np
 SPLIT_SALT = "rlhf-lab/selection-test/v2"  # v2: split by identity (expression / item), v1 was by text
 RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
 EVAL_PROMPTS_FILE = "eval_prompts.jsonl"  # per policy run: one row per (step, prompt), ``per_prompt_rows``
+CHECKPOINT_SAMPLES_FILE = "checkpoint_samples.jsonl"  # per policy run: the first samples of every evaluation
+CHECKPOINT_SAMPLES = 20  # samples kept per evaluation: the first rows, so the same prompts at every checkpoint
 OUTCOMES = ("a_ahead", "b_ahead", "equivalent", "not_resolved")
 SEED_INFERENCE = ("t", "conditional")
 
@@ -396,6 +398,13 @@ def verdict_text(v: dict[str, Any]) -> str:
     winner, loser = (v["a"], v["b"]) if oc == "a_ahead" else (v["b"], v["a"])
     side = "above" if oc == "a_ahead" else "below"
     return f"{v['a']} - {v['b']} {budget}: {ci}: **{winner}** ahead of {loser} ({adj} {side} 0)."
+
+
+def checkpoint_sample_rows(step: int, rows: Sequence[dict[str, Any]], limit: int = CHECKPOINT_SAMPLES
+                           ) -> list[dict[str, Any]]:
+    """The first ``limit`` of an evaluation's per-sample rows, each with its ``step``: the samples a run keeps of
+    every checkpoint (``CHECKPOINT_SAMPLES_FILE``; the HTML report browses them per checkpoint)."""
+    return [{"step": step, **r} for r in rows[:limit]]
 
 
 def per_prompt_rows(step: int, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -20,6 +20,10 @@ def test_run_directory_layout(smoke_run):
         assert (smoke_run / stage / "model" / "model.safetensors").is_file()
         assert (smoke_run / stage / "metrics.jsonl").read_text().strip()
     assert (smoke_run / "timings.json").is_file()
+    for run in ("ppo/ppo_a", "dpo/dpo_a"):  # every evaluation's first samples, for the HTML report's browser
+        rows = [json.loads(x) for x in (smoke_run / run / "checkpoint_samples.jsonl").read_text().splitlines()]
+        evals = [json.loads(x)["step"] for x in (smoke_run / run / "evals.jsonl").read_text().splitlines()]
+        assert sorted({r["step"] for r in rows}) == sorted(set(evals)) and len(evals) > 1
 
 
 def test_summary_has_every_policy_and_key(smoke_run):

@@ -110,3 +110,16 @@ def test_report_html_in_headless_chromium(tmp_path):
         assert len(re.sub(r"<[^>]+>", "", body).strip()) > 20, k
     assert len(re.findall(r'class="ck on"', dom)) == 1  # one checkpoint's samples shown, the others hidden
     assert r["screenshot"].stat().st_size > 10_000
+
+
+def test_every_checkpoint_is_browsable(tmp_path):
+    """A run that kept every evaluation's first samples (``checkpoint_samples.jsonl``) shows each checkpoint."""
+    from pipeline.report_html import sample_sets
+
+    run = _run_dir(tmp_path)
+    rows = [{"step": s, "prompt": PROMPTS[0], "response": RESPONSES[0], "gold": 0.0, "components": {}}
+            for s in (0, 0, 50, 150)]
+    (run / "ppo" / "ppo_b0.05" / "checkpoint_samples.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    sets = {ck: len(rs) for m, ck, rs in sample_sets(run) if m == "ppo"}
+    assert sets == {"ppo_b0.05 beta=0.05 step=0": 2, "ppo_b0.05 beta=0.05 step=50": 1,
+                    "ppo_b0.05 beta=0.05 step=150": 1}

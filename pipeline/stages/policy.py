@@ -23,7 +23,7 @@ from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.report import EVAL_PROMPTS_FILE
 from pipeline.rundir import MetricsLog, read_json, write_jsonl
 from pipeline.stages.world import load_prompts, load_world
-from pipeline.stats import per_prompt_rows
+from pipeline.stats import CHECKPOINT_SAMPLES_FILE, checkpoint_sample_rows, per_prompt_rows
 
 
 def default_rm(out: Path, name: str = "") -> str:
@@ -51,6 +51,7 @@ class Tracker:
         self.evals: list[dict[str, Any]] = []
         self.prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the verdicts need
         self.last_rows: list[dict[str, Any]] = []
+        self.ckpt_rows: list[dict[str, Any]] = []  # the first samples of every evaluation (the HTML report)
         self.eval_s = 0.0
         self.last_step: int | None = None  # the step of the last evaluation (on every rank of a launch)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -71,6 +72,7 @@ class Tracker:
         row = {"step": step, **m}
         self.evals.append(row)
         self.prompt_rows += per_prompt_rows(step, self.last_rows)
+        self.ckpt_rows += checkpoint_sample_rows(step, self.last_rows)
         self.log.log(**row)
         barrier()
         self.eval_s += time.perf_counter() - t
@@ -85,6 +87,7 @@ class Tracker:
             return
         write_jsonl(self.run_dir / EVAL_PROMPTS_FILE, self.prompt_rows)
         write_jsonl(self.run_dir / "samples.jsonl", self.last_rows)
+        write_jsonl(self.run_dir / CHECKPOINT_SAMPLES_FILE, self.ckpt_rows)
 
 
 class TrackCallback(TrainerCallback):

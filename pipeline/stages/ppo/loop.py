@@ -56,7 +56,7 @@ from pipeline.stages.ppo.rewards import Standardized, load_ppo_reward, reward_di
 from pipeline.stages.ppo.steps import advantages, score_rollout, update
 from pipeline.stages.prm.rewards import step_stats
 from pipeline.stages.world import load_prompts, load_world
-from pipeline.stats import per_prompt_rows
+from pipeline.stats import CHECKPOINT_SAMPLES_FILE, checkpoint_sample_rows, per_prompt_rows
 from pipeline.world.labelers import is_oracle
 
 NAME = "ppo"
@@ -159,6 +159,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     evals: list[dict[str, Any]] = []
     last_rows: list[dict[str, Any]] = []
     prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the report's verdicts need
+    ckpt_rows: list[dict[str, Any]] = []  # the first samples of every evaluation (the HTML report's browser)
     state_file, rng_file = ckpt_dir / "state.pt", ckpt_dir / f"rng_{rank}.pt"
     if state_file.is_file() and rng_file.is_file():
         st = torch.load(state_file, weights_only=False)
@@ -170,6 +171,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
             phase_s = dict(st.get("phase_s", {}))
             rows, evals, last_rows = st["rows"], st["evals"], st["last_rows"]
             prompt_rows = st.get("prompt_rows", [])
+            ckpt_rows = st.get("ckpt_rows", [])
             _set_rng_state(rs["rng"], prompt_rng)
     accelerator.wait_for_everyone()
     if main:
@@ -178,7 +180,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     log = MetricsLog(run_dir / "metrics.jsonl")
 
     def track(step: int) -> None:
-        nonlocal last_rows, eval_s, prompt_rows
+        nonlocal last_rows, eval_s, prompt_rows, ckpt_rows
         t_eval = time.perf_counter()
         if main:
             m, last_rows = evaluate(core.policy, tokenizer, heldout, world, eval_cfg, ref=ref,
@@ -187,6 +189,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
             row = {"step": step, "kl_coef": kl_coef, **m}
             evals.append(row)
             prompt_rows += per_prompt_rows(step, last_rows)
+            ckpt_rows += checkpoint_sample_rows(step, last_rows)
             MetricsLog(run_dir / "evals.jsonl").log(**row)  # NaN -> null, as write_jsonl on resume
         accelerator.wait_for_everyone()
         eval_s += time.perf_counter() - t_eval
@@ -197,7 +200,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
         if main:
             atomic_torch_save({"key": key, "step": step, "model": core.state_dict(), "optimizer": opt.state_dict(),
                    "kl_coef": kl_coef, "wall_s": wall, "eval_s": eval_s, "phase_s": phase_s, "rows": rows, "evals": evals,
-                   "last_rows": last_rows, "prompt_rows": prompt_rows},
+                   "last_rows": last_rows, "prompt_rows": prompt_rows, "ckpt_rows": ckpt_rows},
                   state_file)
         accelerator.wait_for_everyone()
 
@@ -271,6 +274,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
         core.value.save_pretrained(str(run_dir / "value"))
         write_jsonl(run_dir / "samples.jsonl", last_rows)
         write_jsonl(run_dir / EVAL_PROMPTS_FILE, prompt_rows)
+        write_jsonl(run_dir / CHECKPOINT_SAMPLES_FILE, ckpt_rows)
         atomic_write_json(run_dir / "metrics.json", result)
     accelerator.wait_for_everyone()
     return result
