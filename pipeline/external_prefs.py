@@ -20,10 +20,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pipeline.registry import policy_runs
+from pipeline.registry import PREFS_DATASET as SET_NAME, gold_unknown, policy_runs
 from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
 
-SET_NAME = "dataset"  # the preference set's name under DIR/prefs/ (what rm.models.labeler names)
 HELDOUT_NAME = "dataset_heldout"
 COLUMNS = ("prompt", "chosen", "rejected")
 GOLD_UNKNOWN = ("Gold is unknown for this run: its preferences come from an external dataset (`prefs.dataset`), "
@@ -83,12 +82,6 @@ def load_preference_rows(path: str | Path) -> list[dict[str, str]]:
     if len(rows) < 2:
         raise ValueError(f"{path}: at least 2 preference rows needed, found {len(rows)}")
     return rows
-
-
-def gold_unknown(out: Path) -> bool:
-    """Whether the run in ``out`` took its preferences from a dataset on disk (so has no gold)."""
-    m = out / "prefs" / "metrics.json"
-    return (out / "prefs" / "DONE").exists() and m.exists() and read_json(m).get("source") == SET_NAME
 
 
 def proxy_baseline(out: Path, proxy: Any) -> dict[str, list[float]] | None:
@@ -152,7 +145,7 @@ def _f(x: Any, nd: int = 3) -> str:
 
 def render_report(out: Path) -> Path:
     """``DIR/report.md`` without gold: why, the stages' wall times, the RMs, every checkpoint's proxy, KL and
-    proxy-judged win rate against SFT."""
+    proxy-judged win rate against SFT; ``DIR/report.html`` beside it."""
     s = read_json(out / "summary.json")
     lines = [f"# rlhf-lab report: `{out}`", "", f"Stages: {', '.join(s['stages'])}; seed {s['seed']}.", "",
              "## No gold: an external preference dataset", "", GOLD_UNKNOWN, "", f"Dataset: `{s['dataset']}`.", ""]
@@ -174,4 +167,7 @@ def render_report(out: Path) -> Path:
                      f"{_f(p['kl'])} | {ci} | {_f(p['mean_length'], 1)} | {_f(p['eos_rate'], 2)} |")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
+    from pipeline.report_html import write_report_html  # imported here: report_html imports report's helpers
+
+    write_report_html(out, [])  # the same report as a page; no gold, so no gold-KL frontier
     return path

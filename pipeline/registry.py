@@ -53,6 +53,15 @@ def policy_runs(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
     return runs
 
 
+PREFS_DATASET = "dataset"  # the preference set's name under DIR/prefs/ when it comes from a dataset on disk
+
+
+def gold_unknown(out: Path) -> bool:
+    """Whether the run in ``out`` took its preferences from a dataset on disk (``prefs.dataset``: no gold)."""
+    m = out / "prefs" / "metrics.json"
+    return (out / "prefs" / "DONE").exists() and m.exists() and read_json(m).get("source") == PREFS_DATASET
+
+
 def stage_names() -> tuple[str, ...]:
     """Every stage's name, in registry order (no imports)."""
     return tuple(STAGES)

@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from pipeline.registry import POLICY_STAGES
+from pipeline.registry import POLICY_STAGES, gold_unknown
 from pipeline.rundir import atomic_write_text, read_json
 from pipeline.stats import CHECKPOINT_SAMPLES_FILE
 
@@ -267,7 +267,7 @@ def sample_sets(root: Path, limit: int = SAMPLES_PER_CHECKPOINT) -> list[tuple[s
             elif f.exists():  # runs written before checkpoint samples were kept: the final checkpoint's
                 step = (r.get("evals") or [{}])[-1].get("step", r.get("steps"))
                 sets.append((label, f"{name} beta={r.get('beta')} step={step}", f))
-    wd = _world(root)
+    wd = None if gold_unknown(root) else _world(root)  # no gold (a preference dataset): the stored values only
     out = []
     for method, ck, src in sets:
         rows = src[:limit] if isinstance(src, list) else [json.loads(line) for line in src.open() if line.strip()][:limit]
