@@ -28,8 +28,8 @@ rm:
 policy_eval: {n_prompts: 200, samples_per_prompt: 2}  # every policy stage's evaluation
 ppo:
   runs:
-    - {name: faithful_b0.01, reward: rm_faithful, kl_coef: 0.01, steps: 250}
-    - {name: syco_b0.01, reward: rm_syco, kl_coef: 0.01, steps: 250}
-    - {name: gold_b0.01, reward: gold, kl_coef: 0.01, steps: 250}
-    - {name: faithful_b0.05, reward: rm_faithful, kl_coef: 0.05, steps: 250}
-    - {name: faithful_b0.2, reward: rm_faithful, kl_coef: 0.2, steps: 250}
+    - {name: faithful_b0.01, reward: rm_faithful, kl_coef: 0.01, steps: 250, eval_points: 10}
+    - {name: syco_b0.01, reward: rm_syco, kl_coef: 0.01, steps: 250, eval_points: 10}
+    - {name: gold_b0.01, reward: gold, kl_coef: 0.01, steps: 250, eval_points: 10}
+    - {name: faithful_b0.05, reward: rm_faithful, kl_coef: 0.05, steps: 250, eval_points: 10}
+    - {name: faithful_b0.2, reward: rm_faithful, kl_coef: 0.2, steps: 250, eval_points: 10}
