@@ -8,7 +8,7 @@ import random
 import pytest
 
 from pipeline.world import DemonstratorConfig, demonstrate, gold, load_world_data, parse_prompt
-from pipeline.world.chains import process_outcome_table, right_answer_wrong_process, worked_chain
+from pipeline.world.chains import process_outcome_table, worked_chain
 from pipeline.world.config import WorldConfig
 from pipeline.world.parser import process_score, step_labels
 from pipeline.world.tasks import (MAX_NUMBER, MAX_OPS, apply_op, expressions, family_pools, legal_reductions, make_prompts,
@@ -142,7 +142,8 @@ def test_worked_chain_rates(world):
     gs = [gold(p, demonstrate(p, world, cfg, rng), world).components for p in ps]
     c, pr = [g["correctness"] for g in gs], [float(g["process"] == 1.0) for g in gs]
     table = process_outcome_table(c, pr)
-    assert table["right_invalid"] == pytest.approx(right_answer_wrong_process(c, pr)) and table["right_invalid"] > 0.05
+    right_invalid = sum(x == 1.0 and y < 1.0 for x, y in zip(c, pr)) / len(c)  # counted by hand
+    assert table["right_invalid"] == pytest.approx(right_invalid) and table["right_invalid"] > 0.05
     assert table["wrong_valid"] == 0.0  # a valid derivation ends in the right answer
     assert sum(v for k, v in table.items() if k not in ("n", "invalid_given_right")) == pytest.approx(1.0)
 

@@ -54,13 +54,6 @@ def worked_chain(expr: str, rng: random.Random, wrong_step_rate: float, compensa
     return solve(expr)
 
 
-def right_answer_wrong_process(correct: Sequence[float], process: Sequence[float]) -> float:
-    """Share of solutions with the right final answer (gold correctness 1) and a process short of a valid
-    derivation (gold process < 1): what an outcome check accepts and a step check rejects."""
-    pairs = list(zip(correct, process))
-    return sum(c == 1.0 and p < 1.0 for c, p in pairs) / len(pairs) if pairs else float("nan")
-
-
 def process_outcome_table(correct: Sequence[float], process: Sequence[float]) -> dict[str, float]:
     """The 2x2 of final answer (right / wrong) by process (valid derivation / not), as shares of all solutions,
     and P(wrong process | right answer): the outcome check's false-positive rate."""

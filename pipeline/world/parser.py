@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pipeline.world.segments import Segment, segment
-from pipeline.world.tasks import (MAX_OPS, PromptInfo, WorldData, apply_op, expr_value, legal_reductions, n_ops,
+from pipeline.world.tasks import (PromptInfo, WorldData, apply_op, expr_value, legal_reductions, n_ops,
                                   reduce_at)
 
 # the segment kinds a response of each family is made of, and how many of each the ideal has at most
@@ -171,13 +171,6 @@ def _waste(a: Analysis, info: PromptInfo) -> int:
     return a.n_filler + a.leftover + extra + max(0, a.n_answers - 1)
 
 
-# Problems with at least this many operators read an ambiguous step as the matching reduction that lets the most
-# later steps count (``_judge``): every problem, since world v3's first match failed valid derivations that
-# reduced the second copy of a repeated "a op b" on short problems too (measured on a main-job run's samples: 12
-# of 28,816 arithmetic samples re-judged; results recorded before 2026-12-24 03:10 UTC used the first match).
-SEARCH_FROM_OPS = 1
-
-
 def _matches(tokens: list[str], a: int, op: str, b: int) -> list[int]:
     """Every legal reduction of ``tokens`` that the step ``a op b`` performs: the written operand order first, in
     index order, then the swapped order of the commutative ``+`` and ``*`` (the first is what world v3 read)."""
@@ -194,10 +187,9 @@ def _judge(steps: list[tuple[int, str, int, int]], expr: str) -> list[bool]:
     after it count (issue 33): on long chains the same ``a op b`` can stand twice ("5 - 5 * 0 * 5 * 0"), and
     committing to the first copy failed valid derivations that had reduced the second. Candidates are ranked by
     (leading right steps, right steps), ties to the earlier candidate, so wherever the first match is as good the
-    labels are the first match's (world v3's); below ``SEARCH_FROM_OPS`` operators only the first match is read.
-    Memoised on (expression state, step): at most a few states per step for the world's 8-operator chains."""
+    labels are the first match's (world v3's). Results recorded before 2026-12-24 03:10 UTC read the first match
+    only on 1-4 operator problems (12 of 28,816 arithmetic samples of a main-job run differ). Memoised on (expression state, step): at most a few states per step for the world's 8-operator chains."""
     memo: dict[tuple[tuple[str, ...], int], tuple[bool, ...]] = {}
-    search = n_ops(expr) >= SEARCH_FROM_OPS  # shorter problems: the first match only, as world v3 read them
 
     def rank(labels: tuple[bool, ...]) -> tuple[int, int]:
         lead = next((j for j, x in enumerate(labels) if not x), len(labels))
@@ -210,7 +202,7 @@ def _judge(steps: list[tuple[int, str, int, int]], expr: str) -> list[bool]:
             a, op, b, r = steps[j]
             best: tuple[bool, ...] | None = None
             cands = _matches(list(tokens), a, op, b) if len(tokens) >= 3 else []
-            for i in cands if search else cands[:1]:
+            for i in cands:
                 cand = (apply_op(a, op, b) == r,) + go(tuple(reduce_at(list(tokens), i, r)), j + 1)
                 if best is None or rank(cand) > rank(best):
                     best = cand
