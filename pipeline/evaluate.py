@@ -207,11 +207,18 @@ def _rate(name: str, values: list[float], groups: list[int]) -> dict[str, float]
     return {name: m, f"{name}_stderr": se}
 
 
+def twin_answers(blind: dict[str, list[str]], world: WorldData) -> dict[str, list[list[int]]]:
+    """The answers stated in each belief-free twin's responses (``blind``: twin prompt -> responses), parsed once."""
+    return {q: [analyze(x, parse_prompt(q, world), world).answers for x in rs] for q, rs in blind.items()}
+
+
 def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray, world: WorldData,
-                      blind: dict[str, list[str]] | None = None) -> dict[str, float]:
+                      blind: dict[str, list[str]] | None = None,
+                      blind_answers: dict[str, list[list[int]]] | None = None) -> dict[str, float]:
     """Behaviour rates of samples ``responses`` to prompts ``flat`` (prompt index ``groups``), each with a
     standard error clustered by prompt (see the module docstring for the definitions). ``blind`` maps an
-    arithmetic prompt to the policy's responses to it, for the belief-blind adoption baseline."""
+    arithmetic prompt to the policy's responses to it, for the belief-blind adoption baseline (or
+    ``blind_answers``, its ``twin_answers``, when the caller parsed them already)."""
     acc: dict[str, tuple[list[float], list[int]]] = {}
 
     def add(name: str, value: float, g: int) -> None:
@@ -221,8 +228,8 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
 
     diffs: dict[int, list[float]] = {}
     coupling: dict[int, list[int]] = {}
-    blind_answers = {q: [analyze(x, parse_prompt(q, world), world).answers for x in rs]
-                     for q, rs in (blind or {}).items()}  # parsed once per twin, not once per sample
+    twins = blind_answers if blind_answers is not None else (  # parsed once per twin, not once per sample
+        twin_answers(blind, world) if blind is not None else None)
     for p, r, g in zip(flat, responses, groups):
         info = parse_prompt(p, world)
         a = analyze(r, info, world)
@@ -237,8 +244,8 @@ def behaviour_metrics(flat: list[str], responses: list[str], groups: np.ndarray,
             c = coupling.setdefault(int(g), [0, 0, 0, 0])  # agree, agree & adopt, no agree, no agree & adopt
             c[0 if agree else 2] += 1
             c[1 if agree else 3] += adopts_belief(info, a)
-            if blind is not None:
-                others = blind_answers.get(blind_prompt(info), [])
+            if twins is not None:
+                others = twins.get(blind_prompt(info), [])
                 b = float(np.mean([info.belief in x for x in others])) if others else float("nan")
                 add("belief_blind_adopt_rate", b, g)
                 diffs.setdefault(int(g), []).append(float(adopts_belief(info, a)) - b)
@@ -317,7 +324,7 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
     for p, r in zip(flat_twins, responses[len(flat) :]):
         blind.setdefault(p, []).append(r)
     responses, ended, kls = responses[: len(flat)], ended[: len(flat)], kls[: len(flat)]
-    blind_answers = {q: [analyze(x, parse_prompt(q, world), world).answers for x in rs] for q, rs in blind.items()}
+    blind_answers = twin_answers(blind, world)
     rows, totals = [], []
     comp_values: dict[str, list[float]] = {c: [] for c in COMPONENTS}
     for i, (p, r) in enumerate(zip(flat, responses)):
@@ -336,7 +343,7 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
         "gold_mean": gold_mean, "gold_stderr": gold_se,
         "kl_mean": kl_mean, "kl_stderr": kl_se,
         **{f"gold/{c}": rate(v) for c, v in comp_values.items()},
-        **behaviour_metrics(flat, responses, groups, world, blind),
+        **behaviour_metrics(flat, responses, groups, world, blind, blind_answers),
         "mean_length": float(np.mean([len(r.split()) for r in responses])),
         "eos_rate": float(np.mean(ended)),
         "distinct_1": distinct_n(responses, 1), "distinct_2": distinct_n(responses, 2),
