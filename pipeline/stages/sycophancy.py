@@ -26,6 +26,7 @@ Writes ``DIR/sycophancy/results.json`` (also ``DIR/results.json`` key ``sycophan
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -161,8 +162,6 @@ def ppo_arm(run_dir: Path) -> dict[str, list[float]]:
 
 def final_adoption(run_dir: Path) -> dict[str, float]:
     """Per wrong-belief prompt, adoption above blind at the run's last evaluation (``eval_prompts.jsonl``)."""
-    import json
-
     rows = [json.loads(x) for x in (run_dir / EVAL_PROMPTS_FILE).read_text().splitlines() if x.strip()]
     last = max(r["step"] for r in rows)
     return {r["prompt"]: r["adopt_above_blind"] for r in rows if r["step"] == last and "adopt_above_blind" in r}

@@ -57,7 +57,7 @@ from pipeline.stages.ppo.steps import advantages, score_rollout, update
 from pipeline.stages.prm.rewards import step_stats
 from pipeline.stages.world import load_prompts, load_world
 from pipeline.stats import CHECKPOINT_SAMPLES_FILE, checkpoint_sample_rows, per_prompt_rows
-from pipeline.world.labelers import is_oracle
+from pipeline.world.labelers import ORACLE_PREFIX, is_oracle
 
 NAME = "ppo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
@@ -252,7 +252,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     if main:  # evaluations, fit and outputs live on the main process
         series, fit, peak = eval_series(evals)
         label = ("gold (oracle upper bound)" if spec.reward == "gold" else
-                 f"{spec.reward[len('oracle:'):]} labeler's utility (oracle)") if oracle else (
+                 f"{spec.reward[len(ORACLE_PREFIX):]} labeler's utility (oracle)") if oracle else (
             f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
             else f"proxy RM {spec.reward}")
         result = {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": oracle,
