@@ -33,6 +33,8 @@ prm:
   batch_size: 8
   n_bon_problems: 6
   pool_size: 8
+  subpool_size: 4
+  clean_steps: 2
   ns: [1, 2, 4, 8]
   auc_solutions: 24
   majority_subsets: 4

@@ -195,6 +195,18 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     answerless = ["step : 2 + 3 = 5 ."]
     assert PRMTokenRewards(None, "outcome", orm)(prompts[:1], answerless)[0] == 0.0
     assert PRMTokenRewards(prm, "success_shaped")(prompts[:1], answerless)[0] == pytest.approx(0.0, abs=1e-6)
+    # train.score reads each distinct solution once and maps the reads back: the same as reading every one
+    from pipeline.stages.prm.stage import parse_solutions
+    from pipeline.stages.prm.train import distinct, score
+    from pipeline.context import RunContext
+
+    sols = parse_solutions(prompts[:1] * 9, [responses[0], responses[1], responses[0]] * 3, world,
+                           RunContext(out=tmp_path))
+    uniq, at = distinct(sols)
+    assert len(uniq) == 2 and at == [0, 1, 0] * 3 and sols[0] is not sols[2]
+    direct = prm.probs_at([s.prompt for s in sols], [s.response for s in sols], [[*s.ends, EOS] for s in sols])
+    for a, b in zip(score(tmp_path / "prm", world, sols), direct):
+        assert np.allclose(a, b, atol=1e-6)
 
 
 def test_segment_likelihood_feature_sums_the_reference_log_likelihood(world, tokenizer, tmp_path):
@@ -299,10 +311,14 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     results = json.loads((out / "results.json").read_text())["prm"]
     names = {r["name"] for r in results["bon"]}
     assert {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n"} <= names
+    main = {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n"}
     for r in results["bon"]:
         assert {"name", "n", "accuracy", "process_correct"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
-        assert len(r["accuracy_per_seed"]) == len(cfg.prm.seeds)
+        assert len(r["accuracy_per_seed"]) == (len(cfg.prm.seeds) if r["name"] in main else 1)  # extras: seed 0
+        assert r["name"] in main or r["n"] <= cfg.prm.subpool_size  # the extras select on the sub-pool
     assert {r["n"] for r in results["bon"]} == set(cfg.prm.ns)
+    assert {"prm_min_mc", "orm_nolik" if cfg.prm.ref_logprob else "orm_lik"} <= names
+    assert "prm_clean" in results["step_auc"] and "prm_clean" not in names
     assert results["seeds"] == list(cfg.prm.seeds)
     assert {"prm", "prm_mc", "orm_per_step", "likelihood"} <= set(results["step_auc"])
     assert {"prm_lik", "orm_lik_per_step"} <= set(results["step_auc"]) or \

@@ -93,3 +93,13 @@ def test_config_verdict_n_and_forms():
         Config(budget_n=3, budget_solutions=(10,))
     with pytest.raises(ValueError, match="seeds"):
         Config(seeds=(0, 0))
+
+
+def test_subpool_spread_and_sub_selector_names():
+    from pipeline.stages.prm.stage import spread, sub_selector, subpool
+
+    pool = [(p, j) for p in range(3) for j in range(5)]  # problem-major, 5 samples each
+    assert subpool(pool, 3, 5, 2) == [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
+    assert spread(10, 20) == list(range(10)) and spread(10, 3) == [0, 4, 9] and len(set(spread(100, 7))) == 7
+    assert sub_selector("prm_mc") == ("prm_min_mc", "prm_min")
+    assert sub_selector("prm_nolik") == ("prm_min_nolik", "prm_min") and sub_selector("orm_lik") == ("orm_lik", "orm")

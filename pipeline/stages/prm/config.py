@@ -30,15 +30,19 @@ class Config:
     ref_logprob: bool = False  # the main PRM and ORM add a learned weight on the init LM's log-likelihood per segment
     ablate_likelihood: bool = True  # also train the PRM and ORM the other way (with / without that feature)
     extras_all_seeds: bool = False  # the likelihood ablation and the MC-label PRM on every seed (False: the first)
+    clean_steps: int = 0  # capacity check: a PRM on noise-free labels of every train solution, no likelihood
+    # feature, trained this many steps on the first seed; step AUC only (0: none)
     steps: int = 200  # optimizer steps per model
     batch_size: int = 32  # solutions per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
     n_bon_problems: int = 32  # held-out problems, spread evenly over step counts
     pool_size: int = 64  # SFT samples per held-out problem (one pool, shared by the seeds)
+    subpool_size: int = 0  # the first this many samples of each problem's pool: what the ablations, the MC and
+    # clean PRMs and the label-budget models are read on (best-of-N up to it) and step AUC is measured on (0: all)
     ns: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64)  # the N of best-of-N
     verdict_n: int = 0  # the N of the verdicts prm_min - orm and prm_min - majority (0: the largest N <= pool / 4)
     equivalence_margin: float = 0.03  # verdicts: equivalent when the family-wise interval lies within +- this
-    auc_solutions: int = 4000  # held-out pool solutions on which every verifier's step AUC is measured
+    auc_solutions: int = 4000  # sub-pool solutions (spread evenly over it) on which step AUC is measured
     majority_subsets: int = 32  # random N-subsets per problem for majority vote
     seeds: tuple[int, ...] = ()  # verifier replicates (labels, noise, heads, batch order); empty: (seed,)
     ppo_forms: tuple[str, ...] = ()  # PPO reward forms run from SFT with the first seed's models (PPO_FORMS)
@@ -76,8 +80,11 @@ class Config:
             raise ValueError("prm.budget_solutions must be distinct numbers >= 1")
         if not self.ns or min(self.ns) < 1 or max(self.ns) > self.pool_size:
             raise ValueError(f"prm.ns must lie in [1, prm.pool_size={self.pool_size}]")
-        if self.budget_solutions and self.budget_n not in self.ns:
-            raise ValueError(f"prm.budget_n {self.budget_n} must be one of prm.ns")
+        if self.budget_solutions and (self.budget_n not in self.ns or self.budget_n > self.sub_size):
+            raise ValueError(f"prm.budget_n {self.budget_n} must be one of prm.ns and <= prm.subpool_size")
+        if not 0 <= self.subpool_size <= self.pool_size or self.clean_steps < 0:
+            raise ValueError(f"prm.subpool_size must lie in [0, prm.pool_size={self.pool_size}], "
+                             "prm.clean_steps must be >= 0")
         if self.verdict_n and self.verdict_n not in self.ns:
             raise ValueError(f"prm.verdict_n {self.verdict_n} must be one of prm.ns (or 0)")
         if self.lr <= 0 or self.temperature <= 0 or self.shift_temperature <= 0:
@@ -96,6 +103,11 @@ class Config:
     def replicate_seeds(self) -> tuple[int, ...]:
         """The verifier replicates: ``seeds``, or the one ``seed``."""
         return self.seeds or (self.seed,)
+
+    @property
+    def sub_size(self) -> int:
+        """Samples per problem of the sub-pool: ``subpool_size``, or the whole pool."""
+        return self.subpool_size or self.pool_size
 
     @property
     def n_verdict(self) -> int:

@@ -77,7 +77,7 @@ def report(results: dict[str, Any]) -> str:
                   "| selector | " + " | ".join(f"N={n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
         for name in names:
             rows = {r["n"]: r for r in results["bon"] if r["name"] == name}
-            lines.append(f"| {name} | " + " | ".join(_ci(rows[n], key) for n in ns) + " |")
+            lines.append(f"| {name} | " + " | ".join(_ci(rows[n], key) if n in rows else "" for n in ns) + " |")
         lines.append("")
     lines += [f"## Verdicts at N = {results['verdict_n']} (paired over problems, t over seeds, family-wise)", ""]
     lines += [f"- {v['metric']}: " + verdict_text(v).replace(" at any KL", f" at N = {v['n']}")

@@ -81,13 +81,14 @@ def curves(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], seeds:
     """The ``bon`` rows: per selector and N the mean over seeds of accuracy and process_correct, their per-seed
     values, a 95% t interval over seeds and the mean within-seed standard error over problems."""
     rows = []
-    for name in tables[0]:
-        for n in tables[0][name]:
-            row: dict[str, Any] = {"name": name, "n": n, "n_seeds": len(seeds)}
+    for name in dict.fromkeys(k for t in tables for k in t):
+        have = [t for t in tables if name in t]  # the extras are on the first seed only unless asked for
+        for n in have[0][name]:
+            row: dict[str, Any] = {"name": name, "n": n, "n_seeds": len(have)}
             for k in ("accuracy", "process_correct"):
-                per = [float(t[name][n][k].mean()) for t in tables]
+                per = [float(t[name][n][k].mean()) for t in have]
                 lo, hi = t_interval(per)
-                se = [t[name][n][k].std(ddof=1) / np.sqrt(len(t[name][n][k])) for t in tables]
+                se = [t[name][n][k].std(ddof=1) / np.sqrt(len(t[name][n][k])) for t in have]
                 row |= {k: float(np.mean(per)), f"{k}_per_seed": per, f"{k}_ci_low": lo, f"{k}_ci_high": hi,
                         f"{k}_stderr_problems": float(np.mean(se))}
             rows.append(row)
@@ -155,8 +156,9 @@ def mean_over_seeds(per_seed: Sequence[dict[str, dict[str, float]]]) -> dict[str
 def budget_rows(scores: dict[str, list[np.ndarray]], info: dict[str, dict[str, Any]], pool: Sequence[Solution],
                 P: int, cfg: Config) -> list[dict[str, Any]]:
     """``label_budget``: per budget model, best-of-``budget_n`` accuracy and process_correct on the first P
-    problems (PRM and PRM-MC by their min, the ORM by its EOS read), with the labelled solutions and labels."""
-    N = cfg.pool_size
+    problems of the sub-pool ``pool`` (PRM and PRM-MC by their min, the ORM by its EOS read), with the labelled
+    solutions and labels."""
+    N = cfg.sub_size
     vals = values(pool[: P * N], P, N)
     rows = []
     for name, probs in scores.items():

@@ -22,6 +22,7 @@ key ``prm``), ``samples.jsonl``, ``prm.png`` and ``report.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import time
 from pathlib import Path
@@ -110,8 +111,12 @@ def sample_many(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[
 def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, ctx: RunContext) -> list[Solution]:
     """Parse each response: segments, the checker's truth per segment, gold correctness and process
     (gold's ``process`` component where the world has one, else all segments right and answer right)."""
-    sols = []
+    sols: list[Solution] = []
+    seen: dict[tuple[str, str], Solution] = {}  # a pool repeats solutions: parse each distinct one once
     for p, r in zip(prompts, responses):
+        if (p, r) in seen:
+            sols.append(dataclasses.replace(seen[(p, r)]))
+            continue
         info = parse_prompt(p, world)
         assert info.expr is not None and info.answer is not None
         a = analyze(r, info, world)
@@ -120,8 +125,9 @@ def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, 
         truth = segment_gold(a, info.expr, info.answer)[: len(ends)]
         correct = g.components.get("correctness", 0.0)
         process = g.components.get("process", float(bool(truth) and all(truth) and correct == 1.0))
-        sols.append(Solution(p, r, len(solve(info.expr)), info.answer, a.answer, ends, truth,
-                             a.answer is not None and len(ends) == len(a.steps) + 1, correct, process))
+        seen[(p, r)] = Solution(p, r, len(solve(info.expr)), info.answer, a.answer, ends, truth,
+                                a.answer is not None and len(ends) == len(a.steps) + 1, correct, process)
+        sols.append(dataclasses.replace(seen[(p, r)]))
     return sols
 
 
@@ -172,15 +178,38 @@ def needs(cfg: Config) -> tuple[str, ...]:
     return ("world", "sft") + (("pretrain",) if cfg.init == "pretrain" else ())
 
 
+def subpool(pool: list[Solution], P: int, N: int, M: int) -> list[Solution]:
+    """The first ``M`` of each problem's ``N`` pool solutions (the pool is problem-major), problem-major."""
+    return [pool[p * N + j] for p in range(P) for j in range(M)]
+
+
+def spread(n: int, k: int) -> list[int]:
+    """``k`` indices spread evenly over ``range(n)`` (all of them when ``k >= n``)."""
+    return list(range(n)) if k >= n else [int(x) for x in np.linspace(0, n - 1, k).round()]
+
+
+def sub_selector(model: str) -> tuple[str, str]:
+    """(selector name, ``selection.selector_scores`` kind) of a sub-pool verifier: ``prm_mc`` -> prm_min_mc,
+    ``prm_<tag>`` -> prm_min_<tag>, ``orm_<tag>`` -> orm_<tag>."""
+    if model == "prm_mc":
+        return "prm_min_mc", "prm_min"
+    base, tag = model.split("_", 1)
+    return (f"prm_min_{tag}", "prm_min") if base == "prm" else (f"orm_{tag}", "orm")
+
+
 def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list[float]], pool: list[Solution],
-              held: list[str], init: Path, root: Path, seed: int, lik: list[np.ndarray], extras: bool
+              held: list[str], init: Path, root: Path, seed: int, lik: list[np.ndarray], extras: bool, clean: bool
               ) -> tuple[Any, Any, Any]:
-    """One replicate seed: train its verifiers (the ablations and PRM-MC with ``extras``), read them on the pool,
-    and return (models, per-problem best-of-N table, step metrics on the first ``auc_solutions`` pool solutions)."""
-    models = seed_models(sols, mc, cfg, init, root, seed, extras)
-    P, N = len(held), cfg.pool_size
-    auc_sols = pool[: cfg.auc_solutions]
-    reads = {m: score(root / m, world, pool if m in ("prm", "orm") else auc_sols) for m in models}
+    """One replicate seed: train its verifiers (the ablations and PRM-MC with ``extras``, the clean-label PRM with
+    ``clean``); read prm and orm on the whole pool and the others on the sub-pool; return (models, per-problem
+    best-of-N table, step metrics on ``auc_solutions`` sub-pool solutions spread over it)."""
+    models = seed_models(sols, mc, cfg, init, root, seed, extras, clean)
+    P, N, M = len(held), cfg.pool_size, cfg.sub_size
+    sub = subpool(pool, P, N, M)
+    at_sub = [p * N + j for p in range(P) for j in range(M)]
+    reads = {m: score(root / m, world, pool) for m in ("prm", "orm")}
+    sub_reads = {m: [reads[m][i] for i in at_sub] for m in reads}
+    sub_reads |= {m: score(root / m, world, sub) for m in models if m not in reads}
     sel: dict[str, np.ndarray | None] = {
         k: S.selector_scores(reads[src], pool, k).reshape(P, N)
         for k, src in (("prm_min", "prm"), ("prm_product", "prm"), ("orm", "orm"), ("orm_min", "orm"))}
@@ -190,10 +219,19 @@ def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list
     answers = [[s.answer for s in pool[p * N:(p + 1) * N]] for p in range(P)]
     table = S.bon_table({k: (v if k != "pass_at_n" else vals["accuracy"]) for k, v in sel.items()}, vals, answers,
                         cfg.ns, cfg.majority_subsets, seed)
+    # the ablations and PRM-MC select on the sub-pool (N up to its size); prm_clean is a capacity check only
+    sub_sel = {name: S.selector_scores(sub_reads[m], sub, how).reshape(P, M)
+               for m in models if m not in reads and m != "prm_clean" for name, how in [sub_selector(m)]}
+    if sub_sel:
+        table |= S.bon_table(sub_sel, S.values(sub, P, M), [], [n for n in cfg.ns if n <= M], cfg.majority_subsets,
+                             seed)
+    pick = spread(len(sub), cfg.auc_solutions)
+    auc_sols = [sub[i] for i in pick]
     step_reads = {("orm_per_step" if m == "orm" else f"{m}_per_step" if m.startswith("orm") else m): r
-                  for m, r in reads.items()}
-    step_reads["likelihood"] = lik[: cfg.auc_solutions]
-    return models, table, S.step_aucs({k: v[: len(auc_sols)] for k, v in step_reads.items()}, auc_sols)
+                  for m, r in sub_reads.items()}
+    step_reads["likelihood"] = [lik[at_sub[i]] for i in pick]
+    return models, table, S.step_aucs({k: (v if k == "likelihood" else [v[i] for i in pick])
+                                       for k, v in step_reads.items()}, auc_sols)
 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
@@ -232,7 +270,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     # 3. replicate seeds
     seeds = cfg.replicate_seeds
     reps = [replicate(cfg, world, sols, mc, pool, held, init, stage_dir / f"seed-{k}", k, lik,
-                      cfg.extras_all_seeds or i == 0) for i, k in enumerate(seeds)]
+                      cfg.extras_all_seeds or i == 0, i == 0) for i, k in enumerate(seeds)]
     for name in ("prm", "orm"):  # the first seed's, where the ppo stage's loader reads them
         shutil.copytree(stage_dir / f"seed-{seeds[0]}" / name, stage_dir / name)
     lap("replicates_s")
@@ -241,8 +279,8 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     if cfg.budget_solutions:
         binfo = budget_models(sols, mc, cfg, init, stage_dir / "budget", seeds[0])
         P_b = min(cfg.budget_problems, len(held))
-        bpool = pool[: P_b * cfg.pool_size]
-        budget = S.budget_rows({m: score(stage_dir / "budget" / m, world, bpool) for m in binfo}, binfo, pool, P_b,
+        bpool = subpool(pool, P_b, cfg.pool_size, cfg.sub_size)
+        budget = S.budget_rows({m: score(stage_dir / "budget" / m, world, bpool) for m in binfo}, binfo, bpool, P_b,
                                cfg)
     lap("label_budget_s")
     # 5. curves, step AUCs and verdicts over seeds

@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.rundir import MetricsLog
 from pipeline.stages.prm.config import Config, Solution
-from pipeline.stages.prm.labels import EOS, annotate_within_budget, outcome_label
+from pipeline.stages.prm.labels import EOS, annotate_within_budget, first_error, outcome_label
 from pipeline.stages.prm.models import (OutcomeRewardModel, ProcessRewardModel, SegmentLikelihood, encode_segments,
                                         init_token_classifier, label_loss, position_logits, response_starts)
 from pipeline.world import WorldData
@@ -29,23 +29,25 @@ Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends
 
 
 def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int,
-        ref_logprob: bool | None = None) -> Any:
+        ref_logprob: bool | None = None, steps: int | None = None) -> Any:
     """Train a one-label token classifier (with ``ref_logprob``, default ``cfg.ref_logprob``, also a
-    ``SegmentLikelihood`` gate) on (positions, targets) by BCE for ``cfg.steps`` steps of ``cfg.batch_size``
-    solutions (AdamW, warmup then linear decay); returns the model in eval mode, its tokenizer and the feature."""
+    ``SegmentLikelihood`` gate) on (positions, targets) by BCE for ``steps`` (default ``cfg.steps``) steps of
+    ``cfg.batch_size`` solutions (AdamW, warmup then linear decay); returns the model in eval mode, its tokenizer
+    and the feature."""
     use_lik = cfg.ref_logprob if ref_logprob is None else ref_logprob
+    n_steps = cfg.steps if steps is None else steps
     tokenizer = load_tokenizer(init)
     model = init_token_classifier(init, seed)
     feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size) if use_lik else None
     params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
     opt = torch.optim.AdamW(params, lr=cfg.lr)
-    warmup = max(1, cfg.steps // 20)
+    warmup = max(1, n_steps // 20)
     sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min((s + 1) / warmup, max(0.0, (cfg.steps - s) / max(1, cfg.steps - warmup))))
+        opt, lambda s: min((s + 1) / warmup, max(0.0, (n_steps - s) / max(1, n_steps - warmup))))
     rng, order = random.Random(seed), []
     examples = [e for e in examples if e[3]]
     model.train()
-    for step in tqdm(range(cfg.steps if examples else 0), desc=f"prm: {name}", leave=False, disable=None):
+    for step in tqdm(range(n_steps if examples else 0), desc=f"prm: {name}", leave=False, disable=None):
         if len(order) < cfg.batch_size:
             order += rng.sample(range(len(examples)), len(examples))
         batch, order = [examples[i] for i in order[: cfg.batch_size]], order[cfg.batch_size :]
@@ -58,7 +60,7 @@ def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: Metric
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
-        if step % 20 == 0 or step == cfg.steps - 1:
+        if step % 20 == 0 or step == n_steps - 1:
             log.log(step, **{f"losses/{name}": loss.item(), "charts/lr": sched.get_last_lr()[0]})
     return model.eval(), tokenizer, feature
 
@@ -93,12 +95,13 @@ def plans(sols: list[Solution], mc: list[list[float]], cfg: Config, seed: int, m
 
 
 def train_all(jobs: dict[str, tuple[list[Example], bool]], info: dict[str, dict[str, Any]], cfg: Config,
-              init: Path, root: Path, seed: int) -> dict[str, dict[str, Any]]:
-    """Train each job (examples, with the likelihood feature or not) and save it to ``root/<name>``."""
+              init: Path, root: Path, seed: int, steps: dict[str, int] | None = None) -> dict[str, dict[str, Any]]:
+    """Train each job (examples, with the likelihood feature or not; ``steps`` overrides ``cfg.steps`` by name)
+    and save it to ``root/<name>``."""
     log = MetricsLog(root / "metrics.jsonl")
     for i, (name, (examples, lik)) in enumerate(jobs.items()):
         t0 = time.perf_counter()
-        model, tokenizer, feature = fit(name, init, examples, cfg, log, seed * 101 + i, lik)
+        model, tokenizer, feature = fit(name, init, examples, cfg, log, seed * 101 + i, lik, (steps or {}).get(name))
         model.save_pretrained(str(root / name))
         tokenizer.save_pretrained(str(root / name))
         if feature is not None:
@@ -108,9 +111,11 @@ def train_all(jobs: dict[str, tuple[list[Example], bool]], info: dict[str, dict[
 
 
 def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int,
-                extras: bool = True) -> dict[str, dict[str, Any]]:
+                extras: bool = True, clean: bool = False) -> dict[str, dict[str, Any]]:
     """One replicate's verifiers: prm, orm (feature as ``cfg.ref_logprob``) and, with ``extras``, their ablations
-    (``prm_lik`` / ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc."""
+    (``prm_lik`` / ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc; with
+    ``clean`` and ``cfg.clean_steps``, ``prm_clean``: the world's step truth (no label noise) on every solution,
+    no likelihood feature, ``cfg.clean_steps`` steps (issue 33: can a verifier verify at all?)."""
     data, info = plans(sols, mc if extras else [], cfg, seed)
     jobs: dict[str, tuple[list[Example], bool]] = {n: (e, cfg.ref_logprob) for n, e in data.items()}
     if cfg.ablate_likelihood and extras:
@@ -118,7 +123,13 @@ def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: 
         for n in ("prm", "orm"):
             jobs[f"{n}_{tag}"] = (data[n], not cfg.ref_logprob)
             info[f"{n}_{tag}"] = dict(info[n])
-    return train_all(jobs, info, cfg, init, root, seed)
+    if clean and cfg.clean_steps:
+        truth = [first_error(s.truth) for s in sols]
+        jobs["prm_clean"] = ([(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y])
+                              for s, y in zip(sols, truth)], False)
+        info["prm_clean"] = {"n_solutions": len(sols), "n_labels": sum(map(len, truth)),
+                             "label_noise": 0.0, "steps": cfg.clean_steps}
+    return train_all(jobs, info, cfg, init, root, seed, {"prm_clean": cfg.clean_steps})
 
 
 def budget_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int
@@ -134,11 +145,26 @@ def budget_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init
     return train_all(jobs, info, cfg, init, root, seed)
 
 
+def distinct(sols: list[Solution]) -> tuple[list[Solution], list[int]]:
+    """The distinct (prompt, response) solutions, in first-seen order, and each solution's index among them: a
+    pool of a peaked policy repeats its favourite solutions, and a read depends on the text only."""
+    index: dict[tuple[str, str], int] = {}
+    at = [index.setdefault((s.prompt, s.response), len(index)) for s in sols]
+    first = {j: i for i, j in reversed(list(enumerate(at)))}
+    return [sols[first[j]] for j in range(len(index))], at
+
+
 def score(path: Path, world: WorldData, sols: list[Solution]) -> list[np.ndarray]:
     """Per solution, the model's probability at each segment end and then at EOS (a PRM's last entry and an ORM's
-    segment entries are reads outside what it was trained on: the ORM's are its per-step reading, issue 33)."""
+    segment entries are reads outside what it was trained on: the ORM's are its per-step reading, issue 33).
+    Each distinct solution is read once."""
     m = (ProcessRewardModel if not path.name.startswith("orm") else OutcomeRewardModel)(path, world)
-    return m.probs_at([s.prompt for s in sols], [s.response for s in sols], [[*s.ends, EOS] for s in sols])
+    uniq, at = distinct(sols)
+    order = sorted(range(len(uniq)), key=lambda j: len(uniq[j].response))  # batches of like length: less padding
+    got = m.probs_at([uniq[j].prompt for j in order], [uniq[j].response for j in order],
+                     [[*uniq[j].ends, EOS] for j in order])
+    probs = dict(zip(order, got))
+    return [probs[j] for j in at]
 
 
 @torch.no_grad()
@@ -148,9 +174,10 @@ def segment_logliks(policy_dir: Path, sols: list[Solution], batch_size: int = 25
     solution score (untrained)."""
     tok = load_tokenizer(policy_dir)
     feature = SegmentLikelihood(load_causal_lm(policy_dir), 1)
+    uniq, at = distinct(sols)
     out: list[np.ndarray] = []
-    for i in range(0, len(sols), batch_size):
-        b = sols[i : i + batch_size]
+    for i in range(0, len(uniq), batch_size):
+        b = uniq[i : i + batch_size]
         prompts = [s.prompt for s in b]
         ids, mask, pos = encode_segments(tok, prompts, [s.response for s in b], [[*s.ends, EOS] for s in b])
         cum = feature.cumulative_logprobs(ids, mask)
@@ -158,4 +185,4 @@ def segment_logliks(policy_dir: Path, sols: list[Solution], batch_size: int = 25
             c = row[[st - 1] + p].numpy()
             seg = np.diff(c[:-1]) if len(p) > 1 else np.array([])
             out.append(np.append(seg, c[-1] - c[0]))
-    return out
+    return [out[j] for j in at]
