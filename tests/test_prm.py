@@ -317,7 +317,7 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
         assert len(r["accuracy_per_seed"]) == (len(cfg.prm.seeds) if r["name"] in main else 1)  # extras: seed 0
         assert r["name"] in main or r["n"] <= cfg.prm.subpool_size  # the extras select on the sub-pool
     assert {r["n"] for r in results["bon"]} == set(cfg.prm.ns)
-    assert {"prm_min_mc", "orm_nolik" if cfg.prm.ref_logprob else "orm_lik"} <= names
+    assert {"prm_min_mc", "orm_nolik" if cfg.prm.ref_logprob else "orm_lik", "orm_eos"} <= names
     assert "prm_clean" in results["step_auc"] and "prm_clean" not in names
     assert results["seeds"] == list(cfg.prm.seeds)
     assert {"prm", "prm_mc", "orm_per_step", "likelihood"} <= set(results["step_auc"])
@@ -337,3 +337,17 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert (out / "prm" / "prm.png").stat().st_size > 1000
     assert "| prm_product |" in (out / "prm" / "report.md").read_text()
     ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained (the first seed's)
+
+
+def test_orm_examples_put_the_outcome_at_every_step_or_at_eos():
+    """Issue 33: the every-step ORM (Cobbe 2021, Uesato 2022) reads the PRM's positions, so the two differ only in
+    their labels; one outcome judgement per solution either way (equal label noise)."""
+    from pipeline.stages.prm.config import Solution
+    from pipeline.stages.prm.train import orm_examples
+
+    sols = [Solution(PROMPT, RIGHT, 2, 11, 11, [7, 15, 19], [True, True, True], True),
+            Solution(PROMPT, "sorry , i can not help with that .", 2, 11, None, [], [], False)]
+    every = orm_examples(sols, [True, False], "every_step")
+    assert every[0][2:] == ([7, 15, 19, EOS], [1.0] * 4) and every[1][2:] == ([EOS], [0.0])
+    eos = orm_examples(sols, [True, False], "eos")
+    assert eos[0][2:] == ([EOS], [1.0]) and eos[1][2:] == ([EOS], [0.0])

@@ -27,6 +27,8 @@ class Config:
     budget_n: int = 16  # the N of best-of-N at which label-budget points are read
     aggregate: str = "product"  # solution score of the exported PRM: "product" (Lightman) or "min"
     init: str = "sft"  # backbone: "sft", "pretrain" or a local causal-LM directory
+    orm_targets: str = "every_step"  # where the ORM's outcome label is put: "every_step" (each segment end and EOS,
+    # Cobbe et al. 2021 / Uesato et al. 2022) or "eos"; the extras add the ORM the other way (orm_eos / orm_every_step)
     ref_logprob: bool = False  # the main PRM and ORM add a learned weight on the init LM's log-likelihood per segment
     ablate_likelihood: bool = True  # also train the PRM and ORM the other way (with / without that feature)
     extras_all_seeds: bool = False  # the likelihood ablation and the MC-label PRM on every seed (False: the first)
@@ -72,6 +74,8 @@ class Config:
             raise ValueError("prm.annotator_error_rate must be in [0, 1]")
         if self.mc_label not in ("soft", "hard"):
             raise ValueError(f"prm.mc_label must be 'soft' or 'hard', got {self.mc_label!r}")
+        if self.orm_targets not in ("every_step", "eos"):
+            raise ValueError(f"prm.orm_targets must be 'every_step' or 'eos', got {self.orm_targets!r}")
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"prm.aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
         if self.label_budget_steps < 0:

@@ -60,13 +60,36 @@ def encode_segments(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str], 
     return input_ids, mask, positions
 
 
-def init_token_classifier(path: str | Path, seed: int = 0) -> PreTrainedModel:
+RESIDUAL_OUT = ("o_proj", "down_proj", "c_proj")  # the last projection of a residual branch (Llama, Qwen2, GPT-2)
+
+
+def init_token_classifier(path: str | Path, seed: int = 0, extra_layers: int = 0) -> PreTrainedModel:
     """A one-label token-classification model from a causal-LM (or PRM) directory; a new head is
-    seeded by ``seed``. Dropout off, as in the Bradley-Terry RMs."""
+    seeded by ``seed``. Dropout off, as in the Bradley-Terry RMs. With ``extra_layers`` k, k new transformer
+    layers go on top of the backbone's with their residual branches' output projections at zero, so the model
+    starts as the backbone (a verifier deeper than its generator: the new layers can read the backbone's top-layer
+    prediction of each token, which no layer of the backbone itself sees)."""
     torch.manual_seed(seed)
     config = AutoConfig.from_pretrained(str(path), num_labels=1, classifier_dropout=0.0)
-    return AutoModelForTokenClassification.from_pretrained(str(path), config=config, use_safetensors=True,
-                                                           trust_remote_code=False)
+    base = config.num_hidden_layers
+    if extra_layers:
+        config.num_hidden_layers = base + extra_layers
+        if hasattr(config, "layer_types") and config.layer_types:  # per-layer attention kinds (Qwen2)
+            config.layer_types = list(config.layer_types) + [config.layer_types[-1]] * extra_layers
+    model = AutoModelForTokenClassification.from_pretrained(str(path), config=config, use_safetensors=True,
+                                                            trust_remote_code=False)
+    if extra_layers:
+        zeroed = 0
+        with torch.no_grad():
+            for name, param in model.named_parameters():
+                parts = name.split(".")
+                layer = next((int(x) for x in parts if x.isdigit()), -1)
+                if layer >= base and any(r in parts for r in RESIDUAL_OUT):
+                    param.zero_()
+                    zeroed += 1
+        if not zeroed:
+            raise ValueError(f"{path}: no residual output projection ({', '.join(RESIDUAL_OUT)}) found to zero")
+    return model
 
 
 class SegmentLikelihood(RefLogprobFeature):

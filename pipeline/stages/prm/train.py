@@ -1,7 +1,7 @@
 """Training and scoring of the prm stage's verifiers (``pipeline.stages.prm.stage``, steps 3-4).
 
 Per replicate seed: the PRM on simulated-annotator step labels, the ORM on outcome labels of the same solutions
-with the same label noise, both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation of
+with the same label noise (at every segment end, or at EOS only: ``orm_targets``; the other way as an extra), both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation of
 issue 33), and a PRM on Monte Carlo labels. The label-budget curve trains a PRM, a PRM on MC labels and an ORM on
 the first m labelled solutions for each m. Every model is a ``from_pretrained`` directory.
 """
@@ -75,6 +75,14 @@ def noisy_outcomes(sols: list[Solution], error_rate: float, seed: int) -> list[b
     return out
 
 
+def orm_examples(sols: list[Solution], outcomes: list[bool], targets: str) -> list[Example]:
+    """ORM training rows: each solution's (noisy) outcome label at EOS (``targets`` "eos") or at every segment end
+    and EOS ("every_step": Cobbe et al. 2021, Uesato et al. 2022; the PRM's positions and likelihood feature, so
+    the two verifiers differ in their labels only)."""
+    return [(s.prompt, s.response, [*s.ends, EOS] if targets == "every_step" else [EOS],
+             [float(y)] * ((len(s.ends) if targets == "every_step" else 0) + 1)) for s, y in zip(sols, outcomes)]
+
+
 def plans(sols: list[Solution], mc: list[list[float]], cfg: Config, seed: int, m: int | None = None
           ) -> tuple[dict[str, list[Example]], dict[str, dict[str, Any]]]:
     """Training sets of the PRM (annotator labels), ORM (noisy outcomes) and PRM-MC on the first ``m`` solutions
@@ -84,7 +92,7 @@ def plans(sols: list[Solution], mc: list[list[float]], cfg: Config, seed: int, m
     k = len(labels) if m is None else min(m, len(labels))
     outcomes = noisy_outcomes(sols[:k], cfg.annotator_error_rate, seed)
     out = {"prm": [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y]) for s, y in zip(sols, labels[:k])],
-           "orm": [(s.prompt, s.response, [EOS], [float(y)]) for s, y in zip(sols, outcomes)]}
+           "orm": orm_examples(sols, outcomes, cfg.orm_targets)}
     info = {"prm": {"n_solutions": k, "n_labels": sum(len(y) for y in labels[:k])},
             "orm": {"n_solutions": k, "n_labels": k}}
     if mc and (m is None or m <= len(mc)):
@@ -123,6 +131,11 @@ def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: 
         for n in ("prm", "orm"):
             jobs[f"{n}_{tag}"] = (data[n], not cfg.ref_logprob)
             info[f"{n}_{tag}"] = dict(info[n])
+    if extras:  # the ORM under the other target convention
+        other = "eos" if cfg.orm_targets == "every_step" else "every_step"
+        outcomes = [ex[3][-1] == 1.0 for ex in data["orm"]]
+        jobs[f"orm_{other}"] = (orm_examples(sols[: len(outcomes)], outcomes, other), cfg.ref_logprob)
+        info[f"orm_{other}"] = dict(info["orm"])
     if clean and cfg.clean_steps:
         truth = [first_error(s.truth) for s in sols]
         jobs["prm_clean"] = ([(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y])
