@@ -351,3 +351,19 @@ def test_orm_examples_put_the_outcome_at_every_step_or_at_eos():
     assert every[0][2:] == ([7, 15, 19, EOS], [1.0] * 4) and every[1][2:] == ([EOS], [0.0])
     eos = orm_examples(sols, [True, False], "eos")
     assert eos[0][2:] == ([EOS], [1.0]) and eos[1][2:] == ([EOS], [0.0])
+
+
+def test_extra_layers_start_as_the_backbone(tokenizer, tmp_path):
+    """init_token_classifier(extra_layers=k): k more layers, and at initialisation the same hidden states as the
+    backbone (the new layers' residual branches end in zeroed projections), so training starts from it."""
+    from pipeline.stages.prm.models import init_token_classifier
+
+    init = _lm_dir(tmp_path, tokenizer)
+    plain, deep = init_token_classifier(init, seed=3), init_token_classifier(init, seed=3, extra_layers=2)
+    assert deep.config.num_hidden_layers == plain.config.num_hidden_layers + 2
+    ids = torch.tensor([tokenizer("what is 3 + 4 ?")["input_ids"]])
+    with torch.no_grad():
+        h0 = getattr(plain, plain.base_model_prefix)(input_ids=ids)[0]
+        h1 = getattr(deep, deep.base_model_prefix)(input_ids=ids)[0]
+    assert torch.allclose(h0, h1, atol=1e-5)
+    assert any(p.abs().sum() > 0 for n, p in deep.named_parameters() if ".layers." in n and "o_proj" in n)

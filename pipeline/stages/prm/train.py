@@ -29,15 +29,15 @@ Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends
 
 
 def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int,
-        ref_logprob: bool | None = None, steps: int | None = None) -> Any:
+        ref_logprob: bool | None = None, steps: int | None = None, extra_layers: int = 0) -> Any:
     """Train a one-label token classifier (with ``ref_logprob``, default ``cfg.ref_logprob``, also a
     ``SegmentLikelihood`` gate) on (positions, targets) by BCE for ``steps`` (default ``cfg.steps``) steps of
     ``cfg.batch_size`` solutions (AdamW, warmup then linear decay); returns the model in eval mode, its tokenizer
-    and the feature."""
+    and the feature. ``extra_layers``: new layers on top of the backbone (``init_token_classifier``)."""
     use_lik = cfg.ref_logprob if ref_logprob is None else ref_logprob
     n_steps = cfg.steps if steps is None else steps
     tokenizer = load_tokenizer(init)
-    model = init_token_classifier(init, seed)
+    model = init_token_classifier(init, seed, extra_layers)
     feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size) if use_lik else None
     params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
     opt = torch.optim.AdamW(params, lr=cfg.lr)
