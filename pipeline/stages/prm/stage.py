@@ -5,19 +5,23 @@
 2. One held-out pool of SFT samples per problem, shared by the replicate seeds; its share of right-answer /
    wrong-process solutions (``process_outcome``) and the SFT log-likelihood of every segment (``train``).
 3. Per replicate seed (``seeds``: label noise, heads, batch order): the PRM (simulated annotator, PRM800K's
-   first-error convention), the ORM (outcome labels at the same noise), both also the other way round on the SFT
-   log-likelihood feature, and a PRM on MC labels (``pipeline.stages.prm.train``); step AUC of each on held-out
-   solutions (the ORM read at every segment end), and best-of-N of PRM-min, PRM-product, ORM, ORM min-pooled per
-   step, the untrained likelihood selector, majority vote and pass@N: accuracy and process_correct of the
-   selected solution (``pipeline.stages.prm.selection``).
-4. The label-budget curve on the first seed: PRM, PRM-MC and ORM on the first m labelled solutions.
+   first-error convention), the ORM (outcome labels at the same noise, at every segment end and EOS by default:
+   ``orm_targets``), both read on the whole pool; with the extras, read on the sub-pool (the first
+   ``subpool_size`` samples of each problem): both the other way round on the SFT log-likelihood feature, the ORM
+   under the other target convention and a PRM on MC labels; on the first seed a noise-free PRM without the
+   feature (``clean_steps``: can a verifier verify?). Step AUC of each on sub-pool solutions (the ORM read at
+   every segment end), and best-of-N of PRM-min, PRM-product, ORM, ORM min-pooled per step, the untrained
+   likelihood selector, majority vote and pass@N: accuracy and process_correct of the selected solution
+   (``pipeline.stages.prm.selection``). Each distinct solution is parsed and read once.
+4. The label-budget curve on the first seed: PRM, PRM-MC and ORM on the first m labelled solutions, read on the
+   sub-pool of the first ``budget_problems``.
 5. Curves over seeds with t intervals; verdicts prm_min - orm and prm_min - majority (``pipeline.stats``).
 6. PPO from SFT paid by the papers' reward forms (``pipeline.stages.prm.ppo_forms``).
 
 Every score-based selector ranks a response that states no final answer last (it is no solution). Writes
 ``DIR/prm/seed-K/<model>/`` and ``DIR/prm/budget/<model>/`` (``from_pretrained`` directories), ``DIR/prm/prm`` and
 ``DIR/prm/orm`` (the first seed's, read by PPO), ``DIR/prm/ppo/<form>/``, ``results.json`` (also ``DIR/results.json``
-key ``prm``), ``samples.jsonl``, ``prm.png`` and ``report.md``.
+key ``prm``; ``timings``: each part's wall time), ``samples.jsonl``, ``prm.png`` and ``report.md``.
 """
 
 from __future__ import annotations
