@@ -21,7 +21,7 @@ def plot(results: dict[str, Any], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
     names = list(dict.fromkeys(r["name"] for r in results["bon"]))
-    color = {n: f"C{i}" for i, n in enumerate(names)}
+    color = {n: plt.get_cmap("tab20")(i % 20) for i, n in enumerate(names)}  # more selectors than C0-C9
     for ax, key in zip(axes[:2], ("accuracy", "process_correct")):
         for name in names:
             rows = [r for r in results["bon"] if r["name"] == name]
