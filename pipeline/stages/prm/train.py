@@ -1,9 +1,11 @@
 """Training and scoring of the prm stage's verifiers (``pipeline.stages.prm.stage``, steps 3-4).
 
 Per replicate seed: the PRM on simulated-annotator step labels, the ORM on outcome labels of the same solutions
-with the same label noise (at every segment end, or at EOS only: ``orm_targets``; the other way as an extra), both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation of
-issue 33), and a PRM on Monte Carlo labels. The label-budget curve trains a PRM, a PRM on MC labels and an ORM on
-the first m labelled solutions for each m. Every model is a ``from_pretrained`` directory.
+with the same label noise (at every segment end, or at EOS only: ``orm_targets``; the other way as an extra),
+both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation of issue 33), a PRM on Monte
+Carlo labels, and on the first seed a noise-free PRM without the feature (``clean_steps``). The label-budget curve
+trains a PRM, a PRM on MC labels and an ORM on the first m labelled solutions for each m. Every model is a
+``from_pretrained`` directory.
 """
 
 from __future__ import annotations
