@@ -8,7 +8,7 @@ overall and split by the kind of the first wrong segment (an arithmetic slip: th
 result wrong; an operand error: the equation holds but reads the wrong numbers; the answer sentence), beside the
 SFT model's own segment log-likelihood; and the best-of-16 accuracy of its PRM-min selection.
 
-Variants are NAME:SOLUTIONS:STEPS:LR:EXTRA_LAYERS. Writes ``DIR/prm_capacity.json``. Usage:
+Variants are NAME:SOLUTIONS:STEPS:LR:EXTRA_LAYERS. Writes ``DIR/prm_capacity.json`` (or ``--out``). Usage:
 ``python scripts/prm_capacity.py DIR [--variants plain:4000:600:2e-3:0 ...]``.
 """
 
@@ -64,6 +64,7 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS))
     ap.add_argument("--heldout_problems", type=int, default=200)
     ap.add_argument("--samples", type=int, default=16, help="held-out SFT samples per problem")
+    ap.add_argument("--out", type=Path, default=None, help="the JSON written (default DIR/prm_capacity.json)")
     args = ap.parse_args()
     import yaml
 
@@ -129,8 +130,9 @@ def main() -> None:
                "base_rate_loss": float(-(share * np.log(share) + (1 - share) * np.log(1 - share)))}
         report["variants"][name] = row
         print(name, json.dumps(row), flush=True)
-    atomic_write_json(run / "prm_capacity.json", report)
-    print(f"wrote {run / 'prm_capacity.json'}")
+    out = args.out or run / "prm_capacity.json"
+    atomic_write_json(out, report)
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":
