@@ -31,7 +31,7 @@ class Config:
     # Cobbe et al. 2021 / Uesato et al. 2022) or "eos"; the extras add the ORM the other way (orm_eos / orm_every_step)
     ref_logprob: bool = False  # the main PRM and ORM add a learned weight on the init LM's log-likelihood per segment
     ablate_likelihood: bool = True  # also train the PRM and ORM the other way (with / without that feature)
-    extras_all_seeds: bool = False  # the likelihood ablation, the other-target ORM and PRM-MC on every seed (False: first)
+    extras_all_seeds: bool = False  # the extras (likelihood ablation, other-target ORM, PRM-MC) on every seed
     clean_steps: int = 0  # capacity check: a PRM on noise-free labels of every train solution, no likelihood
     # feature, trained this many steps on the first seed; step AUC only (0: none)
     steps: int = 200  # optimizer steps per model
