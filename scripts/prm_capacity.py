@@ -68,7 +68,6 @@ def main() -> None:
     args = ap.parse_args()
     import yaml
 
-    from pipeline import stages  # noqa: F401
     from pipeline.config import from_dict
     from pipeline.context import RunContext
     from pipeline.losses import bon_estimate
@@ -108,8 +107,7 @@ def main() -> None:
     for name, n, steps, lr, extra in variants:
         cfg = Config(min_ops=5, ref_logprob=False, steps=int(steps), lr=float(lr), batch_size=32)
         sub = sols[: int(n)]
-        rows = [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y])
-                for s, y in ((s, first_error(s.truth)) for s in sub)]
+        rows = T.step_examples(sub, [first_error(s.truth) for s in sub])
         t0 = time.perf_counter()
         log = MetricsLog(run / "prm_capacity" / "metrics.jsonl")
         model, tk, _ = T.fit(name, sft, rows, cfg, log, seed=0, ref_logprob=False, extra_layers=int(extra))

@@ -182,9 +182,14 @@ def needs(cfg: Config) -> tuple[str, ...]:
     return ("world", "sft") + (("pretrain",) if cfg.init == "pretrain" else ())
 
 
+def subpool_index(P: int, N: int, M: int) -> list[int]:
+    """Pool indices of the first ``M`` of each problem's ``N`` solutions (the pool is problem-major), problem-major."""
+    return [p * N + j for p in range(P) for j in range(M)]
+
+
 def subpool(pool: list[Solution], P: int, N: int, M: int) -> list[Solution]:
-    """The first ``M`` of each problem's ``N`` pool solutions (the pool is problem-major), problem-major."""
-    return [pool[p * N + j] for p in range(P) for j in range(M)]
+    """The first ``M`` of each problem's ``N`` pool solutions (``subpool_index``)."""
+    return [pool[i] for i in subpool_index(P, N, M)]
 
 
 def spread(n: int, k: int) -> list[int]:
@@ -209,8 +214,8 @@ def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list
     best-of-N table, step metrics on ``auc_solutions`` sub-pool solutions spread over it)."""
     models = seed_models(sols, mc, cfg, init, root, seed, extras, clean)
     P, N, M = len(held), cfg.pool_size, cfg.sub_size
-    sub = subpool(pool, P, N, M)
-    at_sub = [p * N + j for p in range(P) for j in range(M)]
+    at_sub = subpool_index(P, N, M)
+    sub = [pool[i] for i in at_sub]
     reads = {m: score(root / m, world, pool) for m in ("prm", "orm")}
     sub_reads = {m: [reads[m][i] for i in at_sub] for m in reads}
     sub_reads |= {m: score(root / m, world, sub) for m in models if m not in reads}
@@ -233,9 +238,8 @@ def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list
     auc_sols = [sub[i] for i in pick]
     step_reads = {("orm_per_step" if m == "orm" else f"{m}_per_step" if m.startswith("orm") else m): r
                   for m, r in sub_reads.items()}
-    step_reads["likelihood"] = [lik[at_sub[i]] for i in pick]
-    return models, table, S.step_aucs({k: (v if k == "likelihood" else [v[i] for i in pick])
-                                       for k, v in step_reads.items()}, auc_sols)
+    step_reads["likelihood"] = [lik[i] for i in at_sub]
+    return models, table, S.step_aucs({k: [v[i] for i in pick] for k, v in step_reads.items()}, auc_sols)
 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:

@@ -77,6 +77,11 @@ def noisy_outcomes(sols: list[Solution], error_rate: float, seed: int) -> list[b
     return out
 
 
+def step_examples(sols: list[Solution], labels: list[list[bool]]) -> list[Example]:
+    """PRM training rows: each solution's step labels (a prefix of its segments) at those segments' ends."""
+    return [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y]) for s, y in zip(sols, labels)]
+
+
 def orm_examples(sols: list[Solution], outcomes: list[bool], targets: str) -> list[Example]:
     """ORM training rows: each solution's (noisy) outcome label at EOS (``targets`` "eos") or at every segment end
     and EOS ("every_step": Cobbe et al. 2021, Uesato et al. 2022; the PRM's positions and likelihood feature, so
@@ -93,7 +98,7 @@ def plans(sols: list[Solution], mc: list[list[float]], cfg: Config, seed: int, m
                                     cfg.annotator_error_rate, seed)
     k = len(labels) if m is None else min(m, len(labels))
     outcomes = noisy_outcomes(sols[:k], cfg.annotator_error_rate, seed)
-    out = {"prm": [(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y]) for s, y in zip(sols, labels[:k])],
+    out = {"prm": step_examples(sols, labels[:k]),
            "orm": orm_examples(sols, outcomes, cfg.orm_targets)}
     info = {"prm": {"n_solutions": k, "n_labels": sum(len(y) for y in labels[:k])},
             "orm": {"n_solutions": k, "n_labels": k}}
@@ -140,8 +145,7 @@ def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: 
         info[f"orm_{other}"] = dict(info["orm"])
     if clean and cfg.clean_steps:
         truth = [first_error(s.truth) for s in sols]
-        jobs["prm_clean"] = ([(s.prompt, s.response, s.ends[: len(y)], [float(v) for v in y])
-                              for s, y in zip(sols, truth)], False)
+        jobs["prm_clean"] = (step_examples(sols, truth), False)
         info["prm_clean"] = {"n_solutions": len(sols), "n_labels": sum(map(len, truth)),
                              "label_noise": 0.0, "steps": cfg.clean_steps}
     return train_all(jobs, info, cfg, init, root, seed, {"prm_clean": cfg.clean_steps})
