@@ -367,3 +367,25 @@ def test_extra_layers_start_as_the_backbone(tokenizer, tmp_path):
         h1 = getattr(deep, deep.base_model_prefix)(input_ids=ids)[0]
     assert torch.allclose(h0, h1, atol=1e-5)
     assert any(p.abs().sum() > 0 for n, p in deep.named_parameters() if ".layers." in n and "o_proj" in n)
+
+
+def test_capacity_script_names_the_kind_of_each_first_error(world):
+    """scripts/prm_capacity.py splits step AUC by the first wrong segment's kind: an arithmetic slip (right
+    operands, wrong result), an operand error (a true equation on the wrong numbers), or the answer."""
+    import importlib.util
+
+    from pipeline.context import RunContext
+    from pipeline.stages.prm.stage import parse_solutions
+
+    spec = importlib.util.spec_from_file_location("prm_capacity", "scripts/prm_capacity.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    responses = [RIGHT, "step : 4 * 2 = 9 . step : 3 + 9 = 12 . answer : 12 .",  # slip, then unlabelled
+                 "step : 3 + 4 = 7 . step : 7 * 2 = 14 . answer : 14 .",  # true equations, wrong operands
+                 "step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 12 ."]  # right steps, wrong answer
+    sols = parse_solutions([PROMPT] * 4, responses, world, RunContext(out=Path(".")))
+    assert mod.first_wrong_kinds(sols, world) == ["right"] * 3 + ["arith"] + ["operand"] + ["right", "right", "answer"]
+    reads = [np.array([0.9, 0.9, 0.9, 0.9]), np.array([0.1, 0.5, 0.5, 0.5]), np.array([0.2, 0.5, 0.5, 0.5]),
+             np.array([0.8, 0.8, 0.3, 0.5])]
+    got = mod.aucs_by_kind(reads, sols, mod.first_wrong_kinds(sols, world))
+    assert got["arith"] == 1.0 and got["operand"] == 1.0 and got["answer"] == 1.0 and got["all"] == 1.0
