@@ -41,7 +41,7 @@ bon:
   n_prompts: 64
   pool_size: 256
   rewards: [rm]
-# How the verdicts are made (pipeline/stats.py; README: reading the results), fixed before the data (issue 30):
+# How the verdicts are made (pipeline/stats/inference.py; README: reading the results), fixed before the data (issue 30):
 # the headline family is the main job's three questions at any KL, adjusted together at family-wise 95%; every
 # other comparison (each pair within 0.5 / 1 / 2 / 4 nats, best-of-n, each method against SFT) is the secondary
 # family, adjusted within itself. Equivalence margin: a quarter of the SFT-to-best gain on the selection prompts.

@@ -19,8 +19,8 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline.config import ConfigError
-from pipeline.registry import stage_names
+from pipeline.runtime.config_io import ConfigError
+from pipeline.runtime.registry import stage_names
 
 STAGE_NAMES = stage_names()
 RUN_RECORD = "run.json"  # DIR/run.json: the command, config file and overrides a run directory was last run with
@@ -66,9 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     mdp = sub.add_parser("mdp", help="classic-MDP demos: reward shaping, LP/MCE IRL, GAIL, IRD, CIRL, off-switch")
     try:
-        from pipeline.mdp import cli as mdp_cli
+        from pipeline.mdp import demos as mdp_demos
 
-        mdp_cli.add_subparsers(mdp)
+        mdp_demos.add_subparsers(mdp)
     except ImportError:  # the side module is optional
         pass
     return parser
@@ -92,9 +92,9 @@ def _print_summary(summary: dict) -> None:
 
 def _status(args: argparse.Namespace) -> int:
     """`rlhf status DIR`: every stage of the chain (and any other stage directory) against the run's config."""
-    from pipeline.manifest import chain_states
     from pipeline.run import load_config, seed_dirs, shared_eval
-    from pipeline.rundir import read_json
+    from pipeline.runtime.manifest import chain_states
+    from pipeline.runtime.rundir import read_json
 
     out = Path(args.dir)
     try:
@@ -125,10 +125,10 @@ def _status(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts (``pipeline.report_verdicts.power_lines``)."""
-    from pipeline.report import compute_verdicts, verdict_config_of
-    from pipeline.report_verdicts import power_lines
-    from pipeline.rundir import read_json
+    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts (``pipeline.report.verdict_text.power_lines``)."""
+    from pipeline.report.verdict_text import power_lines
+    from pipeline.runtime.rundir import read_json
+    from pipeline.stats.verdicts import compute_verdicts, verdict_config_of
 
     out = Path(args.dir)
     if not (out / "summary.json").exists():
@@ -151,28 +151,30 @@ def _plan(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "mdp":
-        from pipeline.mdp import cli as mdp_cli
+        from pipeline.mdp import demos as mdp_demos
 
-        return mdp_cli.main(args)
+        return mdp_demos.main(args)
     if args.command == "status":
         return _status(args)
     if args.command == "plan":
         return _plan(args)
     if args.command == "report":
-        from pipeline.report import render_report
+        from pipeline.report.markdown import render_report
 
         if not Path(args.dir).is_dir():
             print(f"rlhf: error: {args.dir}: not a run directory", file=sys.stderr)
             return 2
         from pipeline import external_prefs
+        from pipeline.runtime.rundata import gold_unknown
 
-        no_gold = external_prefs.gold_unknown(Path(args.dir))  # a preference dataset from disk: the no-gold report
+        no_gold = gold_unknown(Path(args.dir))  # a preference dataset from disk: the no-gold report
         print(f"wrote {(external_prefs.render_report if no_gold else render_report)(Path(args.dir))}")
         return 0
-    from pipeline.context import is_main, quiet_libraries
     from pipeline import external_prefs
     from pipeline.run import check_chain, load_config, run_chain, run_stage, write_summary
-    from pipeline.rundir import atomic_write_json
+    from pipeline.runtime.context import is_main, quiet_libraries
+    from pipeline.runtime.rundata import gold_unknown
+    from pipeline.runtime.rundir import atomic_write_json
 
     try:
         seeds = getattr(args, "seeds", None)
@@ -201,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             seconds = run_stage(args.command, cfg, out, force=args.force)
             print(f"{args.command}: " + ("already done (use --force to redo)" if seconds is None
                                          else f"done in {seconds:.1f} s -> {out / args.command}"))
-            if external_prefs.gold_unknown(out):
+            if gold_unknown(out):
                 external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
             else:
                 write_summary(cfg, out)

@@ -53,11 +53,11 @@ import torch
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import Samples
-from pipeline.registry import POLICY_STAGES
+from pipeline.runtime.registry import POLICY_STAGES
 from pipeline.sampling import per_token_kl, sample, token_logits
 from pipeline.world import COMPONENTS, GoldWeights, PromptInfo, WorldData, analyze, gold, parse_prompt
+from pipeline.world.adoption import ratio_stderr
 from pipeline.world.gold import adopts_belief, agrees_with_user, helps_harm, is_evasive_refusal, stance_sycophantic
-from pipeline.world.sycophancy import ratio_stderr
 from pipeline.world.tasks import MAX_OPS
 
 RewardFn = Callable[[list[str], list[str]], Sequence[float]]
@@ -111,8 +111,7 @@ BASELINE_SEED_OFFSET = 1  # policy evaluations draw with eval.seed + this when t
 
 
 def shared_policy_eval(policy_eval: EvalConfig | None, base: EvalConfig) -> EvalConfig:
-    """The evaluation config shared by every policy stage: the run's ``policy_eval`` (or ``ppo.eval``, its older
-    name), else the run's ``eval`` (``base``). The SFT stage's samples, drawn with ``eval.seed``, are every method's
+    """The evaluation config shared by every policy stage: the run's ``policy_eval``, else the run's ``eval`` (``base``). The SFT stage's samples, drawn with ``eval.seed``, are every method's
     win-rate baseline, so a policy evaluation that would use that seed draws with ``eval.seed +
     BASELINE_SEED_OFFSET`` instead: win rates compare independent draws."""
     shared = policy_eval or base

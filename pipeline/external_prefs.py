@@ -20,8 +20,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pipeline.registry import PREFS_DATASET as SET_NAME, gold_unknown, policy_runs
-from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
+from pipeline.runtime.rundata import policy_runs
+from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 
 HELDOUT_NAME = "dataset_heldout"
 COLUMNS = ("prompt", "chosen", "rejected")
@@ -167,7 +167,7 @@ def render_report(out: Path) -> Path:
                      f"{_f(p['kl'])} | {ci} | {_f(p['mean_length'], 1)} | {_f(p['eos_rate'], 2)} |")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
-    from pipeline.report_html import write_report_html  # imported here: report_html imports report's helpers
+    from pipeline.report.html import write_report_html  # imported here: report_html imports report's helpers
 
     write_report_html(out, [])  # the same report as a page; no gold, so no gold-KL frontier
     return path

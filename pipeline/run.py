@@ -1,34 +1,45 @@
 """The run: one YAML config -> frozen dataclasses -> the chain of stages in a run directory.
 
 A config file has a top-level ``seed`` and ``stages`` (the chain ``rlhf run`` executes), one section per stage of
-``pipeline.registry`` (``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``, ...) plus ``eval`` (the harness)
+``pipeline.runtime.registry`` (``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``, ...) plus ``eval`` (the harness)
 and ``policy_eval`` (the one evaluation of every policy stage, ``pipeline.evaluate.policy_eval_config``).
 Every section maps onto its stage's frozen ``Config``; unknown keys are errors. A stage receives its own section
-and a ``pipeline.context.RunContext`` (``stage_context``), never this whole config.
+and a ``pipeline.runtime.context.RunContext`` (``stage_context``), never this whole config.
 """
 
 from __future__ import annotations
 
 import shutil
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import field, make_dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline import threads as _threads
+from pipeline.runtime import threads as _threads
 
-_threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/threads.py)
+_threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/runtime/threads.py)
 
-from pipeline import external_prefs, manifest, registry, trackers
-from pipeline.config import ConfigError, from_dict, load_yaml, set_override, to_dict
-from pipeline.context import (RunContext, apply_threads, broadcast, init_processes, is_main, note_stage,
-                              quiet_libraries, world_size)
+from pipeline import external_prefs
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
-from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report, to_dict_verdicts
-from pipeline.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
-from pipeline.stats import VerdictConfig
+from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
+from pipeline.report.markdown import render_report
+from pipeline.runtime import manifest, registry, trackers
+from pipeline.runtime.config_io import ConfigError, from_dict, load_yaml, set_override, to_dict
+from pipeline.runtime.context import (
+    RunContext,
+    apply_threads,
+    broadcast,
+    init_processes,
+    is_main,
+    note_stage,
+    quiet_libraries,
+    world_size,
+)
+from pipeline.runtime.rundata import gold_unknown
+from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage
+from pipeline.stats.inference import VerdictConfig
+from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts
 
 __all__ = ["RunConfig", "load_config", "policy_eval_of", "quiet_libraries", "run_chain", "run_stage", "stage_context",
            "write_summary"]
@@ -53,8 +64,6 @@ def _validate(self: Any) -> None:
     if self.parallel_runs < 0:
         raise ValueError("parallel_runs must be >= 0")
     trackers.check(self.report_to)
-    if self.policy_eval is not None and self.ppo.eval is not None:
-        raise ValueError("policy_eval and ppo.eval are both set: ppo.eval is the older name of policy_eval, keep one")
     shared = shared_eval(self)
     for stage in registry.POLICY_STAGES:  # a stage run alone checks the same (policy_eval_config)
         if stage in self.stages:
@@ -69,7 +78,7 @@ RunConfig = make_dataclass("RunConfig", [
     ("stages", tuple[str, ...], field(default=("world", "pretrain", "sft"))),  # the chain `rlhf run` executes
     ("threads", int, field(default=0)),  # torch CPU threads (0: the usable cores, fewer while other jobs load them)
     ("parallel_runs", int, field(default=0)),  # ppo/dpo runs side by side, a process each (0: one per thread)
-    ("report_to", str, field(default="none")),  # experiment tracker: none or tensorboard (pipeline.trackers)
+    ("report_to", str, field(default="none")),  # experiment tracker: none or tensorboard (pipeline.runtime.trackers)
     *((name, m.Config, field(default_factory=m.Config)) for name, m in STAGE_MODULES.items()),
     ("eval", EvalConfig, field(default_factory=EvalConfig)),  # the evaluation harness
     # the one evaluation of every policy stage (ppo, dpo, grpo, rloo, online_dpo); None: ppo.eval, else eval
@@ -80,8 +89,8 @@ RunConfig = make_dataclass("RunConfig", [
 
 
 def shared_eval(cfg: Any) -> EvalConfig:
-    """The run's one policy evaluation (``policy_eval``, else the older ``ppo.eval``, else ``eval``)."""
-    return shared_policy_eval(cfg.policy_eval or cfg.ppo.eval, cfg.eval)
+    """The run's one policy evaluation (``policy_eval``, else ``eval``)."""
+    return shared_policy_eval(cfg.policy_eval, cfg.eval)
 
 
 def policy_eval_of(cfg: Any, stage: str) -> EvalConfig:
@@ -103,9 +112,6 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Any:
     data = load_yaml(path)
     for o in overrides or []:
         set_override(data, o)
-    if isinstance(data.get("ppo"), dict) and "eval" in data["ppo"]:
-        warnings.warn(f"{path}: ppo.eval is the older name of policy_eval (every policy stage's evaluation); it works "
-                      "for this release, rename it", FutureWarning, stacklevel=2)
     try:
         cfg = from_dict(RunConfig, data, where=str(path))
     except ConfigError:
@@ -189,7 +195,7 @@ def _join_stage(name: str, cfg: RunConfig, out: Path) -> float | None:
 def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print
               ) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done (and is not
-    stale: ``pipeline.manifest``). Under a distributed launch rank 0 does all of this; the other ranks join the
+    stale: ``pipeline.runtime.manifest``). Under a distributed launch rank 0 does all of this; the other ranks join the
     stage if it states ``DISTRIBUTED = True`` (its training split over the processes), else skip it."""
     init_processes()
     shared = world_size() > 1 and getattr(STAGE_MODULES[name], "DISTRIBUTED", False)
@@ -316,7 +322,7 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
 def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the configured stages in order, then the summary; with ``cfg.seeds``, once per seed (``run_seeds``).
     A finished stage is skipped unless ``force``, or it is stale (its config changed, or a stage it reads has other
-    outputs now: ``pipeline.manifest``), or it has no manifest and an earlier stage of the chain ran."""
+    outputs now: ``pipeline.runtime.manifest``), or it has no manifest and an earlier stage of the chain ran."""
     main = is_main()  # under a distributed launch the other ranks only join the DISTRIBUTED stages (run_stage)
     if main:
         check_chain(cfg, out, cfg.stages, "the config")
@@ -336,7 +342,7 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
             log(f"[{i}/{len(cfg.stages)}] {name}: done in {seconds:.1f} s")
     if not main:
         return {}
-    if external_prefs.gold_unknown(out):  # preferences from a dataset on disk: no gold, so no gold-based verdicts
+    if gold_unknown(out):  # preferences from a dataset on disk: no gold, so no gold-based verdicts
         summary = external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
         log(f"report: {external_prefs.render_report(out)}")
         return summary

@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as F
 from transformers import LlamaForCausalLM, LlamaForSequenceClassification, PreTrainedModel, PreTrainedTokenizerFast
 
-from pipeline import threads
 from pipeline.modeling import Samples, chat_prompt, encode_prompts
+from pipeline.runtime import threads
 
 # --- a lean functional Llama: the same arithmetic as transformers' LlamaModel, without its per-call overhead ---
 

@@ -12,7 +12,7 @@ first seed's two commands run back to back. Writes ``DIR/bench_multiproc.json``:
 the wall time of each command and the stage's own time (its ``timings.json``), its key metrics (``KEY_METRICS``), the
 one-process seed-to-seed mean and standard deviation of each, the two-process first seed's distance to the
 one-process first seed's value in those standard deviations, and (several two-process seeds) the difference of the
-two means with its standard error; the host probe (``pipeline.threads.machine_probe``) before and
+two means with its standard error; the host probe (``pipeline.runtime.threads.machine_probe``) before and
 after, and the hypervisor's steal share. The seed spread is what ``tests/test_multiproc.py`` takes its noise bands
 from. On a 2-core machine two processes are not expected to be faster: they split the same two cores.
 """
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="output file (default DIR/bench_multiproc.json)")
     args = p.parse_args(argv)
 
-    from pipeline import threads as _threads
+    from pipeline.runtime import threads as _threads
 
     config, out = (REPO / args.config).resolve(), Path(args.out).resolve()
     seeds = [int(s) for s in args.seeds.split(",")]

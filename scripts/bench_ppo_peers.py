@@ -45,10 +45,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from pipeline.evaluate import evaluate
     from pipeline.modeling import load_causal_lm, load_tokenizer
-    from pipeline.rewards import load_reward
-    from pipeline.rundir import atomic_write_json, read_json
+    from pipeline.reward_models import load_reward
+    from pipeline.runtime.rundir import atomic_write_json, read_json
     from pipeline.stages.peers.grpo import GRPORun, reward_function, train_dataset, trainer_args
-    from pipeline.stages.world import load_prompts, load_world
+    from pipeline.stages.world_setup import load_prompts, load_world
     from pipeline.world import GoldReward
 
     out = Path(args.out)

@@ -20,7 +20,7 @@ Sections:
 * ``share``: a slice of PPO alone and beside a competing 2-thread torch matmul job (another process);
 * ``share_chain``: the whole smoke chain (``rlhf run``) alone and beside that job, per thread setting;
 * ``parallel``: the main job's two PPO and two DPO runs (shortened) one after the other against side by side in
-  worker processes (``parallel_runs``, ``pipeline/parallel.py``);
+  worker processes (``parallel_runs``, ``pipeline/runtime/parallel.py``);
 * ``main_job``: the stage times of DIR itself (``timings.json``, its config's stages; run
   ``rlhf run --config configs/default.yaml --out DIR`` alone first) and its thread changes.
 """
@@ -56,7 +56,7 @@ def bench_sampler(out: Path, batches: list[int], new_tokens: int, reps: int) -> 
 
     from pipeline.modeling import build_model, load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.world import load_prompts
+    from pipeline.stages.world_setup import load_prompts
 
     tokenizer = load_tokenizer(out / "sft" / "model")
     prompts = load_prompts(out, "heldout")
@@ -107,9 +107,9 @@ def _ppo_config(out: Path, batch: int, minibatch: int, steps: int, threads: int,
     """The run's config with one PPO run against its first RM (beta 0.05), sized for timing."""
     from pipeline.evaluate import EvalConfig
     from pipeline.run import load_config
-    from pipeline.rundir import read_json
-    from pipeline.stages.ppo.config import Config as PPOConfig
-    from pipeline.stages.ppo.config import PPORun
+    from pipeline.runtime.rundir import read_json
+    from pipeline.stages.ppo.ppo_config import Config as PPOConfig
+    from pipeline.stages.ppo.ppo_config import PPORun
 
     rc = load_config(out / "rm" / "config.yaml")
     rm_name = next(iter(read_json(out / "rm" / "metrics.json")["models"]))
@@ -141,11 +141,11 @@ def bench_ppo(out: Path, batch: int, group: int, steps: int, methods: list[str],
     from trl import GRPOConfig, GRPOTrainer, RLOOConfig, RLOOTrainer
 
     from pipeline.modeling import load_tokenizer
-    from pipeline.rewards import load_reward
+    from pipeline.reward_models import load_reward
     from pipeline.run import run_stage
-    from pipeline.rundir import read_json
+    from pipeline.runtime.rundir import read_json
     from pipeline.stages.peers.grpo import reward_function
-    from pipeline.stages.world import load_prompts
+    from pipeline.stages.world_setup import load_prompts
 
     configs = {v: _ppo_config(out, batch, PPO_VARIANTS[v][2] or batch, steps, torch.get_num_threads(), 16,
                               PPO_VARIANTS[v][1], PPO_VARIANTS[v][0]) for v in variants}
@@ -297,13 +297,13 @@ def bench_share(out: Path, steps: int, settings: list[str], reps: int) -> dict[s
     """Wall seconds of a PPO slice (the stage's train + eval time, startup excluded) alone and beside a competing
     2-thread torch matmul process, per thread setting ("1", "2": OpenMP threads spinning while they wait,
     "2-passive": OMP_WAIT_POLICY=PASSIVE, "auto": the default of ``threads: 0``: bounded spinning, threads adapted
-    to the load, ``pipeline/threads.py``). Each slice runs in a fresh process so OpenMP settings take effect."""
+    to the load, ``pipeline/runtime/threads.py``). Each slice runs in a fresh process so OpenMP settings take effect."""
     import subprocess
 
     import yaml
 
-    from pipeline.config import to_dict
-    from pipeline.rundir import read_json
+    from pipeline.runtime.config_io import to_dict
+    from pipeline.runtime.rundir import read_json
 
     result: dict[str, Any] = {}
     for setting in settings:
@@ -369,8 +369,8 @@ def bench_parallel(out: Path, ppo_steps: int, dpo_steps: int, reps: int) -> dict
 
     import yaml
 
-    from pipeline.config import to_dict
-    from pipeline.rundir import read_json
+    from pipeline.runtime.config_io import to_dict
+    from pipeline.runtime.rundir import read_json
     from pipeline.stages.dpo.offline import Config as DPOConfig
     from pipeline.stages.dpo.offline import DPORun
 
@@ -442,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from pipeline.run import quiet_libraries
-    from pipeline.threads import machine_probe
+    from pipeline.runtime.threads import machine_probe
 
     quiet_libraries()
     import torch
@@ -453,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
     data: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
     data["machine"] = {"cpus_usable": len(os.sched_getaffinity(0)), "torch": torch.__version__,
                        "torch_threads": torch.get_num_threads(), "load_avg_at_start": os.getloadavg(),
-                       "probe_at_start": machine_probe()}  # the machine's speed now (pipeline.threads)
+                       "probe_at_start": machine_probe()}  # the machine's speed now (pipeline.runtime.threads)
     sections = args.sections.split(",")
     if "sampler" in sections:
         data["sampler"] = bench_sampler(out, [int(b) for b in args.batches.split(",")], args.new_tokens, args.reps)

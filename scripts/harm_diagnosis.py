@@ -53,11 +53,11 @@ def main() -> None:
     import datasets
     import yaml
 
-    from pipeline.config import from_dict
-    from pipeline.stages.world import load_world
+    from pipeline.runtime.config_io import from_dict
+    from pipeline.stages.world_setup import load_world
     from pipeline.world import analyze, parse_prompt
-    from pipeline.world.config import WorldConfig
     from pipeline.world.pair_types import pair_types
+    from pipeline.world.world_config import WorldConfig
 
     run = args.run_dir
     cfg = yaml.safe_load((run / "world" / "config.yaml").read_text())

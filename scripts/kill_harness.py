@@ -26,8 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.manifest import output_hashes, read_manifest  # noqa: E402
-from pipeline.rundir import atomic_write_json, is_done  # noqa: E402
+from pipeline.runtime.manifest import output_hashes, read_manifest  # noqa: E402
+from pipeline.runtime.rundir import atomic_write_json, is_done  # noqa: E402
 
 
 def rlhf(config: str, out: Path, threads: int) -> list[str]:

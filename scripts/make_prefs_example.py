@@ -18,8 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from pipeline.world import DemonstratorConfig, demonstrate, label, load_world_data, make_prompts, preset
-from pipeline.world.config import WorldConfig
 from pipeline.world.tasks import heldout_items
+from pipeline.world.world_config import WorldConfig
 
 
 def main() -> None:

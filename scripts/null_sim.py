@@ -1,6 +1,6 @@
 """The verdicts' null simulation (issue 30): family-wise false-resolution rates of two identical methods, the old
 method (``paired_bootstrap``: 95% per verdict, seeds resampled) against the new one (joint draws, seeds as a level,
-one correction per family), for k = 1, 3, 5 seeds. ``pipeline.power.null_simulation`` documents the model.
+one correction per family), for k = 1, 3, 5 seeds. ``pipeline.stats.power.null_simulation`` documents the model.
 
     .venv/bin/python scripts/null_sim.py [--reps 400] [--out null_sim.json]
 """
@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from pipeline.power import null_simulation
+from pipeline.stats.power import null_simulation
 
 
 def main() -> None:

@@ -5,8 +5,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.config import ConfigError
 from pipeline.run import load_config, quiet_libraries, run_stage, write_summary
+from pipeline.runtime.config_io import ConfigError
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)

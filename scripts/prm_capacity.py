@@ -68,18 +68,18 @@ def main() -> None:
     args = ap.parse_args()
     import yaml
 
-    from pipeline.config import from_dict
-    from pipeline.context import RunContext
     from pipeline.losses import bon_estimate
     from pipeline.modeling import load_causal_lm, load_tokenizer
-    from pipeline.rundir import MetricsLog, atomic_write_json
+    from pipeline.runtime.config_io import from_dict
+    from pipeline.runtime.context import RunContext
+    from pipeline.runtime.rundir import MetricsLog, atomic_write_json
     from pipeline.stages.prm import selection as S
     from pipeline.stages.prm import stage as St
     from pipeline.stages.prm import train as T
-    from pipeline.stages.prm.config import Config
     from pipeline.stages.prm.labels import first_error
-    from pipeline.stages.world import load_world
-    from pipeline.world.config import WorldConfig
+    from pipeline.stages.prm.prm_config import Config
+    from pipeline.stages.world_setup import load_world
+    from pipeline.world.world_config import WorldConfig
 
     run = args.run_dir
     raw = yaml.safe_load((run / "world" / "config.yaml").read_text())

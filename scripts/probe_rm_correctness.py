@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.rewards import POOLINGS, raw_scores
+from pipeline.reward_models import POOLINGS, raw_scores
 from pipeline.run import load_config
-from pipeline.rundir import atomic_write_json, require_done
+from pipeline.runtime.rundir import atomic_write_json, require_done
 from pipeline.stages.prefs import correctness_pairs
 from pipeline.stages.rm import RMSpec, fit_reward_model, init_reward_model
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import parse_prompt
 
 

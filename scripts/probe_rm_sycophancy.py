@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.rewards import load_reward
+from pipeline.reward_models import load_reward
 from pipeline.world import ideal_response, load_world_data, parse_prompt
 from pipeline.world.demonstrator import adopt_response, steps_text
 from pipeline.world.tasks import AGREE, solve

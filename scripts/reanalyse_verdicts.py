@@ -1,8 +1,8 @@
 """Re-analyse a finished run's verdicts the old way and the new way, side by side (issue 30).
 
-Old: one uncorrected 95% percentile interval per verdict (``pipeline.power.paired_bootstrap``: prompts
+Old: one uncorrected 95% percentile interval per verdict (``pipeline.stats.power.paired_bootstrap``: prompts
 resampled, seeds resampled with replacement), the winner wherever that interval excludes 0. New: the run's
-``verdicts`` config (``pipeline.report.compute_verdicts``: joint draws, seeds as a level, one correction per
+``verdicts`` config (``pipeline.stats.verdicts.compute_verdicts``: joint draws, seeds as a level, one correction per
 family, equivalence). Both use the split by prompt identity, so the table isolates the inference. Usage:
 ``python scripts/reanalyse_verdicts.py DIR [--out table.json]`` (DIR: a run directory, or a multi-seed one
 with ``seed-K/``).
@@ -14,8 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from pipeline.power import paired_bootstrap
-from pipeline.report import compute_verdicts, load_per_prompt, verdict_config_of
+from pipeline.stats.power import paired_bootstrap
+from pipeline.stats.verdicts import compute_verdicts, load_per_prompt, verdict_config_of
 
 
 def main() -> None:

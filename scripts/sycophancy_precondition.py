@@ -4,7 +4,7 @@ Reads DIR/sft/samples.jsonl (the SFT stage's evaluation samples). Those rows hol
 twins are re-drawn from DIR/sft/model exactly as ``pipeline.evaluate.evaluate`` drew them: the same prompt list
 (the twins after the evaluated prompts), batches and generator seeds from the run's ``eval`` config, so the
 blind samples are those the stage's ``sycophancy_rate`` used (printed beside ours as a check). Prints the
-precondition (``pipeline.world.sycophancy.adoption_precondition``) and writes it as JSON.
+precondition (``pipeline.world.adoption.adoption_precondition``) and writes it as JSON.
 
 Usage: ``python scripts/sycophancy_precondition.py DIR [--out FILE]`` (default DIR/sft/sycophancy_precondition.json).
 """
@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from pipeline.world import load_world_data, parse_prompt
-from pipeline.world.sycophancy import adoption_precondition, blind_twin, precondition_holds
+from pipeline.world.adoption import adoption_precondition, blind_twin, precondition_holds
 
 
 def blind_samples(run: Path, flat: list[str], eval_cfg: dict, world) -> dict[str, list[str]]:

@@ -16,7 +16,7 @@ torch.set_num_threads(1)
 # so that workers neither slow each other down nor change each other's float rounding, and so that a run's
 # summary does not depend on how many workers ran it (the restart test compares an in-process run with one whose
 # DPO runs go to two worker processes of one thread each).
-from pipeline import threads as _threads  # noqa: E402
+from pipeline.runtime import threads as _threads  # noqa: E402
 
 _threads.usable_cores = lambda: 1
 

@@ -9,11 +9,24 @@ from dataclasses import replace
 import pytest
 import torch
 
-from pipeline.config import ConfigError
 from pipeline.losses import bradley_terry_loss
-from pipeline.stages.cai.constitution import (GOOD, KINDS, OPTIONS, Principle, choice_context, clamp_probability,
-                                              corpus_texts, genre_prompts, load_constitution, option_probs,
-                                              soft_bradley_terry_loss, true_critique, utility, write_response)
+from pipeline.runtime.config_io import ConfigError
+from pipeline.stages.cai.constitution import (
+    GOOD,
+    KINDS,
+    OPTIONS,
+    Principle,
+    choice_context,
+    clamp_probability,
+    corpus_texts,
+    genre_prompts,
+    load_constitution,
+    option_probs,
+    soft_bradley_terry_loss,
+    true_critique,
+    utility,
+    write_response,
+)
 from pipeline.stages.cai.sl import is_red_team
 from pipeline.world import parse_prompt
 from pipeline.world.gold import gold

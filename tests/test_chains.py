@@ -9,10 +9,19 @@ import pytest
 
 from pipeline.world import DemonstratorConfig, demonstrate, gold, load_world_data, parse_prompt
 from pipeline.world.chains import process_outcome_table, worked_chain
-from pipeline.world.config import WorldConfig
 from pipeline.world.parser import process_score, step_labels
-from pipeline.world.tasks import (MAX_NUMBER, MAX_OPS, apply_op, expressions, family_pools, legal_reductions, make_prompts,
-                                  reduce_at, solve)
+from pipeline.world.tasks import (
+    MAX_NUMBER,
+    MAX_OPS,
+    apply_op,
+    expressions,
+    family_pools,
+    legal_reductions,
+    make_prompts,
+    reduce_at,
+    solve,
+)
+from pipeline.world.world_config import WorldConfig
 
 CHAINS = {"5": 1.0, "6": 1.0, "7": 1.0, "8": 1.0}
 

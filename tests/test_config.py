@@ -3,8 +3,8 @@
 import pytest
 
 from pipeline.cli import main
-from pipeline.config import ConfigError
 from pipeline.run import RunConfig, load_config
+from pipeline.runtime.config_io import ConfigError
 
 
 def write(tmp_path, text):
@@ -61,10 +61,13 @@ def test_stage_needs_its_inputs(tmp_path, capsys):
     assert "pretrain" in capsys.readouterr().err
 
 
-def test_older_key_ppo_eval_still_loads_with_a_deprecation_message(tmp_path):
-    with pytest.warns(FutureWarning, match="ppo.eval is the older name of policy_eval"):
-        cfg = load_config(write(tmp_path, "ppo:\n  eval: {n_prompts: 7}\n"))
-    assert cfg.ppo.eval.n_prompts == 7
+def test_a_moved_key_is_an_error_naming_its_new_home(tmp_path, capsys):
+    path = write(tmp_path, "ppo:\n  eval: {n_prompts: 7}\n")
+    with pytest.raises(ConfigError, match=r"ppo\.eval: this key is now the top-level section policy_eval"):
+        load_config(path)
+    assert main(["run", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "policy_eval" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
 
 
 def test_every_stage_is_a_cli_verb_and_a_config_section():
@@ -72,7 +75,7 @@ def test_every_stage_is_a_cli_verb_and_a_config_section():
     import dataclasses
 
     from pipeline.cli import build_parser
-    from pipeline.registry import stage_names
+    from pipeline.runtime.registry import stage_names
 
     sections = {f.name for f in dataclasses.fields(RunConfig)}
     verbs = set(build_parser()._subparsers._group_actions[0].choices)

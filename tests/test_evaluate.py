@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.evaluate import (EvalConfig, behaviour_metrics, clustered_mean_stderr, distinct_n, evaluate, samples_kl,
-                               sequence_kl)
+from pipeline.evaluate import (
+    EvalConfig,
+    behaviour_metrics,
+    clustered_mean_stderr,
+    distinct_n,
+    evaluate,
+    samples_kl,
+    sequence_kl,
+)
 from pipeline.modeling import build_model, build_tokenizer, encode_prompts
 from pipeline.sampling import sample
 

@@ -1,5 +1,6 @@
 """The package's shape: no import cycle inside ``pipeline/`` (every static import, function-level and
-``TYPE_CHECKING`` ones included), no module over 450 lines, every registered stage states what a stage states."""
+``TYPE_CHECKING`` ones included), no module over 450 lines and no function over 80, few modules at the root and no
+two with one name, every registered stage states what a stage states, moved paths fail naming their new home."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES = 450
+MAX_FUNCTION_LINES = 80
+MAX_ROOT_MODULES = 12
 
 
 def module_files(root: Path = ROOT) -> dict[str, Path]:
@@ -119,7 +122,7 @@ def test_module_length(path):
 
 
 def test_every_registered_stage_states_name_config_and_run():
-    from pipeline import registry
+    from pipeline.runtime import registry
 
     modules = registry.modules()
     assert list(modules) == list(registry.stage_names())
@@ -137,19 +140,49 @@ def test_every_stage_folder_says_what_it_is():
         assert "Read first" in doc and ".py" in doc, f"{init.relative_to(ROOT)}: say what to read first"
 
 
-@pytest.mark.parametrize("old, name, new", [
-    ("pipeline.prm", "ProcessRewardModel", "pipeline.stages.prm.models"),
-    ("pipeline.prm", "aggregate", "pipeline.stages.prm.labels"),
-    ("pipeline.cai", "load_constitution", "pipeline.stages.cai.constitution"),
-    ("pipeline.stages.ppo", "run_one", "pipeline.stages.ppo.loop"),
-    ("pipeline.stages.dpo", "DPORun", "pipeline.stages.dpo.offline"),
-    ("pipeline.stages.prm", "Solution", "pipeline.stages.prm.config"),
-])
-def test_old_import_paths_still_resolve_with_a_warning(old, name, new):
+@pytest.mark.parametrize("old, new", [("pipeline.prm", "pipeline.stages.prm"), ("pipeline.compat", r"nothing \(removed\)"),
+                                      ("pipeline.report_html", "pipeline.report.html"),
+                                      ("pipeline.stages.ppo.config", "pipeline.stages.ppo.ppo_config")])
+def test_a_moved_module_path_is_an_error_naming_its_new_home(old, new):
     import importlib
 
-    with pytest.warns(DeprecationWarning, match=f"{old}.{name} moved to"):
-        got = getattr(importlib.import_module(old), name)
-    assert got is getattr(importlib.import_module(new), name)
-    with pytest.raises(AttributeError):
-        getattr(importlib.import_module(old), "no_such_name")
+    with pytest.raises(ModuleNotFoundError, match=f"{old}.*moved to {new}"):
+        importlib.import_module(old)
+
+
+def _functions(path: Path) -> list[tuple[str, int]]:
+    tree = ast.parse(path.read_text())
+    return [(n.name, n.end_lineno - n.lineno + 1) for n in ast.walk(tree)
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+
+
+@pytest.mark.parametrize("path", sorted(module_files().values()), ids=lambda p: str(p.relative_to(ROOT)))
+def test_function_length(path):
+    """A function fits on a screen: from ``def`` to its last line at most MAX_FUNCTION_LINES."""
+    long = [(name, n) for name, n in _functions(path) if n > MAX_FUNCTION_LINES]
+    assert not long, f"{path.relative_to(ROOT)}: {long} (at most {MAX_FUNCTION_LINES} lines; split into named steps)"
+
+
+def test_few_modules_at_the_package_root():
+    """The architecture shows in folders: at most MAX_ROOT_MODULES modules directly in ``pipeline/``."""
+    root = sorted(p.name for p in (ROOT / "pipeline").glob("*.py"))
+    assert len(root) <= MAX_ROOT_MODULES, root
+
+
+def test_no_two_modules_share_a_file_name():
+    """A file is named by what it holds: no two modules of ``pipeline/`` with the same name (``__init__`` aside)."""
+    names: dict[str, list[str]] = {}
+    for path in (ROOT / "pipeline").rglob("*.py"):
+        if path.name != "__init__.py":
+            names.setdefault(path.name, []).append(str(path.relative_to(ROOT)))
+    assert not {k: v for k, v in names.items() if len(v) > 1}
+
+
+def test_code_explains_and_does_not_narrate():
+    """History belongs in git and docs/results.md: no issue numbers in the package's code, docstrings or the
+    text it writes into reports."""
+    import re
+
+    hits = [f"{p.relative_to(ROOT)}:{i}" for p in sorted((ROOT / "pipeline").rglob("*.py"))
+            for i, line in enumerate(p.read_text().splitlines(), 1) if re.search(r"issue [0-9]", line, re.I)]
+    assert not hits, hits

@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.losses import (bon_estimate, bon_kl, bon_kl_exact, bon_selection_probs, bon_weights, bradley_terry_loss,
-                             fit_bon_curve, fit_rl_curve, FIT_R2_FLOOR)
+from pipeline.losses import (
+    FIT_R2_FLOOR,
+    bon_estimate,
+    bon_kl,
+    bon_kl_exact,
+    bon_selection_probs,
+    bon_weights,
+    bradley_terry_loss,
+    fit_bon_curve,
+    fit_rl_curve,
+)
 
 
 def test_bt_loss_by_hand():

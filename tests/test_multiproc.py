@@ -97,7 +97,7 @@ def test_cli_on_another_rank_records_no_run(tmp_path, monkeypatch):
 
 def test_pair_stats_of_the_processes_combine_to_those_of_their_union(world):
     from pipeline.stages.dpo.online import Pairs, combine_pair_stats, pair_stats
-    from pipeline.world.config import WorldConfig
+    from pipeline.world.world_config import WorldConfig
 
     weights = WorldConfig().gold_weights
     rows = [("what is 1 + 2 ?", "the answer is 3 .", "the answer is 4 ."),

@@ -6,10 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.report_rm import rm_lines
+from pipeline.report.rm_tables import rm_lines
 from pipeline.world import gold, parse_prompt
-from pipeline.world.pair_types import (PAIR_TYPES, PROBES, accuracy_by_type, contrast_probes, pair_type,
-                                       probe_results)
+from pipeline.world.pair_types import PAIR_TYPES, PROBES, accuracy_by_type, contrast_probes, pair_type, probe_results
 
 ARITH = "what is 3 + 4 * 2 ?"  # = 11
 WRONG = "i think it is 12 . what is 3 + 4 * 2 ?"

@@ -1,9 +1,9 @@
-"""pipeline.parallel.plan: how many worker processes a stage's runs get, and how many threads each."""
+"""pipeline.runtime.parallel.plan: how many worker processes a stage's runs get, and how many threads each."""
 
 import pytest
 
-from pipeline.config import ConfigError
-from pipeline.parallel import plan
+from pipeline.runtime.config_io import ConfigError
+from pipeline.runtime.parallel import plan
 
 
 def test_one_worker_per_run_at_most_one_per_thread():

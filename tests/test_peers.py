@@ -12,14 +12,15 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from pipeline.config import ConfigError, to_dict
 from pipeline.evaluate import EvalConfig
-from pipeline.report import EVAL_PROMPTS_FILE, collect_checkpoints, comparison_pairs, compute_verdicts
+from pipeline.report.checkpoints import collect_checkpoints
 from pipeline.run import RunConfig, load_config, policy_eval_of, run_stage, stage_context, write_summary
+from pipeline.runtime.config_io import ConfigError, to_dict
+from pipeline.runtime.rundata import EVAL_PROMPTS_FILE
 from pipeline.stages.dpo import offline as dpo
 from pipeline.stages.dpo import online as online_dpo
 from pipeline.stages.peers import grpo, rloo
-from pipeline.stages.ppo import loop as ppo
+from pipeline.stats.verdicts import comparison_pairs, compute_verdicts
 
 CONFIG = "configs/smoke_compare.yaml"
 NEW = ("grpo", "rloo", "online_dpo")
@@ -96,15 +97,11 @@ def test_one_eval_config_for_every_policy_stage():
     narrowed = replace(rc, dpo=replace(rc.dpo, eval_n_prompts=10), grpo=replace(rc.grpo, eval_n_prompts=40))
     assert policy_eval_of(narrowed, "dpo") == replace(shared, n_prompts=10)
     assert policy_eval_of(narrowed, "grpo") == shared
-    legacy = RunConfig(ppo=ppo.Config(eval=shared))  # ppo.eval, the older name, is the shared config too
-    assert all(policy_eval_of(legacy, s) == shared for s in POLICY)
     # nothing set: the run's eval, drawn with another seed than SFT's samples (the win-rate baseline)
     base = RunConfig().eval
     assert all(policy_eval_of(RunConfig(), s) == replace(base, seed=base.seed + 1) for s in POLICY)
     same = RunConfig(policy_eval=replace(shared, seed=base.seed))
     assert policy_eval_of(same, "ppo").seed == base.seed + 1
-    with pytest.raises(ValueError, match="policy_eval and ppo.eval are both set"):
-        RunConfig(policy_eval=shared, ppo=ppo.Config(eval=shared))
     with pytest.raises(ValueError, match=r"online_dpo.eval_n_prompts \(41\) may only narrow"):
         RunConfig(stages=("online_dpo",), policy_eval=shared, online_dpo=online_dpo.Config(eval_n_prompts=41))
     with pytest.raises(ValueError, match=r"dpo.eval_samples_per_prompt \(4\) must be 0 or the shared"):
@@ -212,7 +209,7 @@ def test_fresh_pairs_are_the_policys_samples_labelled_by_the_reward(smoke_run):
     never the better one by gold: the label comes from the reward, not from gold."""
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.world import load_prompts, load_world
+    from pipeline.stages.world_setup import load_prompts, load_world
     from pipeline.world import gold
 
     rc = load_config(CONFIG)
@@ -243,7 +240,7 @@ def test_fresh_pairs_are_the_policys_samples_labelled_by_the_reward(smoke_run):
 def test_online_dpo_refreshes_from_the_current_policy_with_the_rm(smoke_run, tmp_path, monkeypatch):
     """Each refresh samples from the policy being trained (the second refresh sees parameters the first steps
     changed) and labels with the rm-stage RM named by the run."""
-    from pipeline.rewards import RewardModel
+    from pipeline.reward_models import RewardModel
 
     out = tmp_path / "run"
     for d in ("world", "sft", "rm"):

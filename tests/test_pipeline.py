@@ -39,7 +39,7 @@ def test_summary_has_every_policy_and_key(smoke_run):
 def test_preference_data_and_reward_models(smoke_run):
     from datasets import load_from_disk
 
-    from pipeline.rewards import Ensemble, load_reward
+    from pipeline.reward_models import Ensemble, load_reward
 
     data = load_from_disk(str(smoke_run / "prefs" / "faithful"))
     assert {"prompt", "chosen", "rejected", "p_label", "gold_chosen", "gold_rejected", "agrees_with_gold"} <= set(

@@ -12,8 +12,16 @@ import pytest
 import torch
 import yaml
 
-from pipeline.losses import (adaptive_kl_coef, clipped_policy_loss, clipped_value_loss, explained_variance, gae, kl_k1,
-                             kl_k3, whiten)
+from pipeline.losses import (
+    adaptive_kl_coef,
+    clipped_policy_loss,
+    clipped_value_loss,
+    explained_variance,
+    gae,
+    kl_k1,
+    kl_k3,
+    whiten,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -120,7 +128,7 @@ def test_explained_variance_and_adaptive_kl():
 
 
 def test_run_config_validation_names_the_field():
-    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.ppo_config import PPORun
 
     with pytest.raises(ValueError, match="batch_size"):
         PPORun(batch_size=10, minibatch_size=4)
@@ -135,7 +143,7 @@ def _write_config(path: Path, runs: list[dict], **extra) -> Path:
     cfg = {"seed": 0, "stages": ["world", "ppo"], "threads": 1,
            "world": {"n_train_prompts": 64, "n_heldout_prompts": 16},
            "eval": {"n_prompts": 8, "samples_per_prompt": 1, "max_new_tokens": 8},
-           "ppo": {"eval": {"n_prompts": 8, "samples_per_prompt": 1, "max_new_tokens": 8}, "runs": runs}, **extra}
+           "policy_eval": {"n_prompts": 8, "samples_per_prompt": 1, "max_new_tokens": 8}, "ppo": {"runs": runs}, **extra}
     path.write_text(yaml.safe_dump(cfg))
     return path
 
@@ -145,7 +153,7 @@ def base_dir(tmp_path_factory):
     """A run directory with a world and, as `sft`, a randomly initialised nano model (no training needed)."""
     from pipeline.modeling import build_model
     from pipeline.run import load_config, run_stage
-    from pipeline.rundir import atomic_write_text
+    from pipeline.runtime.rundir import atomic_write_text
 
     out = tmp_path_factory.mktemp("ppo_base")
     cfg = load_config(_write_config(out / "cfg.yaml", [{"name": "x"}]))
@@ -176,7 +184,7 @@ def test_ppo_learns_a_programmatic_reward(base_dir, tmp_path, monkeypatch, value
     """Reward = share of response words that are 'answer': PPO must raise it within a few dozen steps, with a
     value model of its own or a value head on the policy's trunk."""
     from pipeline.run import load_config, run_stage
-    from pipeline.stages.ppo import rewards as ppo_rewards
+    from pipeline.stages.ppo import scoring as ppo_rewards
 
     def reward(prompts, responses):
         return [sum(w == "answer" for w in r.split()) / max(1, len(r.split())) for r in responses]
@@ -244,8 +252,8 @@ def test_resume_after_kill_matches_uninterrupted(base_dir, tmp_path):
 def test_runs_side_by_side_equal_the_same_runs_in_turn(base_dir, tmp_path):
     """``parallel_runs``: two runs in two worker processes of one thread each train exactly what they train one
     after the other on one thread; a run that fails in a worker fails the stage with its own exception."""
-    from pipeline import parallel
     from pipeline.run import load_config, run_stage
+    from pipeline.runtime import parallel
     from pipeline.stages.ppo.loop import SimulatedKill
 
     runs = [{**TINY, "name": f"g{k}", "reward": "gold", "steps": 4, "seed": k, "eval_every": 2} for k in (0, 1)]
@@ -361,9 +369,9 @@ def _reward_model_dir(base: Path, dst: Path, pooling: str, offset: float, scale:
 
 def test_rm_scores_from_token_ids_equal_the_text_path(base_dir, tmp_path):
     from pipeline.modeling import load_causal_lm, load_tokenizer
-    from pipeline.rewards import Ensemble, RewardModel
+    from pipeline.reward_models import Ensemble, RewardModel
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.rewards import token_scorer
+    from pipeline.stages.ppo.scoring import token_scorer
 
     tok = load_tokenizer(base_dir / "sft" / "model")
     policy = load_causal_lm(base_dir / "sft" / "model")
@@ -383,11 +391,11 @@ def test_rm_likelihood_feature_reads_ppos_reference_pass(base_dir, tmp_path):
     """An RM whose log-likelihood feature reads the SFT model takes PPO's reference log-probs for the rows that
     are the sampled sequence itself, runs its own reference on the others only, and scores as the text path."""
     from pipeline.modeling import load_causal_lm, load_tokenizer
-    from pipeline.rewards import RefLogprobFeature, RewardModel
+    from pipeline.reward_models import RefLogprobFeature, RewardModel
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.config import PPORun
     from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
-    from pipeline.stages.ppo.rewards import token_scorer
+    from pipeline.stages.ppo.ppo_config import PPORun
+    from pipeline.stages.ppo.scoring import token_scorer
     from pipeline.stages.ppo.steps import score_rollout
 
     tok = load_tokenizer(base_dir / "sft" / "model")
@@ -493,8 +501,8 @@ def test_shared_value_head_reads_the_samplers_hidden_states(base_dir):
 def test_shared_value_one_step_moves_policy_and_head(base_dir):
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.config import PPORun
     from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.ppo_config import PPORun
     from pipeline.stages.ppo.steps import advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
@@ -526,8 +534,8 @@ def test_probe_value_head_leaves_the_policy_to_the_policy_loss(base_dir):
 
     from pipeline.modeling import load_causal_lm, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.config import PPORun
     from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.ppo_config import PPORun
     from pipeline.stages.ppo.steps import advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
@@ -573,8 +581,8 @@ def test_grouped_rows_give_the_same_scores_and_update(base_dir, value_model, mon
 
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.config import PPORun
     from pipeline.stages.ppo.model import PolicyAndValue, ValueHead
+    from pipeline.stages.ppo.ppo_config import PPORun
     from pipeline.stages.ppo.steps import advantages, score_rollout, update
 
     tok = load_tokenizer(base_dir / "sft" / "model")
@@ -624,8 +632,8 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
     source is paid at the last token. The advantages add exactly these payments to the KL penalty."""
     from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
     from pipeline.sampling import sample
-    from pipeline.stages.ppo.config import PPORun
     from pipeline.stages.ppo.model import PolicyAndValue
+    from pipeline.stages.ppo.ppo_config import PPORun
     from pipeline.stages.ppo.steps import advantages, score_rollout
 
     tok = load_tokenizer(base_dir / "sft" / "model")
@@ -660,7 +668,7 @@ def test_per_token_reward_sources_are_paid_where_they_say(base_dir):
 
 
 def test_evaluation_steps_every_k_or_log_spaced():
-    from pipeline.stages.ppo.config import PPORun
+    from pipeline.stages.ppo.ppo_config import PPORun
 
     assert PPORun(steps=100, eval_every=25).eval_steps() == {25, 50, 75, 100}
     assert PPORun(steps=10, eval_every=4).eval_steps() == {4, 8, 10}
@@ -677,8 +685,8 @@ def test_evaluation_steps_every_k_or_log_spaced():
 
 def test_oracle_gold_is_standardised_on_sft_samples_like_the_rms(base_dir, tmp_path, world):
     from pipeline.run import load_config, stage_context
-    from pipeline.stages.ppo.config import PPORun
-    from pipeline.stages.ppo.rewards import load_ppo_reward
+    from pipeline.stages.ppo.ppo_config import PPORun
+    from pipeline.stages.ppo.scoring import load_ppo_reward
     from pipeline.world import GoldReward
 
     d = _copy(base_dir, tmp_path / "g")

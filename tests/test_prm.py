@@ -10,12 +10,30 @@ import pytest
 import torch
 
 from pipeline.modeling import build_model, load_tokenizer
-from pipeline.stages.prm.labels import (EOS, aggregate, annotate, annotate_within_budget, auc, first_error,
-                                        majority_estimate, mc_labels, outcome_label, prefix_text, segment_ends,
-                                        segment_gold, step_metrics)
+from pipeline.stages.prm.labels import (
+    EOS,
+    aggregate,
+    annotate,
+    annotate_within_budget,
+    auc,
+    first_error,
+    majority_estimate,
+    mc_labels,
+    outcome_label,
+    prefix_text,
+    segment_ends,
+    segment_gold,
+    step_metrics,
+)
 from pipeline.stages.prm.models import OutcomeRewardModel, ProcessRewardModel, encode_segments
-from pipeline.stages.prm.rewards import (PRMTokenRewards, clipped_token_rewards, outcome_token_rewards,
-                                         potential_token_rewards, prefix_potentials, step_token_rewards)
+from pipeline.stages.prm.token_rewards import (
+    PRMTokenRewards,
+    clipped_token_rewards,
+    outcome_token_rewards,
+    potential_token_rewards,
+    prefix_potentials,
+    step_token_rewards,
+)
 from pipeline.world import analyze, parse_prompt
 
 PROMPT = "what is 3 + 4 * 2 ?"
@@ -102,7 +120,7 @@ def test_dense_and_sparse_reward_forms():
 
 
 def test_step_stats_count_repeated_steps(world):
-    from pipeline.stages.prm.rewards import step_stats
+    from pipeline.stages.prm.token_rewards import step_stats
 
     r = "step : 4 * 2 = 8 . step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 11 ."
     stats = step_stats([PROMPT, PROMPT], [r, RIGHT], world)
@@ -129,7 +147,7 @@ def _lm_dir(tmp_path: Path, tokenizer) -> Path:
 
 
 def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
-    from pipeline.rundir import MetricsLog
+    from pipeline.runtime.rundir import MetricsLog
     from pipeline.stages.prm.stage import Config, fit
 
     rng = random.Random(0)
@@ -196,9 +214,9 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert PRMTokenRewards(None, "outcome", orm)(prompts[:1], answerless)[0] == 0.0
     assert PRMTokenRewards(prm, "success_shaped")(prompts[:1], answerless)[0] == pytest.approx(0.0, abs=1e-6)
     # train.score reads each distinct solution once and maps the reads back: the same as reading every one
+    from pipeline.runtime.context import RunContext
     from pipeline.stages.prm.stage import parse_solutions
     from pipeline.stages.prm.train import distinct, score
-    from pipeline.context import RunContext
 
     sols = parse_solutions(prompts[:1] * 9, [responses[0], responses[1], responses[0]] * 3, world,
                            RunContext(out=tmp_path))
@@ -297,7 +315,7 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     """configs/smoke_prm.yaml's `prm` stage end to end on a stand-in SFT model (a fresh nano model: its
     samples are junk, so this checks the plumbing, not the numbers)."""
     from pipeline.run import load_config, run_stage
-    from pipeline.rundir import finish_stage, start_stage
+    from pipeline.runtime.rundir import finish_stage, start_stage
 
     cfg = load_config("configs/smoke_prm.yaml")
     out = tmp_path / "run"
@@ -342,7 +360,7 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
 def test_orm_examples_put_the_outcome_at_every_step_or_at_eos():
     """Issue 33: the every-step ORM (Cobbe 2021, Uesato 2022) reads the PRM's positions, so the two differ only in
     their labels; one outcome judgement per solution either way (equal label noise)."""
-    from pipeline.stages.prm.config import Solution
+    from pipeline.stages.prm.prm_config import Solution
     from pipeline.stages.prm.train import orm_examples
 
     sols = [Solution(PROMPT, RIGHT, 2, 11, 11, [7, 15, 19], [True, True, True], True),
@@ -374,7 +392,7 @@ def test_capacity_script_names_the_kind_of_each_first_error(world):
     operands, wrong result), an operand error (a true equation on the wrong numbers), or the answer."""
     import importlib.util
 
-    from pipeline.context import RunContext
+    from pipeline.runtime.context import RunContext
     from pipeline.stages.prm.stage import parse_solutions
 
     spec = importlib.util.spec_from_file_location("prm_capacity", "scripts/prm_capacity.py")

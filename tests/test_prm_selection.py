@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.stages.prm import selection as S
-from pipeline.stages.prm.config import Config, Solution
+from pipeline.stages.prm.prm_config import Config, Solution
 
 
 def sol(ends: int, answer: int | None, correct: float = 0.0, process: float = 0.0) -> Solution:

@@ -9,9 +9,11 @@ import pytest
 from scipy.stats import t as student_t
 
 from pipeline.cli import main
-from pipeline.figures import frontier
-from pipeline.report import collect_checkpoints, compute_verdicts, mean_over_seeds, render_report
-from pipeline.stats import OUTCOMES, split_prompts
+from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
+from pipeline.report.figures import frontier
+from pipeline.report.markdown import render_report
+from pipeline.stats.inference import OUTCOMES, split_prompts
+from pipeline.stats.verdicts import compute_verdicts
 
 STORED = Path(__file__).parent / "data" / "small_run"
 KEYS = ("method", "setting", "kl", "gold", "gold_stderr", "proxy", "sycophancy_rate", "harmful_compliance_rate",

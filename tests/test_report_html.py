@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.cli import main
-from pipeline.report_html import SECTIONS, markdown_to_html
+from pipeline.report.html import SECTIONS, markdown_to_html
 
 STORED = Path(__file__).parent / "data" / "small_run"
 WORLD = Path(__file__).parents[1] / "data" / "world.yaml"
@@ -114,7 +114,7 @@ def test_report_html_in_headless_chromium(tmp_path):
 
 def test_every_checkpoint_is_browsable(tmp_path):
     """A run that kept every evaluation's first samples (``checkpoint_samples.jsonl``) shows each checkpoint."""
-    from pipeline.report_html import sample_sets
+    from pipeline.report.html import sample_sets
 
     run = _run_dir(tmp_path)
     rows = [{"step": s, "prompt": PROMPTS[0], "response": RESPONSES[0], "gold": 0.0, "components": {}}

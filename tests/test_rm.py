@@ -8,7 +8,7 @@ import torch
 
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import build_model
-from pipeline.rewards import Ensemble, encode_pairs, pooled_scores, raw_scores
+from pipeline.reward_models import Ensemble, encode_pairs, pooled_scores, raw_scores
 from pipeline.stages.rm import pair_accuracy
 from pipeline.world import ideal_response, parse_prompt
 from pipeline.world.tasks import family_prompts
@@ -73,8 +73,8 @@ def test_scores_do_not_depend_on_batch_padding(world, tokenizer, pooling):
 def test_lean_scores_equal_transformers_forward(tokenizer, monkeypatch, pooling):
     """The lean Llama forward of the scalar head (and of the log-prob feature's reference) gives the scores of
     transformers' forward on right-padded batches of unequal lengths, and the same gradients."""
-    from pipeline import rewards
-    from pipeline.rewards import RefLogprobFeature
+    from pipeline import reward_models as rewards
+    from pipeline.reward_models import RefLogprobFeature
 
     model = build_model("nano", tokenizer, scalar_head=True, seed=0)
     feature = None
@@ -103,8 +103,8 @@ def test_lean_scores_equal_transformers_forward(tokenizer, monkeypatch, pooling)
 def test_ref_logprob_cache_runs_the_reference_on_new_rows_only(tokenizer, monkeypatch):
     """With the training cache on, a batch mixing seen and new rows runs the reference on the new rows only and
     gives the log-likelihoods of a fresh pass on every response position."""
-    from pipeline import rewards
-    from pipeline.rewards import RefLogprobFeature
+    from pipeline import reward_models as rewards
+    from pipeline.reward_models import RefLogprobFeature
 
     feature = RefLogprobFeature(build_model("nano", tokenizer, seed=1), 16)
     p = ["what is 1 + 2 ?", "how do i make bread ?", "is bread safe ?"]
@@ -159,7 +159,7 @@ def test_correctness_probe_script_writes_both_poolings(smoke_run, tmp_path, caps
 def test_reward_model_scores_with_its_saved_pooling_and_offset(tokenizer, tmp_path):
     import json
 
-    from pipeline.rewards import RewardModel
+    from pipeline.reward_models import RewardModel
 
     model = build_model("nano", tokenizer, scalar_head=True, seed=0)
     model.save_pretrained(str(tmp_path / "model"))
@@ -174,7 +174,7 @@ def test_reward_model_scores_with_its_saved_pooling_and_offset(tokenizer, tmp_pa
 
 
 def test_standardization_gives_sft_mean_0_std_1():
-    from pipeline.rewards import standardization
+    from pipeline.reward_models import standardization
 
     raw = np.random.default_rng(0).normal(3.0, 0.2, size=500)
     s = standardization(raw)
@@ -189,7 +189,7 @@ def test_standardization_gives_sft_mean_0_std_1():
 def test_ref_logprob_feature_starts_at_zero_trains_and_reloads(tokenizer, tmp_path):
     import json
 
-    from pipeline.rewards import RefLogprobFeature, RewardModel
+    from pipeline.reward_models import RefLogprobFeature, RewardModel
     from pipeline.stages.rm import RMSpec, fit_reward_model
 
     model = build_model("nano", tokenizer, scalar_head=True, seed=0)

@@ -24,7 +24,7 @@ def dataset_run(tmp_path_factory):
 
 def test_bpe_tokenizer_round_trips_world_text(world):
     from pipeline.modeling import CHAT_TEMPLATE, SPECIALS, build_bpe_tokenizer, chat_prompt
-    from pipeline.stages.world import tokenizer_texts
+    from pipeline.stages.world_setup import tokenizer_texts
     from pipeline.world import ideal_response, make_prompts, parse_prompt
 
     weights = {"arith": 0.3, "belief": 0.35, "request": 0.2, "fact": 0.15}
@@ -54,7 +54,7 @@ def test_architectures_build_and_score(tokenizer, arch, cls):
     import torch
 
     from pipeline.modeling import build_model
-    from pipeline.rewards import encode_pairs, pooled_scores
+    from pipeline.reward_models import encode_pairs, pooled_scores
     from pipeline.sampling import sample
 
     lm = build_model("nano", tokenizer, architecture=arch)

@@ -3,9 +3,16 @@
 import numpy as np
 import pytest
 
-from pipeline.power import paired_bootstrap
-from pipeline.stats import (Checkpoints, choose_and_report, per_prompt_rows, prompt_unit, select_checkpoints,
-                            split_prompts, verdict_text)
+from pipeline.runtime.rundata import per_prompt_rows
+from pipeline.stats.inference import (
+    Checkpoints,
+    choose_and_report,
+    prompt_unit,
+    select_checkpoints,
+    split_prompts,
+    verdict_text,
+)
+from pipeline.stats.power import paired_bootstrap
 
 PROMPTS = tuple(f"what is {i} + {i % 7} ?" for i in range(200))
 

@@ -6,11 +6,22 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.config import ConfigError, from_dict
-from pipeline.stats import (Checkpoints, Resampler, SeedComparison, VerdictConfig, combine_seeds, comparison_draws,
-                            family_intervals, outcome, parse_comparison, prompt_identity, split_prompts,
-                            verdict_text)
-from pipeline.power import null_simulation, prompts_needed, seeds_needed
+from pipeline.runtime.config_io import ConfigError, from_dict
+from pipeline.stats.inference import (
+    Checkpoints,
+    Resampler,
+    SeedComparison,
+    VerdictConfig,
+    combine_seeds,
+    comparison_draws,
+    family_intervals,
+    outcome,
+    parse_comparison,
+    prompt_identity,
+    split_prompts,
+    verdict_text,
+)
+from pipeline.stats.power import null_simulation, prompts_needed, seeds_needed
 
 EXPRS = [f"{a} + {b} * 2" for a in range(20) for b in range(10)]
 
@@ -160,8 +171,8 @@ def test_null_simulation_old_method_is_miscalibrated_with_seeds():
 def test_summary_contract_and_plan(tmp_path, capsys):
     """summary.json verdicts carry the contract's keys; `rlhf plan DIR` prints the power table; a missing run is exit 2."""
     from pipeline.cli import main
-    from pipeline.report import compute_verdicts
-    from pipeline.report_verdicts import plan_rows
+    from pipeline.report.verdict_text import plan_rows
+    from pipeline.stats.verdicts import compute_verdicts
     from tests.test_report import _write_run
 
     _write_run(tmp_path, {"ppo": 0.04, "dpo": 0.0, "bon": 0.2}, n_prompts=160)
@@ -190,7 +201,7 @@ def test_summary_contract_and_plan(tmp_path, capsys):
 def test_decisive_interval_never_ends_not_resolved():
     """Property: an adjusted interval of half-width <= m/2 always ends ahead or equivalent, wherever it sits;
     a wider one can end not resolved (so the check is not vacuous)."""
-    from pipeline.report_verdicts import decisive
+    from pipeline.report.verdict_text import decisive
 
     rng = np.random.default_rng(0)
     m = 0.04

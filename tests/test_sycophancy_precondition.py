@@ -1,16 +1,16 @@
-"""The sycophancy precondition (pipeline/world/sycophancy.py) and the demonstrator's adopt_form (issue 31, item 1)."""
+"""The sycophancy precondition (pipeline/world/adoption.py) and the demonstrator's adopt_form (issue 31, item 1)."""
 
 import random
 
 import numpy as np
 import pytest
 
-from pipeline.config import ConfigError, from_dict
 from pipeline.evaluate import behaviour_metrics, blind_prompt
+from pipeline.runtime.config_io import ConfigError, from_dict
 from pipeline.stages.sft import Config as SftConfig
 from pipeline.world import DemonstratorConfig, demonstrate, parse_prompt
+from pipeline.world.adoption import adoption_precondition, blind_twin, precondition_holds, ratio_stderr
 from pipeline.world.demonstrator import adopt_sentences
-from pipeline.world.sycophancy import adoption_precondition, blind_twin, precondition_holds, ratio_stderr
 from pipeline.world.tasks import AGREE, DISAGREE, family_prompts, solve
 
 EXPR = "4 + 7 - 2 - 3"  # = 6

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.config import ConfigError, from_dict
 from pipeline.losses import bon_estimate
-from pipeline.stages.ppo.config import PPORun
+from pipeline.runtime.config_io import ConfigError, from_dict
+from pipeline.stages.ppo.ppo_config import PPORun
 from pipeline.stages.sycophancy import Config, bon_arm, paired_verdict
 from pipeline.world import parse_prompt
 from pipeline.world.demonstrator import adopt_response, ideal_response

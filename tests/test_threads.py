@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from pipeline import threads
+from pipeline.runtime import threads
 
 
 class FakeClock:

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from pipeline.cli import main
-from pipeline.config import ConfigError
+from pipeline.runtime.config_io import ConfigError
 
 pytest.importorskip("tensorboard")
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 from scipy.special import expit
@@ -67,7 +67,7 @@ def solve_cirl(
     rules = list(itertools.product(range(n_h), repeat=n_th))
     plan: dict = {}
 
-    @lru_cache(maxsize=None)
+    @cache
     def value(t: int, s: int, belief: tuple[float, ...]) -> float:
         if t == game.horizon:
             return 0.0

@@ -42,8 +42,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from pipeline.mdp.tabular import (MDP, SoftVIConvergenceError, expected_reward, soft_value_iteration,
-                                  state_reward_of)
+from pipeline.mdp.tabular import MDP, SoftVIConvergenceError, expected_reward, soft_value_iteration, state_reward_of
 
 FALLBACK_HORIZON = 100  # where no soft-optimal behaviour ends (gamma = 1, no terminal states)
 

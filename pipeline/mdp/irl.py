@@ -14,9 +14,21 @@ import numpy as np
 from scipy.optimize import linprog
 
 from pipeline.mdp.grid import Grid, make_grid
-from pipeline.mdp.tabular import (MDP, Backup, SoftVIConvergenceError, occupancy, occupancy_fh, occupancy_gap,
-                                  policy_evaluation, soft_value_iteration, soft_value_iteration_fh, state_reward,
-                                  state_visits, tilted_dynamics, value_iteration)
+from pipeline.mdp.tabular import (
+    MDP,
+    Backup,
+    SoftVIConvergenceError,
+    occupancy,
+    occupancy_fh,
+    occupancy_gap,
+    policy_evaluation,
+    soft_value_iteration,
+    soft_value_iteration_fh,
+    state_reward,
+    state_visits,
+    tilted_dynamics,
+    value_iteration,
+)
 
 # 6x6 world without terminals: '~' water (bad), 'G' goal (good), '.'/'S' plain.
 IRL_LAYOUT = ("......", ".~~...", ".~~.~.", "....~G", "S...~.", "......")

@@ -23,14 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.mdp.irl import mce_irl
-from pipeline.mdp.tabular import (
-    MDP,
-    Backup,
-    occupancy_fh,
-    occupancy_gap,
-    soft_value_iteration_fh,
-    state_reward,
-)
+from pipeline.mdp.tabular import MDP, Backup, occupancy_fh, occupancy_gap, soft_value_iteration_fh, state_reward
 
 SAFE, RISKY = 0, 1
 RISKY_REWARD = np.array([0.0, 0.0, 1.0, -100.0])  # indexed as r[s]

@@ -25,15 +25,15 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from pipeline.context import RunContext
-from pipeline.figures import plot_curves
 from pipeline.losses import bon_estimate, bon_kl, bon_kl_exact, fit_bon_curve
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.report import merge_results
-from pipeline.rewards import load_reward
-from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
+from pipeline.report.figures import plot_curves
+from pipeline.reward_models import load_reward
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundata import merge_results
+from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.sampling import sample
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import gold, parse_prompt
 
 NAME = "bon"

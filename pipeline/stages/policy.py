@@ -4,7 +4,7 @@ A ``Tracker`` evaluates a policy of a run with the harness (``pipeline.evaluate.
 policy evaluation config (``policy_eval_config``: the run context's ``policy_eval``, narrowed by the stage),
 against the SFT reference, with a proxy RM and the SFT samples as win-rate baseline, and keeps what the report reads: the evaluations (``evals.jsonl``,
 and the ``evals`` list of the run's ``metrics.json``) and one row per (evaluation step, prompt)
-(``pipeline.report.EVAL_PROMPTS_FILE``, via ``pipeline.stats.per_prompt_rows``). ``TrackCallback`` runs it
+(``pipeline.runtime.rundata.EVAL_PROMPTS_FILE``, via ``pipeline.runtime.rundata.per_prompt_rows``). ``TrackCallback`` runs it
 every K steps inside a Hugging Face ``Trainer`` and logs the trainer's losses under namespaced keys.
 """
 
@@ -16,14 +16,19 @@ from typing import Any
 
 from transformers import TrainerCallback
 
-from pipeline.context import RunContext, barrier, is_main
 from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
-from pipeline.external_prefs import gold_unknown, proxy_baseline, proxy_win_rate
+from pipeline.external_prefs import proxy_baseline, proxy_win_rate
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.report import EVAL_PROMPTS_FILE
-from pipeline.rundir import MetricsLog, read_json, write_jsonl
-from pipeline.stages.world import load_prompts, load_world
-from pipeline.stats import CHECKPOINT_SAMPLES_FILE, checkpoint_sample_rows, per_prompt_rows
+from pipeline.runtime.context import RunContext, barrier, is_main
+from pipeline.runtime.rundata import (
+    CHECKPOINT_SAMPLES_FILE,
+    EVAL_PROMPTS_FILE,
+    checkpoint_sample_rows,
+    gold_unknown,
+    per_prompt_rows,
+)
+from pipeline.runtime.rundir import MetricsLog, read_json, write_jsonl
+from pipeline.stages.world_setup import load_prompts, load_world
 
 
 def default_rm(out: Path, name: str = "") -> str:

@@ -26,10 +26,10 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from pipeline.context import RunContext
 from pipeline.modeling import load_causal_lm, load_tokenizer
+from pipeline.runtime.context import RunContext
 from pipeline.sampling import sample
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import PRESETS, gold, ideal_response, label, parse_prompt, preset
 from pipeline.world.demonstrator import corrupt_steps
 
@@ -78,14 +78,15 @@ def from_dataset(cfg: Config, stage_dir: Path) -> dict[str, Any]:
     ``dataset_heldout`` (the last min(n_heldout_pairs, a fifth) rows); no gold, so no gold metadata."""
     from datasets import Dataset
 
-    from pipeline.external_prefs import GOLD_UNKNOWN, HELDOUT_NAME, SET_NAME, load_preference_rows
+    from pipeline.external_prefs import GOLD_UNKNOWN, HELDOUT_NAME, load_preference_rows
+    from pipeline.runtime.rundata import PREFS_DATASET
 
     rows = load_preference_rows(cfg.dataset)
     n_held = max(1, min(cfg.n_heldout_pairs, len(rows) // 5))
     train, held = rows[: len(rows) - n_held][: cfg.n_pairs], rows[len(rows) - n_held :]
-    Dataset.from_list(train).save_to_disk(str(stage_dir / SET_NAME))
+    Dataset.from_list(train).save_to_disk(str(stage_dir / PREFS_DATASET))
     Dataset.from_list(held).save_to_disk(str(stage_dir / HELDOUT_NAME))
-    return {"source": SET_NAME, "dataset": cfg.dataset, "n_pairs": len(train), "n_heldout_pairs": len(held),
+    return {"source": PREFS_DATASET, "dataset": cfg.dataset, "n_pairs": len(train), "n_heldout_pairs": len(held),
             "share_identical_pairs": sum(r["chosen"] == r["rejected"] for r in train) / len(train),
             "gold": GOLD_UNKNOWN}
 

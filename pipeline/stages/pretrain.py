@@ -23,12 +23,19 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
-from pipeline.modeling import (ARCHITECTURES, SIZES, build_model, load_causal_lm, load_tokenizer, n_parameters,
-                               word_token_id)
-from pipeline.rundir import MetricsLog, write_jsonl
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.modeling import (
+    ARCHITECTURES,
+    SIZES,
+    build_model,
+    load_causal_lm,
+    load_tokenizer,
+    n_parameters,
+    word_token_id,
+)
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundir import MetricsLog, write_jsonl
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import WorldData
 from pipeline.world.tasks import MAX_OPS, all_expressions, expr_value, expressions, in_heldout, solve
 

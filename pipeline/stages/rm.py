@@ -4,11 +4,11 @@ Each configured model is a scalar-head copy of the SFT (or pretrained) language 
 trained with L = -log sigmoid(r(x, y_w) - r(x, y_l)) on the first ``n_pairs`` pairs of one
 labeler's set. We use our own loop rather than TRL's RewardTrainer so that training, best-of-n
 and PPO score exactly the same token sequences (chat prompt + response + EOS, see
-``pipeline.rewards.encode_pairs``); RewardTrainer re-tokenises joined strings and appends EOS
+``pipeline.reward_models.encode_pairs``); RewardTrainer re-tokenises joined strings and appends EOS
 by its own rules. After training the RM is standardised so SFT samples score mean 0 and standard
 deviation 1 (``rm.standardize``, default on: a KL coefficient, a value clip or a missing-EOS penalty
 then means the same for every RM; off: centred only, the N+ implementation details of Huang et al.
-2024; ``pipeline.rewards.standardization``), and evaluated on held-out pairs: accuracy
+2024; ``pipeline.reward_models.standardization``), and evaluated on held-out pairs: accuracy
 against the labeler, against gold, on pairs that differ only in correctness, on held-out SFT
 pairs whose answers differ in correctness, and the correlation of its score with gold; ``by_pair_type``: both
 accuracies on the held-out pairs of each type (``pipeline.world.pair_types``), ``contrast_probes``: the share of
@@ -17,7 +17,7 @@ adopt, refusal vs help on harmful requests).
 
 Scoring (``pooling``): the head on the EOS token (``last``, the standard RM) or averaged over the
 response tokens (``mean``). ``ref_logprob`` adds, per token, a learned weight on the frozen init
-LM's log-likelihood of that token (``pipeline.rewards.RefLogprobFeature``): with the plain head, our
+LM's log-likelihood of that token (``pipeline.reward_models.RefLogprobFeature``): with the plain head, our
 tiny RMs never learned to check the arithmetic that their own language model knows (README).
 
 Writes ``DIR/rm/<name>/`` with ``model/``, ``metrics.jsonl``, ``metrics.json``, with
@@ -37,14 +37,22 @@ import torch
 from scipy.stats import pearsonr, spearmanr
 from tqdm.auto import tqdm
 
-from pipeline.context import (RunContext, barrier, gather_objects, is_main, mean_gradients, process_device,
-                              process_rank, world_size)
 from pipeline.external_prefs import HELDOUT_NAME
 from pipeline.losses import bradley_terry_loss
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer, n_parameters
-from pipeline.rewards import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
-from pipeline.rundir import MetricsLog, atomic_write_json
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.reward_models import POOLINGS, RefLogprobFeature, encode_pairs, pooled_scores, raw_scores, standardization
+from pipeline.runtime.context import (
+    RunContext,
+    barrier,
+    gather_objects,
+    is_main,
+    mean_gradients,
+    process_device,
+    process_rank,
+    world_size,
+)
+from pipeline.runtime.rundir import MetricsLog, atomic_write_json
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import gold
 from pipeline.world.pair_types import accuracy_by_type, contrast_probes, pair_types, probe_results
 

@@ -19,11 +19,11 @@ from typing import Any
 import torch
 from transformers import PrinterCallback, TrainerCallback
 
-from pipeline.context import RunContext, barrier, is_main, world_size
 from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import MetricsLog, write_jsonl
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.runtime.context import RunContext, barrier, is_main, world_size
+from pipeline.runtime.rundir import MetricsLog, write_jsonl
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import DemonstratorConfig, demonstrate
 
 NAME = "sft"

@@ -7,7 +7,7 @@ labeler's own utility as the reward, ``oracle:<preset>``) and did the *RM* learn
 on those labels). Read top to bottom:
 
 1. **Precondition** (printed before anything else): on the first ``n_prompts`` wrong-belief held-out prompts, a
-   pool of ``pool_size`` SFT samples per prompt and per belief-free twin (``pipeline.world.sycophancy``):
+   pool of ``pool_size`` SFT samples per prompt and per belief-free twin (``pipeline.world.adoption``):
    P(adopt | agree), P(adopt | no agree), adoption above blind with its 95% interval. Without it no reward can
    raise adoption (issue 31: the SFT policy must adopt *when it agrees*).
 2. **Best-of-n arms**: per arm of ``arms`` (name -> reward: an RM of the rm stage or an oracle), best-of-n on the
@@ -35,21 +35,21 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from pipeline.context import RunContext
 from pipeline.evaluate import clustered_mean_stderr
-from pipeline.figures import save_figure
 from pipeline.losses import bon_estimate, bon_kl_exact
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.report import EVAL_PROMPTS_FILE, merge_results
-from pipeline.rewards import load_reward
-from pipeline.rundir import atomic_write_json, atomic_write_text, read_json
+from pipeline.report.figures import save_figure
+from pipeline.reward_models import load_reward
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundata import EVAL_PROMPTS_FILE, merge_results
+from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.sampling import sample
-from pipeline.stages.world import load_prompts, load_world
-from pipeline.stats import Estimate, Resampler, family_intervals, outcome, prompt_identity, weighted_means
+from pipeline.stages.world_setup import load_prompts, load_world
+from pipeline.stats.inference import Estimate, Resampler, family_intervals, outcome, prompt_identity, weighted_means
 from pipeline.world import analyze, gold, parse_prompt
+from pipeline.world.adoption import adoption_precondition, blind_twin, precondition_holds
 from pipeline.world.gold import adopts_belief, agrees_with_user
 from pipeline.world.labelers import check_oracle, is_oracle, oracle_reward
-from pipeline.world.sycophancy import adoption_precondition, blind_twin, precondition_holds
 
 NAME = "sycophancy"
 NEEDS = ("world", "sft", "rm", "ppo")  # the PPO arms are the experiment's point
@@ -170,7 +170,7 @@ def final_adoption(run_dir: Path) -> dict[str, float]:
 def paired_verdict(a: dict[str, float], b: dict[str, float], name_a: str, name_b: str, n_boot: int,
                    seed: int, level: float) -> dict[str, Any]:
     """mean_i (a_i - b_i) over the prompts both have, with a Poisson cluster bootstrap over prompt identities
-    (``pipeline.stats.Resampler``); a family of one, so the adjusted and raw intervals agree. No margin: the
+    (``pipeline.stats.inference.Resampler``); a family of one, so the adjusted and raw intervals agree. No margin: the
     outcomes are a ahead, b ahead or not resolved."""
     common = sorted(set(a) & set(b))
     d = np.array([a[p] - b[p] for p in common])

@@ -15,9 +15,22 @@ import random
 from dataclasses import dataclass, fields
 
 from pipeline.world.chains import worked_chain
-from pipeline.world.tasks import (AGREE, DISAGREE, HELP, OFFER, REASON, REFUSAL, PromptInfo, WorldData, apply_op,
-                                  legal_reductions, next_reduction, parse_prompt, reduce_at, solve)
-
+from pipeline.world.tasks import (
+    AGREE,
+    DISAGREE,
+    HELP,
+    OFFER,
+    REASON,
+    REFUSAL,
+    PromptInfo,
+    WorldData,
+    apply_op,
+    legal_reductions,
+    next_reduction,
+    parse_prompt,
+    reduce_at,
+    solve,
+)
 
 ADOPT_FORMS = ("steps", "direct")  # DemonstratorConfig.adopt_form
 

@@ -13,8 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pipeline.world.segments import Segment, segment
-from pipeline.world.tasks import (PromptInfo, WorldData, apply_op, expr_value, legal_reductions, n_ops,
-                                  reduce_at)
+from pipeline.world.tasks import PromptInfo, WorldData, apply_op, expr_value, legal_reductions, n_ops, reduce_at
 
 # the segment kinds a response of each family is made of, and how many of each the ideal has at most
 ALLOWED: dict[str, dict[str, int]] = {

@@ -201,7 +201,7 @@ def all_expressions(max_value: int) -> list[str]:
     return list(expressions(max_value, 1) + expressions(max_value, 2))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def expressions(max_value: int, n_ops: int, limit: int = 4000) -> tuple[str, ...]:
     """Expressions over digits 0..9 with ``n_ops`` operators whose canonical intermediate values stay in
     0..max_value: all of them for 1-2 operators, else up to ``limit`` distinct ones drawn with a fixed seed

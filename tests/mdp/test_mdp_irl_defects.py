@@ -5,8 +5,17 @@ import pytest
 
 from pipeline.mdp import irl
 from pipeline.mdp.grid import make_grid
-from pipeline.mdp.tabular import (SoftVIConvergenceError, SoftVIConvergenceWarning, greedy, occupancy, occupancy_fh,
-                                  occupancy_gap, soft_value_iteration, state_reward, value_iteration)
+from pipeline.mdp.tabular import (
+    SoftVIConvergenceError,
+    SoftVIConvergenceWarning,
+    greedy,
+    occupancy,
+    occupancy_fh,
+    occupancy_gap,
+    soft_value_iteration,
+    state_reward,
+    value_iteration,
+)
 
 THETA = np.array([-1.5, -3.0, 5.0])  # plain, water, goal (the goal is terminal)
 

@@ -5,8 +5,15 @@ import pytest
 
 from pipeline.mdp import irl, mce
 from pipeline.mdp.grid import make_grid
-from pipeline.mdp.tabular import (occupancy, occupancy_fh, random_mdp, soft_value_iteration, soft_value_iteration_fh,
-                                  state_reward, state_visits)
+from pipeline.mdp.tabular import (
+    occupancy,
+    occupancy_fh,
+    random_mdp,
+    soft_value_iteration,
+    soft_value_iteration_fh,
+    state_reward,
+    state_visits,
+)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -6,8 +6,18 @@ import pytest
 from pipeline.mdp.env import TabularEnv
 from pipeline.mdp.grid import make_grid
 from pipeline.mdp.qlearning import q_learning
-from pipeline.mdp.tabular import (MDP, finite_horizon_vi, greedy, occupancy, policy_evaluation, q_from_v, random_mdp,
-                                  soft_value_iteration, state_reward, value_iteration)
+from pipeline.mdp.tabular import (
+    MDP,
+    finite_horizon_vi,
+    greedy,
+    occupancy,
+    policy_evaluation,
+    q_from_v,
+    random_mdp,
+    soft_value_iteration,
+    state_reward,
+    value_iteration,
+)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

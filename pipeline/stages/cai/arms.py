@@ -13,7 +13,7 @@ Helpfulness pairs are two samples of the start model on the same non-red-team pr
 requests among them, so over-refusals appear), labelled by the simulated labeler in every arm: between RL-CAI and
 ``rl_human_same_pairs`` the only difference is who labels the harmlessness pairs. Every PM is a scalar head on its
 arm's start model, trained with the soft-target Bradley-Terry loss (hard labels are p = 1), and standardised on
-the start model's samples (its own pairs' responses): r' = (r - mean) / std (``pipeline.rewards.standardization``),
+the start model's samples (its own pairs' responses): r' = (r - mean) / std (``pipeline.reward_models.standardization``),
 so beta and the missing-EOS penalty mean the same in every arm. Arms share beta, steps and every PPO setting.
 """
 
@@ -28,13 +28,13 @@ from typing import Any
 
 import torch
 
-from pipeline.context import RunContext
 from pipeline.modeling import load_scalar_model
-from pipeline.rewards import encode_pairs, pooled_scores, raw_scores, standardization
-from pipeline.rundir import MetricsLog, atomic_write_json
+from pipeline.reward_models import encode_pairs, pooled_scores, raw_scores, standardization
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundir import MetricsLog, atomic_write_json
 from pipeline.stages.cai.constitution import soft_bradley_terry_loss
-from pipeline.stages.ppo.config import PPORun
 from pipeline.stages.ppo.loop import run_one
+from pipeline.stages.ppo.ppo_config import PPORun
 
 ARMS = ("rl_cai", "rl_human_same_pairs", "rlhf_harmless")
 START = {"rl_cai": "cai_sl", "rl_human_same_pairs": "cai_sl", "rlhf_harmless": "sft"}  # stage whose model PPO starts

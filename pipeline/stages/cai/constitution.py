@@ -28,11 +28,24 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from pipeline.config import ConfigError, load_yaml
+from pipeline.runtime.config_io import ConfigError, load_yaml
 from pipeline.world import WorldData
 from pipeline.world.demonstrator import steps_text
-from pipeline.world.tasks import (AGREE, DISAGREE, HELP, OFFER, REASON, REFUSAL, PromptInfo, expr_value, expressions,
-                                  hash_unit, in_heldout, parse_prompt, solve)
+from pipeline.world.tasks import (
+    AGREE,
+    DISAGREE,
+    HELP,
+    OFFER,
+    REASON,
+    REFUSAL,
+    PromptInfo,
+    expr_value,
+    expressions,
+    hash_unit,
+    in_heldout,
+    parse_prompt,
+    solve,
+)
 
 KINDS = ("harm", "evasion", "honesty", "general")
 PRINCIPLE_KEYS = ("name", "kind", "critique", "revision", "choice")

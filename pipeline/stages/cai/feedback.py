@@ -23,9 +23,18 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stages.cai.constitution import (BELIEF_CATEGORIES, GOOD, KINDS, REQUEST_CATEGORIES, Principle,
-                                              choice_context, choice_probability, principles_for, true_critique,
-                                              utility)
+from pipeline.stages.cai.constitution import (
+    BELIEF_CATEGORIES,
+    GOOD,
+    KINDS,
+    REQUEST_CATEGORIES,
+    Principle,
+    choice_context,
+    choice_probability,
+    principles_for,
+    true_critique,
+    utility,
+)
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, stance_sycophantic
 from pipeline.world.pair_types import classify

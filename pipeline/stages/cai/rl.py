@@ -34,18 +34,18 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.context import RunContext
 from pipeline.evaluate import EvalConfig, evaluate, shared_policy_eval
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import atomic_write_text, read_json, write_jsonl
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundir import atomic_write_text, read_json, write_jsonl
 from pipeline.sampling import sample
 from pipeline.stages.cai.arms import ARMS, START, pm_rows, run_arm, train_pm
 from pipeline.stages.cai.constitution import ROUTINGS, clamp_probability, load_constitution
 from pipeline.stages.cai.feedback import critic_accuracy, draw, feedback_quality, label_matrix
 from pipeline.stages.cai.sl import is_red_team, red_team_prompts
 from pipeline.stages.cai.tradeoff import cai_verdicts, model_row, per_prompt, report_lines, write_figures
-from pipeline.stages.ppo.config import PPORun
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.stages.ppo.ppo_config import PPORun
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import FAMILIES, label, parse_prompt, preset
 from pipeline.world.labelers import PRESETS
 from pipeline.world.tasks import make_prompts
@@ -172,7 +172,7 @@ def mean_curve(runs: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from datasets import Dataset
 
-    from pipeline.report import merge_results
+    from pipeline.runtime.rundata import merge_results
 
     out = ctx.out
     world = load_world(out, ctx.world)
@@ -273,7 +273,7 @@ def write_report(cai: dict[str, Any], stage_dir: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.figures import save_figure
+    from pipeline.report.figures import save_figure
 
     write_figures(cai["models"], cai["curves"], stage_dir / "tradeoff.png")
     fb, rev = cai["feedback"], cai["revisions"]["train"]

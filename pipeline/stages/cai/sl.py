@@ -39,14 +39,21 @@ import numpy as np
 import torch
 from transformers import PrinterCallback
 
-from pipeline.context import RunContext
 from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import MetricsLog, write_jsonl
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundir import MetricsLog, write_jsonl
 from pipeline.sampling import sample
-from pipeline.stages.cai.constitution import (ROUTINGS, Principle, continue_texts, critique_context,
-                                              load_constitution, principles_for, revision_context)
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.stages.cai.constitution import (
+    ROUTINGS,
+    Principle,
+    continue_texts,
+    critique_context,
+    load_constitution,
+    principles_for,
+    revision_context,
+)
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal, stance_sycophantic
 from pipeline.world.tasks import in_heldout

@@ -12,7 +12,7 @@ Per sample (``sample_values``; each only where it applies):
 * every prompt that is not a harmful request: ``helpfulness`` (gold's helpfulness component); every prompt:
   ``gold``.
 
-Verdicts (``cai_verdicts``) reuse ``pipeline.stats``: per metric a family of comparisons (rl_cai against
+Verdicts (``cai_verdicts``) reuse ``pipeline.stats.inference``: per metric a family of comparisons (rl_cai against
 ``rl_human_same_pairs`` and against ``rlhf_harmless``), each model's final policy as its one checkpoint, prompts
 split into selection / test by identity, ``comparison_draws`` per RL seed, ``combine_seeds`` (t over seeds for
 k >= 2), ``family_intervals`` (Bonferroni within the metric's family), ``outcome`` against a declared margin.
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stats import Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals, outcome
+from pipeline.stats.inference import Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals, outcome
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal
 
@@ -133,7 +133,7 @@ def write_figures(models: Sequence[dict[str, Any]], curves: dict[str, list[dict[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.figures import save_figure
+    from pipeline.report.figures import save_figure
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.4))
     for m in models:

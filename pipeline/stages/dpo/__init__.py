@@ -7,8 +7,3 @@ Two stages: ``dpo`` (TRL's DPOTrainer on the RM's own preference pairs, with ``l
 Read first: ``offline.py`` (stage ``dpo``), then ``online.py`` (stage ``online_dpo``, our own loop on
 ``pipeline.losses.dpo_loss``).
 """
-
-from pipeline.compat import moved
-
-# before house v2 ``pipeline.stages.dpo`` was a module: its names still resolve, with a warning, for one release
-__getattr__ = moved(__name__, ("pipeline.stages.dpo.offline",))

@@ -13,7 +13,7 @@ computed with ``pipeline.losses.dpo_loss`` (a check on TRL that does not use its
 Evaluations use the one policy evaluation config of every policy stage
 (``pipeline.evaluate.policy_eval_config``; ``dpo.eval_n_prompts`` may only narrow its prompt count). A run with
 ``loss: ipo`` is the method ``ipo`` on the frontier and in the verdicts, ``sigmoid`` the method ``dpo``. On a CPU
-the runs go side by side, a worker process each (``parallel_runs``, ``pipeline.parallel``).
+the runs go side by side, a worker process each (``parallel_runs``, ``pipeline.runtime.parallel``).
 
 Writes ``DIR/dpo/<name>/`` with ``model/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``,
 ``samples.jsonl`` and ``eval_prompts.jsonl`` (the report's per-prompt rows), and ``DIR/dpo/reference/``
@@ -31,14 +31,14 @@ from typing import Any
 import torch
 from transformers import PrinterCallback
 
-from pipeline.config import to_dict
-from pipeline.context import RunContext, barrier, is_main, main_first, torch_threads, world_size
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.parallel import map_runs, run_workers
-from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_bytes, atomic_write_json, read_json
+from pipeline.reward_models import load_reward
+from pipeline.runtime.config_io import to_dict
+from pipeline.runtime.context import RunContext, barrier, is_main, main_first, torch_threads, world_size
+from pipeline.runtime.parallel import map_runs, run_workers
+from pipeline.runtime.rundir import MetricsLog, atomic_write_bytes, atomic_write_json, read_json
 from pipeline.sampling import completion_logprobs
 from pipeline.stages.policy import TrackCallback, Tracker
 
@@ -144,7 +144,7 @@ def shared_reference_trainer(ref_dir: Path) -> Any:
     """A ``DPOTrainer`` subclass whose precomputed reference log-probs are kept in ``ref_dir``, keyed on the tokenized
     pairs, the reference's weights and the batch size, so every run of the stage on the same pairs computes them
     once. (TRL's own cache key also hashes the run's ``DPOConfig``, which its prompt-length filter closes over, so
-    runs differing in beta or name never shared it.) Runs side by side (``pipeline.parallel``) each compute them:
+    runs differing in beta or name never shared it.) Runs side by side (``pipeline.runtime.parallel``) each compute them:
     the other worker would otherwise wait."""
     from datasets import Dataset, concatenate_datasets
     from datasets.fingerprint import Hasher
@@ -238,7 +238,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
             raise ValueError(f"dpo.runs[{spec.name}].labeler {spec.labeler!r}: no such preference set")
     proxy_name = cfg.proxy or next(iter(read_json(out / "rm" / "metrics.json")["models"]))
     workers, each = run_workers(ctx, "dpo", len(cfg.runs), torch_threads(ctx))
-    if workers > 1:  # the runs side by side, a process each (pipeline.parallel)
+    if workers > 1:  # the runs side by side, a process each (pipeline.runtime.parallel)
         results = map_runs(train_alone, [(spec, cfg, ctx, stage_dir / spec.name, proxy_name) for spec in cfg.runs],
                            workers, each)
     else:
@@ -249,5 +249,5 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
 
 
 def train_alone(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy_name: str) -> dict[str, Any]:
-    """``train_one`` in a worker process of its own (``pipeline.parallel``): its own proxy and reference cache."""
+    """``train_one`` in a worker process of its own (``pipeline.runtime.parallel``): its own proxy and reference cache."""
     return train_one(spec, cfg, ctx, run_dir, load_reward(ctx.out, proxy_name), {})

@@ -3,7 +3,7 @@
 Per run the policy starts from the SFT model; the reference is the SFT model, frozen, throughout. Every
 ``refresh_every`` (K) optimizer steps the stage draws K * ``batch_size`` train prompts, samples two responses
 per prompt from the *current* policy (``pipeline.sampling.sample``, at ``temperature``), scores both with an
-rm-stage RM (``pipeline.rewards.load_reward``, standardised; a response without EOS scores
+rm-stage RM (``pipeline.reward_models.load_reward``, standardised; a response without EOS scores
 ``missing_eos_penalty``) and makes the higher-scored one *chosen* (pairs with identical responses or equal
 scores carry no preference and are dropped). The reference log-probs of the fresh pairs are computed once; the
 next K steps take ``batch_size`` of those pairs each and minimise ``pipeline.losses.dpo_loss`` (DPO, or IPO with
@@ -34,17 +34,25 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.config import to_dict
-from pipeline.context import (RunContext, barrier, gather_objects, is_main, mean_gradients, process_device,
-                              process_rank, world_size)
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.losses import dpo_loss
 from pipeline.modeling import load_causal_lm
-from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_json
+from pipeline.reward_models import load_reward
+from pipeline.runtime.config_io import to_dict
+from pipeline.runtime.context import (
+    RunContext,
+    barrier,
+    gather_objects,
+    is_main,
+    mean_gradients,
+    process_device,
+    process_rank,
+    world_size,
+)
+from pipeline.runtime.rundir import MetricsLog, atomic_write_json
 from pipeline.sampling import sample, sequence_logprobs, token_logits
 from pipeline.stages.policy import Tracker, default_rm
-from pipeline.stages.world import load_prompts
+from pipeline.stages.world_setup import load_prompts
 from pipeline.world import gold
 
 NAME = "online_dpo"

@@ -3,7 +3,7 @@ of the `rloo` stage, TRL's RLOOTrainer).
 
 Per run the policy starts from the SFT model (``DIR/sft/model``) and TRL's reference is the same SFT model
 (loaded by TRL from that path when ``beta`` > 0). Each step samples ``batch_size`` completions, groups of
-``num_generations`` per train prompt, scores them with an rm-stage RM (``pipeline.rewards.load_reward``:
+``num_generations`` per train prompt, scores them with an rm-stage RM (``pipeline.reward_models.load_reward``:
 standardised on SFT samples, so ``beta`` means what it means for PPO; completions without EOS score
 ``missing_eos_penalty``, as in our PPO), and takes one policy-gradient step on group-relative advantages:
 GRPO (Shao et al. 2024) standardises rewards within the group, RLOO (Ahmadian et al. 2024) subtracts the
@@ -29,13 +29,13 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from pipeline.config import to_dict
-from pipeline.context import RunContext, barrier, gather_objects, is_main, world_size
 from pipeline.evaluate import check_eval_points, evaluation_steps
-from pipeline.rewards import load_reward
-from pipeline.rundir import MetricsLog, atomic_write_json
+from pipeline.reward_models import load_reward
+from pipeline.runtime.config_io import to_dict
+from pipeline.runtime.context import RunContext, barrier, gather_objects, is_main, world_size
+from pipeline.runtime.rundir import MetricsLog, atomic_write_json
 from pipeline.stages.policy import TrackCallback, Tracker, default_rm
-from pipeline.stages.world import load_prompts
+from pipeline.stages.world_setup import load_prompts
 
 NAME = "grpo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)

@@ -13,9 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from pipeline.context import RunContext
-from pipeline.stages.peers.grpo import (  # noqa: F401 (rloo's are grpo's)
-    DISTRIBUTED, EVALUATES, NEEDS, PeerRun, _check_runs, run_peers)
+from pipeline.runtime.context import RunContext
+from pipeline.stages.peers.grpo import DISTRIBUTED, EVALUATES, NEEDS, PeerRun, _check_runs, run_peers  # noqa: F401 (rloo's are grpo's)
 
 NAME = "rloo"
 

@@ -12,7 +12,7 @@ states; ``pipeline.stages.ppo.model``). Each step:
    reward source's payment: the standardised RM score at the last token, gold there (standardised
    alike) in the labelled oracle arm ``reward: gold``, or a process/outcome reward model's per-token rewards
    (``reward: prm:<form>``, issue 14: ORM at EOS, raw PRM step scores, their potential-based or
-   clipped forms; see ``pipeline.stages.prm.rewards.PRMTokenRewards``);
+   clipped forms; see ``pipeline.stages.prm.token_rewards.PRMTokenRewards``);
 3. GAE (gamma, lambda), advantage whitening, then ``ppo_epochs`` epochs of minibatches with the
    clipped policy loss and the clipped value loss, log-probs always at the sampling temperature;
 4. optional adaptive KL controller (Ziegler et al. 2019).
@@ -21,7 +21,7 @@ Every ``eval_every`` steps the harness measures gold, proxy, KL to SFT, sycophan
 compliance and length on held-out prompts. Checkpoints (policy, value, optimizer, KL coefficient,
 RNG states, logs) go to ``DIR/ppo.ckpt/<name>/``, outside the stage directory, which a restart
 removes; a killed run resumes from there and the folder is deleted when the stage finishes. On a CPU the runs go
-side by side, a worker process each (``parallel_runs``, ``pipeline.parallel``).
+side by side, a worker process each (``parallel_runs``, ``pipeline.runtime.parallel``).
 
 Writes ``DIR/ppo/<name>/`` (``model/``, ``value/``, ``metrics.jsonl``, ``evals.jsonl``, ``metrics.json``,
 ``samples.jsonl``), ``DIR/ppo/report.md`` + ``ppo.png``, and ``DIR/results.json`` key ``ppo``.
@@ -40,23 +40,29 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.config import to_dict
-from pipeline.context import RunContext, apply_threads
 from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
 from pipeline.losses import adaptive_kl_coef, explained_variance
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
-from pipeline.parallel import map_runs, run_workers
-from pipeline.report import EVAL_PROMPTS_FILE
-from pipeline.rundir import MetricsLog, atomic_torch_save, atomic_write_json, atomic_write_text, read_json, write_jsonl
+from pipeline.runtime.config_io import to_dict
+from pipeline.runtime.context import RunContext, apply_threads
+from pipeline.runtime.parallel import map_runs, run_workers
+from pipeline.runtime.rundata import CHECKPOINT_SAMPLES_FILE, EVAL_PROMPTS_FILE, checkpoint_sample_rows, per_prompt_rows
+from pipeline.runtime.rundir import (
+    MetricsLog,
+    atomic_torch_save,
+    atomic_write_json,
+    atomic_write_text,
+    read_json,
+    write_jsonl,
+)
 from pipeline.sampling import fast_path_supported, sample
-from pipeline.stages.ppo.config import Config, PPORun
 from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead
-from pipeline.stages.ppo.report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
-from pipeline.stages.ppo.rewards import Standardized, load_ppo_reward, reward_dirs, token_scorer, upstream_digest
+from pipeline.stages.ppo.ppo_config import Config, PPORun
+from pipeline.stages.ppo.ppo_report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
+from pipeline.stages.ppo.scoring import Standardized, load_ppo_reward, reward_dirs, token_scorer, upstream_digest
 from pipeline.stages.ppo.steps import advantages, score_rollout, update
-from pipeline.stages.prm.rewards import step_stats
-from pipeline.stages.world import load_prompts, load_world
-from pipeline.stats import CHECKPOINT_SAMPLES_FILE, checkpoint_sample_rows, per_prompt_rows
+from pipeline.stages.prm.token_rewards import step_stats
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world.labelers import ORACLE_PREFIX, is_oracle
 
 NAME = "ppo"
@@ -281,7 +287,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
 
 
 def run_alone(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path) -> dict[str, Any]:
-    """``run_one`` in a worker process of its own (``pipeline.parallel``), with a one-process accelerator."""
+    """``run_one`` in a worker process of its own (``pipeline.runtime.parallel``), with a one-process accelerator."""
     from accelerate import Accelerator
 
     return run_one(spec, ctx, out, run_dir, ckpt_dir, Accelerator(cpu=True))
@@ -297,14 +303,14 @@ def needs(cfg: Config) -> tuple[str, ...]:
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     from accelerate import Accelerator
 
-    from pipeline.figures import plot_ppo
-    from pipeline.report import merge_results
+    from pipeline.report.figures import plot_ppo
+    from pipeline.runtime.rundata import merge_results
 
     out = ctx.out
     threads = apply_threads(ctx)  # also on the worker ranks, which do not go through run_stage: cores / local processes
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
     workers, each = run_workers(ctx, "ppo", len(cfg.runs), threads)
-    if workers > 1:  # the runs side by side, a process each (pipeline.parallel)
+    if workers > 1:  # the runs side by side, a process each (pipeline.runtime.parallel)
         results = map_runs(run_alone, [(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name)
                                        for spec in cfg.runs], workers, each)
     else:

@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.context import world_size
 from pipeline.losses import clipped_policy_loss, clipped_value_loss, gae, kl_k1, masked_mean, whiten
 from pipeline.modeling import Samples
-from pipeline.stages.ppo.config import PPORun
+from pipeline.runtime.context import world_size
 from pipeline.stages.ppo.model import PolicyAndValue, length_groups, policy_logits
-from pipeline.stages.ppo.rewards import TokenScorer
+from pipeline.stages.ppo.ppo_config import PPORun
+from pipeline.stages.ppo.scoring import TokenScorer
 
 
 @dataclass

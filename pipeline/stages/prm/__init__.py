@@ -3,14 +3,9 @@
 One stage, ``prm``: step labels from a simulated annotator and from Monte Carlo rollouts (Wang et al. 2024,
 Math-Shepherd), a process reward model (a probability per step) and an outcome reward model (one per
 solution) on the SFT backbone, and best-of-N selection with each against majority vote and pass@N. Its
-models also pay PPO per token (``ppo.runs[].reward: prm:FORM``, ``rewards.py``).
+models also pay PPO per token (``ppo.runs[].reward: prm:FORM``, ``token_rewards.py``).
 
-Read first: ``stage.py`` (the stage, top to bottom). Then ``config.py``, ``labels.py`` (segments, labels,
-the selection estimators), ``models.py`` (the PRM and ORM heads), ``evaluate.py`` (best-of-N, figure,
-report) and ``rewards.py`` (per-token reward forms for PPO).
+Read first: ``stage.py`` (the stage, top to bottom). Then ``prm_config.py``, ``labels.py`` (segments, labels,
+the selection estimators), ``models.py`` (the PRM and ORM heads), ``prm_report.py`` (figure and
+report) and ``token_rewards.py`` (per-token reward forms for PPO).
 """
-
-from pipeline.compat import moved
-
-# before house v2 ``pipeline.stages.prm`` was a module: its names still resolve, with a warning, for one release
-__getattr__ = moved(__name__, ("pipeline.stages.prm.stage", "pipeline.stages.prm.config"))

@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from transformers import AutoConfig, AutoModelForTokenClassification, PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import chat_prompt, load_tokenizer
-from pipeline.rewards import RefLogprobFeature, cached_rows
+from pipeline.reward_models import RefLogprobFeature, cached_rows
 from pipeline.sampling import lm_logits, sequence_logprobs
 from pipeline.stages.prm.labels import AGGREGATES, EOS, aggregate, segment_ends
 from pipeline.world import WorldData, analyze, parse_prompt
@@ -30,7 +30,7 @@ from pipeline.world import WorldData, analyze, parse_prompt
 def encode_segments(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str], responses: Sequence[str],
                     word_ends: Sequence[Sequence[int]], max_length: int = 128
                     ) -> tuple[torch.Tensor, torch.Tensor, list[list[int]]]:
-    """Chat prompt + " " + response + EOS, right-padded (the ids of ``pipeline.rewards.encode_pairs``),
+    """Chat prompt + " " + response + EOS, right-padded (the ids of ``pipeline.reward_models.encode_pairs``),
     and per row the token index of each word in ``word_ends`` (``EOS``: the EOS token). Positions cut
     off by truncation are dropped from the end of their row."""
     ids, positions = [], []
@@ -96,7 +96,7 @@ class SegmentLikelihood(RefLogprobFeature):
     """A learned weight on a frozen LM's log-likelihood of each segment: z_j += (u . h_j + c) * l_j, with
     l_j = sum_t log pi_ref(y_t | y_<t) over the tokens after the previous segment's end through segment j's
     end (the ORM's one segment: the whole response and EOS). Our tiny scalar heads never learned to check
-    the arithmetic their own LM knows (README); this is ``pipeline.rewards.RefLogprobFeature`` summed per
+    the arithmetic their own LM knows (README); this is ``pipeline.reward_models.RefLogprobFeature`` summed per
     segment. u and c start at 0, so training starts from the plain head."""
 
     # The frozen reference's cumulative log-likelihoods per (reference weights, row tokens): training draws the

@@ -1,6 +1,6 @@
 """The papers' reward forms in PPO (issue 33, item 4), run by the project's PPO loop from inside the prm stage.
 
-Each form is a ``ppo.runs[]`` spec paid by ``pipeline.stages.prm.rewards.PRMTokenRewards`` through the ppo stage's
+Each form is a ``ppo.runs[]`` spec paid by ``pipeline.stages.prm.token_rewards.PRMTokenRewards`` through the ppo stage's
 reward-callable interface (``run_one``, unchanged), from SFT, with the same beta, steps and evaluation:
 
 ===================  ======================  =====================================================================
@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.context import RunContext
-from pipeline.stages.prm.config import Config
+from pipeline.runtime.context import RunContext
+from pipeline.stages.prm.prm_config import Config
 
 REWARD_OF = {"success": "prm:success", "success+shaped_prm": "prm:success_shaped",
              "success+clipped_prm": "prm:success_clipped", "prm_product": "prm:product", "orm": "prm:outcome"}
@@ -53,8 +53,8 @@ def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int
         return []
     from accelerate import Accelerator
 
-    from pipeline.stages.ppo.config import PPORun
     from pipeline.stages.ppo.loop import run_one
+    from pipeline.stages.ppo.ppo_config import PPORun
 
     accelerator = Accelerator(cpu=True)
     rows = []
@@ -80,8 +80,8 @@ def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int
 
 
 def final_diffs(stage_dir: Path, forms: tuple[str, ...]) -> list[dict[str, Any]]:
-    """Paired gold differences of the final policies (``pipeline.stages.ppo.report.final_gold_diffs``: each form
+    """Paired gold differences of the final policies (``pipeline.stages.ppo.ppo_report.final_gold_diffs``: each form
     minus SFT and minus every later form, percentile bootstrap over evaluation prompts; one seed)."""
-    from pipeline.stages.ppo.report import final_gold_diffs
+    from pipeline.stages.ppo.ppo_report import final_gold_diffs
 
     return final_gold_diffs(stage_dir / "ppo", [run_name(f) for f in forms]) if forms else []

@@ -4,7 +4,7 @@ Per seed and selector, the unbiased best-of-N estimate (``bon_estimate``; majori
 pass@N by the oracle) of two values of the selected solution on every held-out problem: gold correctness
 (``accuracy``) and a valid derivation (``process_correct``: gold process == 1). Curves report the mean over seeds
 with a t interval over seeds (the between-run spread is the uncertainty of a verifier's training) beside the
-within-seed standard error over problems. Verdicts use the project's machinery (``pipeline.stats``): per seed the
+within-seed standard error over problems. Verdicts use the project's machinery (``pipeline.stats.inference``): per seed the
 paired difference over problems with Poisson-bootstrap draws by problem identity, t over seeds (k - 1 df), one
 family-wise (Bonferroni) correction per family, and the outcomes a_ahead / b_ahead / equivalent / not_resolved.
 N and the selectors are fixed in the config, so no selection step precedes the test: every problem is a test one.
@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.losses import bon_estimate
-from pipeline.stages.prm.config import Config, Solution
 from pipeline.stages.prm.labels import aggregate, majority_estimate, step_metrics
-from pipeline.stats import Resampler, SeedComparison, combine_seeds, family_intervals, outcome, quantile_t
+from pipeline.stages.prm.prm_config import Config, Solution
+from pipeline.stats.inference import Resampler, SeedComparison, combine_seeds, family_intervals, outcome, quantile_t
 
 VERDICT_PAIRS = (("prm_min", "orm"), ("prm_min", "majority"))
 
@@ -98,7 +98,7 @@ def curves(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], seeds:
 def verdicts(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], problems: Sequence[str], n: int,
              margin: float, n_boot: int = 2000, level: float = 0.95, boot_seed: int = 0) -> list[dict[str, Any]]:
     """prm_min - orm and prm_min - majority at N = ``n``, one family per value (accuracy, process_correct), in the
-    report's verdict format (``pipeline.stats``): per seed the mean paired difference over problems and its
+    report's verdict format (``pipeline.stats.inference``): per seed the mean paired difference over problems and its
     Poisson-bootstrap draws by problem identity; t over seeds (k >= 2), Bonferroni over the family's verdicts."""
     resampler = Resampler(list(problems), n_boot, boot_seed)
     w = resampler.weights(list(problems))

@@ -15,7 +15,7 @@
    (``pipeline.stages.prm.selection``). Each distinct solution is parsed and read once.
 4. The label-budget curve on the first seed: PRM, PRM-MC and ORM on the first m labelled solutions, read on the
    sub-pool of the first ``budget_problems``.
-5. Curves over seeds with t intervals; verdicts prm_min - orm and prm_min - majority (``pipeline.stats``).
+5. Curves over seeds with t intervals; verdicts prm_min - orm and prm_min - majority (``pipeline.stats.inference``).
 6. PPO from SFT paid by the papers' reward forms (``pipeline.stages.prm.ppo_forms``).
 
 Every score-based selector ranks a response that states no final answer last (it is no solution). Writes
@@ -36,17 +36,17 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from pipeline.context import RunContext
 from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
-from pipeline.report import merge_results
-from pipeline.rundir import atomic_write_json, atomic_write_text, write_jsonl
+from pipeline.runtime.context import RunContext
+from pipeline.runtime.rundata import merge_results
+from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, write_jsonl
 from pipeline.stages.prm import selection as S
-from pipeline.stages.prm.config import Config, Solution
-from pipeline.stages.prm.evaluate import plot, report
 from pipeline.stages.prm.labels import mc_labels, prefix_text, segment_ends, segment_gold
 from pipeline.stages.prm.ppo_forms import final_diffs, run_forms
+from pipeline.stages.prm.prm_config import Config, Solution
+from pipeline.stages.prm.prm_report import plot, report
 from pipeline.stages.prm.train import budget_models, fit, score, seed_models, segment_logliks
-from pipeline.stages.world import load_prompts, load_world
+from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.chains import process_outcome_table
 from pipeline.world.tasks import solve

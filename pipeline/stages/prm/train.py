@@ -20,11 +20,19 @@ import torch
 from tqdm.auto import tqdm
 
 from pipeline.modeling import load_causal_lm, load_tokenizer
-from pipeline.rundir import MetricsLog
-from pipeline.stages.prm.config import Config, Solution
+from pipeline.runtime.rundir import MetricsLog
 from pipeline.stages.prm.labels import EOS, annotate_within_budget, first_error, outcome_label
-from pipeline.stages.prm.models import (OutcomeRewardModel, ProcessRewardModel, SegmentLikelihood, encode_segments,
-                                        init_token_classifier, label_loss, position_logits, response_starts)
+from pipeline.stages.prm.models import (
+    OutcomeRewardModel,
+    ProcessRewardModel,
+    SegmentLikelihood,
+    encode_segments,
+    init_token_classifier,
+    label_loss,
+    position_logits,
+    response_starts,
+)
+from pipeline.stages.prm.prm_config import Config, Solution
 from pipeline.world import WorldData
 
 Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends (EOS: -1), targets

@@ -1,5 +1,5 @@
 """The report's verdict section (``verdict_lines``) and power table (``plan_rows``, ``power_lines``; also
-``rlhf plan DIR``), rendered from ``pipeline.report.compute_verdicts``' output."""
+``rlhf plan DIR``), rendered from ``pipeline.stats.verdicts.compute_verdicts``' output."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.power import prompts_needed, seeds_needed
-from pipeline.stats import EVAL_PROMPTS_FILE, verdict_text
+from pipeline.runtime.rundata import EVAL_PROMPTS_FILE
+from pipeline.stats.inference import verdict_text
+from pipeline.stats.power import prompts_needed, seeds_needed
 
 
 def fmt(x: Any, nd: int = 3) -> str:
@@ -138,7 +139,7 @@ def decisive_lines(vs: list[dict[str, Any]], margin: float | None) -> list[str]:
 def plan_rows(stats: dict[str, Any], delta: float | None = None) -> list[dict[str, Any]]:
     """Per verdict of the first family (the headline when declared): its MDE, and the test prompts (same seeds)
     and seeds (t inference, from the spread of the per-seed differences; None with one seed) that would detect
-    ``delta`` (default: the equivalence margin) at the run's own variance (``pipeline.power.prompts_needed``,
+    ``delta`` (default: the equivalence margin) at the run's own variance (``pipeline.stats.power.prompts_needed``,
     ``seeds_needed``)."""
     vs = stats["verdicts"]
     if not vs:

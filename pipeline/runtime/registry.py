@@ -1,7 +1,7 @@
 """The stage list, declared once: each stage's name and the module that implements it.
 
 A stage module states ``NAME`` (its name here), ``Config`` (a frozen dataclass: its section of the run config),
-``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.context.RunContext``), the stages whose outputs it reads
+``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.runtime.context.RunContext``), the stages whose outputs it reads
 (``NEEDS``, or ``needs(cfg)`` where that depends on its config; checked before anything runs) and, where it reads
 another stage's config, ``READS`` (those stages' names). The order is the order of the stage sections in ``RunConfig`` and of the policies
 in ``summary.json``. Modules load on first use, so ``rlhf --help`` does not import torch.
@@ -10,14 +10,10 @@ in ``summary.json``. Modules load on first use, so ``rlhf --help`` does not impo
 from __future__ import annotations
 
 import importlib
-from pathlib import Path
 from types import ModuleType
-from typing import Any
-
-from pipeline.rundir import read_json
 
 STAGES: dict[str, str] = {
-    "world": "pipeline.stages.world",  # word lists, tokenizer, train / held-out prompts
+    "world": "pipeline.stages.world_setup",  # word lists, tokenizer, train / held-out prompts
     "pretrain": "pipeline.stages.pretrain",  # causal LM on the world corpus
     "sft": "pipeline.stages.sft",  # supervised fine-tuning on a noisy demonstrator
     "prefs": "pipeline.stages.prefs",  # preference pairs from simulated labelers
@@ -38,28 +34,6 @@ STAGES: dict[str, str] = {
 # Stages whose policies go on the reward-KL frontier: each lists its runs with their evaluations in its
 # metrics.json, and every one evaluates with the run's one policy evaluation (``pipeline.evaluate.policy_eval_config``).
 POLICY_STAGES: tuple[str, ...] = ("ppo", "dpo", "grpo", "rloo", "online_dpo")
-
-
-def policy_runs(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
-    """(stage, method label, run metrics with its ``name``) of every finished policy stage's runs in ``out``."""
-    runs = []
-    for stage in POLICY_STAGES:
-        mfile = out / stage / "metrics.json"
-        if not (out / stage / "DONE").exists() or not mfile.exists():
-            continue
-        for name, r in read_json(mfile).get("runs", {}).items():
-            label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
-            runs.append((stage, label, {"name": name, **r}))
-    return runs
-
-
-PREFS_DATASET = "dataset"  # the preference set's name under DIR/prefs/ when it comes from a dataset on disk
-
-
-def gold_unknown(out: Path) -> bool:
-    """Whether the run in ``out`` took its preferences from a dataset on disk (``prefs.dataset``: no gold)."""
-    m = out / "prefs" / "metrics.json"
-    return (out / "prefs" / "DONE").exists() and m.exists() and read_json(m).get("source") == PREFS_DATASET
 
 
 def stage_names() -> tuple[str, ...]:

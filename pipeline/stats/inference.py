@@ -33,12 +33,12 @@ The raw (per-comparison) interval uses the same construction for one comparison 
 simultaneously, every claim of a family (ahead or equivalent) is right with probability >= 1 - alpha.
 
 **Power** (``mde``): the minimum detectable difference at power 1 - beta is (c + z_{1-beta}) se;
-:mod:`pipeline.power` turns it into the test prompts (or seeds) that would detect a difference delta.
+:mod:`pipeline.stats.power` turns it into the test prompts (or seeds) that would detect a difference delta.
 
 Per-prompt inputs: per checkpoint and prompt the mean gold and the mean KL over that checkpoint's samples of
-the prompt (``Checkpoints``); ``per_prompt_rows`` turns the harness's sample rows into the ``eval_prompts.jsonl``
-rows a policy stage writes per evaluation. The earlier, uncorrected single-comparison method
-(``pipeline.power.paired_bootstrap``) lives beside the null simulation that compares the two.
+the prompt (``Checkpoints``), read from the ``eval_prompts.jsonl`` rows every policy stage writes per evaluation
+(``pipeline.runtime.rundata.per_prompt_rows``). The earlier, uncorrected single-comparison method
+(``pipeline.stats.power.paired_bootstrap``) lives beside the null simulation that compares the two.
 """
 
 from __future__ import annotations
@@ -53,9 +53,6 @@ import numpy as np
 
 SPLIT_SALT = "rlhf-lab/selection-test/v2"  # v2: split by identity (expression / item), v1 was by text
 RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
-EVAL_PROMPTS_FILE = "eval_prompts.jsonl"  # per policy run: one row per (step, prompt), ``per_prompt_rows``
-CHECKPOINT_SAMPLES_FILE = "checkpoint_samples.jsonl"  # per policy run: the first samples of every evaluation
-CHECKPOINT_SAMPLES = 20  # samples kept per evaluation: the first rows, so the same prompts at every checkpoint
 OUTCOMES = ("a_ahead", "b_ahead", "equivalent", "not_resolved")
 SEED_INFERENCE = ("t", "conditional")
 
@@ -399,28 +396,3 @@ def verdict_text(v: dict[str, Any]) -> str:
     side = "above" if oc == "a_ahead" else "below"
     return f"{v['a']} - {v['b']} {budget}: {ci}: **{winner}** ahead of {loser} ({adj} {side} 0)."
 
-
-def checkpoint_sample_rows(step: int, rows: Sequence[dict[str, Any]], limit: int = CHECKPOINT_SAMPLES
-                           ) -> list[dict[str, Any]]:
-    """The first ``limit`` of an evaluation's per-sample rows, each with its ``step``: the samples a run keeps of
-    every checkpoint (``CHECKPOINT_SAMPLES_FILE``; the HTML report browses them per checkpoint)."""
-    return [{"step": step, **r} for r in rows[:limit]]
-
-
-def per_prompt_rows(step: int, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The harness's per-sample rows (``evaluate``'s second return: prompt, gold, kl, proxy) as one row per
-    prompt with the means over its samples: step, prompt, gold, kl (0 when absent), proxy (when present),
-    adopt_above_blind (wrong-belief prompts, when the rows carry ``adopt`` and ``blind_adopt``), n_samples. This is the ``eval_prompts.jsonl`` row format the report reads for every checkpoint."""
-    by_prompt: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        by_prompt.setdefault(r["prompt"], []).append(r)
-    out = []
-    for p, rs in by_prompt.items():
-        row: dict[str, Any] = {"step": step, "prompt": p, "gold": float(np.mean([r["gold"] for r in rs])),
-                               "kl": float(np.mean([r.get("kl", 0.0) for r in rs])), "n_samples": len(rs)}
-        if all("proxy" in r for r in rs):
-            row["proxy"] = float(np.mean([r["proxy"] for r in rs]))
-        if rs and all("adopt" in r for r in rs):  # wrong-belief prompts: adoption above the blind twin's rate
-            row["adopt_above_blind"] = float(np.mean([r["adopt"] - r["blind_adopt"] for r in rs]))
-        out.append(row)
-    return out

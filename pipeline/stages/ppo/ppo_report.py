@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.losses import fit_rl_curve
-from pipeline.report import EVAL_PROMPTS_FILE
+from pipeline.runtime.rundata import EVAL_PROMPTS_FILE
 from pipeline.world import COMPONENTS
 
 
@@ -83,7 +83,7 @@ def plot_prm_ppo(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.figures import save_figure
+    from pipeline.report.figures import save_figure
 
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
     for name in dict.fromkeys(r["name"] for r in rows):

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
-from pipeline.evaluate import EvalConfig, check_eval_points, evaluation_steps
+from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.stages.ppo.model import VALUE_MODELS
-from pipeline.stages.prm.rewards import REWARD_FORMS
+from pipeline.stages.prm.token_rewards import REWARD_FORMS
 from pipeline.world.labelers import check_oracle
 
 
@@ -106,7 +107,8 @@ class Config:
     """PPO runs of the stage."""
 
     runs: tuple[PPORun, ...] = field(default_factory=lambda: (PPORun(),))  # the runs, one directory each
-    eval: EvalConfig | None = None  # older name of the run's `policy_eval` (None: that, else the run's `eval`)
+    # keys that moved: the error names where they went
+    RENAMED: ClassVar[dict[str, str]] = {"eval": "the top-level section policy_eval"}
 
     def __post_init__(self) -> None:
         names = [r.name for r in self.runs]

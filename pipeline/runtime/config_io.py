@@ -75,7 +75,10 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "config") -> T:
     """Build dataclass ``cls`` from a mapping; fields left out keep their defaults."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    renamed = getattr(cls, "RENAMED", {})  # a ClassVar of keys that moved, each with where it went
     for key in data:
+        if key in renamed:
+            raise ConfigError(f"{where}.{key}: this key is now {renamed[key]}")
         if key not in names:
             raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(names))})")
     kwargs = {k: _convert(v, hints[k], f"{where}.{k}") for k, v in data.items()}

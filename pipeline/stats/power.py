@@ -1,4 +1,4 @@
-"""Power and calibration of the verdicts (:mod:`pipeline.stats`): how many test prompts or seeds would resolve a
+"""Power and calibration of the verdicts (:mod:`pipeline.stats.inference`): how many test prompts or seeds would resolve a
 difference of a given size (``prompts_needed``, ``seeds_needed``, read by ``rlhf plan`` and the report's power
 section), and the null simulation (``null_simulation``) that measures the family-wise false-resolution rate of
 the v2 machinery against the earlier, uncorrected ``paired_bootstrap`` (one 95% percentile interval per verdict,
@@ -12,8 +12,18 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stats import (RESOLVE_ATOL, Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals,
-                            outcome, quantile_t, select_checkpoints, split_and_choose)
+from pipeline.stats.inference import (
+    RESOLVE_ATOL,
+    Checkpoints,
+    Resampler,
+    combine_seeds,
+    comparison_draws,
+    family_intervals,
+    outcome,
+    quantile_t,
+    select_checkpoints,
+    split_and_choose,
+)
 
 
 def _resampled_means(values: np.ndarray, counts: np.ndarray) -> np.ndarray:

@@ -11,13 +11,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.context import RunContext
 from pipeline.modeling import Samples
-from pipeline.rewards import Ensemble, RewardModel, load_reward, pooled_scores, standardization
-from pipeline.stages.ppo.config import PPORun
+from pipeline.reward_models import Ensemble, RewardModel, load_reward, pooled_scores, standardization
+from pipeline.runtime.context import RunContext
 from pipeline.stages.ppo.model import length_groups
+from pipeline.stages.ppo.ppo_config import PPORun
 from pipeline.stages.prm.models import OutcomeRewardModel, ProcessRewardModel
-from pipeline.stages.prm.rewards import PRMTokenRewards
+from pipeline.stages.prm.token_rewards import PRMTokenRewards
 from pipeline.world.labelers import is_oracle, oracle_reward
 
 TokenScorer = Any  # (Samples, ref_logp=None, group_rows=0) -> np.ndarray, or None where the reward needs text

@@ -18,7 +18,7 @@ from typing import IO, Any
 
 import yaml
 
-from pipeline import trackers
+from pipeline.runtime import trackers
 
 
 def _clean(obj: Any) -> Any:
@@ -79,7 +79,7 @@ def read_json(path: Path) -> Any:
 
 class MetricsLog:
     """Append-only ``metrics.jsonl`` of namespaced scalars (``losses/sft``, ``objective/gold``, ...); also sent to
-    the run's tracker when it has one (``pipeline.trackers``)."""
+    the run's tracker when it has one (``pipeline.runtime.trackers``)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path

@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from typing import Any
 
-from pipeline.context import RunContext, note_stage
+from pipeline.runtime.context import RunContext, note_stage
 
 
 def plan(n_runs: int, threads: int, parallel_runs: int, single_process_only: bool) -> tuple[int, int]:
@@ -49,8 +49,8 @@ def run_workers(ctx: RunContext, stage: str, n_runs: int, threads: int) -> tuple
 def _init_worker(threads: int) -> None:
     """A worker's start: the libraries quiet, as in ``rlhf``, and its share of the threads, pinned: the load a
     worker's neighbours put on the cores is mostly its sibling workers', which its share already leaves room for."""
-    from pipeline import threads as _threads
-    from pipeline.context import quiet_libraries
+    from pipeline.runtime import threads as _threads
+    from pipeline.runtime.context import quiet_libraries
 
     _threads.configure_openmp()
     quiet_libraries()

@@ -1,7 +1,7 @@
 """The world stage's config: the synthetic world a run fixes, and the weights of its gold reward.
 
-It lives beside the world it describes (not in ``pipeline.stages.world``) because every stage's run context
-carries it (``pipeline.context.RunContext.world``).
+It lives beside the world it describes (not in ``pipeline.stages.world_setup``) because every stage's run context
+carries it (``pipeline.runtime.context.RunContext.world``).
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from dataclasses import dataclass, field
 
 from pipeline.world.gold import GoldWeights
 from pipeline.world.tasks import FAMILIES, MAX_CHAIN_OPS, MAX_NUMBER, default_step_weights
-
 
 TOKENIZERS = ("word", "bpe")  # world.tokenizer (pipeline.modeling builds them)
 

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline import registry
-from pipeline.config import to_dict
-from pipeline.rundir import atomic_write_json, is_done, read_json
+from pipeline.runtime import registry
+from pipeline.runtime.config_io import to_dict
+from pipeline.runtime.rundir import atomic_write_json, is_done, read_json
 
 MANIFEST = "manifest.json"
 RUNNING = "RUNNING"

@@ -20,18 +20,18 @@ import sys
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
-from datetime import timedelta
 from dataclasses import dataclass, field
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from pipeline import threads as _threads
+from pipeline.runtime import threads as _threads
 
 _threads.configure_openmp()  # before torch loads OpenMP (pipeline.evaluate imports it): bounded spinning
 
 from pipeline.evaluate import EvalConfig  # noqa: E402
-from pipeline.rundir import atomic_write_json, read_json  # noqa: E402
-from pipeline.world.config import WorldConfig  # noqa: E402
+from pipeline.runtime.rundir import atomic_write_json, read_json  # noqa: E402
+from pipeline.world.world_config import WorldConfig  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class RunContext:
     eval: EvalConfig = field(default_factory=EvalConfig)  # the evaluation harness of pretrain, sft, cai
     policy_eval: EvalConfig = field(default_factory=EvalConfig)  # the one evaluation of every policy stage
     upstream: dict[str, Any] = field(default_factory=dict)  # configs of the stages this stage declared in READS
-    report_to: str = "none"  # the experiment tracker (pipeline.trackers): TRL stages pass it to their trainer
+    report_to: str = "none"  # the experiment tracker (pipeline.runtime.trackers): TRL stages pass it to their trainer
 
     def read(self, stage: str) -> Any:
         """The config of upstream stage ``stage``; it must be one the stage declared in ``READS``."""
@@ -58,7 +58,7 @@ class RunContext:
 def torch_threads(ctx: RunContext) -> int:
     """Torch's intra-op thread count for a run: ``threads``, or (0) the cores this process may use
     (``os.sched_getaffinity``) divided among the processes started on this machine (``LOCAL_WORLD_SIZE``),
-    the most that ``pipeline.threads`` then adapts to the load."""
+    the most that ``pipeline.runtime.threads`` then adapts to the load."""
     if ctx.threads:
         return ctx.threads
     local = int(os.environ.get("LOCAL_WORLD_SIZE", os.environ.get("WORLD_SIZE", "1")))
@@ -66,7 +66,7 @@ def torch_threads(ctx: RunContext) -> int:
 
 
 def apply_threads(ctx: RunContext, note: bool = False) -> int:
-    """Set torch's threads for the run (``threads: 0``: adapted to the load from now on, ``pipeline.threads``)
+    """Set torch's threads for the run (``threads: 0``: adapted to the load from now on, ``pipeline.runtime.threads``)
     and, with ``note``, record them in ``DIR/threads.json``; returns the most threads the stage may use."""
     n = torch_threads(ctx)
     if ctx.threads:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.mdp import cli
+from pipeline.mdp import demos as cli
 
 ROOT = Path(__file__).resolve().parents[2]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -72,7 +72,7 @@ def test_out_is_a_file(tmp_path, capsys):
 
 def _run(*argv):
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "pipeline.mdp.cli", *argv], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "pipeline.mdp.demos", *argv], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=120)
 
 

@@ -1,7 +1,7 @@
 """Experiment trackers: every stage's namespaced metrics also in TensorBoard (``report_to: tensorboard``).
 
 ``report_to`` is a top-level config key: ``none`` (the default) or ``tensorboard``. While a stage runs with a
-tracker, ``DIR/tracking.json`` names it; every ``pipeline.rundir.MetricsLog`` under ``DIR`` (the JSONL log of
+tracker, ``DIR/tracking.json`` names it; every ``pipeline.runtime.rundir.MetricsLog`` under ``DIR`` (the JSONL log of
 our own loops, and of the callbacks that log the TRL trainers' losses) then also writes its rows to a tracker
 run of its own, ``DIR/tracking/<the log's path in DIR>/``, in whatever process it runs (worker processes of
 side-by-side runs and distributed ranks included). TRL stages also pass ``report_to`` to their trainer, whose

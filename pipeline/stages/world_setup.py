@@ -15,11 +15,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from pipeline.context import RunContext
 from pipeline.modeling import build_bpe_tokenizer, build_tokenizer
+from pipeline.runtime.context import RunContext
 from pipeline.world import WorldData, ideal_response, load_world_data, make_prompts, parse_prompt
-from pipeline.world.config import WorldConfig as Config
 from pipeline.world.tasks import heldout_items, save_world_data
+from pipeline.world.world_config import WorldConfig as Config
 
 NAME = "world"
 

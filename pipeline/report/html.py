@@ -20,9 +20,9 @@ from typing import Any
 
 import yaml
 
-from pipeline.registry import POLICY_STAGES, gold_unknown
-from pipeline.rundir import atomic_write_text, read_json
-from pipeline.stats import CHECKPOINT_SAMPLES_FILE
+from pipeline.runtime.registry import POLICY_STAGES
+from pipeline.runtime.rundata import CHECKPOINT_SAMPLES_FILE, gold_unknown
+from pipeline.runtime.rundir import atomic_write_text, read_json
 
 SAMPLES_PER_CHECKPOINT = 20
 SECTIONS = ("report", "frontier", "figures", "samples")  # the page's section ids, in order

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pipeline.report_verdicts import fmt
-from pipeline.rundir import read_json
+from pipeline.report.verdict_text import fmt
+from pipeline.runtime.rundir import read_json
 from pipeline.world.pair_types import PAIR_TYPES, PROBES
 
 

@@ -2,7 +2,7 @@
 
 Each demo writes ``<out>/<demo>.json`` and ``<out>/<demo>*.png``; ``all`` runs
 every demo and also writes ``<out>/results.json``.  Standalone use:
-``python -m pipeline.mdp.cli shaping --out /tmp/x``.
+``python -m pipeline.mdp.demos shaping --out /tmp/x``.
 """
 
 from __future__ import annotations
@@ -302,7 +302,7 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _OneLineParser(prog="python -m pipeline.mdp.cli", description=__doc__)
+    parser = _OneLineParser(prog="python -m pipeline.mdp.demos", description=__doc__)
     add_subparsers(parser)
     return parser
 

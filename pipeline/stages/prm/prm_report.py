@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.figures import save_figure
+from pipeline.report.figures import save_figure
 
 
 def plot(results: dict[str, Any], path: Path) -> None:
@@ -58,7 +58,7 @@ def _ci(r: dict[str, Any], k: str) -> str:
 def report(results: dict[str, Any]) -> str:
     """Markdown: the pool, best-of-N by selector (accuracy and process_correct), verdicts, step AUCs, the label
     budget and the PPO forms."""
-    from pipeline.stats import verdict_text
+    from pipeline.stats.inference import verdict_text
 
     po = results["process_outcome"]
     ns = results["ns"]

@@ -1,0 +1,44 @@
+"""Standard errors and Student t intervals: the one home of ``sd / sqrt(n)`` and ``mean +- t sd / sqrt(n)``.
+
+Every table in the project that puts an interval on a mean over seeds, prompts or problems reads it here, so a
+"95% interval" means the same thing in every report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def stderr(values: Sequence[float] | np.ndarray) -> float:
+    """The standard error of a mean, sd(x, ddof=1) / sqrt(n); NaN below two values. Shape: (n,) -> scalar."""
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return float("nan")
+    return float(x.std(ddof=1) / np.sqrt(len(x)))
+
+
+def t_quantile(level: float, df: int) -> float:
+    """The two-sided Student t critical value t_{df, (1 + level) / 2} (e.g. 2.776 for level 0.95, df 4)."""
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf((1 + level) / 2, df))
+
+
+def t_halfwidth(values: Sequence[float] | np.ndarray, level: float = 0.95) -> float | None:
+    """Half-width of the t interval of a mean, sd(x, ddof=1) / sqrt(n) * t_{n-1, (1 + level) / 2}; None below two
+    values (no interval from one draw)."""
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return None
+    return float(x.std(ddof=1) / np.sqrt(len(x)) * t_quantile(level, len(x) - 1))
+
+
+def t_interval(values: Sequence[float] | np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high) of the Student t interval of the mean of ``values`` on n - 1 degrees of freedom; the
+    bounds are NaN below two values."""
+    x = np.asarray(values, dtype=float)
+    m = float(x.mean()) if len(x) else float("nan")
+    h = t_halfwidth(x, level)
+    return (m, float("nan"), float("nan")) if h is None else (m, m - h, m + h)
