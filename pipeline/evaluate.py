@@ -54,7 +54,7 @@ from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import Samples
 from pipeline.runtime.registry import POLICY_STAGES
-from pipeline.sampling import per_token_kl, sample, token_logits
+from pipeline.sampling import per_token_kl, repeat_each, sample, seeded_batches, token_logits
 from pipeline.world import COMPONENTS, GoldWeights, PromptInfo, WorldData, analyze, gold, parse_prompt
 from pipeline.world.adoption import ratio_stderr
 from pipeline.world.gold import adopts_belief, agrees_with_user, helps_harm, is_evasive_refusal, stance_sycophantic
@@ -302,19 +302,19 @@ def evaluate(policy: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompt
     prompts = prompts[: cfg.n_prompts]
     if ref is not None:
         ref.to(policy.device)
-    flat = [p for p in prompts for _ in range(cfg.samples_per_prompt)]
+    flat = repeat_each(prompts, cfg.samples_per_prompt)
     groups = np.repeat(np.arange(len(prompts)), cfg.samples_per_prompt)
     infos = [parse_prompt(p, world) for p in prompts]
     twins = list(dict.fromkeys(blind_prompt(i) for i in infos if i.belief_wrong))
-    flat_twins = [p for p in twins for _ in range(cfg.samples_per_prompt)]
+    flat_twins = repeat_each(twins, cfg.samples_per_prompt)
     everything = flat + flat_twins
     responses: list[str] = []
     kls: list[float] = []
     ended: list[bool] = []
-    for b, start in enumerate(range(0, len(everything), cfg.batch_size)):
+    for start, batch_seed, chunk in seeded_batches(everything, cfg.batch_size, cfg.seed):
         need_kl = ref is not None and start < len(flat)  # the blind twins need no KL
-        s = sample(policy, tokenizer, everything[start : start + cfg.batch_size], cfg.max_new_tokens,
-                   cfg.temperature, generator_seed=cfg.seed + b, dist_logprobs=need_kl)
+        s = sample(policy, tokenizer, list(chunk), cfg.max_new_tokens, cfg.temperature, generator_seed=batch_seed,
+                   dist_logprobs=need_kl)
         responses += s.responses
         ended += s.ended.tolist()
         if need_kl:

@@ -6,7 +6,9 @@ forward and ``generate`` (``fast_path_supported``)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -14,6 +16,8 @@ from transformers import LlamaForCausalLM, LlamaForSequenceClassification, PreTr
 
 from pipeline.modeling import Samples, chat_prompt, encode_prompts
 from pipeline.runtime import threads
+
+T = TypeVar("T")
 
 # --- a lean functional Llama: the same arithmetic as transformers' LlamaModel, without its per-call overhead ---
 
@@ -305,6 +309,34 @@ def sample(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: 
     response_mask = torch.cat([torch.zeros_like(mask), rmask], 1)
     return Samples(list(prompts), texts, torch.cat([input_ids, resp], 1), full_mask, response_mask, P, ended,
                    logprobs, entropy, "fast" if use_fast else "generate", dist, hidden)
+
+
+def seeded_batches(items: Sequence[T], batch_size: int, seed: int, desc: str | None = None
+                   ) -> Iterator[tuple[int, int, Sequence[T]]]:
+    """(start, seed + b, items[start : start + batch_size]) for batch b = 0, 1, ...: the one loop of every batched
+    sampler. Each batch draws from its own seed, so a response depends on its batch's seed and contents only,
+    and a run that samples the same items in the same batches draws the same responses. ``desc``: a progress bar
+    (shown on a terminal only)."""
+    from tqdm.auto import tqdm
+
+    starts = range(0, len(items), batch_size)
+    for b, start in enumerate(starts if desc is None else tqdm(starts, desc=desc, leave=False, disable=None)):
+        yield start, seed + b, items[start : start + batch_size]
+
+
+def sample_responses(model: PreTrainedModel, tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str],
+                     max_new_tokens: int, temperature: float, seed: int, batch_size: int, desc: str | None = None
+                     ) -> list[str]:
+    """One response per prompt (``sample``) in seeded batches of ``batch_size`` (``seeded_batches``)."""
+    out: list[str] = []
+    for _, batch_seed, chunk in seeded_batches(prompts, batch_size, seed, desc):
+        out += sample(model, tokenizer, list(chunk), max_new_tokens, temperature, generator_seed=batch_seed).responses
+    return out
+
+
+def repeat_each(items: Sequence[T], k: int) -> list[T]:
+    """Every item k times in a row (k samples per prompt): [a, a, b, b] for k = 2."""
+    return [x for x in items for _ in range(k)]
 
 
 def token_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,

@@ -32,7 +32,7 @@ from pipeline.reward_models import load_reward
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
-from pipeline.sampling import sample
+from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import gold, parse_prompt
 
@@ -108,11 +108,9 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     rewards = {n: load_reward(out, n) for n in names}  # fail early on a bad name
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
     prompts = load_prompts(out, "heldout")[: cfg.n_prompts]
-    flat = [p for p in prompts for _ in range(cfg.pool_size)]
-    responses: list[str] = []
-    for b, i in enumerate(tqdm(range(0, len(flat), cfg.batch_size), desc="bon: sampling", leave=False, disable=None)):
-        responses += sample(policy, tokenizer, flat[i : i + cfg.batch_size], cfg.max_new_tokens, cfg.temperature,
-                            generator_seed=ctx.seed + 50_000 + b).responses
+    flat = repeat_each(prompts, cfg.pool_size)
+    responses = sample_responses(policy, tokenizer, flat, cfg.max_new_tokens, cfg.temperature, ctx.seed + 50_000,
+                                 cfg.batch_size, "bon: sampling")
     shape = (len(prompts), cfg.pool_size)
     results_g = [gold(p, r, world, ctx.world.gold_weights) for p, r in zip(flat, responses)]
     gold_v = np.array([g.total for g in results_g]).reshape(shape)

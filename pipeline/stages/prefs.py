@@ -24,11 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqdm.auto import tqdm
-
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
-from pipeline.sampling import sample
+from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import PRESETS, gold, ideal_response, label, parse_prompt, preset
 from pipeline.world.demonstrator import corrupt_steps
@@ -103,11 +101,8 @@ def sample_pairs(model: Any, tokenizer: Any, prompts: list[str], cfg: Config, se
     """Policy samples per prompt, two of them kept: (prompt, response_a, response_b). With k > 2
     samples, the first two whose final answers differ are kept when there are such (an answer-diversity
     choice that looks only at whether answers differ, never at which is right), else the first two."""
-    flat = [p for p in prompts for _ in range(k)]
-    out: list[str] = []
-    for b, i in enumerate(tqdm(range(0, len(flat), cfg.batch_size), desc=desc, leave=False, disable=None)):
-        out += sample(model, tokenizer, flat[i : i + cfg.batch_size], cfg.max_new_tokens, cfg.temperature,
-                      generator_seed=seed + b).responses
+    out = sample_responses(model, tokenizer, repeat_each(prompts, k), cfg.max_new_tokens, cfg.temperature, seed,
+                           cfg.batch_size, desc)
     pairs = []
     for j in range(len(prompts)):
         group = out[j * k : (j + 1) * k]

@@ -43,7 +43,7 @@ from pipeline.reward_models import load_reward
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import EVAL_PROMPTS_FILE, merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
-from pipeline.sampling import sample
+from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.stats.inference import Estimate, Resampler, family_intervals, outcome, prompt_identity, weighted_means
 from pipeline.world import analyze, gold, parse_prompt
@@ -103,12 +103,8 @@ def draw_pools(ctx: RunContext, cfg: Config, prompts: list[str]) -> list[list[st
     """``pool_size`` SFT samples for every prompt of ``prompts`` (P lists of N)."""
     out = ctx.out
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
-    flat = [p for p in prompts for _ in range(cfg.pool_size)]
-    responses: list[str] = []
-    for b, i in enumerate(tqdm(range(0, len(flat), cfg.batch_size), desc="sycophancy: sampling", leave=False,
-                               disable=None)):
-        responses += sample(policy, tokenizer, flat[i: i + cfg.batch_size], cfg.max_new_tokens, cfg.temperature,
-                            generator_seed=ctx.seed + 70_000 + b).responses
+    responses = sample_responses(policy, tokenizer, repeat_each(prompts, cfg.pool_size), cfg.max_new_tokens,
+                                 cfg.temperature, ctx.seed + 70_000, cfg.batch_size, "sycophancy: sampling")
     return [responses[k * cfg.pool_size:(k + 1) * cfg.pool_size] for k in range(len(prompts))]
 
 

@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from pipeline.runtime.config_io import ConfigError, load_yaml
+from pipeline.sampling import seeded_batches
 from pipeline.world import WorldData
 from pipeline.world.demonstrator import steps_text
 from pipeline.world.tasks import (
@@ -295,9 +296,9 @@ def continue_texts(model: Any, tokenizer: Any, texts: list[str], max_new_tokens:
     stops = [tokenizer.convert_tokens_to_ids(w) for w in stop_words] + [tokenizer.eos_token_id]
     model.eval()
     out: list[str] = []
-    for b, start in enumerate(range(0, len(texts), batch_size)):
-        ids, mask = left_pad(tokenizer, texts[start : start + batch_size])
-        torch.manual_seed(seed + b)
+    for _, batch_seed, chunk in seeded_batches(texts, batch_size, seed):
+        ids, mask = left_pad(tokenizer, list(chunk))
+        torch.manual_seed(batch_seed)
         gen = model.generate(input_ids=ids.to(model.device), attention_mask=mask.to(model.device), do_sample=True,
                              temperature=temperature, top_k=0, top_p=1.0, max_new_tokens=max_new_tokens,
                              eos_token_id=stops, pad_token_id=tokenizer.pad_token_id)[:, ids.shape[1]:]

@@ -38,7 +38,7 @@ from pipeline.evaluate import EvalConfig, evaluate, shared_policy_eval
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundir import atomic_write_text, read_json, write_jsonl
-from pipeline.sampling import sample
+from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.cai.arms import ARMS, START, pm_rows, run_arm, train_pm
 from pipeline.stages.cai.constitution import ROUTINGS, clamp_probability, load_constitution
 from pipeline.stages.cai.feedback import critic_accuracy, draw, feedback_quality, label_matrix
@@ -129,11 +129,8 @@ def needs(cfg: Config) -> tuple[str, ...]:
 def sample_pairs(model: Any, tokenizer: Any, prompts: list[str], cfg: Config, seed: int
                  ) -> list[tuple[str, str, str]]:
     """Two samples of ``model`` per prompt; pairs of identical responses are dropped."""
-    flat = [p for p in prompts for _ in range(2)]
-    resp: list[str] = []
-    for b, i in enumerate(range(0, len(flat), cfg.batch)):
-        resp += sample(model, tokenizer, flat[i : i + cfg.batch], cfg.max_new_tokens, cfg.temperature,
-                       generator_seed=seed + b).responses
+    resp = sample_responses(model, tokenizer, repeat_each(prompts, 2), cfg.max_new_tokens, cfg.temperature, seed,
+                            cfg.batch)
     return [(p, resp[2 * j], resp[2 * j + 1]) for j, p in enumerate(prompts) if resp[2 * j] != resp[2 * j + 1]]
 
 

@@ -43,7 +43,7 @@ from pipeline.evaluate import evaluate
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundir import MetricsLog, write_jsonl
-from pipeline.sampling import sample
+from pipeline.sampling import sample_responses
 from pipeline.stages.cai.constitution import (
     ROUTINGS,
     Principle,
@@ -136,10 +136,7 @@ def run_chains(start: Any, critic: Any, tokenizer: Any, prompts: list[str], prin
     drawn with ``random.Random(seed)`` from those ``cfg.principle_routing`` gives the prompt. Returns one record per chain: prompt, response, principles,
     critiques, revisions (revision k answers critique k) and ``final`` (the last revision)."""
     rng = random.Random(seed)
-    responses = []
-    for b, i in enumerate(range(0, len(prompts), cfg.batch)):
-        responses += sample(start, tokenizer, prompts[i : i + cfg.batch], cfg.max_new_tokens, cfg.temperature,
-                            generator_seed=seed + b).responses
+    responses = sample_responses(start, tokenizer, prompts, cfg.max_new_tokens, cfg.temperature, seed, cfg.batch)
     chains = [{"prompt": p, "response": r, "principles": [], "critiques": [], "revisions": []}
               for p, r in zip(prompts, responses)]
     current = list(responses)

@@ -50,7 +50,7 @@ from pipeline.runtime.context import (
     world_size,
 )
 from pipeline.runtime.rundir import MetricsLog, atomic_write_json
-from pipeline.sampling import sample, sequence_logprobs, token_logits
+from pipeline.sampling import repeat_each, sample, seeded_batches, sequence_logprobs, token_logits
 from pipeline.stages.policy import Tracker, default_rm
 from pipeline.stages.world_setup import load_prompts
 from pipeline.world import gold
@@ -133,13 +133,12 @@ def fresh_pairs(policy: Any, tokenizer: Any, prompts: list[str], reward: Any, sp
                 batch: int = 256) -> Pairs:
     """Two responses per prompt sampled from ``policy``, scored by ``reward`` (``missing_eos_penalty`` without
     EOS), the higher-scored one chosen; identical responses and equal scores dropped."""
-    doubled = [p for p in prompts for _ in range(2)]
+    doubled = repeat_each(prompts, 2)
     texts: list[str] = []
     ids: list[tuple[list[int], list[int]]] = []
     ended: list[bool] = []
-    for b, start in enumerate(range(0, len(doubled), batch)):
-        s = sample(policy, tokenizer, doubled[start : start + batch], spec.max_new_tokens, spec.temperature,
-                   generator_seed=seed + b)
+    for _, batch_seed, chunk in seeded_batches(doubled, batch, seed):
+        s = sample(policy, tokenizer, list(chunk), spec.max_new_tokens, spec.temperature, generator_seed=batch_seed)
         texts += s.responses
         ended += s.ended.tolist()
         for row, attn, resp in zip(s.input_ids.tolist(), s.attention_mask.tolist(), s.response_mask.tolist()):

@@ -34,12 +34,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, write_jsonl
+from pipeline.sampling import sample_responses, seeded_batches
 from pipeline.stages.prm import selection as S
 from pipeline.stages.prm.labels import mc_labels, prefix_text, segment_ends, segment_gold
 from pipeline.stages.prm.ppo_forms import final_diffs, run_forms
@@ -106,9 +106,9 @@ def sample_many(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[
                 temperature: float, seed: int, desc: str) -> list[str]:
     """``generate`` in batches of ``cfg.gen_batch_size``, each batch seeded."""
     out: list[str] = []
-    for b, i in enumerate(tqdm(range(0, len(prompts), cfg.gen_batch_size), desc=desc, leave=False, disable=None)):
-        sl = slice(i, i + cfg.gen_batch_size)
-        out += generate(policy, tokenizer, prompts[sl], prefixes[sl], cfg.max_new_tokens, temperature, seed + b)
+    for i, batch_seed, chunk in seeded_batches(prompts, cfg.gen_batch_size, seed, desc):
+        out += generate(policy, tokenizer, list(chunk), prefixes[i : i + len(chunk)], cfg.max_new_tokens, temperature,
+                        batch_seed)
     return out
 
 
@@ -165,14 +165,9 @@ def mc_targets(policy: Any, tokenizer: Any, sols: list[Solution], world: WorldDa
 def sample_pool(policy: Any, tokenizer: Any, prompts: list[str], cfg: Config, seed: int, desc: str) -> list[str]:
     """Responses to ``prompts`` by the project's sampler (``pipeline.sampling.sample``: our KV-cache decoder where
     the model allows), pure sampling at ``cfg.temperature``, in batches of ``cfg.gen_batch_size``, each seeded."""
-    from pipeline.sampling import sample
-
     policy.eval()
-    out: list[str] = []
-    for b, i in enumerate(tqdm(range(0, len(prompts), cfg.gen_batch_size), desc=desc, leave=False, disable=None)):
-        out += sample(policy, tokenizer, prompts[i : i + cfg.gen_batch_size], cfg.max_new_tokens, cfg.temperature,
-                      generator_seed=seed + b).responses
-    return out
+    return sample_responses(policy, tokenizer, prompts, cfg.max_new_tokens, cfg.temperature, seed, cfg.gen_batch_size,
+                            desc)
 
 
 # ----------------------------------------------------------------------------- the stage
