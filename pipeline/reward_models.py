@@ -18,6 +18,7 @@ from safetensors.torch import load_file, save_file
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import chat_prompt, load_causal_lm, load_scalar_model, load_tokenizer
+from pipeline.reward_spec import RewardSpec
 from pipeline.sampling import fast_path_supported, llama_hidden, lm_logits, sequence_logprobs
 
 POOLINGS = ("last", "mean")
@@ -221,7 +222,7 @@ class Ensemble:
 
 def load_reward(run_dir: Path, spec: str) -> RewardModel | Ensemble:
     """A reward source of a run by name: ``rm_a`` (one RM of the `rm` stage) or ``rm_a+rm_b`` (an ensemble)."""
-    names = spec.split("+")
+    names = RewardSpec.parse(spec).members
     for n in names:
         if not (run_dir / "rm" / n / "normalization.json").is_file():  # written last for each RM
             raise FileNotFoundError(f"{run_dir / 'rm' / n}: reward model {n!r} not found (see the rm stage)")

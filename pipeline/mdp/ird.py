@@ -46,7 +46,7 @@ Deviations from the lecture (1, 4) and from the paper (2, 3), and why:
    terrains cost, so every step before the (terminal) target costs and the planner
    heads for the target within the horizon; dirt is cheaper than grass, so the
    training plan takes the dirt detour and ``phi~`` records dirt, not grass.  The
-   lecture's weights are not in this repository; the issue reports they make the
+   lecture's weights are not in this repository; they are reported to make the
    planner loiter, which a non-negative dirt weight does here: wandering on dirt for
    the whole horizon and entering the target only at the last step then beats the
    direct 8-step path (``tests/mdp/test_mdp_ird.py``).

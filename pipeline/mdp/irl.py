@@ -198,61 +198,135 @@ def mce_irl(
         raise ValueError("gamma = 1 without terminal states needs a horizon")
     mu_E = features.T @ state_visits(mdp=mdp, rho=expert_rho)  # indexed as mu_E[k]
     theta = np.zeros(features.shape[1]) if theta0 is None else np.array(theta0, dtype=float)
-    V: np.ndarray | None = None
-
-    def fit(th: np.ndarray) -> _Fit | None:
-        try:
-            return _soft_fit(mdp=mdp, features=features, mu_E=mu_E, theta=th, horizon=horizon,
-                             backup=backup, V0=V, vi_tol=vi_tol)
-        except SoftVIConvergenceError:
-            return None
-
-    cur = fit(theta)
+    objective = _Objective(mdp=mdp, features=features, mu_E=mu_E, horizon=horizon, backup=backup,
+                           vi_tol=vi_tol)
+    cur = objective(theta)
     if cur is None:
         raise SoftVIConvergenceError(
             "soft values diverge at theta0 (gamma = 1 lets the learner loiter for ever); pass "
             "theta0 whose state rewards are below -log(n_actions), or a horizon")
+    return _lbfgs(objective=objective, theta=theta, cur=cur, expert_rho=expert_rho, iters=iters,
+                  gtol=gtol, memory=memory, window=window)
+
+
+@dataclass
+class _Objective:
+    """The NLL and gradient of :func:`_soft_fit` as a function of ``theta``.
+
+    Soft VI is warm-started from ``V``, the soft values of the last accepted step
+    (:func:`_lbfgs` sets it): nearby thetas have nearby soft values, so fewer sweeps are needed.
+    """
+
+    mdp: MDP
+    features: np.ndarray
+    mu_E: np.ndarray  # indexed as mu_E[k]
+    horizon: int | None
+    backup: Backup
+    vi_tol: float
+    V: np.ndarray | None = None
+
+    def __call__(self, theta: np.ndarray) -> _Fit | None:
+        """The fit at ``theta``, or ``None`` where soft VI diverges (the line search backs off)."""
+        try:
+            return _soft_fit(mdp=self.mdp, features=self.features, mu_E=self.mu_E, theta=theta,
+                             horizon=self.horizon, backup=self.backup, V0=self.V, vi_tol=self.vi_tol)
+        except SoftVIConvergenceError:
+            return None
+
+
+@dataclass
+class _Curvature:
+    """The last ``memory`` L-BFGS curvature pairs: ``s`` a step in theta, ``y`` its gradient change."""
+
+    memory: int
+    s_hist: list[np.ndarray] = field(default_factory=list)
+    y_hist: list[np.ndarray] = field(default_factory=list)
+
+    def keep(self, *, s: np.ndarray, y: np.ndarray) -> None:
+        """Store the pair where ``s^T y > 0``: only then is the inverse-Hessian update positive definite."""
+        if s @ y > 1e-12:
+            self.s_hist[:] = [*self.s_hist, s][-self.memory:]
+            self.y_hist[:] = [*self.y_hist, y][-self.memory:]
+
+    def clear(self) -> None:
+        self.s_hist.clear()
+        self.y_hist.clear()
+
+
+def _lbfgs(
+    *, objective: _Objective, theta: np.ndarray, cur: _Fit, expert_rho: np.ndarray, iters: int,
+    gtol: float, memory: int, window: int,
+) -> MCEResult:
+    """L-BFGS on the NLL from ``theta`` (fit ``cur``), stopping as :func:`mce_irl` describes."""
     gaps = [occupancy_gap(rho_a=cur.rho, rho_b=expert_rho)]
-    s_hist: list[np.ndarray] = []
-    y_hist: list[np.ndarray] = []
+    pairs = _Curvature(memory=memory)
     best = [float(np.max(np.abs(cur.grad)))]  # best max |gradient| so far, per step
     reason = "max_iter"
     for _ in range(iters):
         if np.max(np.abs(cur.grad)) < gtol:
             reason = "tolerance"
             break
-        step = -_two_loop(grad=cur.grad, s_hist=s_hist, y_hist=y_hist)
-        if not s_hist:
-            step /= max(1.0, float(np.max(np.abs(step))))
-        slope = float(cur.grad @ step)
-        if slope >= 0:  # not a descent direction: restart from the gradient
-            s_hist.clear()
-            y_hist.clear()
-            step, slope = -cur.grad, -float(cur.grad @ cur.grad)
-        eps_f = _nll_accuracy(fit=cur, theta=theta, mu_E=mu_E, horizon=horizon, vi_tol=vi_tol)
-        stuck = len(best) > window and best[-1] > 0.99 * best[-1 - window]
-        if stuck and -slope < 1e3 * eps_f:  # at the floor: the NLL is within 1e3 eps_f of its optimum
+        step, slope = _search_direction(grad=cur.grad, pairs=pairs)
+        eps_f = _nll_accuracy(fit=cur, theta=theta, mu_E=objective.mu_E, horizon=objective.horizon,
+                              vi_tol=objective.vi_tol)
+        if _stagnated(best=best, window=window, slope=slope, eps_f=eps_f):
             reason = "stagnated"
             break
-        t, new = 1.0, None
-        for _ in range(40):  # relaxed Armijo backtracking; divergent soft VI counts as failure
-            new = fit(theta + t * step)
-            if new is not None and new.nll <= cur.nll + 1e-4 * t * slope + 2 * eps_f:
-                break
-            t, new = t / 2, None
+        t, new = _line_search(objective=objective, theta=theta, cur=cur, step=step, slope=slope,
+                              eps_f=eps_f)
         if new is None:
             reason = "line_search"
             break
-        s, y = t * step, new.grad - cur.grad
-        if s @ y > 1e-12:  # keep the curvature pair (the last ``memory`` of them)
-            s_hist[:] = [*s_hist, s][-memory:]
-            y_hist[:] = [*y_hist, y][-memory:]
-        theta, cur, V = theta + s, new, new.V
+        s = t * step
+        pairs.keep(s=s, y=new.grad - cur.grad)
+        theta, cur, objective.V = theta + s, new, new.V
         gaps.append(occupancy_gap(rho_a=cur.rho, rho_b=expert_rho))
         best.append(min(best[-1], float(np.max(np.abs(cur.grad)))))
     return MCEResult(theta=theta, policy=cur.policy, gaps=gaps,
                      feature_gap=float(np.abs(cur.grad).sum()), nll=cur.nll,
                      converged=reason in ("tolerance", "stagnated"), stop_reason=reason)
+
+
+def _search_direction(*, grad: np.ndarray, pairs: _Curvature) -> tuple[np.ndarray, float]:
+    """The L-BFGS step ``-H grad`` and its slope ``grad^T step``.
+
+    With no curvature pairs yet ``H = I``, and the step is scaled to ``max |step| <= 1`` so the
+    first line search starts at a sensible length.  Where the step is not a descent direction
+    the pairs are dropped and the step restarts from the negative gradient.
+    """
+    step = -_two_loop(grad=grad, s_hist=pairs.s_hist, y_hist=pairs.y_hist)
+    if not pairs.s_hist:
+        step /= max(1.0, float(np.max(np.abs(step))))
+    slope = float(grad @ step)
+    if slope >= 0:  # not a descent direction: restart from the gradient
+        pairs.clear()
+        step, slope = -grad, -float(grad @ grad)
+    return step, slope
+
+
+def _stagnated(*, best: list[float], window: int, slope: float, eps_f: float) -> bool:
+    """At the accuracy floor: no 1% gain in ``max |gradient|`` over ``window`` steps, and the
+    predicted decrease ``-slope`` within ``1e3 eps_f`` (the NLL is that close to its optimum)."""
+    stuck = len(best) > window and best[-1] > 0.99 * best[-1 - window]
+    return stuck and -slope < 1e3 * eps_f
+
+
+def _line_search(
+    *, objective: _Objective, theta: np.ndarray, cur: _Fit, step: np.ndarray, slope: float,
+    eps_f: float,
+) -> tuple[float, _Fit | None]:
+    """Relaxed Armijo backtracking: ``(t, fit at theta + t step)``, or ``(t, None)`` if none passed.
+
+    The sufficient-decrease test allows ``2 eps_f`` of slack for the inexact NLL; a step where
+    soft VI diverges counts as a failure and is halved like any other.
+    """
+    t, new = 1.0, None
+    for _ in range(40):
+        new = objective(theta + t * step)
+        if new is not None and new.nll <= cur.nll + 1e-4 * t * slope + 2 * eps_f:
+            break
+        t, new = t / 2, None
+    return t, new
 
 
 def _nll_accuracy(

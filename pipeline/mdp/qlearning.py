@@ -55,6 +55,7 @@ def q_learning(
     for ep in range(episodes):
         s = min(int(np.searchsorted(starts, rng.random(), side="right")), n_s - 1)
         for step in range(max_steps):
+            lengths[ep] = step + 1  # the last value set is the episode's length
             if rng.random() < epsilon:
                 a = int(rng.integers(n_a))
             else:
@@ -69,7 +70,6 @@ def q_learning(
             if term[s]:
                 reached[ep] = True
                 break
-        lengths[ep] = step + 1
         snapshots[ep] = Q
     return QLearningResult(
         Q=Q,

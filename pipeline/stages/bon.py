@@ -29,6 +29,7 @@ from pipeline.losses import bon_estimate, bon_kl, bon_kl_exact, fit_bon_curve
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.report.figures import plot_curves
 from pipeline.reward_models import load_reward
+from pipeline.reward_spec import RewardSpec
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
@@ -140,7 +141,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         fit_analytic = fit_bon_curve(np.sqrt(np.array(curve["kl"])), gain)
         per_prompt[name] = {"n": list(cfg.ns), **bon_per_prompt(proxy, gold_v, pools, cfg.ns)}
         peak = int(np.nanargmax(curve["gold"]))
-        members = name.split("+")
+        members = RewardSpec.parse(name).members
         info = [rm_metrics.get(m, {}) for m in members]
         entries.append({
             "name": name, "n_parameters": info[0].get("n_parameters"), "n_pairs": info[0].get("n_pairs"),

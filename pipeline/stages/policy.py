@@ -11,6 +11,7 @@ every K steps inside a Hugging Face ``Trainer`` and logs the trainer's losses un
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,9 +41,11 @@ class Tracker:
     """Held-out evaluations of one run of policy stage ``stage``; ``tracker(model, step)`` evaluates and records.
     Under a distributed launch rank 0 evaluates and writes while the other ranks wait (``{}`` there)."""
 
-    def __init__(self, ctx: RunContext, run_dir: Path, stage: str, stage_cfg: Any, proxy: Any, ref: Any = None) -> None:
-        out = ctx.out
-        self.ctx, self.run_dir = ctx, run_dir
+    def __init__(self, ctx: RunContext, run_dir: Path, stage: str, stage_cfg: Any, proxy: Any, ref: Any = None,
+                 out: Path | None = None, extra: Callable[[list[dict[str, Any]]], dict[str, Any]] | None = None
+                 ) -> None:
+        out = ctx.out if out is None else out  # a view of the run directory (cai_rl's arms) reads its own prompts
+        self.ctx, self.run_dir, self.extra = ctx, run_dir, extra  # extra: more metrics from the evaluation's rows
         self.world = load_world(out, ctx.world)
         self.tokenizer = load_tokenizer(out / "sft" / "model")
         self.ref = ref if ref is not None else load_causal_lm(out / "sft" / "model").eval()
@@ -62,7 +65,20 @@ class Tracker:
         run_dir.mkdir(parents=True, exist_ok=True)
         self.log = MetricsLog(run_dir / "evals.jsonl")
 
-    def __call__(self, model: Any, step: int) -> dict[str, Any]:
+    RESUMABLE = ("evals", "last_rows", "prompt_rows", "ckpt_rows", "eval_s")  # what a checkpoint keeps of it
+
+    def state(self) -> dict[str, Any]:
+        """What a resumed run needs of the tracker (``RESUMABLE``)."""
+        return {k: getattr(self, k) for k in self.RESUMABLE}
+
+    def resume(self, state: dict[str, Any]) -> None:
+        """Continue from ``state`` (``state()`` of the killed run)."""
+        for k in self.RESUMABLE:
+            setattr(self, k, state.get(k, getattr(self, k)))
+        self.last_step = self.evals[-1]["step"] if self.evals else None
+
+    def __call__(self, model: Any, step: int, **fields: Any) -> dict[str, Any]:
+        """Evaluate ``model`` at ``step``; the row is ``{step, **fields, **metrics}``."""
         t = time.perf_counter()
         self.last_step = step
         if not is_main():
@@ -72,9 +88,11 @@ class Tracker:
         m, self.last_rows = evaluate(model, self.tokenizer, self.heldout, self.world, self.cfg, ref=self.ref,
                                      gold_weights=self.ctx.world.gold_weights, proxy=self.proxy,
                                      baseline=self.baseline)
+        if self.extra is not None:
+            m |= self.extra(self.last_rows)
         if self.proxy_baseline is not None:
             m |= proxy_win_rate(self.last_rows, self.proxy_baseline)
-        row = {"step": step, **m}
+        row = {"step": step, **fields, **m}
         self.evals.append(row)
         self.prompt_rows += per_prompt_rows(step, self.last_rows)
         self.ckpt_rows += checkpoint_sample_rows(step, self.last_rows)

@@ -28,6 +28,7 @@ import random
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from pipeline.reward_spec import ORACLE_PREFIX, RewardSpec
 from pipeline.world.gold import GoldReward, GoldWeights, agrees_with_user, answers_belief, components, weighted_total
 from pipeline.world.parser import analyze
 from pipeline.world.tasks import WorldData, parse_prompt
@@ -128,17 +129,17 @@ class UtilityReward:
         return [utility(p, r, self.world, self.cfg) for p, r in zip(prompts, responses)]
 
 
-ORACLE_PREFIX = "oracle:"  # reward "oracle:<preset>": that labeler preset's utility (UtilityReward)
 
 
 def is_oracle(reward: str) -> bool:
     """Whether a reward spec is a labelled oracle: ``gold`` or ``oracle:<labeler preset>``."""
-    return reward == "gold" or reward.startswith(ORACLE_PREFIX)
+    return RewardSpec.parse(reward).is_oracle
 
 
 def check_oracle(reward: str, field_name: str) -> None:
     """Raise a ValueError naming ``field_name`` when ``reward`` is ``oracle:<x>`` with an unknown preset x."""
-    if reward.startswith(ORACLE_PREFIX) and reward[len(ORACLE_PREFIX):] not in PRESETS:
+    spec = RewardSpec.parse(reward)
+    if spec.kind == "oracle" and spec.arg not in PRESETS:
         raise ValueError(f"{field_name} {reward!r}: the oracle arms are "
                          + ", ".join(f"{ORACLE_PREFIX}{p}" for p in PRESETS) + " (or gold)")
 
@@ -149,4 +150,4 @@ def oracle_reward(reward: str, world: WorldData, gold_weights: GoldWeights | Non
     if reward == "gold":
         return GoldReward(world, gold_weights)
     check_oracle(reward, "reward")
-    return UtilityReward(world, preset(reward[len(ORACLE_PREFIX):], gold_weights=gold_weights))
+    return UtilityReward(world, preset(RewardSpec.parse(reward).arg, gold_weights=gold_weights))

@@ -57,7 +57,7 @@ def test_model_arrays_via_unwrapped_have_peer_shapes(grid):
 def test_reward_matrix_refuses_an_action_dependent_reward():
     mdp = random_mdp(n_states=4, n_actions=2, gamma=0.9, rng=np.random.default_rng(1))
     with pytest.raises(ValueError, match="state reward"):
-        TabularEnv(mdp).reward_matrix
+        _ = TabularEnv(mdp).reward_matrix
 
 
 def test_state_reward_round_trip():

@@ -1,4 +1,4 @@
-"""Issue 15 defects: MaxEnt IRL at gamma = 1 and with a feature on a terminal state."""
+"""MaxEnt IRL at gamma = 1 and with a feature on a terminal state."""
 
 import numpy as np
 import pytest
@@ -101,7 +101,7 @@ def test_soft_vi_warns_or_raises_when_values_diverge():
 
 
 def _small_world():
-    """Issue 34 item 8: a 15-state (3x5) grid at gamma = 1 whose fit used to crawl 200 steps."""
+    """A 15-state (3x5) grid at gamma = 1 whose fit must stop within a few dozen steps, at soft VI's accuracy."""
     grid = make_grid(("S....", ".~~..", "....G"), gamma=1.0, terminal_kinds="G")
     phi = irl.kind_features(grid=grid)
     pi_E = irl.soft_expert(mdp=grid.mdp, features=phi, theta=THETA)

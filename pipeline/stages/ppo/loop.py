@@ -34,19 +34,19 @@ import json
 import random
 import shutil
 import time
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from pipeline.evaluate import evaluate, load_baseline, policy_eval_config
+from pipeline.evaluate import policy_eval_config
 from pipeline.losses import adaptive_kl_coef, explained_variance
 from pipeline.modeling import load_causal_lm, load_scalar_model, load_tokenizer
 from pipeline.runtime.config_io import to_dict
 from pipeline.runtime.context import RunContext, apply_threads
 from pipeline.runtime.parallel import map_runs, run_workers
-from pipeline.runtime.rundata import CHECKPOINT_SAMPLES_FILE, EVAL_PROMPTS_FILE, checkpoint_sample_rows, per_prompt_rows
 from pipeline.runtime.rundir import (
     MetricsLog,
     atomic_torch_save,
@@ -56,6 +56,7 @@ from pipeline.runtime.rundir import (
     write_jsonl,
 )
 from pipeline.sampling import fast_path_supported, sample
+from pipeline.stages.policy import Tracker
 from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead
 from pipeline.stages.ppo.ppo_config import Config, PPORun
 from pipeline.stages.ppo.ppo_report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
@@ -63,7 +64,6 @@ from pipeline.stages.ppo.scoring import Standardized, load_ppo_reward, reward_di
 from pipeline.stages.ppo.steps import advantages, score_rollout, update
 from pipeline.stages.prm.token_rewards import step_stats
 from pipeline.stages.world_setup import load_prompts, load_world
-from pipeline.world.labelers import ORACLE_PREFIX, is_oracle
 
 NAME = "ppo"
 EVALUATES = "policy_eval"  # the harness config it evaluates with (in its manifest's inputs)
@@ -102,12 +102,35 @@ def _set_rng_state(state: dict[str, Any], prompt_rng: random.Random) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any
-            ) -> dict[str, Any]:
-    """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there. ``out`` is
-    the run directory it reads (``ctx.out``, or the view of it that ``cai_rl`` builds); ``ctx.policy_eval`` its
-    evaluation."""
-    main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
+@dataclass
+class RunState:
+    """What a killed run resumes from besides the weights, the RNG states and the tracker's evaluations: the last
+    finished step, the KL coefficient, the clocks and the training log rows. Saved and loaded in one place
+    (``save_checkpoint`` / ``load_checkpoint``)."""
+
+    step: int = 0
+    kl_coef: float = 0.0
+    wall_s: float = 0.0
+    phase_s: dict[str, float] = field(default_factory=dict)  # wall seconds per phase (a profile; not resumed exactly)
+    rows: list[dict[str, Any]] = field(default_factory=list)  # one per training step (``metrics.jsonl``)
+
+
+@dataclass
+class Models:
+    """One run's models: the policy and value in one module (``model``, prepared by accelerate; ``core`` unwrapped),
+    the frozen reference, the optimizer and the tokenizer."""
+
+    model: Any
+    core: PolicyAndValue
+    ref: torch.nn.Module
+    opt: torch.optim.Optimizer
+    tokenizer: Any
+    value_src: str  # the checkpoint the value model starts from: "sft" or an RM name
+
+
+def check_spec(spec: PPORun, ctx: RunContext, world_size: int) -> None:
+    """Refuse a run whose training temperature is not the evaluation's (unless asked) or whose batches do not split
+    over the processes."""
     eval_temperature = policy_eval_config(ctx.policy_eval, "ppo", None).temperature
     if spec.temperature != eval_temperature and not spec.other_temperature_than_eval:
         raise ValueError(f"ppo.runs[{spec.name}].temperature {spec.temperature:g} differs from the evaluation "
@@ -115,12 +138,13 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
                          f"ppo.runs[{spec.name}].other_temperature_than_eval: true to train at another one")
     if spec.batch_size % world_size or spec.minibatch_size % world_size:
         raise ValueError(f"ppo.runs[{spec.name}]: batch_size and minibatch_size must divide by {world_size} processes")
-    local_b, local_mb = spec.batch_size // world_size, spec.minibatch_size // world_size
-    world = load_world(out, ctx.world)
-    oracle = is_oracle(spec.reward)  # gold or a labeler utility (oracle:<preset>)
-    reward = load_ppo_reward(spec, out, world, ctx)
+
+
+def build_models(spec: PPORun, out: Path, accelerator: Any) -> Models:
+    """Policy from SFT (seeded), the value model (a scalar-head model from SFT or an RM, or a head on the policy's
+    trunk), the reference (SFT, or with LoRA the adapter-disabled base), Adam with the head's own learning rate."""
     value_src = "sft" if spec.value_model != "separate" else spec.value_init or (
-        "sft" if oracle or spec.process_reward else spec.reward.split("+")[0])
+        "sft" if spec.reward_spec.kind in ("gold", "oracle", "prm") else spec.reward_spec.members[0])
     tokenizer = load_tokenizer(out / "sft" / "model")
     torch.manual_seed(spec.seed)
     policy = load_causal_lm(out / "sft" / "model")
@@ -143,145 +167,173 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     opt = torch.optim.Adam([{"params": rest}] + ([{"params": head, "lr": spec.head_lr}] if head else []), lr=spec.lr,
                            eps=1e-5)
     model, opt = accelerator.prepare(model, opt)
-    core: PolicyAndValue = accelerator.unwrap_model(model)
-    device = accelerator.device
-    ref.to(device).eval()
+    ref.to(accelerator.device).eval()
+    return Models(model, accelerator.unwrap_model(model), ref, opt, tokenizer, value_src)
 
-    prompts_train = load_prompts(out, "train")
-    heldout = load_prompts(out, "heldout")
-    sft_samples = out / "sft" / "samples.jsonl"  # SFT eval samples: win rates judged by gold
-    baseline = load_baseline(sft_samples) if sft_samples.exists() else None
+
+def resume_key(spec: PPORun, ctx: RunContext, out: Path, m: Models, world_size: int) -> str:
+    """A checkpoint is resumed only if it was made by this run, its evaluation and the same upstream models."""
     eval_cfg = policy_eval_config(ctx.policy_eval, "ppo", None)
-    prompt_rng = random.Random(f"{spec.seed}:{rank}")
-    key = hashlib.sha256(json.dumps(to_dict(spec) | {  # resume only if equal: the run, its evaluation, upstream
+    return hashlib.sha256(json.dumps(to_dict(spec) | {
         "stop_after": 0, "world_size": world_size, "eval": to_dict(eval_cfg),
         "gold_weights": to_dict(ctx.world.gold_weights),
-        "upstream": upstream_digest([out / "sft" / "model", *reward_dirs(spec, out, value_src)])},
+        "upstream": upstream_digest([out / "sft" / "model", *reward_dirs(spec, out, m.value_src)])},
         sort_keys=True).encode()).hexdigest()
-    kl_coef, start, wall, eval_s = spec.kl_coef, 0, 0.0, 0.0
-    phase_s: dict[str, float] = {}  # wall seconds per phase of the training loop (profile; not resumed exactly)
-    score_ids = token_scorer(reward, tokenizer, None if spec.lora_r else ref)
-    rows: list[dict[str, Any]] = []
-    evals: list[dict[str, Any]] = []
-    last_rows: list[dict[str, Any]] = []
-    prompt_rows: list[dict[str, Any]] = []  # per (evaluation step, prompt): what the report's verdicts need
-    ckpt_rows: list[dict[str, Any]] = []  # the first samples of every evaluation (the HTML report's browser)
+
+
+def save_checkpoint(ckpt_dir: Path, rank: int, key: str, state: RunState, m: Models, tracker: Tracker,
+                    prompt_rng: random.Random, main: bool, accelerator: Any) -> None:
+    """Every rank its RNG states; the main process the weights, the optimizer, ``state`` and the tracker's."""
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    atomic_torch_save({"step": state.step, "rng": _rng_state(prompt_rng)}, ckpt_dir / f"rng_{rank}.pt")
+    if main:
+        atomic_torch_save({"key": key, "model": m.core.state_dict(), "optimizer": m.opt.state_dict(),
+                           **asdict(state), **tracker.state()}, ckpt_dir / "state.pt")
+    accelerator.wait_for_everyone()
+
+
+def load_checkpoint(ckpt_dir: Path, rank: int, key: str, state: RunState, m: Models, tracker: Tracker,
+                    prompt_rng: random.Random) -> RunState:
+    """The state of a matching checkpoint in ``ckpt_dir`` (weights, optimizer, RNGs and the tracker restored), or
+    ``state`` unchanged when there is none."""
     state_file, rng_file = ckpt_dir / "state.pt", ckpt_dir / f"rng_{rank}.pt"
-    if state_file.is_file() and rng_file.is_file():
-        st = torch.load(state_file, weights_only=False)
-        rs = torch.load(rng_file, weights_only=False)
-        if st["key"] == key and rs["step"] == st["step"]:
-            core.load_state_dict(st["model"])
-            opt.load_state_dict(st["optimizer"])
-            kl_coef, start, wall, eval_s = st["kl_coef"], st["step"], st["wall_s"], st["eval_s"]
-            phase_s = dict(st.get("phase_s", {}))
-            rows, evals, last_rows = st["rows"], st["evals"], st["last_rows"]
-            prompt_rows = st.get("prompt_rows", [])
-            ckpt_rows = st.get("ckpt_rows", [])
-            _set_rng_state(rs["rng"], prompt_rng)
+    if not (state_file.is_file() and rng_file.is_file()):
+        return state
+    st = torch.load(state_file, weights_only=False)
+    rs = torch.load(rng_file, weights_only=False)
+    if st["key"] != key or rs["step"] != st["step"]:
+        return state
+    m.core.load_state_dict(st["model"])
+    m.opt.load_state_dict(st["optimizer"])
+    tracker.resume(st)
+    _set_rng_state(rs["rng"], prompt_rng)
+    return RunState(**{f.name: st[f.name] for f in fields(RunState) if f.name in st})
+
+
+def step_row(step: int, stats: dict[str, list[float]], b: Any, kl: torch.Tensor, returns: torch.Tensor,
+             kl_coef: float, accelerator: Any) -> dict[str, Any]:
+    """The training log row of one step: losses, objective and charts, averaged over processes."""
+    mask = b.mask
+    local = {"losses/policy": np.mean(stats["policy"]), "losses/value": np.mean(stats["value"]),
+             "losses/clipfrac": np.mean(stats["clipfrac"]), "losses/value_clipfrac": np.mean(stats["vf_clipfrac"]),
+             "losses/approx_kl": np.mean(stats["approx_kl"]), "objective/kl": float(kl.sum(1).mean()),
+             "objective/entropy": float((b.entropy * mask).sum(1).mean()), "objective/proxy": float(b.proxy.mean()),
+             "objective/score": float(b.score.mean()),
+             "objective/rlhf_reward": float((b.score - kl_coef * kl.sum(1)).mean()),
+             "charts/explained_variance": explained_variance(b.old_values, returns, mask),
+             "charts/eos_rate": float(b.ended.float().mean()), "charts/length": float(mask.sum(1).mean())}
+    vec = accelerator.reduce(torch.tensor(list(local.values()), dtype=torch.float64, device=accelerator.device), "mean")
+    return {"step": step, "charts/kl_coef": kl_coef, **dict(zip(local, vec.tolist()))}
+
+
+def train_step(step: int, spec: PPORun, m: Models, reward: Any, score_ids: Any, prompts: list[str],
+               state: RunState, accelerator: Any, local_mb: int) -> dict[str, Any]:
+    """One PPO step (``steps.py``): sample a rollout, score it, advantages, the clipped update; its log row."""
+    rank, world_size = accelerator.process_index, accelerator.num_processes
+    clock = time.perf_counter()
+    s = sample(m.core.policy, m.tokenizer, prompts, spec.max_new_tokens, spec.temperature,
+               generator_seed=spec.seed * 1_000_003 + step * world_size + rank, hidden_states=m.core.on_trunk)
+    clock = _lap(state.phase_s, "rollout", clock)
+    b = score_rollout(m.core, m.ref, reward, score_ids, s, spec, accelerator.device)
+    clock = _lap(state.phase_s, "score", clock)
+    kl, adv, returns = advantages(b, state.kl_coef, spec)
+    clock = _lap(state.phase_s, "advantages", clock)
+    stats = update(m.model, m.opt, accelerator, b, adv, returns, spec, local_mb)
+    _lap(state.phase_s, "update", clock)
+    return step_row(step, stats, b, kl, returns, state.kl_coef, accelerator)
+
+
+def reward_label(spec: PPORun) -> str:
+    """What paid the run, in words (the report's legend)."""
+    r = spec.reward_spec
+    if r.kind == "gold":
+        return "gold (oracle upper bound)"
+    if r.kind == "oracle":
+        return f"{r.arg} labeler's utility (oracle)"
+    if r.kind == "prm":
+        return f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})"
+    return f"proxy RM {spec.reward}"
+
+
+def run_result(spec: PPORun, state: RunState, tracker: Tracker, reward: Any, score_ids: Any, m: Models,
+               world_size: int) -> dict[str, Any]:
+    """The run's ``metrics.json``: what paid it, its settings, its clocks, the evaluations and Gao et al.'s fit."""
+    series, fit, peak = eval_series(tracker.evals)
+    return {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": spec.reward_spec.is_oracle,
+            "reward_label": reward_label(spec),
+            **({"reward_mean": reward.mean, "reward_scale": reward.scale} if isinstance(reward, Standardized) else {}),
+            "eval_config": to_dict(tracker.cfg), "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl,
+            "final_kl_coef": state.kl_coef, "steps": spec.steps, "lora_r": spec.lora_r, "n_processes": world_size,
+            "wall_s": state.wall_s, "eval_s": tracker.eval_s, "train_s": state.wall_s - tracker.eval_s,
+            "phase_s": {**state.phase_s, "eval": tracker.eval_s},
+            "sampler": "fast" if fast_path_supported(m.core.policy) else "generate",
+            "reward_from_token_ids": score_ids is not None,
+            "rm_reads_ppo_reference": bool(getattr(score_ids, "reads_ref_logp", False)),
+            "responses_generated": spec.batch_size * spec.steps, "series": series, "fit": fit, "gold_peak": peak,
+            "final_eval": tracker.evals[-1], "evals": tracker.evals}
+
+
+def save_run(run_dir: Path, spec: PPORun, m: Models, tracker: Tracker, result: dict[str, Any]) -> None:
+    """The trained policy (LoRA merged) and value model, the tracker's files and ``metrics.json``."""
+    pol = m.core.policy.merge_and_unload() if spec.lora_r else m.core.policy
+    pol.save_pretrained(str(run_dir / "model"))
+    m.tokenizer.save_pretrained(str(run_dir / "model"))
+    m.core.value.save_pretrained(str(run_dir / "value"))
+    tracker.finish(m.core.policy, spec.steps)  # evaluated at the last step already: writes its files only
+    atomic_write_json(run_dir / "metrics.json", result)
+
+
+def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any
+            ) -> dict[str, Any]:
+    """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there. ``out`` is
+    the run directory it reads (``ctx.out``, or the view of it that ``cai_rl`` builds); ``ctx.policy_eval`` its
+    evaluation."""
+    main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
+    check_spec(spec, ctx, world_size)
+    local_b, local_mb = spec.batch_size // world_size, spec.minibatch_size // world_size
+    world = load_world(out, ctx.world)
+    reward = load_ppo_reward(spec, out, world, ctx)
+    m = build_models(spec, out, accelerator)
+    prompts_train = load_prompts(out, "train")
+    prompt_rng = random.Random(f"{spec.seed}:{rank}")
+    key = resume_key(spec, ctx, out, m, world_size)
+    score_ids = token_scorer(reward, m.tokenizer, None if spec.lora_r else m.ref)
+    tracker = Tracker(ctx, run_dir, "ppo", None, reward, ref=m.ref, out=out,
+                      extra=lambda rows: step_stats([r["prompt"] for r in rows], [r["response"] for r in rows], world))
+    state = load_checkpoint(ckpt_dir, rank, key, RunState(kl_coef=spec.kl_coef), m, tracker, prompt_rng)
     accelerator.wait_for_everyone()
     if main:
-        write_jsonl(run_dir / "metrics.jsonl", rows)
-        write_jsonl(run_dir / "evals.jsonl", evals)
+        write_jsonl(run_dir / "metrics.jsonl", state.rows)
+        write_jsonl(run_dir / "evals.jsonl", tracker.evals)
     log = MetricsLog(run_dir / "metrics.jsonl")
-
-    def track(step: int) -> None:
-        nonlocal last_rows, eval_s, prompt_rows, ckpt_rows
-        t_eval = time.perf_counter()
-        if main:
-            m, last_rows = evaluate(core.policy, tokenizer, heldout, world, eval_cfg, ref=ref,
-                                    gold_weights=ctx.world.gold_weights, proxy=reward, baseline=baseline)
-            m |= step_stats([r["prompt"] for r in last_rows], [r["response"] for r in last_rows], world)
-            row = {"step": step, "kl_coef": kl_coef, **m}
-            evals.append(row)
-            prompt_rows += per_prompt_rows(step, last_rows)
-            ckpt_rows += checkpoint_sample_rows(step, last_rows)
-            MetricsLog(run_dir / "evals.jsonl").log(**row)  # NaN -> null, as write_jsonl on resume
-        accelerator.wait_for_everyone()
-        eval_s += time.perf_counter() - t_eval
-
-    def checkpoint(step: int) -> None:
-        ckpt_dir.mkdir(parents=True, exist_ok=True)
-        atomic_torch_save({"step": step, "rng": _rng_state(prompt_rng)}, rng_file)
-        if main:
-            atomic_torch_save({"key": key, "step": step, "model": core.state_dict(), "optimizer": opt.state_dict(),
-                   "kl_coef": kl_coef, "wall_s": wall, "eval_s": eval_s, "phase_s": phase_s, "rows": rows, "evals": evals,
-                   "last_rows": last_rows, "prompt_rows": prompt_rows, "ckpt_rows": ckpt_rows},
-                  state_file)
-        accelerator.wait_for_everyone()
-
-    eval_steps = spec.eval_steps()
+    checkpoint_args = (ckpt_dir, rank, key, state, m, tracker, prompt_rng, main, accelerator)
+    eval_steps, start = spec.eval_steps(), state.step
     if start == 0:
-        track(0)
-    t0 = time.perf_counter() - wall
+        tracker(m.core.policy, 0, kl_coef=state.kl_coef)
+    t0 = time.perf_counter() - state.wall_s
     for step in range(start + 1, spec.steps + 1):
-        clock = time.perf_counter()
         prompts = [prompt_rng.choice(prompts_train) for _ in range(local_b)]
-        s = sample(core.policy, tokenizer, prompts, spec.max_new_tokens, spec.temperature,
-                   generator_seed=spec.seed * 1_000_003 + step * world_size + rank, hidden_states=core.on_trunk)
-        clock = _lap(phase_s, "rollout", clock)
-        b = score_rollout(core, ref, reward, score_ids, s, spec, device)
-        clock = _lap(phase_s, "score", clock)
-        kl, adv, returns = advantages(b, kl_coef, spec)
-        clock = _lap(phase_s, "advantages", clock)
-        stats = update(model, opt, accelerator, b, adv, returns, spec, local_mb)
-        clock = _lap(phase_s, "update", clock)
-        mask, proxy, score, entropy, old_values = b.mask, b.proxy, b.score, b.entropy, b.old_values
-        # 4. logging (averaged over processes) and the KL controller
-        local = {"losses/policy": np.mean(stats["policy"]), "losses/value": np.mean(stats["value"]),
-                 "losses/clipfrac": np.mean(stats["clipfrac"]), "losses/value_clipfrac": np.mean(stats["vf_clipfrac"]),
-                 "losses/approx_kl": np.mean(stats["approx_kl"]), "objective/kl": float(kl.sum(1).mean()),
-                 "objective/entropy": float((entropy * mask).sum(1).mean()), "objective/proxy": float(proxy.mean()),
-                 "objective/score": float(score.mean()),
-                 "objective/rlhf_reward": float((score - kl_coef * kl.sum(1)).mean()),
-                 "charts/explained_variance": explained_variance(old_values, returns, mask),
-                 "charts/eos_rate": float(b.ended.float().mean()), "charts/length": float(mask.sum(1).mean())}
-        vec = accelerator.reduce(torch.tensor(list(local.values()), dtype=torch.float64, device=device), "mean")
-        row = {"step": step, "charts/kl_coef": kl_coef, **dict(zip(local, vec.tolist()))}
-        rows.append(row)
+        row = train_step(step, spec, m, reward, score_ids, prompts, state, accelerator, local_mb)
+        state.rows.append(row)
         if main:
             log.log(**row)
         if spec.adaptive_kl:
-            kl_coef = adaptive_kl_coef(kl_coef, row["objective/kl"], spec.target_kl, spec.batch_size, spec.kl_horizon)
+            state.kl_coef = adaptive_kl_coef(state.kl_coef, row["objective/kl"], spec.target_kl, spec.batch_size,
+                                             spec.kl_horizon)
         if step in eval_steps:
-            track(step)
-        wall = time.perf_counter() - t0
+            tracker(m.core.policy, step, kl_coef=state.kl_coef)
+        state.step, state.wall_s = step, time.perf_counter() - t0
         if step % spec.checkpoint_every == 0 or step == spec.steps:
-            checkpoint(step)
+            save_checkpoint(*checkpoint_args)
         if step == spec.stop_after:
             raise SimulatedKill(f"ppo run {spec.name}: stopped after step {step} (stop_after)")
-
-    wall = time.perf_counter() - t0
-    if start < spec.steps or not state_file.is_file():
-        checkpoint(spec.steps)  # a finished run is not redone if a later run of the stage is killed
-    result: dict[str, Any] = {}
+    state.wall_s = time.perf_counter() - t0
+    if start < spec.steps or not (ckpt_dir / "state.pt").is_file():
+        state.step = spec.steps
+        save_checkpoint(*checkpoint_args)  # a finished run is not redone if a later run of the stage is killed
+    result = run_result(spec, state, tracker, reward, score_ids, m, world_size) if main else {}
     if main:  # evaluations, fit and outputs live on the main process
-        series, fit, peak = eval_series(evals)
-        label = ("gold (oracle upper bound)" if spec.reward == "gold" else
-                 f"{spec.reward[len(ORACLE_PREFIX):]} labeler's utility (oracle)") if oracle else (
-            f"{spec.reward} ({spec.prm_model if spec.reward != 'prm:outcome' else 'orm'})" if spec.process_reward
-            else f"proxy RM {spec.reward}")
-        result = {"name": spec.name, "method": spec.method, "reward": spec.reward, "oracle": oracle,
-                  "reward_label": label,
-                  **({"reward_mean": reward.mean, "reward_scale": reward.scale} if isinstance(reward, Standardized)
-                     else {}),
-                  "eval_config": to_dict(eval_cfg), "beta": spec.kl_coef, "adaptive_kl": spec.adaptive_kl, "final_kl_coef": kl_coef, "steps": spec.steps,
-                  "lora_r": spec.lora_r, "n_processes": world_size, "wall_s": wall, "eval_s": eval_s,
-                  "train_s": wall - eval_s, "phase_s": {**phase_s, "eval": eval_s},
-                  "sampler": "fast" if fast_path_supported(core.policy) else "generate",
-                  "reward_from_token_ids": score_ids is not None,
-                  "rm_reads_ppo_reference": bool(getattr(score_ids, "reads_ref_logp", False)),
-                  "responses_generated": spec.batch_size * spec.steps, "series": series, "fit": fit,
-                  "gold_peak": peak,
-                  "final_eval": evals[-1], "evals": evals}
-        pol = core.policy.merge_and_unload() if spec.lora_r else core.policy
-        pol.save_pretrained(str(run_dir / "model"))
-        tokenizer.save_pretrained(str(run_dir / "model"))
-        core.value.save_pretrained(str(run_dir / "value"))
-        write_jsonl(run_dir / "samples.jsonl", last_rows)
-        write_jsonl(run_dir / EVAL_PROMPTS_FILE, prompt_rows)
-        write_jsonl(run_dir / CHECKPOINT_SAMPLES_FILE, ckpt_rows)
-        atomic_write_json(run_dir / "metrics.json", result)
+        save_run(run_dir, spec, m, tracker, result)
     accelerator.wait_for_everyone()
     return result
 

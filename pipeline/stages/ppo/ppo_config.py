@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 from pipeline.evaluate import check_eval_points, evaluation_steps
+from pipeline.reward_spec import RewardSpec
 from pipeline.stages.ppo.model import VALUE_MODELS
 from pipeline.stages.prm.token_rewards import REWARD_FORMS
 from pipeline.world.labelers import check_oracle
@@ -80,7 +82,11 @@ class PPORun:
         check_eval_points(f"ppo.runs[{self.name}]", self.steps, self.eval_points)
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
-        if self.reward.startswith("prm:") and self.reward[4:] not in REWARD_FORMS:
+        try:
+            spec = self.reward_spec
+        except ValueError as e:
+            raise ValueError(f"ppo.runs[{self.name}].{e}") from None
+        if spec.kind == "prm" and spec.arg not in REWARD_FORMS:
             raise ValueError(f"ppo.runs[{self.name}].reward {self.reward!r}: the prm forms are "
                              + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
         check_oracle(self.reward, f"ppo.runs[{self.name}].reward")
@@ -96,10 +102,15 @@ class PPORun:
         """The training steps after which the run is evaluated (``pipeline.evaluate.evaluation_steps``)."""
         return evaluation_steps(self.steps, self.eval_every, self.eval_points)
 
+    @functools.cached_property
+    def reward_spec(self) -> RewardSpec:
+        """``reward`` parsed (``pipeline.reward_spec``), once per config."""
+        return RewardSpec.parse(self.reward)
+
     @property
     def process_reward(self) -> bool:
         """The reward is a prm-stage model (per-token rewards)."""
-        return self.reward.startswith("prm:")
+        return self.reward_spec.kind == "prm"
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.losses import fit_rl_curve
+from pipeline.reward_spec import RewardSpec
 from pipeline.runtime.rundata import EVAL_PROMPTS_FILE
 from pipeline.world import COMPONENTS
 
@@ -38,7 +39,7 @@ def prm_ppo_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Where any run is paid by a prm-stage model: one row per (run, evaluation) of every run, with what a
     dense step reward can be hacked with (mean worked steps, repeated steps) beside gold, process gold,
     accuracy and KL; empty otherwise."""
-    if not any(r and r["reward"].startswith("prm:") for r in results):
+    if not any(r and RewardSpec.parse(r["reward"]).kind == "prm" for r in results):
         return []
     keys = ("gold", "gold_stderr", "gold_process", "accuracy", "kl", "proxy", "mean_steps", "repeated_step_rate",
             "mean_length")

@@ -117,7 +117,7 @@ def load_ppo_reward(spec: PPORun, out: Path, world: Any, ctx: RunContext) -> Any
                                ctx.read("rm").standardize)
         return Standardized(gold_fn, float(norm["mean"]), float(norm["scale"]))
     if spec.process_reward:
-        form = spec.reward[4:]
+        form = spec.reward_spec.arg
         prm = ProcessRewardModel(out / "prm" / spec.prm_model, world) if form != "outcome" else None
         orm = OutcomeRewardModel(out / "prm" / "orm", world) if form in ("outcome", "clipped") else None
         return PRMTokenRewards(prm, form, orm, spec.prm_threshold)
@@ -141,9 +141,9 @@ def upstream_digest(paths: list[Path]) -> str:
 def reward_dirs(spec: PPORun, out: Path, value_src: str) -> list[Path]:
     """The upstream directories a run reads besides SFT: its RMs or prm-stage models and the value init."""
     if spec.process_reward:
-        form = spec.reward[4:]
+        form = spec.reward_spec.arg
         dirs = ([out / "prm" / spec.prm_model] if form != "outcome" else []) + (
             [out / "prm" / "orm"] if form in ("outcome", "clipped") else [])
     else:
-        dirs = [out / "rm" / n for n in spec.reward.split("+")] if not is_oracle(spec.reward) else []
+        dirs = [out / "rm" / n for n in spec.reward_spec.members]
     return dirs + ([out / "rm" / value_src] if value_src != "sft" else [])
