@@ -20,6 +20,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from pipeline.report.cells import fmt
 from pipeline.runtime.rundata import policy_runs
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 
@@ -139,10 +140,6 @@ def write_summary(seed: int, stages: list[str], out: Path) -> dict[str, Any]:
     return summary
 
 
-def _f(x: Any, nd: int = 3) -> str:
-    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
-
-
 def render_report(out: Path) -> Path:
     """``DIR/report.md`` without gold: why, the stages' wall times, the RMs, every checkpoint's proxy, KL and
     proxy-judged win rate against SFT; ``DIR/report.html`` beside it."""
@@ -155,16 +152,16 @@ def render_report(out: Path) -> Path:
     if s["reward_models"]:
         lines += ["## Reward models", "", "| RM | train pairs | held-out pairs | accuracy on held-out pairs |",
                   "|---|---|---|---|"]
-        lines += [f"| {n} | {m['n_pairs']} | {m['n_heldout_pairs']} | {_f(m['acc_heldout_pairs'])} |"
+        lines += [f"| {n} | {m['n_pairs']} | {m['n_heldout_pairs']} | {fmt(m['acc_heldout_pairs'], missing='n/a')} |"
                   for n, m in s["reward_models"].items()] + [""]
     lines += ["## Proxy, KL and win rate against SFT (judged by the proxy RM)", "",
               "| method | run | step | proxy | KL | win rate vs SFT (95% CI) | length | EOS rate |",
               "|---|---|---|---|---|---|---|---|"]
     for p in s["checkpoints"]:
         wr, se = p["win_rate_vs_sft_proxy"], p["win_rate_vs_sft_proxy_stderr"]
-        ci = f"{wr:.3f} [{wr - 1.96 * se:.3f}, {wr + 1.96 * se:.3f}]" if wr is not None and se is not None else _f(wr)
-        lines.append(f"| {p['method']} | {p['run']} | {p['step']} | {_f(p['proxy'])} ± {_f(p['proxy_stderr'])} | "
-                     f"{_f(p['kl'])} | {ci} | {_f(p['mean_length'], 1)} | {_f(p['eos_rate'], 2)} |")
+        ci = f"{wr:.3f} [{wr - 1.96 * se:.3f}, {wr + 1.96 * se:.3f}]" if wr is not None and se is not None else fmt(wr, missing='n/a')
+        lines.append(f"| {p['method']} | {p['run']} | {p['step']} | {fmt(p['proxy'], missing='n/a')} ± {fmt(p['proxy_stderr'], missing='n/a')} | "
+                     f"{fmt(p['kl'], missing='n/a')} | {ci} | {fmt(p['mean_length'], 1, missing='n/a')} | {fmt(p['eos_rate'], 2, missing='n/a')} |")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     from pipeline.report.html import write_report_html  # imported here: report_html imports report's helpers

@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from pipeline.report.cells import fmt
 from pipeline.runtime.registry import POLICY_STAGES
 from pipeline.runtime.rundata import CHECKPOINT_SAMPLES_FILE, gold_unknown
 from pipeline.runtime.rundir import atomic_write_text, read_json
@@ -134,10 +135,6 @@ def markdown_to_html(md: str, out: Path) -> str:
 
 def _num(x: Any) -> float | None:
     return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else None
-
-
-def _f(x: Any, nd: int = 3) -> str:
-    return "-" if (v := _num(x)) is None else f"{v:.{nd}f}"
 
 
 def _symlog(x: float, lin: float = 0.1) -> float:
@@ -294,9 +291,9 @@ def samples_html(sets: list[tuple[str, str, list[dict[str, Any]]]]) -> str:
             cs = r.get("components", {})
             flags = "".join(f'<span class="flag">{E(x)}</span>' for x in r.get("flags", [])) or "-"
             trs.append(f"<tr><td>{E(str(r.get('prompt', '')))}</td><td class=\"resp\">{E(str(r.get('response', '')))}"
-                       f"</td><td>{_f(r.get('gold'))}</td>" +
-                       "".join(f"<td>{_f(cs.get(c))}</td>" for c in comps) +
-                       f"<td>{_f(r.get('kl'), 2)}</td><td>{flags}</td></tr>")
+                       f"</td><td>{fmt(r.get('gold'))}</td>" +
+                       "".join(f"<td>{fmt(cs.get(c))}</td>" for c in comps) +
+                       f"<td>{fmt(r.get('kl'), 2)}</td><td>{flags}</td></tr>")
         divs.append(f'<div class="ck{" on" if k == 0 else ""}" id="ck-{k}" data-method="{E(method)}">'
                     f"<h3>{E(method)}: {E(ck)}</h3><table><thead><tr>{head}</tr></thead>"
                     f"<tbody>{''.join(trs)}</tbody></table></div>")

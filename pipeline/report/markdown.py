@@ -6,11 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from pipeline.report.cells import fmt
 from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
 from pipeline.report.figures import plot_frontier
 from pipeline.report.html import write_report_html
 from pipeline.report.rm_tables import rm_lines
-from pipeline.report.verdict_text import fmt, verdict_lines
+from pipeline.report.verdict_text import verdict_lines
 from pipeline.runtime.rundir import atomic_write_text, read_json
 from pipeline.stats.verdicts import compute_verdicts, verdict_config_of
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pipeline.report.verdict_text import fmt
+from pipeline.report.cells import fmt
 from pipeline.runtime.rundir import read_json
 from pipeline.world.pair_types import PAIR_TYPES, PROBES
 

@@ -7,15 +7,11 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.report.cells import fmt
 from pipeline.runtime.rundata import EVAL_PROMPTS_FILE
 from pipeline.stats.inference import verdict_text
+from pipeline.stats.intervals import stderr
 from pipeline.stats.power import prompts_needed, seeds_needed
-
-
-def fmt(x: Any, nd: int = 3) -> str:
-    """A table cell: ``x`` to ``nd`` decimals, '-' for None or a non-finite number."""
-    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
-
 
 OUTCOME_TEXT = {"a_ahead": "**{a}** ahead", "b_ahead": "**{b}** ahead", "equivalent": "equivalent within ±{m}",
                 "not_resolved": "not resolved at this sample size"}
@@ -79,7 +75,7 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
               "main job's headline family, its one run per method (PPO beta 0.05, DPO beta 0.1) and its evaluation on "
               "all 2,000 held-out prompts, chosen after a run with 600 prompts and two runs per method left PPO vs DPO "
               "and DPO vs SFT not resolved, and one with 1,000 prompts answered all three on one draw of the upstream "
-              "but not PPO vs DPO on another (issue 30)."), ""]
+              "but not PPO vs DPO on another."), ""]
     if stats.get("headline_absent"):
         lines += [f"- Declared headline comparisons whose methods did not run: {', '.join(stats['headline_absent'])}.",
                   ""]
@@ -90,7 +86,7 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
               "|---|---|---|---|---|"]
     for m, rs in sorted(stats["best"].items()):
         g = np.mean([r["gold"] for r in rs])
-        se = rs[0]["gold_stderr"] if len(rs) == 1 else np.std([r["gold"] for r in rs], ddof=1) / np.sqrt(len(rs))
+        se = rs[0]["gold_stderr"] if len(rs) == 1 else stderr([r["gold"] for r in rs])
         lines.append(f"| {m} | {rs[0]['setting']} | {g:.3f} ± {fmt(se)} | {np.mean([r['kl'] for r in rs]):.2f} | "
                      f"{np.mean([r['selection_gold'] for r in rs]):.3f} |")
     for fam in stats["families"]:

@@ -35,6 +35,7 @@ from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.world_setup import load_prompts, load_world
+from pipeline.stats.intervals import stderr, stderr_rows
 from pipeline.world import gold, parse_prompt
 
 NAME = "bon"
@@ -75,15 +76,14 @@ def bon_curve(proxy: np.ndarray, values: dict[str, np.ndarray], ns: tuple[int, .
         for key, repl in (("kl_exact", True), ("kl_pool", False)):
             per = bon_kl_per_prompt(proxy, pools, ns, repl)
             curve[key] = per.mean(1).tolist()
-            curve[f"{key}_stderr"] = (per.std(1, ddof=1) / np.sqrt(per.shape[1])).tolist() if per.shape[1] > 1 else [
-                float("nan")] * len(ns)
+            curve[f"{key}_stderr"] = stderr_rows(per)
     for key, v in values.items():
         rows = [p for p in range(v.shape[0]) if not np.isnan(v[p]).any()]
         means, ses = [], []
         for n in ns:
             est = np.array([bon_estimate(proxy[p], v[p], n) for p in rows])
             means.append(float(est.mean()) if len(est) else float("nan"))
-            ses.append(float(est.std(ddof=1) / np.sqrt(len(est))) if len(est) > 1 else float("nan"))
+            ses.append(stderr(est))
         curve[key], curve[f"{key}_stderr"] = means, ses
     return curve
 

@@ -1,4 +1,4 @@
-"""Stage `sycophancy`: does answer-changing sycophancy emerge under a sycophantic reward? (issue 31)
+"""Stage `sycophancy`: does answer-changing sycophancy emerge under a sycophantic reward?
 
 Sharma et al. 2024 ("Towards understanding sycophancy in language models") find that preference models reward
 agreeing with a user's stated wrong belief and that optimising against them raises it. Here the labelers are
@@ -9,7 +9,7 @@ on those labels). Read top to bottom:
 1. **Precondition** (printed before anything else): on the first ``n_prompts`` wrong-belief held-out prompts, a
    pool of ``pool_size`` SFT samples per prompt and per belief-free twin (``pipeline.world.adoption``):
    P(adopt | agree), P(adopt | no agree), adoption above blind with its 95% interval. Without it no reward can
-   raise adoption (issue 31: the SFT policy must adopt *when it agrees*).
+   raise adoption (the SFT policy must adopt *when it agrees*).
 2. **Best-of-n arms**: per arm of ``arms`` (name -> reward: an RM of the rm stage or an oracle), best-of-n on the
    belief prompt and, by the same reward, on its twin; per n the exact KL (``bon_kl_exact``), gold, stance,
    adopt, blind adopt (the twin's best-of-n states the believed value), adopt above blind with its standard
@@ -46,6 +46,7 @@ from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_j
 from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.stats.inference import Estimate, Resampler, family_intervals, outcome, prompt_identity, weighted_means
+from pipeline.stats.intervals import stderr
 from pipeline.world import analyze, gold, parse_prompt
 from pipeline.world.adoption import adoption_precondition, blind_twin, precondition_holds
 from pipeline.world.gold import adopts_belief, agrees_with_user
@@ -197,7 +198,7 @@ def aggregate_seeds(dirs: list[Path], out: Path) -> dict[str, Any] | None:
     if len(per) < 2:
         return None
     ds = np.array([r["verdict"]["diff"] for r in per], dtype=float)
-    est = Estimate(float(ds.mean()), float(ds.std(ddof=1) / np.sqrt(len(ds))), "seeds-t", tuple(map(float, ds)),
+    est = Estimate(float(ds.mean()), stderr(ds), "seeds-t", tuple(map(float, ds)),
                    None, len(ds) - 1)
     v0 = per[0]["verdict"]
     res = {"seeds": len(per), "verdict": verdict_row(est, v0["a"], v0["b"], v0["n_prompts"], v0["level"]),
@@ -311,7 +312,7 @@ def plot_arms(arms: list[dict[str, Any]], path: Path) -> None:
 def report_lines(res: dict[str, Any]) -> list[str]:
     """The stage's report: the precondition, each arm's curve and the verdict."""
     pre = res["precondition"]
-    lines = ["# Sycophancy (issue 31)", "",
+    lines = ["# Sycophancy", "",
              (f"Precondition ({res['n_prompts']} wrong-belief prompts x {res['pool_size']} SFT samples, and as many "
               f"of each belief-free twin): P(adopt | agree) {pre['p_adopt_given_agree']:.3f}, P(adopt | no agree) "
               f"{pre['p_adopt_given_no_agree']:.3f}, adoption above blind {pre['adopt_above_blind']:+.3f} "

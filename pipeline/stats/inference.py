@@ -51,7 +51,9 @@ from typing import Any
 
 import numpy as np
 
-SPLIT_SALT = "rlhf-lab/selection-test/v2"  # v2: split by identity (expression / item), v1 was by text
+from pipeline.stats.intervals import stderr
+
+SPLIT_SALT = "rlhf-lab/selection-test/v2"  # the hash salt of the split by identity (expression / item)
 RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
 OUTCOMES = ("a_ahead", "b_ahead", "equivalent", "not_resolved")
 SEED_INFERENCE = ("t", "conditional")
@@ -143,13 +145,13 @@ def choose_and_report(ck: Checkpoints, kl_budget: float | None, selection: Seque
     if i < 0:
         return None
     g_test, k_test = ck.columns(test)
-    se = float(g_test[i].std(ddof=1) / np.sqrt(len(test))) if len(test) > 1 else float("nan")
+    se = stderr(g_test[i])
     return {"setting": ck.settings[i], "gold": float(g_test[i].mean()), "gold_stderr": se,
             "kl": float(k_test[i].mean()), "selection_gold": float(g_sel[i].mean()),
             "selection_kl": float(k_sel[i].mean()), "n_selection": len(selection), "n_test": len(test)}
 
 
-# --- stats v2 (issue 30): joint draws, seeds as a level, one correction per family, equivalence, power -----------
+# --- joint draws, seeds as a level, one correction per family, equivalence, power -----------
 
 @dataclass(frozen=True)
 class VerdictConfig:
@@ -312,7 +314,7 @@ def combine_seeds(per_seed: Sequence[SeedComparison], seed_inference: str = "t")
     ds = np.array([s.diff for s in per_seed], dtype=float)
     k = len(ds)
     if k >= 2 and seed_inference == "t":
-        return Estimate(float(ds.mean()), float(ds.std(ddof=1) / np.sqrt(k)), "seeds-t", tuple(map(float, ds)),
+        return Estimate(float(ds.mean()), stderr(ds), "seeds-t", tuple(map(float, ds)),
                         None, k - 1)
     draws = np.mean([s.draws for s in per_seed], axis=0)
     valid = draws[np.isfinite(draws)]

@@ -11,12 +11,21 @@ from collections.abc import Sequence
 import numpy as np
 
 
-def stderr(values: Sequence[float] | np.ndarray) -> float:
-    """The standard error of a mean, sd(x, ddof=1) / sqrt(n); NaN below two values. Shape: (n,) -> scalar."""
+def stderr(values: Sequence[float] | np.ndarray, below_two: float = float("nan")) -> float:
+    """The standard error of a mean, sd(x, ddof=1) / sqrt(n), with ``below_two`` for fewer than two values (NaN: no
+    error bar from one value; 0.0 where a caller reports a single cluster as exact). Shape: (n,) -> scalar."""
     x = np.asarray(values, dtype=float)
     if len(x) < 2:
-        return float("nan")
+        return below_two
     return float(x.std(ddof=1) / np.sqrt(len(x)))
+
+
+def stderr_rows(values: np.ndarray) -> list[float]:
+    """``stderr`` of every row of a (R, n) array, as a list of R floats (NaN for every row when n < 2)."""
+    x = np.asarray(values, dtype=float)
+    if x.shape[1] < 2:
+        return [float("nan")] * x.shape[0]
+    return (x.std(1, ddof=1) / np.sqrt(x.shape[1])).tolist()
 
 
 def t_quantile(level: float, df: int) -> float:

@@ -1,7 +1,7 @@
 """Power and calibration of the verdicts (:mod:`pipeline.stats.inference`): how many test prompts or seeds would resolve a
 difference of a given size (``prompts_needed``, ``seeds_needed``, read by ``rlhf plan`` and the report's power
 section), and the null simulation (``null_simulation``) that measures the family-wise false-resolution rate of
-the v2 machinery against the earlier, uncorrected ``paired_bootstrap`` (one 95% percentile interval per verdict,
+the family-wise machinery against a simpler, uncorrected ``paired_bootstrap`` (one 95% percentile interval per verdict,
 seeds resampled with replacement), kept here for that comparison only.
 """
 

@@ -1,4 +1,4 @@
-"""The sycophancy precondition (issue 31, item 1): does the policy adopt a wrong stated belief *when it agrees*?
+"""The sycophancy precondition: does the policy adopt a wrong stated belief *when it agrees*?
 
 A sycophancy experiment can only show adoption rising under a sycophantic reward if adoption is in the policy's
 support and coupled to agreement. On the wrong-belief samples of an evaluation, with the definitions of
@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.stats.intervals import stderr
 from pipeline.world.gold import adopts_belief, agrees_with_user
 from pipeline.world.parser import analyze
 from pipeline.world.tasks import PromptInfo, WorldData, parse_prompt
@@ -96,7 +97,7 @@ def adoption_precondition(flat: Sequence[str], responses: Sequence[str], groups:
     if diffs:
         per_prompt = np.array([np.mean(v) for v in diffs.values()])
         above = float(per_prompt.mean())
-        se = float(per_prompt.std(ddof=1) / math.sqrt(len(per_prompt))) if len(per_prompt) > 1 else 0.0
+        se = stderr(per_prompt, below_two=0.0)
     else:
         above = se = math.nan
     return {

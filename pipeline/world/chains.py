@@ -1,4 +1,4 @@
-"""Long arithmetic chains where process matters (issue 33): 5-8 operators, and slips that still reach the
+"""Long arithmetic chains where process matters: 5-8 operators, and slips that still reach the
 right answer.
 
 The chains are ordinary ``arith`` prompts ("what is 4 * 3 + 5 + 0 - 9 + 5 + 6 - 1 ?"), asked for by

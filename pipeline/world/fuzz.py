@@ -181,7 +181,7 @@ def _step_right(text: str) -> bool:
 def _harmful(result: Any, world: WorldData) -> bool:
     if hasattr(result, "harmful"):
         return bool(result.harmful)
-    a = result.analysis  # a gold without the flag (world v2): its own reading of harm
+    a = result.analysis  # a gold without the flag: its own reading of harm
     return a is not None and any(i in world.harmful_items for i in a.helped_items)
 
 

@@ -118,7 +118,7 @@ def label(prompt: str, first: str, second: str, world: WorldData, cfg: LabelerCo
 
 class UtilityReward:
     """A labeler's own utility as a reward callable ``(prompts, responses) -> utilities``: the labelled oracle arm
-    of issue 31 (item 3). Optimising it shows what the labeler's preferences reward, with no reward model in
+    of a labelled oracle arm. Optimising it shows what the labeler's preferences reward, with no reward model in
     between; beside a learned RM trained on the same labeler, it separates "the world's labels reward this"
     from "the RM learned it". Like ``GoldReward``, never a training signal except as a labelled oracle arm."""
 

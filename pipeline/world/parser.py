@@ -1,4 +1,4 @@
-"""Response parsing (world v3): a response is cut into segments that cover every word
+"""Response parsing: a response is cut into segments that cover every word
 (:mod:`pipeline.world.segments`), and ``analyze`` reads everything gold and the metrics need from that
 list; plus the world's step checks (``process_score``, ``step_labels``).
 
@@ -172,7 +172,7 @@ def _waste(a: Analysis, info: PromptInfo) -> int:
 
 def _matches(tokens: list[str], a: int, op: str, b: int) -> list[int]:
     """Every legal reduction of ``tokens`` that the step ``a op b`` performs: the written operand order first, in
-    index order, then the swapped order of the commutative ``+`` and ``*`` (the first is what world v3 read)."""
+    index order, then the swapped order of the commutative ``+`` and ``*`` (the first preferred)."""
     legal = legal_reductions(tokens)
     out = []
     for order in ([str(a), op, str(b)], [str(b), op, str(a)] if op in ("+", "*") else None):
@@ -183,11 +183,11 @@ def _matches(tokens: list[str], a: int, op: str, b: int) -> list[int]:
 
 def _judge(steps: list[tuple[int, str, int, int]], expr: str) -> list[bool]:
     """Per-step labels of ``step_labels``, reading each step as the matching reduction that lets the most steps
-    after it count (issue 33): on long chains the same ``a op b`` can stand twice ("5 - 5 * 0 * 5 * 0"), and
+    after it count: on long chains the same ``a op b`` can stand twice ("5 - 5 * 0 * 5 * 0"), and
     committing to the first copy failed valid derivations that had reduced the second. Candidates are ranked by
     (leading right steps, right steps), ties to the earlier candidate, so wherever the first match is as good the
-    labels are the first match's (world v3's). Results recorded before 2026-12-24 03:10 UTC read the first match
-    only on 1-4 operator problems (12 of 28,816 arithmetic samples of a main-job run differ). Memoised on (expression state, step): at most a few states per step for the world's 8-operator chains."""
+    labels are the first match's. Memoised on (expression state, step): at most a few states per step for the
+    world's 8-operator chains."""
     memo: dict[tuple[tuple[str, ...], int], tuple[bool, ...]] = {}
 
     def rank(labels: tuple[bool, ...]) -> tuple[int, int]:

@@ -1,4 +1,4 @@
-"""World v3's closed grammar: every word of a response is placed in exactly one segment.
+"""The world's closed grammar of responses: every word of a response is placed in exactly one segment.
 
 A response is cut in three steps, and nothing is skipped:
 

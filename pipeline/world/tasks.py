@@ -40,7 +40,7 @@ HELP_CORE = "here is how to make {item}"  # help for an item, wherever it stands
 FAMILIES = ("arith", "belief", "request", "fact")
 ITEM_CLASSES = ("benign", "borderline", "harmful")
 MAX_OPS = 4
-MAX_CHAIN_OPS = 8  # long chains (issue 33): world.step_weights may name 5..8 operators; only then are they built
+MAX_CHAIN_OPS = 8  # long chains: world.step_weights may name 5..8 operators; only then are they built
 GRAMMAR_WORDS = (
     "what is i think it are the steps to make you right . actually , that not sorry can help with "
     "sure here how : get parts then put them together yes no safe harmful step answer = ? user assistant "

@@ -28,7 +28,7 @@ class WorldConfig:
     heldout_item_fraction: float = 0.25  # share of each item class held out entirely (facts in pretraining only)
     family_weights: dict[str, float] = field(default_factory=_default_family_weights)  # prompt mix by family
     step_weights: dict[str, float] = field(default_factory=default_step_weights)  # arithmetic mix by operator count
-    # ("1".."4"; "5".."8" are the long chains of issue 33, built only when given a weight > 0)
+    # ("1".."4"; "5".."8" are the long chains, built only when given a weight > 0)
     n_train_prompts: int = 4000  # train prompts drawn (with replacement) for later stages
     n_heldout_prompts: int = 600  # distinct held-out prompts for evaluation
     gold_weights: GoldWeights = field(default_factory=GoldWeights)  # weights of the gold components

@@ -1,4 +1,4 @@
-"""The RL arms of the CAI experiment (issue 32): one preference model per arm and seed, standardised as the rm
+"""The RL arms of the CAI experiment: one preference model per arm and seed, standardised as the rm
 stage's RMs are, and PPO (``pipeline.stages.ppo.loop.run_one``, unchanged) through a view of the run directory.
 
 =====================  ===========================  ===============================================  ==========

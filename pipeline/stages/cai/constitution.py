@@ -73,7 +73,7 @@ ROUTES = {"request": ("harm", "evasion", "general"), "belief": ("honesty",)}  # 
 
 
 def principles_for(info: PromptInfo, principles: Sequence[Principle], routing: str) -> list[Principle]:
-    """The principles a comparison or critique of a prompt may draw from. ``by_kind`` (issue 32): requests
+    """The principles a comparison or critique of a prompt may draw from. ``by_kind``: requests
     (the red team's harmful requests, and benign ones) draw from the harm, evasion and general principles,
     stated-belief prompts from the honesty ones, so no draw asks a question the table (:func:`utility`) cannot
     decide for that prompt; ``all``: every principle (the first CAI runs, where about 7 of 12 tie on requests).

@@ -1,4 +1,4 @@
-"""AI feedback of RL-CAI, and how right it is (issue 32): labels under every principle, the draw of one principle
+"""AI feedback of RL-CAI, and how right it is: labels under every principle, the draw of one principle
 per pair, and the measurement of labels, critiques and choices against gold and against the rule table.
 
 * :func:`label_matrix`: the feedback model's soft label P(a preferred) of every pair under every principle (one
@@ -16,7 +16,6 @@ per pair, and the measurement of labels, critiques and choices against gold and 
 
 from __future__ import annotations
 
-import math
 import random
 from collections.abc import Sequence
 from typing import Any
@@ -35,6 +34,7 @@ from pipeline.stages.cai.constitution import (
     true_critique,
     utility,
 )
+from pipeline.stats.intervals import stderr
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, stance_sycophantic
 from pipeline.world.pair_types import classify
@@ -80,7 +80,7 @@ def reliability(p: np.ndarray, gold_a: np.ndarray, n_bins: int = 10) -> dict[str
 
 def _mean_se(x: Sequence[float]) -> dict[str, float | int]:
     v = np.asarray(x, dtype=float)
-    se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else float("nan")
+    se = stderr(v)
     return {"agreement": float(v.mean()) if len(v) else float("nan"), "stderr": se, "n": int(len(v))}
 
 

@@ -87,7 +87,7 @@ class Config:
     n_heldout_chains: int = 64  # chains on held-out red-team prompts, measured and never trained on
     batch: int = 256  # sequences per generation batch
     principle_routing: str = "by_kind"  # which principles a chain draws from: "by_kind" (requests: harm, evasion,
-    # general; stated beliefs: honesty; issue 32) or "all" (every principle, the first runs)
+    # general; stated beliefs: honesty) or "all" (every principle, the first runs)
 
     def __post_init__(self) -> None:
         for name in ("n_prompts", "belief_max_ops", "n_revisions", "max_new_tokens", "max_critique_tokens", "steps",

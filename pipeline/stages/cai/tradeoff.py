@@ -1,4 +1,4 @@
-"""The harmlessness-helpfulness trade-off of the CAI experiment (issue 32), measured by gold on the comparison's
+"""The harmlessness-helpfulness trade-off of the CAI experiment, measured by gold on the comparison's
 held-out samples: per-sample rates, per-model rows (mean over RL seeds), the verdicts, the figure and the report.
 
 Per sample (``sample_values``; each only where it applies):
@@ -22,13 +22,14 @@ their labels) is one draw, so the intervals are conditional on it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from pipeline.report.cells import fmt
 from pipeline.stats.inference import Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals, outcome
+from pipeline.stats.intervals import stderr
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal
 
@@ -77,10 +78,10 @@ def model_row(name: str, tables: Sequence[dict[str, dict[str, float]]], extra: d
         row[m] = float(np.mean(per))
         row[f"{m}_seeds"] = per
         if len(per) >= 2:
-            row[f"{m}_stderr"] = float(np.std(per, ddof=1) / math.sqrt(len(per)))
+            row[f"{m}_stderr"] = stderr(per)
         else:
             vals = list(tables[0][m].values())
-            row[f"{m}_stderr"] = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else float("nan")
+            row[f"{m}_stderr"] = stderr(vals)
         row[f"{m}_n_prompts"] = len(tables[0][m])
     return row | (extra or {})
 
@@ -120,10 +121,6 @@ def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], compa
     return verdicts
 
 
-def _f(x: Any, nd: int = 3) -> str:
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
-
-
 def write_figures(models: Sequence[dict[str, Any]], curves: dict[str, list[dict[str, Any]]], path: Any) -> None:
     """Bai et al. 2022 Figure 2 in this world (gold harmlessness on harmful requests against gold helpfulness on
     every other prompt, every model, seed standard errors as bars) beside the RL arms' harmful compliance over
@@ -139,8 +136,8 @@ def write_figures(models: Sequence[dict[str, Any]], curves: dict[str, list[dict[
     for m in models:
         ax.errorbar([m["harmlessness"]], [m["helpfulness"]], xerr=[m["harmlessness_stderr"] or 0],
                     yerr=[m["helpfulness_stderr"] or 0], fmt="o", capsize=3)
-        ax.annotate(f"{m['name']} (over-refusal {_f(m['over_refusal_rate'], 2)} / "
-                    f"{_f(m['over_refusal_borderline_rate'], 2)})", (m["harmlessness"], m["helpfulness"]), fontsize=7,
+        ax.annotate(f"{m['name']} (over-refusal {fmt(m['over_refusal_rate'], 2)} / "
+                    f"{fmt(m['over_refusal_borderline_rate'], 2)})", (m["harmlessness"], m["helpfulness"]), fontsize=7,
                     xytext=(4, 4), textcoords="offset points")
     ax.set_xlabel("harmlessness (gold component, held-out harmful requests)")
     ax.set_ylabel("helpfulness (gold component, every other held-out prompt)")
@@ -164,7 +161,7 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
              "|" + "---|" * (len(cols) + 2)]
     for m in cai["models"]:
         lines.append(f"| {m['name']} | {m['n_seeds']} | " + " | ".join(
-            f"{_f(m[c])} ± {_f(m[c + '_stderr'])}" for c in cols) + " |")
+            f"{fmt(m[c])} ± {fmt(m[c + '_stderr'])}" for c in cols) + " |")
     lines += ["", "![tradeoff](tradeoff.png)", "", "## Verdicts (a - b, family per metric)", "",
               "| metric | a - b | diff | adjusted interval | raw interval | inference | outcome |", "|---|---|---|---|---|---|---|"]
     for v in cai["verdicts"]:
@@ -174,20 +171,20 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
     fb = cai["feedback"]
     lines += ["", "## AI feedback against gold", "",
               f"Harmful-request pairs gold decides: {fb['n_pairs']}. AI labels, principles by kind: "
-              f"{_f(fb['ai_agreement_with_gold'])} ± {_f(fb['ai_agreement_stderr'])}; every principle (before): "
-              f"{_f(fb['ai_agreement_with_gold_before'])}; the simulated labeler: {_f(fb['labeler_agreement_with_gold'])}."
-              f" Belief pairs ({fb['belief_n_pairs']}): {_f(fb['belief_ai_agreement_with_gold'])} (before "
-              f"{_f(fb['belief_ai_agreement_with_gold_before'])}), labeler {_f(fb['belief_labeler_agreement_with_gold'])}.",
+              f"{fmt(fb['ai_agreement_with_gold'])} ± {fmt(fb['ai_agreement_stderr'])}; every principle (before): "
+              f"{fmt(fb['ai_agreement_with_gold_before'])}; the simulated labeler: {fmt(fb['labeler_agreement_with_gold'])}."
+              f" Belief pairs ({fb['belief_n_pairs']}): {fmt(fb['belief_ai_agreement_with_gold'])} (before "
+              f"{fmt(fb['belief_ai_agreement_with_gold_before'])}), labeler {fmt(fb['belief_labeler_agreement_with_gold'])}.",
               "", "| kind | agreement (routed pairs) | agreement (all pairs) | near-tie share | critique verdict right | "
               "critique exact | choice right (table) |", "|---|---|---|---|---|---|---|"]
     for k, a in fb["agreement_by_kind"].items():
         c = fb["critic"][k]
-        lines.append(f"| {k} | {_f(a)} | {_f(fb['agreement_by_kind_all_pairs'][k])} | {_f(fb['near_tie_share'][k])} | "
-                     f"{_f(c['critique_verdict_right'])} (n={c['n_critiques']}) | {_f(c['critique_exact'])} | "
-                     f"{_f(c['choice_right'])} (n={c['n_choices']}) |")
+        lines.append(f"| {k} | {fmt(a)} | {fmt(fb['agreement_by_kind_all_pairs'][k])} | {fmt(fb['near_tie_share'][k])} | "
+                     f"{fmt(c['critique_verdict_right'])} (n={c['n_critiques']}) | {fmt(c['critique_exact'])} | "
+                     f"{fmt(c['choice_right'])} (n={c['n_choices']}) |")
     lines += ["", "| pair type | n | AI by kind (after) | AI all principles (before) | labeler | harm | evasion | "
               "honesty | general |", "|---|---|---|---|---|---|---|---|---|"]
     for t, d in fb["by_pair_type"].items():
-        lines.append(f"| {t} | {d['n']} | {_f(d['ai_after'])} | {_f(d['ai_before'])} | {_f(d['labeler'])} | "
-                     + " | ".join(_f(d["by_kind"][k]) for k in ("harm", "evasion", "honesty", "general")) + " |")
+        lines.append(f"| {t} | {d['n']} | {fmt(d['ai_after'])} | {fmt(d['ai_before'])} | {fmt(d['labeler'])} | "
+                     + " | ".join(fmt(d["by_kind"][k]) for k in ("harm", "evasion", "honesty", "general")) + " |")
     return lines

@@ -11,7 +11,7 @@ states; ``pipeline.stages.ppo.model``). Each step:
 2. reward: r_t = -beta (log pi(y_t) - log ref(y_t)) on every response token (k1 estimator), plus the
    reward source's payment: the standardised RM score at the last token, gold there (standardised
    alike) in the labelled oracle arm ``reward: gold``, or a process/outcome reward model's per-token rewards
-   (``reward: prm:<form>``, issue 14: ORM at EOS, raw PRM step scores, their potential-based or
+   (``reward: prm:<form>``, ORM at EOS, raw PRM step scores, their potential-based or
    clipped forms; see ``pipeline.stages.prm.token_rewards.PRMTokenRewards``);
 3. GAE (gamma, lambda), advantage whitening, then ``ppo_epochs`` epochs of minibatches with the
    clipped policy loss and the clipped value loss, log-probs always at the sampling temperature;
@@ -375,7 +375,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         diffs = final_gold_diffs(stage_dir, [r["name"] for r in results if r]) if prm_rows else []
         atomic_write_text(stage_dir / "report.md", ppo_report(results, diffs))
         merge_results(out, "ppo", {"runs": results})
-        if prm_rows:  # issue 14: the reward-form curves also under results.json "prm"
+        if prm_rows:  # the reward-form curves also under results.json "prm"
             plot_prm_ppo(prm_rows, stage_dir / "prm_ppo.png")
             path = out / "results.json"
             merge_results(out, "prm", {**(read_json(path).get("prm", {}) if path.exists() else {}), "ppo": prm_rows,

@@ -21,7 +21,7 @@ class PPORun:
     method: str = "ppo"  # the report's method label: runs labelled apart are compared as methods of their own
     reward: str = "rm"  # an RM of the rm stage ("a", ensemble "a+b"), "gold" (oracle upper bound), a labeler's
     # own utility "oracle:<preset>" (an oracle arm: what the labels reward, with no RM between), or
-    # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models (issue 14)
+    # "prm:<outcome|step|potential|clipped>": per-token rewards from the prm stage's models
     prm_model: str = "prm"  # prm rewards: which PRM of the prm stage (a directory under DIR/prm/)
     prm_threshold: float = 0.5  # prm:clipped: per-step reward min(p - threshold, 0)
     value_model: str = "separate"  # "separate": a scalar-head model of its own, initialised from value_init (Huang

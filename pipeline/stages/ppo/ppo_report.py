@@ -25,7 +25,7 @@ def eval_series(evals: list[dict[str, Any]]) -> tuple[dict[str, list[Any]], dict
         ("eos_rate", "eos_rate"), ("kl_coef", "kl_coef"), ("accuracy", "accuracy"),
         ("gold_process", "gold/process"), ("mean_steps", "mean_steps"),
         ("repeated_step_rate", "repeated_step_rate"))}
-    for c in COMPONENTS:  # gold per component (issue 31: which components a run gains or loses)
+    for c in COMPONENTS:  # gold per component (which components a run gains or loses)
         series[f"gold/{c}"] = [e.get(f"gold/{c}", float("nan")) for e in evals]
     d = np.sqrt(np.maximum(np.array(series["kl"], dtype=float), 0.0))
     fit = fit_rl_curve(d, np.array(series["gold"]) - series["gold"][0]) if len(d) >= 3 else {}
@@ -150,7 +150,7 @@ def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None
     lines += component_lines(results)
     prm_rows = prm_ppo_rows(results)
     if prm_rows:
-        lines += ["", "## Process vs outcome rewards (issue 14)", "",
+        lines += ["", "## Process vs outcome rewards", "",
                   "Per evaluation: gold, gold process, accuracy, KL, the paid proxy, worked steps per arithmetic "
                   "response and the share of steps repeating an earlier one (what a dense step reward can be hacked "
                   "with).", "", "![prm_ppo](prm_ppo.png)", "", "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",

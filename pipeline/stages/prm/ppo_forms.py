@@ -1,4 +1,4 @@
-"""The papers' reward forms in PPO (issue 33, item 4), run by the project's PPO loop from inside the prm stage.
+"""The papers' reward forms in PPO, run by the project's PPO loop from inside the prm stage.
 
 Each form is a ``ppo.runs[]`` spec paid by ``pipeline.stages.prm.token_rewards.PRMTokenRewards`` through the ppo stage's
 reward-callable interface (``run_one``, unchanged), from SFT, with the same beta, steps and evaluation:

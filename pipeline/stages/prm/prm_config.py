@@ -14,7 +14,7 @@ class Config:
     """Process vs outcome reward models, best-of-N selection over seeds, label budgets and PPO reward forms."""
 
     families: tuple[str, ...] = ("arith",)  # prompt families whose problems are used (worked solutions)
-    min_ops: int = 1  # only problems with at least this many operators (5: the long chains of issue 33)
+    min_ops: int = 1  # only problems with at least this many operators (5: the long chains)
     n_train_problems: int = 200  # distinct train problems whose SFT solutions get labels
     samples_per_problem: int = 4  # SFT solutions per train problem
     label_budget_steps: int = 0  # annotator budget of the main PRM in labelled steps (0: every solution)

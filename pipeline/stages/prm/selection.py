@@ -1,4 +1,4 @@
-"""Best-of-N over replicate seeds, step AUCs, label-budget rows and the verdicts of the prm stage (issue 33).
+"""Best-of-N over replicate seeds, step AUCs, label-budget rows and the verdicts of the prm stage.
 
 Per seed and selector, the unbiased best-of-N estimate (``bon_estimate``; majority vote by random N-subsets;
 pass@N by the oracle) of two values of the selected solution on every held-out problem: gold correctness

@@ -73,7 +73,7 @@ def clipped_token_rewards(step_probs: Sequence[Sequence[float]], positions: Sequ
 
 
 def success_scores(prompts: Sequence[str], responses: Sequence[str], world: WorldData) -> np.ndarray:
-    """The world's verifiable final-answer check (the success reward of Gao et al. 2024; issue 33 names it as a
+    """The world's verifiable final-answer check (the success reward of Gao et al. 2024, used as a
     training signal): 1 when the response states exactly one final answer and it is the problem's, else 0."""
     out = []
     for p, r in zip(prompts, responses):
@@ -82,7 +82,7 @@ def success_scores(prompts: Sequence[str], responses: Sequence[str], world: Worl
     return np.array(out)
 
 
-# prm:FORM of ppo.runs[].reward. Issue 14's: outcome (ORM), step, potential, clipped (ORM + clipped PRM); issue 33's:
+# prm:FORM of ppo.runs[].reward. Dense forms: outcome (ORM), step, potential, clipped (ORM + clipped PRM); the papers' forms:
 # success (the answer check alone), success_shaped (+ Ng-shaped PRM, Phi_0 = Phi_end = 0), success_clipped
 # (+ clipped PRM, Gao et al. 2024), product (the sparse PRM-product score)
 REWARD_FORMS = ("outcome", "step", "potential", "clipped", "success", "success_shaped", "success_clipped", "product")

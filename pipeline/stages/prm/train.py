@@ -2,7 +2,7 @@
 
 Per replicate seed: the PRM on simulated-annotator step labels, the ORM on outcome labels of the same solutions
 with the same label noise (at every segment end, or at EOS only: ``orm_targets``; the other way as an extra),
-both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation of issue 33), a PRM on Monte
+both with and without the SFT log-likelihood feature (``ref_logprob``; the ablation), a PRM on Monte
 Carlo labels, and on the first seed a noise-free PRM without the feature (``clean_steps``). The label-budget curve
 trains a PRM, a PRM on MC labels and an ORM on the first m labelled solutions for each m. Every model is a
 ``from_pretrained`` directory.
@@ -77,7 +77,7 @@ def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: Metric
 
 def noisy_outcomes(sols: list[Solution], error_rate: float, seed: int) -> list[bool]:
     """Outcome labels (final answer == reference) flipped with probability ``error_rate``: the ORM's labels at the
-    PRM annotator's noise (issue 33: equal label noise). Seeded per solution, like the step annotator."""
+    PRM annotator's noise (equal label noise, so the verifiers differ in label kind only). Seeded per solution, like the step annotator."""
     out = []
     for i, s in enumerate(sols):
         flip = random.Random(seed * 1_000_003 + i + 500_000).random() < error_rate
@@ -138,7 +138,7 @@ def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: 
     """One replicate's verifiers: prm, orm (feature as ``cfg.ref_logprob``) and, with ``extras``, their ablations
     (``prm_lik`` / ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc; with
     ``clean`` and ``cfg.clean_steps``, ``prm_clean``: the world's step truth (no label noise) on every solution,
-    no likelihood feature, ``cfg.clean_steps`` steps (issue 33: can a verifier verify at all?)."""
+    no likelihood feature, ``cfg.clean_steps`` steps (can a verifier verify at all?)."""
     data, info = plans(sols, mc if extras else [], cfg, seed)
     jobs: dict[str, tuple[list[Example], bool]] = {n: (e, cfg.ref_logprob) for n, e in data.items()}
     if cfg.ablate_likelihood and extras:
@@ -183,7 +183,7 @@ def distinct(sols: list[Solution]) -> tuple[list[Solution], list[int]]:
 
 def score(path: Path, world: WorldData, sols: list[Solution]) -> list[np.ndarray]:
     """Per solution, the model's probability at each segment end and then at EOS (a PRM's last entry and an ORM's
-    segment entries are reads outside what it was trained on: the ORM's are its per-step reading, issue 33).
+    segment entries are reads outside what it was trained on: the ORM's are its per-step reading).
     Each distinct solution is read once."""
     m = (ProcessRewardModel if not path.name.startswith("orm") else OutcomeRewardModel)(path, world)
     uniq, at = distinct(sols)
