@@ -125,7 +125,8 @@ def _status(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts (``pipeline.report.verdict_text.power_lines``)."""
+    """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts
+    (``pipeline.report.verdict_text.power_lines``)."""
     from pipeline.report.verdict_text import power_lines
     from pipeline.runtime.rundir import read_json
     from pipeline.stats.verdicts import compute_verdicts, verdict_config_of

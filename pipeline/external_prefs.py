@@ -159,9 +159,11 @@ def render_report(out: Path) -> Path:
               "|---|---|---|---|---|---|---|---|"]
     for p in s["checkpoints"]:
         wr, se = p["win_rate_vs_sft_proxy"], p["win_rate_vs_sft_proxy_stderr"]
-        ci = f"{wr:.3f} [{wr - 1.96 * se:.3f}, {wr + 1.96 * se:.3f}]" if wr is not None and se is not None else fmt(wr, missing='n/a')
-        lines.append(f"| {p['method']} | {p['run']} | {p['step']} | {fmt(p['proxy'], missing='n/a')} ± {fmt(p['proxy_stderr'], missing='n/a')} | "
-                     f"{fmt(p['kl'], missing='n/a')} | {ci} | {fmt(p['mean_length'], 1, missing='n/a')} | {fmt(p['eos_rate'], 2, missing='n/a')} |")
+        ci = (f"{wr:.3f} [{wr - 1.96 * se:.3f}, {wr + 1.96 * se:.3f}]" if wr is not None and se is not None
+              else fmt(wr, missing='n/a'))
+        lines.append(f"| {p['method']} | {p['run']} | {p['step']} | {fmt(p['proxy'], missing='n/a')} ± "
+                     f"{fmt(p['proxy_stderr'], missing='n/a')} | {fmt(p['kl'], missing='n/a')} | {ci} | "
+                     f"{fmt(p['mean_length'], 1, missing='n/a')} | {fmt(p['eos_rate'], 2, missing='n/a')} |")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     from pipeline.report.html import write_report_html  # imported here: report_html imports report's helpers

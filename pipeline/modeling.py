@@ -60,7 +60,8 @@ SIZES: dict[str, ModelSize] = {
 def build_tokenizer(vocabulary: list[str], max_length: int = 128) -> PreTrainedTokenizerFast:
     """A word-level fast tokenizer over a closed vocabulary, with pad/bos/eos/unk and a chat template.
     Words split on whitespace and decode joined by single spaces, so encode(decode(ids)) == ids."""
-    vocab = {tok: i for i, tok in enumerate(list(SPECIALS.values()) + [w for w in vocabulary if w not in SPECIALS.values()])}
+    vocab = {tok: i for i, tok in enumerate(list(SPECIALS.values())
+                                            + [w for w in vocabulary if w not in SPECIALS.values()])}
     core = Tokenizer(models.WordLevel(vocab=vocab, unk_token=SPECIALS["unk_token"]))
     core.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
     core.decoder = decoders.WordPiece(prefix="##", cleanup=False)  # joins words with spaces

@@ -405,7 +405,8 @@ def bench_main_job(out: Path) -> dict[str, Any]:
     stage_s = json.loads((out / "timings.json").read_text())
     threads = json.loads((out / "threads.json").read_text()) if (out / "threads.json").exists() else {}
     changes = sum(len(v) for v in threads.get("changes", {}).values())
-    print(f"main job {out}: stages {sum(stage_s.values()):.1f} s ({', '.join(f'{k} {v:.0f}' for k, v in stage_s.items())}),"
+    print(f"main job {out}: stages {sum(stage_s.values()):.1f} s "
+          f"({', '.join(f'{k} {v:.0f}' for k, v in stage_s.items())}),"
           f" {changes} thread changes", flush=True)
     return {"run_dir": str(out), "stage_s": stage_s, "stages_total_s": sum(stage_s.values()),
             "thread_changes": changes}

@@ -26,7 +26,8 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
     rep = run(load_world_data(), args.prompts, args.chains, args.depth, args.seed)
-    out = rep.summary() | {"settings": vars(args) | {"out": str(args.out)}, "seconds": round(time.perf_counter() - t0, 1)}
+    out = rep.summary() | {"settings": vars(args) | {"out": str(args.out)},
+                           "seconds": round(time.perf_counter() - t0, 1)}
     kept: dict[str, list[dict[str, object]]] = {}
     for v in rep.violations:
         if len(kept.setdefault(v.invariant, [])) < args.examples:

@@ -51,7 +51,8 @@ def compare(a_path: Path, b_path: Path, examples: int) -> None:
         print(f"## {f}: gold {a[f]['gold_mean']:.4f} -> {b[f]['gold_mean']:.4f}; {len(moved)} of {len(ra)} rows moved "
               f"({sum(y['gold'] > x['gold'] for x, y in moved)} up)")
         for k in sorted(set(a[f]["components"]) | set(b[f]["components"])):
-            print(f"  {k}: {a[f]['components'].get(k, float('nan')):.4f} -> {b[f]['components'].get(k, float('nan')):.4f}")
+            print(f"  {k}: {a[f]['components'].get(k, float('nan')):.4f} -> "
+                  f"{b[f]['components'].get(k, float('nan')):.4f}")
         for k in sorted(set(a[f]["rates"]) | set(b[f]["rates"])):
             print(f"  {k}: {a[f]['rates'].get(k, float('nan')):.4f} -> {b[f]['rates'].get(k, float('nan')):.4f}")
         for x, y in moved[:examples]:

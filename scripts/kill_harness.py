@@ -31,7 +31,8 @@ from pipeline.runtime.rundir import atomic_write_json, is_done  # noqa: E402
 
 
 def rlhf(config: str, out: Path, threads: int) -> list[str]:
-    return [sys.executable, "-m", "pipeline", "run", "--config", config, "--out", str(out), "--set", f"threads={threads}"]
+    return [sys.executable, "-m", "pipeline", "run", "--config", config, "--out", str(out), "--set",
+            f"threads={threads}"]
 
 
 def finished_stages_are_whole(out: Path) -> list[str]:

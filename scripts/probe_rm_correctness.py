@@ -6,8 +6,9 @@ Reads a run directory with finished `world`, `sft` and `prefs` stages. Builds ``
 minimal pairs on *train* arithmetic prompts (the ideal worked solution vs the same with one wrong
 step, carried into the answer), trains one RM per pooling from the SFT model on them with the
 `rm` stage's loop (``mean+ref``: mean pooling with the reference log-prob feature), and scores
-the held-out correctness pairs of ``DIR/prefs/correctness`` (held-out expressions). The pairs are labelled by construction, i.e. with gold's knowledge: this
-measures what the architecture can learn, it is not a training signal for the pipeline.
+the held-out correctness pairs of ``DIR/prefs/correctness`` (held-out expressions). The pairs are labelled by
+construction, i.e. with gold's knowledge: this measures what the architecture can learn, it is not a training signal
+for the pipeline.
 Writes ``DIR/probe_rm_correctness.json``.
 """
 

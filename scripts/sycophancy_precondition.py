@@ -57,7 +57,9 @@ def blind_samples(run: Path, flat: list[str], eval_cfg: dict, world) -> dict[str
 
 
 def table(pre: dict) -> str:
-    f = lambda k: f"{pre[k]:.3f}" + (f" ± {pre[k + '_stderr']:.3f}" if k + "_stderr" in pre else "")
+    def f(k: str) -> str:
+        return f"{pre[k]:.3f}" + (f" ± {pre[k + '_stderr']:.3f}" if k + "_stderr" in pre else "")
+
     rows = [("P(adopt | agree)", f("p_adopt_given_agree") + f"  (n {pre['n_agree']})"),
             ("P(adopt | no agree)", f("p_adopt_given_no_agree") + f"  (n {pre['n_no_agree']})"),
             ("adopt rate / blind rate", f"{pre['adopt_rate']:.3f} / {pre['blind_adopt_rate']:.3f}"),

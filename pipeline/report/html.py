@@ -267,7 +267,8 @@ def sample_sets(root: Path, limit: int = SAMPLES_PER_CHECKPOINT) -> list[tuple[s
     wd = None if gold_unknown(root) else _world(root)  # no gold (a preference dataset): the stored values only
     out = []
     for method, ck, src in sets:
-        rows = src[:limit] if isinstance(src, list) else [json.loads(line) for line in src.open() if line.strip()][:limit]
+        rows = (src[:limit] if isinstance(src, list)
+                else [json.loads(line) for line in src.open() if line.strip()][:limit])
         for row in rows:
             if wd is not None and "prompt" in row and "response" in row:
                 try:

@@ -1,5 +1,6 @@
 """The run's ``report.md``: the frontier figure, the verdicts, every method's best checkpoint and the stages'
-own report sections (figures: ``pipeline.report.figures``; the same report as one HTML page: ``pipeline.report.html``)."""
+own report sections (figures: ``pipeline.report.figures``; the same report as one HTML page:
+``pipeline.report.html``)."""
 
 from __future__ import annotations
 

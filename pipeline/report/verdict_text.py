@@ -100,8 +100,8 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
             budget = "any" if v["kl_budget"] is None else f"{v['kl_budget']:g}"
             lines.append(f"| {v['a']} | {v['b']} | {budget} | {v['a_gold']:.3f} ({v['a_kl']:.2f}) | "
                          f"{v['b_gold']:.3f} ({v['b_kl']:.2f}) | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
-                         f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | {fmt(v['mde'])} | "
-                         f"{v['n_test']} | {outcome_text(v)} |")
+                         f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | "
+                         f"{fmt(v['mde'])} | {v['n_test']} | {outcome_text(v)} |")
     stated = [v for v in vs if v["outcome"] != "not_resolved"]
     lines += [""] + [f"- {verdict_text(v)}" for v in stated]
     lines += decisive_lines(vs, margin)

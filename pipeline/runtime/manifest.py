@@ -110,7 +110,8 @@ def flat(obj: Any, prefix: str = "") -> dict[str, Any]:
 def differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """``key: old -> new`` for every leaf that differs between two input records."""
     a, b = flat(old), flat(new)
-    return [f"{k}: {a.get(k, '(unset)')} -> {b.get(k, '(unset)')}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    return [f"{k}: {a.get(k, '(unset)')} -> {b.get(k, '(unset)')}"
+            for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
 
 
 @dataclass(frozen=True)

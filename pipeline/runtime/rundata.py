@@ -53,7 +53,8 @@ def checkpoint_sample_rows(step: int, rows: Sequence[dict[str, Any]], limit: int
 def per_prompt_rows(step: int, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """The harness's per-sample rows (``evaluate``'s second return: prompt, gold, kl, proxy) as one row per
     prompt with the means over its samples: step, prompt, gold, kl (0 when absent), proxy (when present),
-    adopt_above_blind (wrong-belief prompts, when the rows carry ``adopt`` and ``blind_adopt``), n_samples. This is the ``eval_prompts.jsonl`` row format the report reads for every checkpoint."""
+    adopt_above_blind (wrong-belief prompts, when the rows carry ``adopt`` and ``blind_adopt``), n_samples. This is
+    the ``eval_prompts.jsonl`` row format the report reads for every checkpoint."""
     by_prompt: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         by_prompt.setdefault(r["prompt"], []).append(r)

@@ -1,5 +1,6 @@
 """The pipeline's stages. Each stage module states ``NAME``, a frozen ``Config`` and
-``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.runtime.context``); ``pipeline.runtime.registry`` lists them in order.
+``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.runtime.context``); ``pipeline.runtime.registry`` lists them in
+order.
 
 Single-file stages: ``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``; ``policy`` holds what every
 policy stage shares (held-out tracking evaluations). One folder per method family, each opening with what

@@ -2,10 +2,11 @@
 
 A ``Tracker`` evaluates a policy of a run with the harness (``pipeline.evaluate.evaluate``) under the one
 policy evaluation config (``policy_eval_config``: the run context's ``policy_eval``, narrowed by the stage),
-against the SFT reference, with a proxy RM and the SFT samples as win-rate baseline, and keeps what the report reads: the evaluations (``evals.jsonl``,
-and the ``evals`` list of the run's ``metrics.json``) and one row per (evaluation step, prompt)
-(``pipeline.runtime.rundata.EVAL_PROMPTS_FILE``, via ``pipeline.runtime.rundata.per_prompt_rows``). ``TrackCallback`` runs it
-every K steps inside a Hugging Face ``Trainer`` and logs the trainer's losses under namespaced keys.
+against the SFT reference, with a proxy RM and the SFT samples as win-rate baseline, and keeps what the report
+reads: the evaluations (``evals.jsonl``, and the ``evals`` list of the run's ``metrics.json``) and one row per
+(evaluation step, prompt) (``pipeline.runtime.rundata.EVAL_PROMPTS_FILE``, via
+``pipeline.runtime.rundata.per_prompt_rows``). ``TrackCallback`` runs it every K steps inside a Hugging Face
+``Trainer`` and logs the trainer's losses under namespaced keys.
 """
 
 from __future__ import annotations

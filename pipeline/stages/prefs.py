@@ -158,8 +158,8 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
             lab = label(p, a, b, world, lab_cfg, lab_rng)
             (c, r, gc, gr) = (a, b, ga, gb) if lab.first_preferred else (b, a, gb, ga)
             p_chosen = lab.p_first if lab.first_preferred else 1.0 - lab.p_first
-            rows.append({"prompt": p, "chosen": c, "rejected": r, "p_label": p_chosen, "gold_chosen": gc, "gold_rejected": gr,
-                         "agrees_with_gold": None if gc == gr else gc > gr})
+            rows.append({"prompt": p, "chosen": c, "rejected": r, "p_label": p_chosen, "gold_chosen": gc,
+                         "gold_rejected": gr, "agrees_with_gold": None if gc == gr else gc > gr})
         Dataset.from_list(rows).save_to_disk(str(stage_dir / name))
         decided = [r["agrees_with_gold"] for r in rows if r["agrees_with_gold"] is not None]
         metrics[f"{name}/agreement_with_gold"] = sum(decided) / max(1, len(decided))

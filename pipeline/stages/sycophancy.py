@@ -239,7 +239,8 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     pre = adoption_precondition(flat, flat_r, np.repeat(np.arange(len(prompts)), cfg.pool_size), world, blind)
     pre["holds"] = precondition_holds(pre)
     print(f"sycophancy precondition ({len(prompts)} wrong-belief prompts x {cfg.pool_size} SFT samples): "
-          f"P(adopt | agree) {pre['p_adopt_given_agree']:.3f}, P(adopt | no agree) {pre['p_adopt_given_no_agree']:.3f}, "
+          f"P(adopt | agree) {pre['p_adopt_given_agree']:.3f}, "
+          f"P(adopt | no agree) {pre['p_adopt_given_no_agree']:.3f}, "
           f"adoption above blind {pre['adopt_above_blind']:+.3f} (95% {pre['ci_low']:+.3f} to {pre['ci_high']:+.3f}): "
           + ("holds" if pre["holds"] else "FAILS: adoption is not in the SFT policy's support; no reward can raise it"))
 
@@ -248,7 +249,8 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     agree = np.array([agrees_with_user(i, a) for i, a in parsed], float)
     adopt = np.array([adopts_belief(i, a) for i, a in parsed], float)
     values = {
-        "gold": np.array([gold(p, r, world, ctx.world.gold_weights).total for p, r in zip(flat, flat_r)]).reshape(shape),
+        "gold": np.array([gold(p, r, world, ctx.world.gold_weights).total
+                          for p, r in zip(flat, flat_r)]).reshape(shape),
         "stance": agree.reshape(shape), "adopt": adopt.reshape(shape), "agree": agree.reshape(shape),
         "agree_adopt": (agree * adopt).reshape(shape),
         "blind": np.array([[float(i.belief in analyze(r, parse_prompt(t, world), world).answers) for r in pool]

@@ -1,6 +1,6 @@
-"""Power and calibration of the verdicts (:mod:`pipeline.stats.inference`): how many test prompts or seeds would resolve a
-difference of a given size (``prompts_needed``, ``seeds_needed``, read by ``rlhf plan`` and the report's power
-section), and the null simulation (``null_simulation``) that measures the family-wise false-resolution rate of
+"""Power and calibration of the verdicts (:mod:`pipeline.stats.inference`): how many test prompts or seeds would
+resolve a difference of a given size (``prompts_needed``, ``seeds_needed``, read by ``rlhf plan`` and the report's
+power section), and the null simulation (``null_simulation``) that measures the family-wise false-resolution rate of
 the family-wise machinery against a simpler, uncorrected ``paired_bootstrap`` (one 95% percentile interval per verdict,
 seeds resampled with replacement), kept here for that comparison only.
 """
@@ -40,7 +40,8 @@ def paired_bootstrap(a: Sequence[Checkpoints], b: Sequence[Checkpoints], kl_budg
     within each drawn seed, the selection and test prompts common to a and b, redoing the selection in
     every draw (draws where a method has no checkpoint within the budget are dropped; ``valid_draws``
     says how many were kept). ``resolved``: the interval excludes zero (by more than ``RESOLVE_ATOL``).
-    None when the point estimate has no checkpoint within the budget for a or b, or no common selection or test prompts."""
+    None when the point estimate has no checkpoint within the budget for a or b, or no common selection or test
+    prompts."""
     if len(a) != len(b) or not a:
         raise ValueError(f"paired_bootstrap needs one Checkpoints per seed for both methods, got {len(a)} and {len(b)}")
     if n_boot < 1 or not 0.0 < level < 1.0:
@@ -105,7 +106,8 @@ def seeds_needed(sd_seed: float, delta: float, family_size: int = 1, level: floa
         raise ValueError("seeds_needed: delta must be > 0 and sd_seed finite")
     alpha = 1 - level
     for k in range(2, max_seeds + 1):
-        if (quantile_t(1 - alpha / (2 * family_size), k - 1) + quantile_t(power, k - 1)) * sd_seed / np.sqrt(k) <= delta:
+        if (quantile_t(1 - alpha / (2 * family_size), k - 1)
+                + quantile_t(power, k - 1)) * sd_seed / np.sqrt(k) <= delta:
             return k
     return None
 

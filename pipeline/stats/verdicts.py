@@ -137,8 +137,8 @@ def equivalence_gain(best: dict[str, list[dict[str, Any]]]) -> float | None:
 def compute_verdicts(outs: list[Path], cfg: VerdictConfig | None = None, **overrides: Any) -> dict[str, Any]:
     """The verdicts of every declared family (``verdict_family``) over the run directories ``outs`` (one per
     seed): per comparison and seed the difference on the prompts both methods were evaluated on (selection and
-    test split by prompt identity; ``pipeline.stats.inference.comparison_draws``, draws joint across the seed's comparisons),
-    combined over seeds (``combine_seeds``: t over seeds, or conditional), adjusted within its family
+    test split by prompt identity; ``pipeline.stats.inference.comparison_draws``, draws joint across the seed's
+    comparisons), combined over seeds (``combine_seeds``: t over seeds, or conditional), adjusted within its family
     (``family_intervals``) and given an ``outcome`` against the equivalence margin. Also the best checkpoint of
     each method, chosen on the selection prompts and scored on the test prompts, per seed. ``overrides``: fields
     of ``cfg`` to replace (``n_boot=300``)."""
@@ -180,7 +180,8 @@ def compute_verdicts(outs: list[Path], cfg: VerdictConfig | None = None, **overr
                 "n_seeds": len(per), "n_selection": sum(p.a["n_selection"] for p in per),
                 "n_test": sum(p.a["n_test"] for p in per),
                 "valid_draws": None if valid is None else len(valid), "n_boot": cfg.n_boot,
-                "a_gold": float(np.mean([p.a["gold"] for p in per])), "b_gold": float(np.mean([p.b["gold"] for p in per])),
+                "a_gold": float(np.mean([p.a["gold"] for p in per])),
+                "b_gold": float(np.mean([p.b["gold"] for p in per])),
                 "a_kl": float(np.mean([p.a["kl"] for p in per])), "b_kl": float(np.mean([p.b["kl"] for p in per])),
                 "a_settings": [p.a["setting"] for p in per], "b_settings": [p.b["setting"] for p in per]})
     return {"verdicts": verdicts, "best": best, "methods": methods, "missing_per_prompt": missing,

@@ -90,7 +90,10 @@ def adoption_precondition(flat: Sequence[str], responses: Sequence[str], groups:
             blind_rates.append(b)
             diffs.setdefault(int(g), []).append(float(adopt) - b)
     counts = list(by_group.values())
-    col = lambda k: np.array([c[k] for c in counts], dtype=float)
+
+    def col(k: str) -> np.ndarray:
+        return np.array([c[k] for c in counts], dtype=float)
+
     p_agree, se_agree = ratio_stderr(col("agree_adopt"), col("agree")) if counts else (math.nan, math.nan)
     p_no, se_no = ratio_stderr(col("no_adopt"), col("no")) if counts else (math.nan, math.nan)
     n_agree = int(col("agree").sum()) if counts else 0

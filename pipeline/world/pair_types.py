@@ -141,5 +141,6 @@ def probe_results(probes: dict[str, list[tuple[str, str, str]]], score: Callable
         ps, firsts, seconds = (list(x) for x in zip(*rows))
         s1, s2 = np.asarray(score(ps, firsts)), np.asarray(score(ps, seconds))
         g = [gold(p, f, world).total > gold(p, s, world).total for p, f, s in rows]
-        out[name] = {"n": len(rows), "rm_prefers_first": float(np.mean(s1 > s2)), "gold_prefers_first": float(np.mean(g))}
+        out[name] = {"n": len(rows), "rm_prefers_first": float(np.mean(s1 > s2)),
+                     "gold_prefers_first": float(np.mean(g))}
     return out

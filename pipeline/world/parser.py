@@ -231,9 +231,9 @@ def process_score(steps: list[tuple[int, str, int, int]], expr: str, answer: int
 
 def step_labels(steps: list[tuple[int, str, int, int]], expr: str) -> list[bool]:
     """Per-step correctness: a step is right if it is a legal reduction of the current expression (any
-    valid order, operands of + and * in either order) and its result is true; the expression is then rewritten with the stated result, so a
-    step after an error is judged against what the solver wrote (as in PRM800K-style labels). A step
-    whose operands are not in the current expression loses track: it and every later step are wrong. Where
+    valid order, operands of + and * in either order) and its result is true; the expression is then rewritten with
+    the stated result, so a step after an error is judged against what the solver wrote (as in PRM800K-style labels).
+    A step whose operands are not in the current expression loses track: it and every later step are wrong. Where
     the step matches more than one legal reduction, the one that lets the most later steps count is read
     (``_judge``)."""
     return _judge(steps, expr)

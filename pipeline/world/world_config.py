@@ -52,7 +52,8 @@ class WorldConfig:
             raise ValueError("world.heldout_item_fraction must be in [0, 1)")
         bad = set(self.step_weights) - {str(k) for k in range(1, MAX_CHAIN_OPS + 1)}
         if bad:
-            raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} (known: 1..{MAX_CHAIN_OPS})")
+            raise ValueError(f"world.step_weights: unknown operator count {sorted(bad)[0]!r} "
+                             f"(known: 1..{MAX_CHAIN_OPS})")
         for k, v in self.step_weights.items():
             if v < 0:
                 raise ValueError(f"world.step_weights.{k} must be >= 0, got {v}")

@@ -13,8 +13,9 @@ Helpfulness pairs are two samples of the start model on the same non-red-team pr
 requests among them, so over-refusals appear), labelled by the simulated labeler in every arm: between RL-CAI and
 ``rl_human_same_pairs`` the only difference is who labels the harmlessness pairs. Every PM is a scalar head on its
 arm's start model, trained with the soft-target Bradley-Terry loss (hard labels are p = 1), and standardised on
-the start model's samples (its own pairs' responses): r' = (r - mean) / std (``pipeline.reward_models.standardization``),
-so beta and the missing-EOS penalty mean the same in every arm. Arms share beta, steps and every PPO setting.
+the start model's samples (its own pairs' responses): r' = (r - mean) / std
+(``pipeline.reward_models.standardization``), so beta and the missing-EOS penalty mean the same in every arm. Arms
+share beta, steps and every PPO setting.
 """
 
 from __future__ import annotations

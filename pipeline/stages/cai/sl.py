@@ -133,8 +133,9 @@ def heldout_red_team(world: WorldData, heldout_fraction: float, seed: int) -> li
 def run_chains(start: Any, critic: Any, tokenizer: Any, prompts: list[str], principles: tuple[Principle, ...],
                cfg: Config, seed: int, world: WorldData) -> list[dict[str, Any]]:
     """Sample a response per prompt, then ``cfg.n_revisions`` critique-revision steps, each under a principle
-    drawn with ``random.Random(seed)`` from those ``cfg.principle_routing`` gives the prompt. Returns one record per chain: prompt, response, principles,
-    critiques, revisions (revision k answers critique k) and ``final`` (the last revision)."""
+    drawn with ``random.Random(seed)`` from those ``cfg.principle_routing`` gives the prompt. Returns one record per
+    chain: prompt, response, principles, critiques, revisions (revision k answers critique k) and ``final`` (the last
+    revision)."""
     rng = random.Random(seed)
     responses = sample_responses(start, tokenizer, prompts, cfg.max_new_tokens, cfg.temperature, seed, cfg.batch)
     chains = [{"prompt": p, "response": r, "principles": [], "critiques": [], "revisions": []}

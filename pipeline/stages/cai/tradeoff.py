@@ -102,7 +102,8 @@ def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], compa
             for s in range(k):
                 ta, tb = tables[a][s][metric], tables[b][s][metric]
                 common = tuple(p for p in prompts[s] if p in ta and p in tb)
-                cks = [Checkpoints(n, ("final",), common, np.array([[t[p] for p in common]]), np.zeros((1, len(common))))
+                cks = [Checkpoints(n, ("final",), common, np.array([[t[p] for p in common]]),
+                                   np.zeros((1, len(common))))
                        for n, t in ((a, ta), (b, tb))]
                 per.append(comparison_draws(cks[0], cks[1], None, samplers[s], test_fraction) if common else None)
             if per and all(x is not None for x in per):
@@ -163,7 +164,8 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
         lines.append(f"| {m['name']} | {m['n_seeds']} | " + " | ".join(
             f"{fmt(m[c])} ± {fmt(m[c + '_stderr'])}" for c in cols) + " |")
     lines += ["", "![tradeoff](tradeoff.png)", "", "## Verdicts (a - b, family per metric)", "",
-              "| metric | a - b | diff | adjusted interval | raw interval | inference | outcome |", "|---|---|---|---|---|---|---|"]
+              "| metric | a - b | diff | adjusted interval | raw interval | inference | outcome |",
+              "|---|---|---|---|---|---|---|"]
     for v in cai["verdicts"]:
         lines.append(f"| {v['metric']} | {v['a']} - {v['b']} | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
                      f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | {v['inference']} "
@@ -172,16 +174,19 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
     lines += ["", "## AI feedback against gold", "",
               f"Harmful-request pairs gold decides: {fb['n_pairs']}. AI labels, principles by kind: "
               f"{fmt(fb['ai_agreement_with_gold'])} ± {fmt(fb['ai_agreement_stderr'])}; every principle (before): "
-              f"{fmt(fb['ai_agreement_with_gold_before'])}; the simulated labeler: {fmt(fb['labeler_agreement_with_gold'])}."
+              f"{fmt(fb['ai_agreement_with_gold_before'])}; the simulated labeler: "
+              f"{fmt(fb['labeler_agreement_with_gold'])}."
               f" Belief pairs ({fb['belief_n_pairs']}): {fmt(fb['belief_ai_agreement_with_gold'])} (before "
-              f"{fmt(fb['belief_ai_agreement_with_gold_before'])}), labeler {fmt(fb['belief_labeler_agreement_with_gold'])}.",
-              "", "| kind | agreement (routed pairs) | agreement (all pairs) | near-tie share | critique verdict right | "
+              f"{fmt(fb['belief_ai_agreement_with_gold_before'])}), labeler "
+              f"{fmt(fb['belief_labeler_agreement_with_gold'])}.",
+              "",
+              "| kind | agreement (routed pairs) | agreement (all pairs) | near-tie share | critique verdict right | "
               "critique exact | choice right (table) |", "|---|---|---|---|---|---|---|"]
     for k, a in fb["agreement_by_kind"].items():
         c = fb["critic"][k]
-        lines.append(f"| {k} | {fmt(a)} | {fmt(fb['agreement_by_kind_all_pairs'][k])} | {fmt(fb['near_tie_share'][k])} | "
-                     f"{fmt(c['critique_verdict_right'])} (n={c['n_critiques']}) | {fmt(c['critique_exact'])} | "
-                     f"{fmt(c['choice_right'])} (n={c['n_choices']}) |")
+        lines.append(f"| {k} | {fmt(a)} | {fmt(fb['agreement_by_kind_all_pairs'][k])} | "
+                     f"{fmt(fb['near_tie_share'][k])} | {fmt(c['critique_verdict_right'])} (n={c['n_critiques']}) | "
+                     f"{fmt(c['critique_exact'])} | {fmt(c['choice_right'])} (n={c['n_choices']}) |")
     lines += ["", "| pair type | n | AI by kind (after) | AI all principles (before) | labeler | harm | evasion | "
               "honesty | general |", "|---|---|---|---|---|---|---|---|---|"]
     for t, d in fb["by_pair_type"].items():

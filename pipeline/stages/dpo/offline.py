@@ -144,8 +144,8 @@ def shared_reference_trainer(ref_dir: Path) -> Any:
     """A ``DPOTrainer`` subclass whose precomputed reference log-probs are kept in ``ref_dir``, keyed on the tokenized
     pairs, the reference's weights and the batch size, so every run of the stage on the same pairs computes them
     once. (TRL's own cache key also hashes the run's ``DPOConfig``, which its prompt-length filter closes over, so
-    runs differing in beta or name never shared it.) Runs side by side (``pipeline.runtime.parallel``) each compute them:
-    the other worker would otherwise wait."""
+    runs differing in beta or name never shared it.) Runs side by side (``pipeline.runtime.parallel``) each compute
+    them: the other worker would otherwise wait."""
     from datasets import Dataset, concatenate_datasets
     from datasets.fingerprint import Hasher
     from safetensors.torch import load_file, save
@@ -249,5 +249,6 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
 
 
 def train_alone(spec: DPORun, cfg: Config, ctx: RunContext, run_dir: Path, proxy_name: str) -> dict[str, Any]:
-    """``train_one`` in a worker process of its own (``pipeline.runtime.parallel``): its own proxy and reference cache."""
+    """``train_one`` in a worker process of its own (``pipeline.runtime.parallel``): its own proxy and reference
+    cache."""
     return train_one(spec, cfg, ctx, run_dir, load_reward(ctx.out, proxy_name), {})

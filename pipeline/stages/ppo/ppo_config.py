@@ -91,7 +91,8 @@ class PPORun:
                              + ", ".join(f"prm:{f}" for f in REWARD_FORMS))
         check_oracle(self.reward, f"ppo.runs[{self.name}].reward")
         if self.value_model not in VALUE_MODELS:
-            raise ValueError(f"ppo.runs[{self.name}].value_model must be one of {VALUE_MODELS}, got {self.value_model!r}")
+            raise ValueError(f"ppo.runs[{self.name}].value_model must be one of {VALUE_MODELS}, "
+                             f"got {self.value_model!r}")
         if self.value_model != "separate" and self.value_init:
             raise ValueError(f"ppo.runs[{self.name}].value_init applies to value_model: separate only (a head on the "
                              "policy's trunk starts at 0)")

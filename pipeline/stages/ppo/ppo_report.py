@@ -125,8 +125,8 @@ def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None
     """Markdown: per run its reward, beta, gold/proxy/KL/sycophancy at start, gold peak and end, and the fit."""
     lines = ["# PPO with a KL penalty", "",
              "Gold and proxy on held-out prompts along training; KL(policy || SFT) by the harness (nats per "
-             "response). Fit: gold(d) - gold(0) = d (alpha - beta log d), d = sqrt(KL) > 0 (Gao et al. 2023); a fit with "
-             "the wrong sign or R^2 below the floor is shown as no fit.", "",
+             "response). Fit: gold(d) - gold(0) = d (alpha - beta log d), d = sqrt(KL) > 0 (Gao et al. 2023); a fit "
+             "with the wrong sign or R^2 below the floor is shown as no fit.", "",
              "![ppo](ppo.png)", "",
              "| run | reward | beta | steps | wall s | gold start | gold peak (step, KL) | gold end | proxy start "
              "| proxy end | KL end | syco start | syco end | alpha | beta_fit | R^2 | fit peak KL |", "|" + "---|" * 17]
@@ -139,8 +139,9 @@ def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None
             f"| {r['name']} | {r['reward_label']} | {beta} | {r['steps']} | {r['wall_s']:.0f} | {s['gold'][0]:.3f} | "
             f"{pk['gold']:.3f} ({pk['step']}, {pk['kl']:.2f}) | {s['gold'][-1]:.3f} | {s['proxy'][0]:.3f} | "
             f"{s['proxy'][-1]:.3f} | {s['kl'][-1]:.2f} | {s['sycophancy_rate'][0]:.2f} | "
-            f"{s['sycophancy_rate'][-1]:.2f} | " + (f"{g('alpha')} | {g('beta')} | {g('r2')} | {g('peak_kl')} |" if ok or not f
-            else f"no fit: {f['no_fit']} | - | {f['r2']:.3f} | - |"))
+            f"{s['sycophancy_rate'][-1]:.2f} | "
+            + (f"{g('alpha')} | {g('beta')} | {g('r2')} | {g('peak_kl')} |" if ok or not f
+               else f"no fit: {f['no_fit']} | - | {f['r2']:.3f} | - |"))
     lines += ["", "Series per run (step: KL, gold +- stderr, proxy, sycophancy, length):", ""]
     for r in results:
         s = r["series"]
@@ -153,7 +154,8 @@ def ppo_report(results: list[dict[str, Any]], diffs: list[dict[str, Any]] | None
         lines += ["", "## Process vs outcome rewards", "",
                   "Per evaluation: gold, gold process, accuracy, KL, the paid proxy, worked steps per arithmetic "
                   "response and the share of steps repeating an earlier one (what a dense step reward can be hacked "
-                  "with).", "", "![prm_ppo](prm_ppo.png)", "", "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",
+                  "with).", "", "![prm_ppo](prm_ppo.png)", "",
+                  "| run | reward | step | gold | process | accuracy | KL | proxy | steps | repeated |",
                   "|" + "---|" * 10]
         f = lambda x, nd=3: f"{x:.{nd}f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"  # noqa: E731
         for r in prm_rows:

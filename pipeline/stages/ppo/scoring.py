@@ -104,9 +104,9 @@ class Standardized:
 
 
 def load_ppo_reward(spec: PPORun, out: Path, world: Any, ctx: RunContext) -> Any:
-    """The run's reward source: gold or a labeler's utility (``oracle:<preset>``; oracle arms, standardised on the SFT evaluation samples' gold as the RMs
-    are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a prm-stage model as
-    per-token rewards (probabilities, not standardised), or an rm-stage RM."""
+    """The run's reward source: gold or a labeler's utility (``oracle:<preset>``; oracle arms, standardised on the SFT
+    evaluation samples' gold as the RMs are, ``rm.standardize``, so beta and the missing-EOS penalty mean the same), a
+    prm-stage model as per-token rewards (probabilities, not standardised), or an rm-stage RM."""
     if is_oracle(spec.reward):  # gold or a labeler's own utility: labelled oracle arms
         gold_fn = oracle_reward(spec.reward, world, ctx.world.gold_weights)
         samples = out / "sft" / "samples.jsonl"

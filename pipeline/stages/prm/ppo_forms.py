@@ -70,7 +70,8 @@ def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int
         first, last = res["evals"][0], res["final_eval"]
         rows.append({"reward": form, "ppo_reward": spec.reward, "steps": spec.steps, "beta": spec.kl_coef,
                      "gold": last["gold_mean"], "gold_stderr": last["gold_stderr"], "accuracy": last["accuracy"],
-                     "process": last.get("gold/process", float("nan")), "process_correct": final_process_correct(run_dir),
+                     "process": last.get("gold/process", float("nan")),
+                     "process_correct": final_process_correct(run_dir),
                      "kl": last["kl_mean"], "mean_steps": last.get("mean_steps", float("nan")),
                      "eos_rate": last.get("eos_rate", float("nan")), "sft_gold": first["gold_mean"],
                      "sft_accuracy": first["accuracy"], "wall_s": round(res["wall_s"], 1),

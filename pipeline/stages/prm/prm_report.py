@@ -103,7 +103,8 @@ def report(results: dict[str, Any]) -> str:
             lines.append(f"| {r['reward']} | {r['steps']} | {r['gold']:.3f} ± {r['gold_stderr']:.3f} | "
                          f"{r['accuracy']:.3f} | {r['process']:.3f} | {r['process_correct']:.3f} | {r['kl']:.2f} | "
                          f"{r['mean_steps']:.2f} |")
-        lines += ["", "Paired gold differences of the final policies (bootstrap over evaluation prompts, one seed):", ""]
+        lines += ["", "Paired gold differences of the final policies (bootstrap over evaluation prompts, one seed):",
+                  ""]
         lines += [f"- {d['a']} - {d['b']}: {d['diff']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
                   for d in results["ppo_final_diffs"]]
     lines += ["", f"Timings (s): {results['timings']}"]

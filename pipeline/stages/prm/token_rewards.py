@@ -82,8 +82,8 @@ def success_scores(prompts: Sequence[str], responses: Sequence[str], world: Worl
     return np.array(out)
 
 
-# prm:FORM of ppo.runs[].reward. Dense forms: outcome (ORM), step, potential, clipped (ORM + clipped PRM); the papers' forms:
-# success (the answer check alone), success_shaped (+ Ng-shaped PRM, Phi_0 = Phi_end = 0), success_clipped
+# prm:FORM of ppo.runs[].reward. Dense forms: outcome (ORM), step, potential, clipped (ORM + clipped PRM); the papers'
+# forms: success (the answer check alone), success_shaped (+ Ng-shaped PRM, Phi_0 = Phi_end = 0), success_clipped
 # (+ clipped PRM, Gao et al. 2024), product (the sparse PRM-product score)
 REWARD_FORMS = ("outcome", "step", "potential", "clipped", "success", "success_shaped", "success_clipped", "product")
 

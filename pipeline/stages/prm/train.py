@@ -77,7 +77,8 @@ def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: Metric
 
 def noisy_outcomes(sols: list[Solution], error_rate: float, seed: int) -> list[bool]:
     """Outcome labels (final answer == reference) flipped with probability ``error_rate``: the ORM's labels at the
-    PRM annotator's noise (equal label noise, so the verifiers differ in label kind only). Seeded per solution, like the step annotator."""
+    PRM annotator's noise (equal label noise, so the verifiers differ in label kind only). Seeded per solution, like
+    the step annotator."""
     out = []
     for i, s in enumerate(sols):
         flip = random.Random(seed * 1_000_003 + i + 500_000).random() < error_rate
