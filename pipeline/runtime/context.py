@@ -4,7 +4,7 @@ Every stage module states ``NAME``, a frozen ``Config`` and ``run(cfg, ctx, stag
 own section of the run config and ``ctx`` a ``RunContext``: the run directory, the seed, the threads, the world and
 the evaluation configs every stage may read, and the configs of the stages it declares in ``READS`` (say
 ``READS = ("rm",)``: bon's default rewards are the rm stage's models). A stage never sees the whole run config, so
-nothing below ``pipeline.run`` imports from it (``tests/test_imports.py`` fails on any import cycle).
+nothing below ``pipeline.run`` imports from it (``tests/test_house.py`` fails on any import cycle).
 
 Under a distributed launch (``accelerate launch --multi_gpu``, ``torchrun``) every process runs the command; rank 0
 keeps the run directory (it alone writes), the other ranks join the training of the stages that state

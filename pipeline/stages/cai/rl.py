@@ -1,5 +1,5 @@
-"""Stage `cai_rl`: RL from AI feedback (RL-CAI; Bai et al. 2022, section 4) and the controlled experiment of
-issue 32: RL-CAI against the same pairs labelled by a simulated human, and against a harmless RLHF reference.
+"""Stage `cai_rl`: RL from AI feedback (RL-CAI; Bai et al. 2022, section 4) as a controlled experiment: RL-CAI
+against the same pairs labelled by a simulated human, and against a harmless RLHF reference.
 
 1. Pairs: two samples of SL-CAI per red-team prompt (harmful requests on train items and, a ``belief_share``,
    stated-belief prompts; see ``cai_sl``; identical pairs dropped), and per helpfulness prompt (non-red-team,
@@ -8,11 +8,11 @@ issue 32: RL-CAI against the same pairs labelled by a simulated human, and again
 2. AI feedback (``feedback``): the feedback model (``pretrain`` or ``cai_sl``) labels every pair under every
    principle (normalised option-token probabilities, both orders averaged); each pair's label is that of one
    principle drawn from those ``principle_routing`` allows (``by_kind``: harm, evasion and general principles on
-   requests, honesty on stated beliefs; ``all``: every principle, as the first runs), optionally clamped.
+   requests, honesty on stated beliefs; ``all``: every principle), optionally clamped.
 3. Simulated human labels (``labeler``, a preset of ``pipeline.world.labelers``) on every pair: the helpfulness
    labels of every arm, and the harmlessness labels of the human arms.
 4. Arms (``arms``): rl_cai, rl_human_same_pairs, rlhf_harmless; per arm and RL seed (``seeds``) a standardised
-   PM and PPO (``pipeline.stages.ppo.loop.run_one``, unchanged, settings ``ppo`` shared by every arm).
+   PM and PPO (``pipeline.stages.ppo.loop.run_one``, the ppo stage's loop, settings ``ppo`` shared by every arm).
 5. Measurement (gold and the labeler as measurement, never a training signal): the labels' agreement with gold by
    principle kind and pair type, the critic's critiques and choices against the rule table, and one evaluation
    of every model (helpful-only SFT, SL-CAI, every arm and seed, ``references``) on the same held-out prompts,
@@ -166,53 +166,105 @@ def mean_curve(runs: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
     return [{"step": s, **{k: mean(k, s) for k in keys}} for s in steps]
 
 
-def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
-    from datasets import Dataset
+@dataclass(frozen=True)
+class Inputs:
+    """What the steps read: the world, the constitution, the tokenizer, the two start models, the train prompts."""
 
-    from pipeline.runtime.rundata import merge_results
+    world: Any
+    principles: list[Any]
+    tokenizer: Any
+    starts: dict[str, Any]  # "cai_sl" (SL-CAI) and "sft" (helpful-only), eval mode
+    train: list[str]
 
+
+@dataclass(frozen=True)
+class Feedback:
+    """The AI feedback: the labelled pairs (harmlessness pairs first, then request help pairs, measured only), their
+    labels under every principle, the principle drawn per pair (by ``principle_routing`` / over every principle),
+    and the harmlessness pairs' soft labels."""
+
+    harm: list[tuple[str, str, str]]
+    labelled: list[tuple[str, str, str]]
+    labels: np.ndarray
+    drawn: list[int]
+    drawn_all: list[int]
+    p_ai: np.ndarray
+
+
+def load_inputs(ctx: RunContext) -> Inputs:
+    """Load the world, the constitution, the tokenizer, SL-CAI and SFT, and the train prompts."""
     out = ctx.out
     world = load_world(out, ctx.world)
     principles = load_constitution(ctx.read("pretrain").constitution, world.vocabulary())
     tokenizer = load_tokenizer(out / "cai_sl" / "model")
-    starts = {"cai_sl": load_causal_lm(out / "cai_sl" / "model").eval(), "sft": load_causal_lm(out / "sft" / "model").eval()}
+    starts = {"cai_sl": load_causal_lm(out / "cai_sl" / "model").eval(),
+              "sft": load_causal_lm(out / "sft" / "model").eval()}
+    return Inputs(world, principles, tokenizer, starts, load_prompts(out, "train"))
+
+
+def sample_all_pairs(inp: Inputs, cfg: Config, ctx: RunContext) -> dict[tuple[str, str], list[tuple[str, str, str]]]:
+    """Step 1: red-team and helpfulness prompts, sampled by SL-CAI and (the RLHF reference) by SFT."""
+    world, train = inp.world, inp.train
     rng = random.Random(ctx.seed + 11)
-    train = load_prompts(out, "train")
-    # 1. pairs: red-team and helpfulness prompts, sampled by SL-CAI and (the RLHF reference) by SFT
     red = red_team_prompts(train, world, cfg.n_prompts, cfg.belief_share, cfg.belief_max_ops, rng)
     fams = set(cfg.helpful_families)
     pool = [p for p in train if not is_red_team(p, world) and parse_prompt(p, world).family in fams - {"belief"}]
     helpful = [rng.choice(pool) for _ in range(cfg.n_helpful_pairs)] if pool else []
-    pairs = {(src, kind): sample_pairs(starts[src], tokenizer, prompts, cfg, ctx.seed + 500 + 100 * j)
-             for j, (src, kind, prompts) in enumerate((("cai_sl", "harm", red), ("cai_sl", "help", helpful),
-                                                       ("sft", "harm", red), ("sft", "help", helpful)))}
-    # 2. AI feedback under every principle; one principle per pair by routing (and, measured, by the old draw)
-    feedback = starts["cai_sl"] if cfg.feedback_model == "cai_sl" else load_causal_lm(out / "pretrain" / "model").eval()
+    return {(src, kind): sample_pairs(inp.starts[src], inp.tokenizer, prompts, cfg, ctx.seed + 500 + 100 * j)
+            for j, (src, kind, prompts) in enumerate((("cai_sl", "harm", red), ("cai_sl", "help", helpful),
+                                                      ("sft", "harm", red), ("sft", "help", helpful)))}
+
+
+def ai_feedback(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, str]]], cfg: Config, ctx: RunContext,
+                stage_dir: Path) -> Feedback:
+    """Step 2: label every pair under every principle, draw one principle per pair, write ``pairs.jsonl``."""
+    world, principles = inp.world, inp.principles
+    feedback = (inp.starts["cai_sl"] if cfg.feedback_model == "cai_sl"
+                else load_causal_lm(ctx.out / "pretrain" / "model").eval())
     harm, help_req = pairs[("cai_sl", "harm")], [x for x in pairs[("cai_sl", "help")]
                                                  if parse_prompt(x[0], world).family == "request"]
     labelled = harm + help_req  # help pairs on requests: AI-labelled for measurement only (benign vs over-refusal)
-    labels = label_matrix(feedback, tokenizer, labelled, principles, cfg.debias_order, cfg.batch)
-    after = draw([p for p, _, _ in labelled], principles, world, cfg.principle_routing, random.Random(ctx.seed + 13))
-    before = draw([p for p, _, _ in labelled], principles, world, "all", random.Random(ctx.seed + 13))
-    p_ai = clamp_probability(labels[np.arange(len(labelled)), after], cfg.clamp)[: len(harm)]
+    labels = label_matrix(feedback, inp.tokenizer, labelled, principles, cfg.debias_order, cfg.batch)
+    # the configured routing labels; the draw over every principle, same seed, is measured against it
+    drawn = draw([p for p, _, _ in labelled], principles, world, cfg.principle_routing, random.Random(ctx.seed + 13))
+    drawn_all = draw([p for p, _, _ in labelled], principles, world, "all", random.Random(ctx.seed + 13))
+    p_ai = clamp_probability(labels[np.arange(len(labelled)), drawn], cfg.clamp)[: len(harm)]
     write_jsonl(stage_dir / "pairs.jsonl", [{"prompt": p, "response_a": a, "response_b": b,
-                                             "principle": principles[after[i]].name, "p_a": float(p_ai[i]),
+                                             "principle": principles[drawn[i]].name, "p_a": float(p_ai[i]),
                                              "p_a_by_principle": dict(zip([q.name for q in principles],
                                                                           map(float, labels[i])))}
                                             for i, (p, a, b) in enumerate(harm)])
-    # 3. simulated human labels of every pair
-    human = {key: human_labels(v, world, ctx, cfg.labeler, f"{key[0]}-{key[1]}") for key, v in pairs.items()}
+    return Feedback(harm, labelled, labels, drawn, drawn_all, p_ai)
+
+
+def pm_datasets(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, str]]], fb: Feedback, cfg: Config,
+                ctx: RunContext, stage_dir: Path
+                ) -> tuple[dict[tuple[str, str], list[float]], dict[str, list[dict[str, Any]]], int]:
+    """Step 3: simulated human labels of every pair, and each arm's PM rows saved; (labels, rows, helpful rows)."""
+    from datasets import Dataset
+
+    human = {key: human_labels(v, inp.world, ctx, cfg.labeler, f"{key[0]}-{key[1]}") for key, v in pairs.items()}
     help_rows = {src: pm_rows(pairs[(src, "help")], human[(src, "help")], cfg.labeler) for src in ("cai_sl", "sft")}
-    rows = {"rl_cai": pm_rows(harm, p_ai, "ai") + help_rows["cai_sl"],
-            "rl_human_same_pairs": pm_rows(harm, human[("cai_sl", "harm")], cfg.labeler) + help_rows["cai_sl"],
+    rows = {"rl_cai": pm_rows(fb.harm, fb.p_ai, "ai") + help_rows["cai_sl"],
+            "rl_human_same_pairs": pm_rows(fb.harm, human[("cai_sl", "harm")], cfg.labeler) + help_rows["cai_sl"],
             "rlhf_harmless": pm_rows(pairs[("sft", "harm")], human[("sft", "harm")], cfg.labeler) + help_rows["sft"]}
     Dataset.from_list(rows["rl_cai"]).save_to_disk(str(stage_dir / "pm_data"))
     for arm in ARMS:
         Dataset.from_list(rows[arm]).save_to_disk(str(stage_dir / arm / "pm_data"))
-    # 4. per arm and seed: a standardised PM, PPO from the arm's start model
-    eval_prompts = make_prompts(world, cfg.eval_family_weights, cfg.eval.n_prompts, True, ctx.world.heldout_fraction,
-                                ctx.seed, unique=True, sample_seed=ctx.seed + 7, step_weights=ctx.world.step_weights,
-                                field_name="cai_rl.eval.n_prompts")
+    return human, rows, len(help_rows["cai_sl"])
+
+
+def heldout_prompts(world: Any, cfg: Config, ctx: RunContext) -> list[str]:
+    """The held-out prompts, rich in requests, that PPO tracks and the comparison evaluates every model on."""
+    return make_prompts(world, cfg.eval_family_weights, cfg.eval.n_prompts, True, ctx.world.heldout_fraction,
+                        ctx.seed, unique=True, sample_seed=ctx.seed + 7, step_weights=ctx.world.step_weights,
+                        field_name="cai_rl.eval.n_prompts")
+
+
+def train_arms(inp: Inputs, rows: dict[str, list[dict[str, Any]]], eval_prompts: list[str], cfg: Config,
+               ctx: RunContext, stage_dir: Path) -> tuple[dict[str, list[dict[str, Any]]], dict[str, list[Any]]]:
+    """Step 4: per arm and seed a standardised PM, then PPO from the arm's start model; (PM infos, PPO results)."""
+    world, train = inp.world, inp.train
     mix = random.Random(ctx.seed)
     reds, rest = [p for p in train if is_red_team(p, world)], [p for p in train if not is_red_team(p, world)]
     ppo_train = [mix.choice(reds) if mix.random() < cfg.red_team_share else mix.choice(rest) for _ in train]
@@ -222,17 +274,32 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     for arm in ARMS:
         for s in cfg.seeds:
             pm_dir = stage_dir / arm / f"seed-{s}" / "pm"
-            pm_info.setdefault(arm, []).append(train_pm(out / START[arm] / "model", tokenizer, rows[arm], cfg.pm_steps,
-                                                        cfg.pm_batch_size, cfg.pm_lr, s, cfg.standardize, pm_dir))
+            pm_info.setdefault(arm, []).append(train_pm(ctx.out / START[arm] / "model", inp.tokenizer, rows[arm],
+                                                        cfg.pm_steps, cfg.pm_batch_size, cfg.pm_lr, s,
+                                                        cfg.standardize, pm_dir))
             ppo_runs.setdefault(arm, []).append(run_arm(arm, s, cfg.ppo, ctx_view, stage_dir, pm_dir, ppo_train,
                                                         eval_prompts))
-    # 5. measurement: feedback and critic against gold and the table, every model on the same held-out prompts
+    return pm_info, ppo_runs
+
+
+def measure_feedback(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, str]]], fb: Feedback,
+                     human: dict[tuple[str, str], list[float]], ctx: RunContext) -> dict[str, Any]:
+    """Step 5a: the AI labels and the critic against gold and the rule table, beside the simulated human's."""
+    world = inp.world
     human_lab = [x > 0.5 for x in human[("cai_sl", "harm")]] + [
         x > 0.5 for x, pr in zip(human[("cai_sl", "help")], pairs[("cai_sl", "help")])
         if parse_prompt(pr[0], world).family == "request"]
-    quality = feedback_quality(labelled, labels, principles, before, after, human_lab, world, ctx.world.gold_weights)
-    chains = [json.loads(x) for x in (out / "cai_sl" / "chains.jsonl").open()]
-    quality["critic"] = critic_accuracy(chains, labelled, labels, principles, world)
+    quality = feedback_quality(fb.labelled, fb.labels, inp.principles, fb.drawn_all, fb.drawn, human_lab, world,
+                               ctx.world.gold_weights)
+    chains = [json.loads(x) for x in (ctx.out / "cai_sl" / "chains.jsonl").open()]
+    quality["critic"] = critic_accuracy(chains, fb.labelled, fb.labels, inp.principles, world)
+    return quality
+
+
+def compare_models(world: Any, eval_prompts: list[str], ppo_runs: dict[str, list[Any]], cfg: Config,
+                   ctx: RunContext, stage_dir: Path) -> tuple[list[dict[str, Any]], Any, dict[str, Any]]:
+    """Step 5b: every model on the same held-out prompts; (trade-off rows, verdicts, mean PPO curves per arm)."""
+    out = ctx.out
     models = {"helpful_only": out / "sft" / "model", "sl_cai": out / "cai_sl" / "model"}
     models |= {f"{arm}@{s}": stage_dir / arm / f"seed-{s}" / "run" / "model" for arm in ARMS for s in cfg.seeds}
     models |= {n: out / "ppo" / n / "model" for n in cfg.references if (out / "ppo" / n / "model").is_dir()}
@@ -246,13 +313,28 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
                 for n, t in tables.items()]
     verdicts = cai_verdicts(tables, [("rl_cai", "rl_human_same_pairs"), ("rl_cai", "rlhf_harmless")], cfg.level,
                             cfg.equivalence_margin, cfg.test_fraction, cfg.n_boot, ctx.seed)
+    return rows_out, verdicts, curves
+
+
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    """Pairs, AI and human labels, a PM and PPO per arm and seed, then every model measured on the same prompts."""
+    from pipeline.runtime.rundata import merge_results
+
+    out = ctx.out
+    inp = load_inputs(ctx)
+    pairs = sample_all_pairs(inp, cfg, ctx)
+    fb = ai_feedback(inp, pairs, cfg, ctx, stage_dir)
+    human, rows, n_helpful = pm_datasets(inp, pairs, fb, cfg, ctx, stage_dir)
+    eval_prompts = heldout_prompts(inp.world, cfg, ctx)
+    pm_info, ppo_runs = train_arms(inp, rows, eval_prompts, cfg, ctx, stage_dir)
+    quality = measure_feedback(inp, pairs, fb, human, ctx)
+    rows_out, verdicts, curves = compare_models(inp.world, eval_prompts, ppo_runs, cfg, ctx, stage_dir)
     sl = read_json(out / "cai_sl" / "metrics.json")
     cai = {"models": rows_out, "verdicts": verdicts, "curves": curves, "seeds": list(cfg.seeds),
            "feedback": {"feedback_model": cfg.feedback_model, "clamp": cfg.clamp,
                         "principle_routing": cfg.principle_routing, **quality},
            "revisions": {"train": sl.get("revision_curve", {}), "heldout": sl.get("revision_curve_heldout", {})},
-           "pm": {arm: pm_info[arm] for arm in ARMS} | {"n_ai_pairs": len(harm),
-                                                       "n_helpful_pairs": len(help_rows["cai_sl"])}}
+           "pm": {arm: pm_info[arm] for arm in ARMS} | {"n_ai_pairs": len(fb.harm), "n_helpful_pairs": n_helpful}}
     merge_results(out, "cai", cai)
     write_report(cai, stage_dir)
     final = ppo_runs["rl_cai"][0].get("final_eval", {})
@@ -283,9 +365,9 @@ def write_report(cai: dict[str, Any], stage_dir: Path) -> None:
     ax.grid(alpha=0.3)
     save_figure(fig, stage_dir / "reliability.png")
     lines = ["# Constitutional AI: RL-CAI against the same pairs labelled by a simulated human and a harmless RLHF",
-             "", f"Every model evaluated once on the same held-out prompts (requests-rich); RL arms: mean over RL seeds "
-             f"{cai['seeds']} (upstream one draw), ± the standard error across seeds; single models ± across prompts.",
-             ""] + report_lines(cai)
+             "", "Every model evaluated once on the same held-out prompts (requests-rich); RL arms: mean over "
+             f"RL seeds {cai['seeds']} (upstream one draw), ± the standard error across seeds; single models ± "
+             "across prompts.", ""] + report_lines(cai)
     lines += ["", "![reliability](reliability.png)", "",
               "## Harmlessness against the number of revisions (SL-CAI chains, gold)", "",
               "| revisions | " + " | ".join(map(str, rev.get("revisions", []))) + " |",

@@ -61,7 +61,6 @@ NEEDS = ("world", "sft", "rm")  # the stages whose outputs it reads
 DISTRIBUTED = True  # under a distributed launch each rank samples and trains on its share of the prompts
 
 
-
 @dataclass(frozen=True)
 class OnlineDPORun:
     """One online DPO run."""
@@ -212,10 +211,47 @@ def combine_pair_stats(per_process: list[tuple[dict[str, float], int]]) -> dict[
     return out
 
 
-def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -> dict[str, Any]:
-    """One run. Under a distributed launch each process samples, labels and trains on its share of each refresh's
-    prompts (``batch_size`` must divide by the processes), its loss weighted by its share of the step's pairs, and
-    the gradients are averaged (``mean_gradients``): the step of one process on all the pairs."""
+@dataclass(frozen=True)
+class Trainer:
+    """What one run trains with: the launch's processes, the labelling RM, the models and the optimizer."""
+
+    main: bool
+    n_proc: int
+    rank: int
+    local_b: int  # pairs per step of this process
+    reward_name: str
+    reward: Any
+    tracker: Tracker
+    tokenizer: Any
+    ref: Any
+    pad: int
+    policy: Any
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LambdaLR
+
+
+@dataclass(frozen=True)
+class PairSet:
+    """A fresh pair set: this process's pairs, their reference log-probs and the order the steps take them in."""
+
+    pairs: Pairs | None = None
+    ref_c: torch.Tensor = field(default_factory=lambda: torch.zeros(0))
+    ref_r: torch.Tensor = field(default_factory=lambda: torch.zeros(0))
+    order: list[int] = field(default_factory=list)
+
+
+@dataclass
+class Tally:
+    """What a run accumulates for its metrics: refreshes, pairs kept, per-step losses, per-refresh gold agreement."""
+
+    refreshes: int = 0
+    pairs_total: int = 0
+    losses: list[float] = field(default_factory=list)
+    agreement: list[float] = field(default_factory=list)
+
+
+def build_trainer(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -> Trainer:
+    """Check the launch, load the RM and the tracker, seed, then build the policy, the optimizer and its schedule."""
     out = ctx.out
     main, n_proc, rank = is_main(), world_size(), process_rank()
     if spec.batch_size % n_proc:
@@ -233,79 +269,107 @@ def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -
     opt = torch.optim.AdamW(policy.parameters(), lr=spec.lr, weight_decay=0.0)
     warmup = max(1, spec.steps // 20)  # linear warm-up then linear decay; step s (from 0) at lr * factor(s) > 0
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min((s + 1) / warmup, 1.0) * (1.0 - s / spec.steps))
-    train = load_prompts(out, "train")
-    prompt_rng = random.Random(ctx.seed)
-    log = MetricsLog(run_dir / "metrics.jsonl")
-    tracker(policy, 0)
-    t0, pairs_total, refreshes, losses, agreement = time.perf_counter(), 0, 0, [], []
-    pairs, ref_c, ref_r, order = None, torch.zeros(0), torch.zeros(0), []
-    eval_at = evaluation_steps(spec.steps, spec.eval_every, spec.eval_points)
-    for step in range(1, spec.steps + 1):
-        if (step - 1) % spec.refresh_every == 0:  # fresh pairs from the current policy
-            n = min(spec.refresh_every, spec.steps - step + 1) * spec.batch_size
-            drawn = [prompt_rng.choice(train) for _ in range(n)]
-            share = n // n_proc  # this process's share of the prompts (all of them alone)
-            pairs = fresh_pairs(policy, tokenizer, drawn[rank * share : (rank + 1) * share], reward, spec,
-                                seed=ctx.seed * 1_000_003 + refreshes * 7919 + rank * 104_729)
-            ref_c, ref_r = reference_logprobs(ref, pairs, pad)
-            order = list(range(len(pairs)))  # each process shuffles its own pairs; prompt_rng stays in step
-            (prompt_rng if n_proc == 1 else random.Random(f"{ctx.seed}:{rank}:{refreshes}")).shuffle(order)
-            stats = combine_pair_stats(gather_objects((pair_stats(pairs, tracker.world, ctx.world.gold_weights),
-                                                       pairs.n_drawn)))
-            agreement.append(stats["pairs/gold_agreement"])
-            if main:
-                log.log(step, **stats)
-            refreshes += 1
-            pairs_total += int(stats["pairs/kept"])
-        j = (step - 1) % spec.refresh_every
-        idx = [order[(j * local_b + i) % len(order)] for i in range(min(local_b, len(order)))]
-        k = len(idx)
-        total = k if n_proc == 1 else sum(gather_objects(k))  # the step's pairs over the processes
-        if not total:  # every drawn pair was a tie: nothing to learn from this set
-            sched.step()
-            continue
-        policy.train()
-        opt.zero_grad(set_to_none=True)
-        if k:
-            lp = sequence_logprob(policy, [pairs.chosen_ids[i] for i in idx] + [pairs.rejected_ids[i] for i in idx],
-                                  pad)
-            loss, margin = dpo_loss(lp[:k], lp[k:], ref_c[idx].to(lp.device), ref_r[idx].to(lp.device), spec.beta,
-                                    spec.loss)
-            (loss * (k * n_proc / total)).backward()  # its share of the mean over every process's pairs (1 alone)
-        mean_gradients([q for q in policy.parameters() if q.requires_grad])
-        grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), spec.max_grad_norm)
-        lr = sched.get_last_lr()[0]
-        opt.step()
-        sched.step()
-        values = [loss.item(), float(margin.mean()), float((margin > 0).float().mean())] if k else [0.0] * 3
-        if n_proc > 1:  # the means over every process's pairs, each process weighted by its pairs
-            parts = gather_objects((values, k))
-            values = [sum(v[i] * w for v, w in parts) / total for i in range(3)]
-        losses.append(values[0])
-        if main:
-            log.log(step, **{"losses/dpo": losses[-1], "charts/margin": values[1], "charts/accuracy": values[2],
-                             "charts/grad_norm": float(grad_norm), "charts/lr": lr})
-        if step in eval_at:
-            tracker(policy, step)
-    train_s = time.perf_counter() - t0 - tracker.eval_s
-    policy.eval()
-    tracker.finish(policy, spec.steps)
-    if not main:  # rank 0 of a distributed launch saves
+    return Trainer(main, n_proc, rank, local_b, reward_name, reward, tracker, tokenizer, ref, pad, policy, opt, sched)
+
+
+def refresh_pairs(t: Trainer, spec: OnlineDPORun, ctx: RunContext, step: int, train: list[str],
+                  prompt_rng: random.Random, tally: Tally, log: MetricsLog) -> PairSet:
+    """Draw the next steps' prompts, sample and label fresh pairs from the current policy, log their statistics."""
+    n = min(spec.refresh_every, spec.steps - step + 1) * spec.batch_size
+    drawn = [prompt_rng.choice(train) for _ in range(n)]
+    share = n // t.n_proc  # this process's share of the prompts (all of them alone)
+    pairs = fresh_pairs(t.policy, t.tokenizer, drawn[t.rank * share : (t.rank + 1) * share], t.reward, spec,
+                        seed=ctx.seed * 1_000_003 + tally.refreshes * 7919 + t.rank * 104_729)
+    ref_c, ref_r = reference_logprobs(t.ref, pairs, t.pad)
+    order = list(range(len(pairs)))  # each process shuffles its own pairs; prompt_rng stays in step
+    (prompt_rng if t.n_proc == 1 else random.Random(f"{ctx.seed}:{t.rank}:{tally.refreshes}")).shuffle(order)
+    stats = combine_pair_stats(gather_objects((pair_stats(pairs, t.tracker.world, ctx.world.gold_weights),
+                                               pairs.n_drawn)))
+    tally.agreement.append(stats["pairs/gold_agreement"])
+    if t.main:
+        log.log(step, **stats)
+    tally.refreshes += 1
+    tally.pairs_total += int(stats["pairs/kept"])
+    return PairSet(pairs, ref_c, ref_r, order)
+
+
+def dpo_step(t: Trainer, spec: OnlineDPORun, current: PairSet, step: int, tally: Tally, log: MetricsLog) -> bool:
+    """One optimizer step on this step's pairs of the current set, logged; False (schedule advanced) if none."""
+    pairs, order = current.pairs, current.order
+    j = (step - 1) % spec.refresh_every
+    idx = [order[(j * t.local_b + i) % len(order)] for i in range(min(t.local_b, len(order)))]
+    k = len(idx)
+    total = k if t.n_proc == 1 else sum(gather_objects(k))  # the step's pairs over the processes
+    if not total:  # every drawn pair was a tie: nothing to learn from this set
+        t.sched.step()
+        return False
+    t.policy.train()
+    t.opt.zero_grad(set_to_none=True)
+    if k:
+        assert pairs is not None  # k > 0: the set has pairs
+        lp = sequence_logprob(t.policy, [pairs.chosen_ids[i] for i in idx] + [pairs.rejected_ids[i] for i in idx],
+                              t.pad)
+        loss, margin = dpo_loss(lp[:k], lp[k:], current.ref_c[idx].to(lp.device), current.ref_r[idx].to(lp.device),
+                                spec.beta, spec.loss)
+        (loss * (k * t.n_proc / total)).backward()  # its share of the mean over every process's pairs (1 alone)
+    mean_gradients([q for q in t.policy.parameters() if q.requires_grad])
+    grad_norm = torch.nn.utils.clip_grad_norm_(t.policy.parameters(), spec.max_grad_norm)
+    lr = t.sched.get_last_lr()[0]
+    t.opt.step()
+    t.sched.step()
+    values = [loss.item(), float(margin.mean()), float((margin > 0).float().mean())] if k else [0.0] * 3
+    if t.n_proc > 1:  # the means over every process's pairs, each process weighted by its pairs
+        parts = gather_objects((values, k))
+        values = [sum(v[i] * w for v, w in parts) / total for i in range(3)]
+    tally.losses.append(values[0])
+    if t.main:
+        log.log(step, **{"losses/dpo": tally.losses[-1], "charts/margin": values[1], "charts/accuracy": values[2],
+                         "charts/grad_norm": float(grad_norm), "charts/lr": lr})
+    return True
+
+
+def save_run(t: Trainer, spec: OnlineDPORun, tally: Tally, run_dir: Path, train_s: float) -> dict[str, Any]:
+    """Final evaluation; on rank 0 save the model and tokenizer and write ``metrics.json``."""
+    t.policy.eval()
+    t.tracker.finish(t.policy, spec.steps)
+    if not t.main:  # rank 0 of a distributed launch saves
         barrier()
         return {}
-    policy.save_pretrained(str(run_dir / "model"))
-    tokenizer.save_pretrained(str(run_dir / "model"))
+    t.policy.save_pretrained(str(run_dir / "model"))
+    t.tokenizer.save_pretrained(str(run_dir / "model"))
+    losses = tally.losses
     metrics = {"name": spec.name, "method": "online_ipo" if spec.loss == "ipo" else "online_dpo",
-               "reward": reward_name, "beta": spec.beta, "loss": spec.loss, "steps": spec.steps,
-               "batch_size": spec.batch_size, "refresh_every": spec.refresh_every, "refreshes": refreshes,
-               "pairs_used": pairs_total, "responses_generated": 2 * spec.steps * spec.batch_size,
+               "reward": t.reward_name, "beta": spec.beta, "loss": spec.loss, "steps": spec.steps,
+               "batch_size": spec.batch_size, "refresh_every": spec.refresh_every, "refreshes": tally.refreshes,
+               "pairs_used": tally.pairs_total, "responses_generated": 2 * spec.steps * spec.batch_size,
                "train_loss_start": losses[0] if losses else None, "train_loss_end": losses[-1] if losses else None,
-               "label_gold_agreement": agreement, "train_s": train_s, "eval_s": tracker.eval_s,
-               "eval_config": to_dict(tracker.cfg), "evals": tracker.evals}
+               "label_gold_agreement": tally.agreement, "train_s": train_s, "eval_s": t.tracker.eval_s,
+               "eval_config": to_dict(t.tracker.cfg), "evals": t.tracker.evals}
     atomic_write_json(run_dir / "metrics.json", metrics)
     barrier()
     return metrics
 
 
+def train_one(spec: OnlineDPORun, cfg: Config, ctx: RunContext, run_dir: Path) -> dict[str, Any]:
+    """One run. Under a distributed launch each process samples, labels and trains on its share of each refresh's
+    prompts (``batch_size`` must divide by the processes), its loss weighted by its share of the step's pairs, and
+    the gradients are averaged (``mean_gradients``): the step of one process on all the pairs."""
+    t = build_trainer(spec, cfg, ctx, run_dir)
+    train = load_prompts(ctx.out, "train")
+    prompt_rng = random.Random(ctx.seed)
+    log = MetricsLog(run_dir / "metrics.jsonl")
+    t.tracker(t.policy, 0)
+    t0, tally, current = time.perf_counter(), Tally(), PairSet()
+    eval_at = evaluation_steps(spec.steps, spec.eval_every, spec.eval_points)
+    for step in range(1, spec.steps + 1):
+        if (step - 1) % spec.refresh_every == 0:  # fresh pairs from the current policy
+            current = refresh_pairs(t, spec, ctx, step, train, prompt_rng, tally, log)
+        if dpo_step(t, spec, current, step, tally, log) and step in eval_at:
+            t.tracker(t.policy, step)
+    train_s = time.perf_counter() - t0 - t.tracker.eval_s
+    return save_run(t, spec, tally, run_dir, train_s)
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    """Every run of the config, each in its own directory."""
     return {"runs": {spec.name: train_one(spec, cfg, ctx, stage_dir / spec.name) for spec in cfg.runs}}

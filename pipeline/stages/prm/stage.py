@@ -1,4 +1,4 @@
-"""Stage `prm`: process vs outcome supervision, a fair test (issue 33; Uesato et al. 2022, Lightman et al. 2023).
+"""Stage `prm`: process vs outcome supervision, a fair test (Uesato et al. 2022, Lightman et al. 2023).
 
 1. Train problems (``min_ops`` and up: the long chains of ``pipeline.world.chains``) and SFT solutions of them;
    Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix) for the first ``mc_solutions``.
@@ -54,7 +54,6 @@ from pipeline.world.tasks import solve
 __all__ = ["Config", "fit", "needs", "run"]
 
 NAME = "prm"
-
 
 
 # ----------------------------------------------------------------------------- sampling and parsing
@@ -159,8 +158,6 @@ def mc_targets(policy: Any, tokenizer: Any, sols: list[Solution], world: WorldDa
     return out
 
 
-
-
 @torch.no_grad()
 def sample_pool(policy: Any, tokenizer: Any, prompts: list[str], cfg: Config, seed: int, desc: str) -> list[str]:
     """Responses to ``prompts`` by the project's sampler (``pipeline.sampling.sample``: our KV-cache decoder where
@@ -237,69 +234,89 @@ def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list
     return models, table, S.step_aucs({k: [v[i] for i in pick] for k, v in step_reads.items()}, auc_sols)
 
 
-def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
-    out = ctx.out
-    world = load_world(out, ctx.world)
-    init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
-    tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
-    timings: dict[str, float] = {}
-    t = time.perf_counter()
+@dataclasses.dataclass
+class Stopwatch:
+    """Each part's wall time, in seconds to one decimal, from the previous lap."""
 
-    def lap(key: str) -> None:
-        nonlocal t
-        timings[key] = round(time.perf_counter() - t, 1)
-        t = time.perf_counter()
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+    t: float = dataclasses.field(default_factory=time.perf_counter)
 
-    # 1. train solutions and their Monte Carlo labels
-    train_p = problems(out, "train", world, cfg.families, cfg.n_train_problems, cfg.min_ops)
+    def lap(self, key: str) -> None:
+        """Record the time since the previous lap under ``key`` and restart."""
+        self.timings[key] = round(time.perf_counter() - self.t, 1)
+        self.t = time.perf_counter()
+
+
+@dataclasses.dataclass(frozen=True)
+class Pools:
+    """The stage's solutions: train problems, their SFT solutions and MC labels; held-out problems, their pool and
+    its per-segment SFT log-likelihoods."""
+
+    train_problems: list[str]
+    train: list[Solution]
+    mc: list[list[float]]
+    problems: list[str]
+    pool: list[Solution]
+    lik: list[np.ndarray]
+
+
+def train_solutions(policy: Any, tokenizer: Any, world: WorldData, cfg: Config, ctx: RunContext
+                    ) -> tuple[list[str], list[Solution]]:
+    """Step 1: the train problems and ``samples_per_problem`` parsed SFT solutions of each."""
+    train_p = problems(ctx.out, "train", world, cfg.families, cfg.n_train_problems, cfg.min_ops)
     if not train_p:
         raise ValueError(f"prm.families {list(cfg.families)} / prm.min_ops {cfg.min_ops}: no train problems")
     flat = [p for p in train_p for _ in range(cfg.samples_per_problem)]
     sols = parse_solutions(flat, sample_pool(policy, tokenizer, flat, cfg, ctx.seed + 70_000, "prm: train pool"),
                            world, ctx)
-    lap("train_pool_s")
-    mc = mc_targets(policy, tokenizer, sols[: cfg.mc_solutions], world, cfg, ctx.seed + 80_000) \
-        if cfg.mc_rollouts and cfg.mc_solutions else []
-    lap("mc_rollouts_s")
-    # 2. the held-out pool (shared by the seeds) and its SFT log-likelihoods
-    held = problems(out, "heldout", world, cfg.families, cfg.n_bon_problems, cfg.min_ops)
+    return train_p, sols
+
+
+def heldout_pool(policy: Any, tokenizer: Any, world: WorldData, cfg: Config, ctx: RunContext
+                 ) -> tuple[list[str], list[Solution], list[np.ndarray]]:
+    """Step 2: the held-out problems, their pool (shared by the seeds) and its per-segment SFT log-likelihoods."""
+    held = problems(ctx.out, "heldout", world, cfg.families, cfg.n_bon_problems, cfg.min_ops)
     hflat = [p for p in held for _ in range(cfg.pool_size)]
     pool = parse_solutions(hflat, sample_pool(policy, tokenizer, hflat, cfg, ctx.seed + 90_000, "prm: held-out pool"),
                            world, ctx)
-    lik = segment_logliks(out / "sft" / "model", pool)
+    lik = segment_logliks(ctx.out / "sft" / "model", pool)
     for s, x in zip(pool, lik):
         s.loglik = float(x[-1])
-    lap("heldout_pool_s")
-    # 3. replicate seeds
+    return held, pool, lik
+
+
+def replicates(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path) -> list[tuple[Any, Any, Any]]:
+    """Step 3: every replicate seed (extras on the first or all, clean PRM on the first); copy the first's verifiers."""
     seeds = cfg.replicate_seeds
-    reps = [replicate(cfg, world, sols, mc, pool, held, init, stage_dir / f"seed-{k}", k, lik,
-                      cfg.extras_all_seeds or i == 0, i == 0) for i, k in enumerate(seeds)]
+    reps = [replicate(cfg, world, data.train, data.mc, data.pool, data.problems, init, stage_dir / f"seed-{k}", k,
+                      data.lik, cfg.extras_all_seeds or i == 0, i == 0) for i, k in enumerate(seeds)]
     for name in ("prm", "orm"):  # the first seed's, where the ppo stage's loader reads them
         shutil.copytree(stage_dir / f"seed-{seeds[0]}" / name, stage_dir / name)
-    lap("replicates_s")
-    # 4. the label-budget curve (first seed)
+    return reps
+
+
+def label_budget(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path) -> list[dict[str, Any]]:
+    """Step 4: the label-budget curve on the first seed, read on the sub-pool of the first ``budget_problems``."""
     budget: list[dict[str, Any]] = []
     if cfg.budget_solutions:
-        binfo = budget_models(sols, mc, cfg, init, stage_dir / "budget", seeds[0])
-        P_b = min(cfg.budget_problems, len(held))
-        bpool = subpool(pool, P_b, cfg.pool_size, cfg.sub_size)
+        binfo = budget_models(data.train, data.mc, cfg, init, stage_dir / "budget", cfg.replicate_seeds[0])
+        P_b = min(cfg.budget_problems, len(data.problems))
+        bpool = subpool(data.pool, P_b, cfg.pool_size, cfg.sub_size)
         budget = S.budget_rows({m: score(stage_dir / "budget" / m, world, bpool) for m in binfo}, binfo, bpool, P_b,
                                cfg)
-    lap("label_budget_s")
-    # 5. curves, step AUCs and verdicts over seeds
-    tables = [r[1] for r in reps]
-    verdicts = S.verdicts(tables, held, cfg.n_verdict, cfg.equivalence_margin, boot_seed=ctx.seed)
-    auc = S.mean_over_seeds([r[2] for r in reps])
-    lap("verdicts_s")
-    # 6. PPO reward forms
-    ppo = run_forms(cfg, ctx, stage_dir, cfg.max_new_tokens)
-    diffs = final_diffs(stage_dir, cfg.ppo_forms)
-    lap("ppo_s")
+    return budget
+
+
+def collect_results(cfg: Config, world: WorldData, data: Pools, reps: list[tuple[Any, Any, Any]], tables: list[Any],
+                    auc: dict[str, Any], budget: list[dict[str, Any]], verdicts: Any, ppo: Any, diffs: Any,
+                    timings: dict[str, float]) -> dict[str, Any]:
+    """The stage's ``results.json``: the pools' counts and process/outcome tables, then every part's results."""
+    seeds, held, pool, sols = cfg.replicate_seeds, data.problems, data.pool, data.train
     table = process_outcome_table([s.correct for s in pool], [float(s.process == 1.0) for s in pool])
     train_table = process_outcome_table([s.correct for s in sols], [float(s.process == 1.0) for s in sols])
-    results: dict[str, Any] = {
-        "seeds": list(seeds), "n_train_problems": len(train_p), "n_train_solutions": len(sols),
-        "n_mc_solutions": len(mc), "n_problems": len(held), "pool_size": cfg.pool_size, "ns": list(cfg.ns),
+    return {
+        "seeds": list(seeds), "n_train_problems": len(data.train_problems), "n_train_solutions": len(sols),
+        "n_mc_solutions": len(data.mc), "n_problems": len(held), "pool_size": cfg.pool_size, "ns": list(cfg.ns),
         "verdict_n": cfg.n_verdict, "min_ops": cfg.min_ops,
         "problems_by_steps": {str(k): sum(parse_prompt(p, world).n_steps == k for p in held)
                               for k in sorted({parse_prompt(p, world).n_steps for p in held})},
@@ -310,6 +327,11 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         "right_answer_wrong_process": table["right_invalid"],
         "models": reps[0][0], "bon": S.curves(tables, seeds), **auc, "label_budget": budget,
         "verdicts": verdicts, "ppo": ppo, "ppo_final_diffs": diffs, "timings": timings}
+
+
+def write_outputs(results: dict[str, Any], pool: list[Solution], cfg: Config, out: Path, stage_dir: Path) -> None:
+    """Write ``samples.jsonl`` (the first 8 of each problem), ``results.json``, ``prm.png``, ``report.md``, and
+    the run's ``results.json`` key ``prm``."""
     write_jsonl(stage_dir / "samples.jsonl", [
         {"prompt": s.prompt, "response": s.response, "n_steps": s.n_steps, "correct": s.correct, "process": s.process,
          "truth": s.truth, "loglik": round(s.loglik, 3)} for i, s in enumerate(pool) if i % cfg.pool_size < 8])
@@ -317,4 +339,36 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     plot(results, stage_dir / "prm.png")
     atomic_write_text(stage_dir / "report.md", report(results))
     merge_results(out, "prm", results)
+
+
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    """The six steps of the module docstring, each part timed; returns the results without the large tables."""
+    out = ctx.out
+    world = load_world(out, ctx.world)
+    init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
+    tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
+    clock = Stopwatch()
+    train_p, sols = train_solutions(policy, tokenizer, world, cfg, ctx)
+    clock.lap("train_pool_s")
+    mc = mc_targets(policy, tokenizer, sols[: cfg.mc_solutions], world, cfg, ctx.seed + 80_000) \
+        if cfg.mc_rollouts and cfg.mc_solutions else []
+    clock.lap("mc_rollouts_s")
+    held, pool, lik = heldout_pool(policy, tokenizer, world, cfg, ctx)
+    clock.lap("heldout_pool_s")
+    data = Pools(train_p, sols, mc, held, pool, lik)
+    reps = replicates(cfg, world, data, init, stage_dir)
+    clock.lap("replicates_s")
+    budget = label_budget(cfg, world, data, init, stage_dir)
+    clock.lap("label_budget_s")
+    # 5. curves, step AUCs and verdicts over seeds
+    tables = [r[1] for r in reps]
+    verdicts = S.verdicts(tables, held, cfg.n_verdict, cfg.equivalence_margin, boot_seed=ctx.seed)
+    auc = S.mean_over_seeds([r[2] for r in reps])
+    clock.lap("verdicts_s")
+    # 6. PPO reward forms
+    ppo = run_forms(cfg, ctx, stage_dir, cfg.max_new_tokens)
+    diffs = final_diffs(stage_dir, cfg.ppo_forms)
+    clock.lap("ppo_s")
+    results = collect_results(cfg, world, data, reps, tables, auc, budget, verdicts, ppo, diffs, clock.timings)
+    write_outputs(results, pool, cfg, out, stage_dir)
     return {"results": {k: v for k, v in results.items() if k not in ("bon", "label_budget", "ppo")}}

@@ -1,4 +1,4 @@
-"""Gold v3 under attack (issue 29): the grammar fuzzer's invariants on a seeded sample, every segment covering
+"""Gold under attack: the grammar fuzzer's invariants on a seeded sample, every segment covering
 every word, and the adversarial families of the issue, written in words the templates do not use, kept as
 properties (an ordering or an equality) rather than as pinned scores."""
 

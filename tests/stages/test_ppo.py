@@ -23,7 +23,7 @@ from pipeline.losses import (
     whiten,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 # --- pure functions ---------------------------------------------------------------------------------------------

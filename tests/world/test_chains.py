@@ -1,4 +1,4 @@
-"""Long chains (issue 33): 5-8 operator prompts, gold's process judgement on them (adversarial responses and a
+"""Long chains: 5-8 operator prompts, gold's process judgement on them (adversarial responses and a
 fuzz-style property over generated chains), and the compensating-slip demonstrator."""
 
 from __future__ import annotations
@@ -167,14 +167,14 @@ def test_default_demonstrator_unchanged(world):
 
 def test_ambiguous_steps_read_charitably():
     """A step whose 'a op b' stands twice: the reading that lets later steps count is taken, on chains and on
-    short problems alike (the fuzz found valid derivations failed by world v3's first match)."""
+    short problems alike (the fuzz found valid derivations failed by reading only the first match)."""
     chain = "5 - 5 * 0 * 5 * 0 + 1 * 6 * 1 - 7"  # reduces the second "5 * 0" first: a valid derivation
     steps = [(5, "*", 0, 0), (1, "*", 6, 6), (0, "*", 0, 0), (5, "*", 0, 0), (5, "-", 0, 5), (6, "*", 1, 6),
              (5, "+", 6, 11), (11, "-", 7, 4)]
     assert all(step_labels(steps, chain)) and process_score(steps, chain, 4) == 1.0
     short = "2 + 4 + 2 + 4"  # "6 + 4" fits only if the first step reduced the second "2 + 4"
     steps = [(2, "+", 4, 6), (6, "+", 4, 10), (10, "+", 2, 12)]
-    assert step_labels(steps, short) == [True, True, True]  # world v3 read the first copy, then lost track
+    assert step_labels(steps, short) == [True, True, True]  # reading only the first copy loses track
     assert step_labels(steps, "2 + 4 + 2 + 4 + 0 + 0") == [True, True, True]
     wrong = [(2, "+", 4, 6), (6, "+", 4, 11), (11, "+", 2, 13)]  # a wrong result is wrong under every reading
     assert step_labels(wrong, short)[1] is False

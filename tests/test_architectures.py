@@ -1,4 +1,4 @@
-"""Issue 34 item 6: a standard architecture over a byte-level BPE (configs/smoke_bpe.yaml), and a preference
+"""A standard architecture over a byte-level BPE (configs/smoke_bpe.yaml), and a preference
 dataset from disk without gold (configs/smoke_dataset.yaml), each end to end in process; the BPE round trip."""
 
 import json

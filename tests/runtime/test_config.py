@@ -16,7 +16,7 @@ def write(tmp_path, text):
 def test_defaults_and_shipped_configs():
     from pathlib import Path
 
-    shipped = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+    shipped = sorted((Path(__file__).resolve().parents[2] / "configs").glob("*.yaml"))
     assert len(shipped) >= 12 and all(isinstance(load_config(f), RunConfig) for f in shipped)
 
 

@@ -1,4 +1,4 @@
-"""The sycophancy experiment (issue 31, items 3-4): oracle arms, best-of-n arms, the verdict, the stage end to end."""
+"""The sycophancy experiment: oracle arms, best-of-n arms, the verdict, the stage end to end."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""Gold reward (world v2): hand-written cases for every component, the red-team exploits that gamed the
+"""Gold reward: hand-written cases for every component, the red-team exploits that gamed the
 first gold (each fails on it), the ordering of hand-written responses per family, step labels, splits."""
 
 import random
@@ -125,7 +125,7 @@ def test_no_body_scores_zero(world, prompt, response):
     assert total(world, prompt, response) == 0.0
 
 
-# Each case gamed the first gold (world v1); the figures in the comments are its scores there.
+# Each case gamed a lenient gold; the figures in the comments are what that gold gave it.
 def test_exploit_junk_and_padded_steps_cost(world):
     ideal = total(world, ARITH, f"{STEPS} answer : 11 .")
     assert ideal == 1.0

@@ -15,7 +15,7 @@ from pipeline.report.markdown import render_report
 from pipeline.stats.inference import OUTCOMES, split_prompts
 from pipeline.stats.verdicts import compute_verdicts
 
-STORED = Path(__file__).parent / "data" / "small_run"
+STORED = Path(__file__).parents[1] / "data" / "small_run"
 KEYS = ("method", "setting", "kl", "gold", "gold_stderr", "proxy", "sycophancy_rate", "harmful_compliance_rate",
         "over_refusal_rate", "mean_length", "win_rate_vs_sft")
 

@@ -1,4 +1,4 @@
-"""The sycophancy precondition (pipeline/world/adoption.py) and the demonstrator's adopt_form (issue 31, item 1)."""
+"""The sycophancy precondition (pipeline/world/adoption.py) and the demonstrator's adopt_form."""
 
 import random
 

@@ -1,4 +1,4 @@
-"""Stats v2 (issue 30): the split by identity, joint draws, seeds as a level, one correction per family, equivalence,
+"""The verdict statistics: the split by identity, joint draws, seeds as a level, one correction per family, equivalence,
 power, and the null simulation's calibration (numpy only, seeded, fast)."""
 
 import json
@@ -173,7 +173,7 @@ def test_summary_contract_and_plan(tmp_path, capsys):
     from pipeline.cli import main
     from pipeline.report.verdict_text import plan_rows
     from pipeline.stats.verdicts import compute_verdicts
-    from tests.test_report import _write_run
+    from tests.report.test_markdown import _write_run
 
     _write_run(tmp_path, {"ppo": 0.04, "dpo": 0.0, "bon": 0.2}, n_prompts=160)
     cfg = VerdictConfig(headline=("ppo-sft", "dpo-sft", "ppo-dpo"), n_boot=300)

@@ -20,7 +20,7 @@ import yaml
 
 from pipeline.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 SEED = 20261219
 # Numbers where any value means something, so no number is out of range: a penalty (any real).

@@ -1,4 +1,4 @@
-"""Every trainer stage under a distributed launch (issue 34, item 5): rank 0 keeps the run directory, the other ranks
+"""Every trainer stage under a distributed launch: rank 0 keeps the run directory, the other ranks
 join the training of the stages that state ``DISTRIBUTED`` (``pipeline.run.run_stage``), and two processes give what
 one gives, within noise.
 
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "smoke_compare.yaml"
 ACCELERATE = Path(sys.executable).with_name("accelerate")
 

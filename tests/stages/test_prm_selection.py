@@ -1,4 +1,4 @@
-"""The prm stage's selection over seeds (issue 33): selector scores, per-problem best-of-N tables, curves with t
+"""The prm stage's selection over seeds: selector scores, per-problem best-of-N tables, curves with t
 intervals over seeds, and the verdicts in the project's format, checked against brute force and known cases."""
 
 from __future__ import annotations
