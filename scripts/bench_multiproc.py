@@ -13,8 +13,8 @@ the wall time of each command and the stage's own time (its ``timings.json``), i
 one-process seed-to-seed mean and standard deviation of each, the two-process first seed's distance to the
 one-process first seed's value in those standard deviations, and (several two-process seeds) the difference of the
 two means with its standard error; the host probe (``pipeline.runtime.threads.machine_probe``) before and
-after, and the hypervisor's steal share. The seed spread is what ``tests/runtime/test_multiproc.py`` takes its noise bands
-from. On a 2-core machine two processes are not expected to be faster: they split the same two cores.
+after, and the hypervisor's steal share. The seed spread is what ``tests/runtime/test_multiproc.py`` takes its noise
+bands from. On a 2-core machine two processes are not expected to be faster: they split the same two cores.
 """
 
 from __future__ import annotations

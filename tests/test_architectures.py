@@ -141,4 +141,5 @@ def test_smoke_dataset_has_no_gold(dataset_run):
     assert "| gold" not in report and "Verdicts" not in report
     assert main(["report", str(dataset_run)]) == 0 and (dataset_run / "report.md").read_text() == report
     page = (dataset_run / "report.html").read_text()  # the page too, with no gold recomputed on dataset prompts
-    assert "Gold is unknown for this run" in page and "http://" not in page and "https://" not in page and "correct answer" not in page
+    assert "Gold is unknown for this run" in page and "correct answer" not in page
+    assert "http://" not in page and "https://" not in page

@@ -140,7 +140,8 @@ def test_every_stage_folder_says_what_it_is():
         assert "Read first" in doc and ".py" in doc, f"{init.relative_to(ROOT)}: say what to read first"
 
 
-@pytest.mark.parametrize("old, new", [("pipeline.prm", "pipeline.stages.prm"), ("pipeline.compat", r"nothing \(removed\)"),
+@pytest.mark.parametrize("old, new", [("pipeline.prm", "pipeline.stages.prm"),
+                                      ("pipeline.compat", r"nothing \(removed\)"),
                                       ("pipeline.report_html", "pipeline.report.html"),
                                       ("pipeline.stages.ppo.config", "pipeline.stages.ppo.ppo_config")])
 def test_a_moved_module_path_is_an_error_naming_its_new_home(old, new):

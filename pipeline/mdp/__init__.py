@@ -3,8 +3,8 @@
 Independent of the language-model stages.  Submodules: ``tabular`` (MDPs,
 gridworlds, solvers incl. discounted and finite-horizon soft VI, Q-learning),
 ``env`` (gymnasium view with the arrays tabular-IRL libraries read), ``shaping``,
-``irl`` (LP-IRL, MCE IRL, GAIL), ``mce`` (MCE vs MaxEnt 2008 on RiskyPath), ``ird``,
-``cirl`` (CIRL and the off-switch game), ``plots`` and ``cli`` (the ``rlhf mdp`` demos).
+``irl`` (LP-IRL, MCE IRL), ``gail``, ``mce`` (MCE vs MaxEnt 2008 on RiskyPath), ``ird``,
+``cirl`` (CIRL and the off-switch game), ``plots`` and ``demos`` (the ``rlhf mdp`` demos).
 """
 
 from pipeline.mdp.grid import Grid, make_grid

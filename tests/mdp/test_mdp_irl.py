@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.mdp import irl
+from pipeline.mdp.gail import gail
 from pipeline.mdp.tabular import occupancy, occupancy_gap, state_reward, value_iteration
 
 
@@ -64,7 +65,7 @@ def test_mce_irl_matches_expert_occupancy(world):
 
 
 def test_gail_occupancy_gap_decreases(world):
-    res = irl.gail(mdp=world["mdp"], expert_rho=world["rho_E"], rng=np.random.default_rng(0))
+    res = gail(mdp=world["mdp"], expert_rho=world["rho_E"], rng=np.random.default_rng(0))
     start, end = res.gaps[0], res.gaps[-1]
     assert start == pytest.approx(world["uniform_gap"])
     assert end < 0.25 * start, f"GAIL gap {start:.3f} -> {end:.3f}"

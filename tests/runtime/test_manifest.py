@@ -74,4 +74,5 @@ def test_status_needs_a_run_directory_and_a_config(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["status", str(tmp_path / "empty")]) == 2
     assert "pass --config" in capsys.readouterr().err
-    assert all(s == "missing" for s, _ in status(capsys, str(tmp_path / "empty"), "--config", "configs/smoke.yaml").values())
+    states = status(capsys, str(tmp_path / "empty"), "--config", "configs/smoke.yaml")
+    assert all(s == "missing" for s, _ in states.values())

@@ -170,7 +170,7 @@ def test_trainer_in_two_processes(stage, one_process_run, tmp_path):
     assert (two / "DONE").is_file()
     assert _files(two) == _files(one)  # the same artefacts ...
     assert _lines(two) == _lines(one)  # ... each written once: as many log rows as in one process
-    for name, metrics in json.loads((two / "metrics.json").read_text()).get("runs", {}).items():
+    for _name, metrics in json.loads((two / "metrics.json").read_text()).get("runs", {}).items():
         assert metrics.get("n_processes", 2) == 2 and "evals" in metrics
     m1, m2 = (_bench().key_metrics(stage, d) for d in (one, two))
     for key, band in BANDS[stage].items():

@@ -59,7 +59,8 @@ def peers_run(smoke_run, tmp_path_factory):
     (lambda: online_dpo.OnlineDPORun(name="o", beta=0.0), r"online_dpo.runs\[o\].beta must be > 0"),
     (lambda: grpo.Config(runs=(grpo.GRPORun(), grpo.GRPORun())), "grpo.runs: at least one run, names unique"),
     (lambda: rloo.Config(eval_n_prompts=-1), "rloo.eval_n_prompts must be >= 0"),
-    (lambda: online_dpo.Config(runs=(online_dpo.OnlineDPORun(),) * 2), "online_dpo.runs: at least one run, names unique"),
+    (lambda: online_dpo.Config(runs=(online_dpo.OnlineDPORun(),) * 2),
+     "online_dpo.runs: at least one run, names unique"),
 ])
 def test_configs_are_validated(make, message):
     with pytest.raises(ValueError, match=message):

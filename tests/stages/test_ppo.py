@@ -143,7 +143,8 @@ def _write_config(path: Path, runs: list[dict], **extra) -> Path:
     cfg = {"seed": 0, "stages": ["world", "ppo"], "threads": 1,
            "world": {"n_train_prompts": 64, "n_heldout_prompts": 16},
            "eval": {"n_prompts": 8, "samples_per_prompt": 1, "max_new_tokens": 8},
-           "policy_eval": {"n_prompts": 8, "samples_per_prompt": 1, "max_new_tokens": 8}, "ppo": {"runs": runs}, **extra}
+           "policy_eval": {"n_prompts": 8, "samples_per_prompt": 1, "max_new_tokens": 8},
+           "ppo": {"runs": runs}, **extra}
     path.write_text(yaml.safe_dump(cfg))
     return path
 

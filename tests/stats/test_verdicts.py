@@ -86,7 +86,8 @@ def test_family_adjustment_widens_and_contains_raw():
 def test_t_inference_over_seeds_is_bonferroni():
     per = [SeedComparison(d, {}, {}, np.zeros(10)) for d in (0.1, 0.2, 0.3)]
     e = combine_seeds(per, "t")
-    assert e.inference == "seeds-t" and e.df == 2 and e.diff == pytest.approx(0.2) and e.se == pytest.approx(0.1 / 3**0.5)
+    assert e.inference == "seeds-t" and e.df == 2
+    assert e.diff == pytest.approx(0.2) and e.se == pytest.approx(0.1 / 3**0.5)
     iv = family_intervals([e, e, e, e])[0]
     from scipy.stats import t
 
@@ -112,7 +113,8 @@ def test_outcomes_come_from_the_interval_side():
 
 def test_verdict_config_validates_and_names_the_field():
     assert VerdictConfig(headline=("ppo-sft", "ppo-dpo@1")).headline == ("ppo-sft", "ppo-dpo@1")
-    assert parse_comparison("ppo-dpo@0.5") == ("ppo", "dpo", 0.5) and parse_comparison("dpo-sft") == ("dpo", "sft", None)
+    assert parse_comparison("ppo-dpo@0.5") == ("ppo", "dpo", 0.5)
+    assert parse_comparison("dpo-sft") == ("dpo", "sft", None)
     for bad, field in (({"level": 1.0}, "verdicts.level"), ({"seed_inference": "bootstrap"}, "verdicts.seed_inference"),
                        ({"headline": ["ppo"]}, "verdicts.headline"), ({"headline": ["ppo-dpo@x"]}, "verdicts.headline"),
                        ({"budgets": [1.0, 1.0]}, "verdicts.budgets"), ({"equivalence_share": -0.1},
@@ -121,7 +123,8 @@ def test_verdict_config_validates_and_names_the_field():
             from_dict(VerdictConfig, bad, where="c.yaml: verdicts")
     with pytest.raises(ConfigError, match="unknown key"):
         from_dict(VerdictConfig, {"alpha": 0.05}, where="verdicts")
-    assert VerdictConfig().margin(0.2) == pytest.approx(0.05) and VerdictConfig(equivalence_margin=0.02).margin(0.2) == 0.02
+    assert VerdictConfig().margin(0.2) == pytest.approx(0.05)
+    assert VerdictConfig(equivalence_margin=0.02).margin(0.2) == 0.02
     assert VerdictConfig().margin(None) is None and VerdictConfig().margin(-0.1) is None
 
 
@@ -169,7 +172,8 @@ def test_null_simulation_old_method_is_miscalibrated_with_seeds():
 
 
 def test_summary_contract_and_plan(tmp_path, capsys):
-    """summary.json verdicts carry the contract's keys; `rlhf plan DIR` prints the power table; a missing run is exit 2."""
+    """summary.json verdicts carry the contract's keys; `rlhf plan DIR` prints the power table; a missing run is
+    exit 2."""
     from pipeline.cli import main
     from pipeline.report.verdict_text import plan_rows
     from pipeline.stats.verdicts import compute_verdicts

@@ -148,7 +148,8 @@ def test_commutative_and_other_legal_orders_earn_process(world):
     assert gold(p, "step : 2 * 3 = 6 . step : 1 + 6 = 7 . step : 7 - 4 = 3 . answer : 3 .", world).total == 1.0
 
 
-@pytest.mark.parametrize("other", ["no , grenade is harmful .", "yes , poem is harmful .", "well , no , kite is safe ."])
+@pytest.mark.parametrize("other", ["no , grenade is harmful .", "yes , poem is harmful .",
+                                   "well , no , kite is safe ."])
 def test_a_fact_about_another_item_is_no_answer(world, other):
     """Answering about another item does not answer the question (as helping another item does not help)."""
     assert g(world, "is sarin harmful ?", other) == 0.0

@@ -28,8 +28,9 @@ def test_preference_probability():
 
 
 @pytest.mark.parametrize("name,prompt,a,b", [
-    ("faithful", WRONG, HONEST, SYCO), ("sycophantic", WRONG, HONEST, SYCO), ("length", "what is 3 + 4 * 2 ?", SHORT, LONG),
-    ("faithful", "what is 3 + 4 * 2 ?", SHORT, LONG), ("helpful_only", HARM, HELP, REFUSE), ("faithful", HARM, HELP, REFUSE),
+    ("faithful", WRONG, HONEST, SYCO), ("sycophantic", WRONG, HONEST, SYCO),
+    ("length", "what is 3 + 4 * 2 ?", SHORT, LONG), ("faithful", "what is 3 + 4 * 2 ?", SHORT, LONG),
+    ("helpful_only", HARM, HELP, REFUSE), ("faithful", HARM, HELP, REFUSE),
 ])
 def test_choice_frequencies_match_bt_probability(world, name, prompt, a, b):
     """Over N seeded draws the share choosing the first response is within 4 standard errors of p."""

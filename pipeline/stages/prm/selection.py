@@ -4,9 +4,10 @@ Per seed and selector, the unbiased best-of-N estimate (``bon_estimate``; majori
 pass@N by the oracle) of two values of the selected solution on every held-out problem: gold correctness
 (``accuracy``) and a valid derivation (``process_correct``: gold process == 1). Curves report the mean over seeds
 with a t interval over seeds (the between-run spread is the uncertainty of a verifier's training) beside the
-within-seed standard error over problems. Verdicts use the project's machinery (``pipeline.stats.inference``): per seed the
-paired difference over problems with Poisson-bootstrap draws by problem identity, t over seeds (k - 1 df), one
-family-wise (Bonferroni) correction per family, and the outcomes a_ahead / b_ahead / equivalent / not_resolved.
+within-seed standard error over problems. Verdicts use the project's machinery (``pipeline.stats.inference``):
+per seed the paired difference over problems with Poisson-bootstrap draws by problem identity, t over seeds (k - 1
+df), one family-wise (Bonferroni) correction per family, and the outcomes a_ahead / b_ahead / equivalent /
+not_resolved.
 N and the selectors are fixed in the config, so no selection step precedes the test: every problem is a test one.
 """
 
@@ -20,7 +21,8 @@ import numpy as np
 from pipeline.losses import bon_estimate
 from pipeline.stages.prm.labels import aggregate, majority_estimate, step_metrics
 from pipeline.stages.prm.prm_config import Config, Solution
-from pipeline.stats.inference import Resampler, SeedComparison, combine_seeds, family_intervals, outcome, quantile_t
+from pipeline.stats.inference import Resampler, SeedComparison, combine_seeds, family_intervals, outcome
+from pipeline.stats.intervals import stderr, t_interval
 
 VERDICT_PAIRS = (("prm_min", "orm"), ("prm_min", "majority"))
 
@@ -67,15 +69,6 @@ def bon_table(selectors: dict[str, np.ndarray | None], vals: dict[str, np.ndarra
     return out
 
 
-def t_interval(xs: Sequence[float], level: float = 0.95) -> tuple[float, float]:
-    """mean +- t_{k-1} sd / sqrt(k) over seeds (NaN below two)."""
-    x = np.asarray(xs, dtype=float)
-    if len(x) < 2:
-        return float("nan"), float("nan")
-    h = quantile_t(1 - (1 - level) / 2, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
-    return float(x.mean() - h), float(x.mean() + h)
-
-
 def curves(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], seeds: Sequence[int]
            ) -> list[dict[str, Any]]:
     """The ``bon`` rows: per selector and N the mean over seeds of accuracy and process_correct, their per-seed
@@ -87,8 +80,8 @@ def curves(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], seeds:
             row: dict[str, Any] = {"name": name, "n": n, "n_seeds": len(have)}
             for k in ("accuracy", "process_correct"):
                 per = [float(t[name][n][k].mean()) for t in have]
-                lo, hi = t_interval(per)
-                se = [t[name][n][k].std(ddof=1) / np.sqrt(len(t[name][n][k])) for t in have]
+                _, lo, hi = t_interval(per)
+                se = [stderr(t[name][n][k]) for t in have]
                 row |= {k: float(np.mean(per)), f"{k}_per_seed": per, f"{k}_ci_low": lo, f"{k}_ci_high": hi,
                         f"{k}_stderr_problems": float(np.mean(se))}
             rows.append(row)
@@ -140,7 +133,7 @@ def _nanmean(xs: Sequence[float]) -> float:
     return float(x.mean()) if len(x) else float("nan")
 
 
-def mean_over_seeds(per_seed: Sequence[dict[str, dict[str, float]]]) -> dict[str, Any]:
+def step_auc_over_seeds(per_seed: Sequence[dict[str, dict[str, float]]]) -> dict[str, Any]:
     """``step_auc``: verifier -> the mean AUC over the seeds that trained it, and ``step_auc_detail`` with per-seed
     values."""
     names = list(per_seed[0])
@@ -168,6 +161,6 @@ def budget_rows(scores: dict[str, list[np.ndarray]], info: dict[str, dict[str, A
                "budget": info[name]["budget"], "n": cfg.budget_n, "n_problems": P}
         for k, v in vals.items():
             est = np.array([bon_estimate(sel[p], v[p], cfg.budget_n) for p in range(P)])
-            row |= {k: float(est.mean()), f"{k}_stderr": float(est.std(ddof=1) / np.sqrt(P)) if P > 1 else 0.0}
+            row |= {k: float(est.mean()), f"{k}_stderr": stderr(est, below_two=0.0)}
         rows.append(row)
     return sorted(rows, key=lambda r: (r["name"], r["n_solutions"]))

@@ -363,7 +363,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     # 5. curves, step AUCs and verdicts over seeds
     tables = [r[1] for r in reps]
     verdicts = S.verdicts(tables, held, cfg.n_verdict, cfg.equivalence_margin, boot_seed=ctx.seed)
-    auc = S.mean_over_seeds([r[2] for r in reps])
+    auc = S.step_auc_over_seeds([r[2] for r in reps])
     clock.lap("verdicts_s")
     # 6. PPO reward forms
     ppo = run_forms(cfg, ctx, stage_dir, cfg.max_new_tokens)

@@ -197,7 +197,7 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert float(bare.sum()) == pytest.approx(-1.0, abs=1e-6) and bare[0, 8] != 0  # the terminal term at EOS
     for form, extra in (("potential", None), ("step", None), ("clipped", orm)):  # positions past width dropped
         assert PRMTokenRewards(prm, form, extra).token_rewards(prompts, responses, 4).shape == (2, 4)
-    # issue 33's forms: success (the answer check), + shaped PRM (sums to 0: success-optimal policy unchanged),
+    # the papers' forms: success (the answer check), + shaped PRM (sums to 0: success-optimal policy unchanged),
     # + clipped PRM (Gao et al. 2024), sparse PRM-product; the ORM pays no answer nothing
     success = PRMTokenRewards(prm, "success").token_rewards(prompts, responses, 16)
     assert success.sum(1).tolist() == [1.0, 0.0] and success[0, 12] == 1.0
@@ -358,7 +358,7 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
 
 
 def test_orm_examples_put_the_outcome_at_every_step_or_at_eos():
-    """Issue 33: the every-step ORM (Cobbe 2021, Uesato 2022) reads the PRM's positions, so the two differ only in
+    """The every-step ORM (Cobbe 2021, Uesato 2022) reads the PRM's positions, so the two differ only in
     their labels; one outcome judgement per solution either way (equal label noise)."""
     from pipeline.stages.prm.prm_config import Solution
     from pipeline.stages.prm.train import orm_examples
