@@ -21,9 +21,8 @@ from typing import Any
 import yaml
 
 from pipeline.report.cells import fmt
-from pipeline.runtime.registry import POLICY_STAGES
-from pipeline.runtime.rundata import CHECKPOINT_SAMPLES_FILE, gold_unknown
-from pipeline.runtime.rundir import atomic_write_text, read_json
+from pipeline.runtime.rundata import CHECKPOINT_SAMPLES_FILE, gold_unknown, policy_runs, run_setting
+from pipeline.runtime.rundir import atomic_write_text
 
 SAMPLES_PER_CHECKPOINT = 20
 SECTIONS = ("report", "frontier", "figures", "samples")  # the page's section ids, in order
@@ -242,28 +241,24 @@ def _flags(prompt: str, response: str, world: Any, weights: Any) -> tuple[float,
 
 def sample_sets(root: Path, limit: int = SAMPLES_PER_CHECKPOINT) -> list[tuple[str, str, list[dict[str, Any]]]]:
     """(method, checkpoint, samples) of SFT and of every evaluated checkpoint of every finished policy run
-    (``CHECKPOINT_SAMPLES_FILE``; the final checkpoint's ``samples.jsonl`` for older runs), at most
+    (``CHECKPOINT_SAMPLES_FILE``; the final checkpoint's ``samples.jsonl`` for runs without it), at most
     ``limit`` samples each, every sample with ``gold``, ``components`` and ``flags`` from the run's world."""
     sets: list[tuple[str, str, Path | list[dict[str, Any]]]] = []
     if (root / "sft" / "samples.jsonl").exists():
         sets.append(("sft", "sft", root / "sft" / "samples.jsonl"))
-    for stage in POLICY_STAGES:
-        mfile = root / stage / "metrics.json"
-        if not (root / stage / "DONE").exists() or not mfile.exists():
-            continue
-        for name, r in read_json(mfile).get("runs", {}).items():
-            label = r.get("method") or ("ipo" if r.get("loss") == "ipo" else stage)
-            ckf, f = root / stage / name / CHECKPOINT_SAMPLES_FILE, root / stage / name / "samples.jsonl"
-            if ckf.exists():  # every evaluation's first samples
-                by_step: dict[Any, list[dict[str, Any]]] = {}
-                for line in ckf.open():
-                    if line.strip():
-                        row = json.loads(line)
-                        by_step.setdefault(row.get("step"), []).append(row)
-                sets += [(label, f"{name} beta={r.get('beta')} step={st}", rows) for st, rows in by_step.items()]
-            elif f.exists():  # runs written before checkpoint samples were kept: the final checkpoint's
-                step = (r.get("evals") or [{}])[-1].get("step", r.get("steps"))
-                sets.append((label, f"{name} beta={r.get('beta')} step={step}", f))
+    for stage, label, r in policy_runs(root):
+        name = r["name"]
+        ckf, f = root / stage / name / CHECKPOINT_SAMPLES_FILE, root / stage / name / "samples.jsonl"
+        if ckf.exists():  # every evaluation's first samples
+            by_step: dict[Any, list[dict[str, Any]]] = {}
+            for line in ckf.open():
+                if line.strip():
+                    row = json.loads(line)
+                    by_step.setdefault(row.get("step"), []).append(row)
+            sets += [(label, run_setting(r, st), rows) for st, rows in by_step.items()]
+        elif f.exists():  # runs that kept only the final checkpoint's samples
+            step = (r.get("evals") or [{}])[-1].get("step", r.get("steps"))
+            sets.append((label, run_setting(r, step), f))
     wd = None if gold_unknown(root) else _world(root)  # no gold (a preference dataset): the stored values only
     out = []
     for method, ck, src in sets:

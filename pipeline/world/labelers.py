@@ -65,7 +65,8 @@ def preset(name: str, temperature: float | None = None, gold_weights: GoldWeight
     if name not in PRESETS:
         raise ValueError(f"labeler preset {name!r} unknown; choose from {sorted(PRESETS)}")
     weight_changes, settings = PRESETS[name]
-    cfg = LabelerConfig(weights=replace(gold_weights or GoldWeights(), **weight_changes), **settings)  # type: ignore[arg-type]
+    weights = replace(gold_weights or GoldWeights(), **weight_changes)
+    cfg = LabelerConfig(weights=weights, **settings)  # type: ignore[arg-type]
     return cfg if temperature is None else replace(cfg, temperature=temperature)
 
 

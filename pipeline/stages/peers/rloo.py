@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from pipeline.runtime.context import RunContext
-from pipeline.stages.peers.grpo import DISTRIBUTED, EVALUATES, NEEDS, PeerRun, _check_runs, run_peers  # noqa: F401 (rloo's are grpo's)
+# rloo's stage constants are grpo's: re-exported for the registry
+from pipeline.stages.peers.grpo import DISTRIBUTED, EVALUATES, NEEDS, PeerRun, _check_runs, run_peers  # noqa: F401
 
 NAME = "rloo"
 

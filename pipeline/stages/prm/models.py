@@ -130,8 +130,9 @@ class SegmentLikelihood(RefLogprobFeature):
         return torch.stack([F.pad(r, (0, T - len(r)), value=float(r[-1]) if len(r) else 0.0)
                             for r in rows]).to(input_ids.device)
 
-    def forward(self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,  # type: ignore[override]
-                positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:
+    def forward(  # type: ignore[override]
+            self, hidden: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+            positions: list[list[int]], starts: list[int]) -> list[torch.Tensor]:
         cum = self.cumulative_logprobs(input_ids, attention_mask)  # (B, T): sum of log p up to t
         out = []
         for i, pos in enumerate(positions):
