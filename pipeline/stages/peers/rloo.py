@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from pipeline.runtime.context import RunContext
+
 # rloo's stage constants are grpo's: re-exported for the registry
 from pipeline.stages.peers.grpo import DISTRIBUTED, EVALUATES, NEEDS, PeerRun, _check_runs, run_peers  # noqa: F401
 
