@@ -166,7 +166,7 @@ def render_report(out: Path) -> Path:
                      f"{fmt(p['mean_length'], 1, missing='n/a')} | {fmt(p['eos_rate'], 2, missing='n/a')} |")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
-    from pipeline.report.html import write_report_html  # imported here: report_html imports report's helpers
+    from pipeline.report.html import write_report_html  # on use: only the report needs the page renderer
 
     write_report_html(out, [])  # the same report as a page; no gold, so no gold-KL frontier
     return path

@@ -208,3 +208,27 @@ def test_packed_rows_attend_within_each_sequence(tokenizer):
                        position_ids=torch.tensor([list(range(len(a))) + list(range(len(b)))])).logits[0]
     assert torch.allclose(packed[: len(a)], alone[0], atol=1e-5)
     assert torch.allclose(packed[len(a):], alone[1], atol=1e-5)
+
+
+def test_seeded_batches_cover_every_item_once_each_batch_with_its_own_seed():
+    from pipeline.sampling import repeat_each, seeded_batches
+
+    items = list(range(7))
+    got = list(seeded_batches(items, 3, 100))
+    assert [(start, seed, list(chunk)) for start, seed, chunk in got] == [
+        (0, 100, [0, 1, 2]), (3, 101, [3, 4, 5]), (6, 102, [6])]
+    assert repeat_each(["a", "b"], 2) == ["a", "a", "b", "b"] and list(seeded_batches([], 4, 0)) == []
+
+
+def test_sample_responses_is_the_batched_sample_loop():
+    """sample_responses draws what the hand-written loop over seeded batches draws."""
+    from pipeline.modeling import build_model, build_tokenizer
+    from pipeline.sampling import sample, sample_responses
+
+    tok = build_tokenizer(["what", "is", "1", "2", "+", "?", "answer", ":", "."])
+    model = build_model("nano", tok)
+    prompts = ["what is 1 + 2 ?"] * 5
+    loop = []
+    for b, i in enumerate(range(0, 5, 2)):
+        loop += sample(model, tok, prompts[i : i + 2], 6, 1.0, generator_seed=7 + b).responses
+    assert sample_responses(model, tok, prompts, 6, 1.0, 7, 2) == loop

@@ -1,6 +1,6 @@
 """Stage `ppo`: PPO with a KL penalty for language models, our own loop on torch + accelerate (cleanrl-style).
 
-Per run (``ppo.runs``, ``config.py``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
+Per run (``ppo.runs``, ``ppo_config.py``): the policy starts from SFT, the frozen reference is SFT (with LoRA: the
 adapter-disabled base), the value model is a scalar-head model initialised from the reward model
 (Huang et al. 2024, "The N+ implementation details of RLHF with PPO") or, with ``value_model: shared`` or
 ``probe``, a linear head on the policy's own trunk (one forward pass for both; ``probe``: on its detached hidden
