@@ -231,7 +231,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     pools = draw_pools(ctx, cfg, prompts + twins)
     pools, twin_pools = pools[: len(prompts)], pools[len(prompts):]
 
-    flat = [p for p in prompts for _ in range(cfg.pool_size)]
+    flat = repeat_each(prompts, cfg.pool_size)
     flat_r = [r for pool in pools for r in pool]
     blind = {}
     for t, pool in zip(twins, twin_pools):

@@ -39,7 +39,7 @@ from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, write_jsonl
-from pipeline.sampling import sample_responses, seeded_batches
+from pipeline.sampling import repeat_each, sample_responses, seeded_batches
 from pipeline.stages.prm import selection as S
 from pipeline.stages.prm.labels import mc_labels, prefix_text, segment_ends, segment_gold
 from pipeline.stages.prm.ppo_forms import final_diffs, run_forms
@@ -266,7 +266,7 @@ def train_solutions(policy: Any, tokenizer: Any, world: WorldData, cfg: Config, 
     train_p = problems(ctx.out, "train", world, cfg.families, cfg.n_train_problems, cfg.min_ops)
     if not train_p:
         raise ValueError(f"prm.families {list(cfg.families)} / prm.min_ops {cfg.min_ops}: no train problems")
-    flat = [p for p in train_p for _ in range(cfg.samples_per_problem)]
+    flat = repeat_each(train_p, cfg.samples_per_problem)
     sols = parse_solutions(flat, sample_pool(policy, tokenizer, flat, cfg, ctx.seed + 70_000, "prm: train pool"),
                            world, ctx)
     return train_p, sols
@@ -276,7 +276,7 @@ def heldout_pool(policy: Any, tokenizer: Any, world: WorldData, cfg: Config, ctx
                  ) -> tuple[list[str], list[Solution], list[np.ndarray]]:
     """Step 2: the held-out problems, their pool (shared by the seeds) and its per-segment SFT log-likelihoods."""
     held = problems(ctx.out, "heldout", world, cfg.families, cfg.n_bon_problems, cfg.min_ops)
-    hflat = [p for p in held for _ in range(cfg.pool_size)]
+    hflat = repeat_each(held, cfg.pool_size)
     pool = parse_solutions(hflat, sample_pool(policy, tokenizer, hflat, cfg, ctx.seed + 90_000, "prm: held-out pool"),
                            world, ctx)
     lik = segment_logliks(ctx.out / "sft" / "model", pool)
