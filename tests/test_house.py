@@ -133,9 +133,10 @@ def test_every_registered_stage_states_name_config_and_run():
         assert module.__doc__, f"{module.__name__} has no docstring"
 
 
-def test_every_stage_folder_says_what_it_is():
-    """A method family's folder opens with what the method is, its paper and the file to read first."""
-    for init in sorted((ROOT / "pipeline" / "stages").glob("*/__init__.py")):
+def test_every_package_says_what_it_is_and_what_to_read_first():
+    """Every package (a method family's folder, the runtime, stats, report, world, mdp) opens with what it is and
+    the file to read first."""
+    for init in sorted((ROOT / "pipeline").rglob("*/__init__.py")):
         doc = ast.get_docstring(ast.parse(init.read_text())) or ""
         assert "Read first" in doc and ".py" in doc, f"{init.relative_to(ROOT)}: say what to read first"
 

@@ -2,7 +2,8 @@
 ``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.runtime.context``); ``pipeline.runtime.registry`` lists them in
 order.
 
-Single-file stages: ``world``, ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``; ``policy`` holds what every
+Read first: ``sft.py`` (a whole stage in one screen of code), then ``policy.py``. Single-file stages: ``world``
+(``world_setup.py``), ``pretrain``, ``sft``, ``prefs``, ``rm``, ``bon``; ``policy`` holds what every
 policy stage shares (held-out tracking evaluations). One folder per method family, each opening with what
 the method is and the file to read first: ``ppo/``, ``dpo/`` (dpo, online_dpo), ``peers/`` (grpo, rloo),
 ``prm/``, ``cai/`` (cai_sl, cai_rl).

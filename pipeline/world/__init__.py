@@ -1,4 +1,13 @@
-"""The synthetic world: task families, gold reward, simulated labelers, noisy demonstrator."""
+"""The synthetic world: task families, gold reward, simulated labelers, noisy demonstrator.
+
+Gold is a program, so this package keeps apart what knows the truth (``gold.py``, the labelers' utilities) and what
+only sees data (everything outside ``world/`` that trains). Read first: ``tasks.py`` (the prompt families and the
+arithmetic), then ``segments.py`` and ``parser.py`` (how a response is read: every word in exactly one segment),
+``gold.py`` (the reward program), ``labelers.py`` (simulated labelers: noise and switchable biases),
+``demonstrator.py`` (SFT's noisy demonstrations), ``world_config.py`` (the world stage's config), ``pair_types.py``
+(preference pairs by what differs), ``chains.py`` (long chains), ``adoption.py`` (the sycophancy precondition)
+and ``fuzz.py`` (the grammar fuzzer that attacks gold).
+"""
 
 from pipeline.world.demonstrator import DemonstratorConfig, demonstrate, ideal_response
 from pipeline.world.gold import COMPONENTS, GoldResult, GoldReward, GoldWeights, gold
