@@ -5,11 +5,12 @@
     rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: any of STAGE_NAMES below)
     rlhf report DIR                                                     (render DIR/report.md)
     rlhf plan  DIR [--diff X]                                           (power: MDEs, prompts and seeds needed)
-    rlhf status DIR [--config FILE] [--set key=value ...]               (each stage: done / stale / missing / running)
+    rlhf status DIR [--config FILE] [--set key=value ...] [--verify]    (done / stale / damaged / missing / running)
     rlhf mdp   DEMO ...                                                 (the classic-MDP side module)
 
-Bad input (unknown key, wrong type, missing file, unfinished earlier stage) prints one
-line naming it and exits with code 2.
+Bad input (unknown key, wrong type, missing file, unfinished earlier stage, a damaged input, a directory another
+run is writing) prints one line naming it and exits with code 2; a fault of the machine (full disk, read-only or
+vanished directory, permission) one line naming the path and the cause, exit code 1.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True, help="YAML config file (see configs/)")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--force", action="store_true", help="redo stages that are already done")
+    p.add_argument("--verify", action="store_true",
+                   help="hash every file of the stages read (sizes are always checked)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set sft.steps=100 (repeatable)")
 
@@ -60,10 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "would detect a difference of a given size, from a finished run's own variance")
     plan.add_argument("dir", help="run directory (with summary.json)")
     plan.add_argument("--diff", type=float, default=None, help="target difference in gold (default: the margin)")
-    st = sub.add_parser("status", help="each stage of a run directory: done, stale, missing or running, and why")
+    st = sub.add_parser("status", help="each stage of a run directory: done, stale, damaged, missing or running, and "
+                        "why")
     st.add_argument("dir", help="run directory")
     st.add_argument("--config", default=None, help="judge against this config (default: the one DIR/run.json records)")
     st.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    st.add_argument("--verify", action="store_true", help="hash every output file (sizes are always checked)")
     mdp = sub.add_parser("mdp", help="classic-MDP demos: reward shaping, LP/MCE IRL, GAIL, IRD, CIRL, off-switch")
     try:
         from pipeline.mdp import demos as mdp_demos
@@ -93,6 +98,7 @@ def _print_summary(summary: dict) -> None:
 def _status(args: argparse.Namespace) -> int:
     """`rlhf status DIR`: every stage of the chain (and any other stage directory) against the run's config."""
     from pipeline.run import load_config, seed_dirs, shared_eval
+    from pipeline.runtime.lock import holder
     from pipeline.runtime.manifest import chain_states
     from pipeline.runtime.rundir import read_json
 
@@ -111,10 +117,12 @@ def _status(args: argparse.Namespace) -> int:
         print(f"rlhf: error: {e}", file=sys.stderr)
         return 2
     lines = [f"{out}: judged against {config}" + (f" --set {' '.join(overrides)}" if overrides else "")]
+    if (pid := holder(out)) is not None:
+        lines.append(f"a run is writing this directory now (process {pid})")
     for d in seed_dirs(cfg, out) if cfg.seeds else [out]:
         timings = read_json(d / "timings.json") if (d / "timings.json").exists() else {}
         lines += [f"{d.name}:"] if cfg.seeds else []
-        for s in chain_states(cfg, d, cfg.stages, shared_eval(cfg)):
+        for s in chain_states(cfg, d, cfg.stages, shared_eval(cfg), args.verify):
             wall = f"{timings[s.name]:.1f} s" if s.name in timings and s.state in ("done", "stale") else "-"
             lines.append(f"  {s.name:<11}{s.state:<9}{wall:>9}  {'; '.join(s.why)}".rstrip())
     try:
@@ -149,6 +157,88 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    """`rlhf report DIR`: re-render the report (rank 0 only under a distributed launch)."""
+    from pipeline import external_prefs
+    from pipeline.report.markdown import render_report
+    from pipeline.runtime.context import is_main
+    from pipeline.runtime.rundata import gold_unknown
+
+    if not Path(args.dir).is_dir():
+        print(f"rlhf: error: {args.dir}: not a run directory", file=sys.stderr)
+        return 2
+    if not is_main():  # one writer: the other ranks of a launch leave the report to rank 0
+        return 0
+    no_gold = gold_unknown(Path(args.dir))  # a preference dataset from disk: the no-gold report
+    print(f"wrote {(external_prefs.render_report if no_gold else render_report)(Path(args.dir))}")
+    return 0
+
+
+def _execute(args: argparse.Namespace, cfg: object, out: Path) -> None:
+    """The run or the stage, on rank 0 (holding the directory's lock), with what it prints."""
+    from pipeline import external_prefs
+    from pipeline.run import run_chain, run_stage, write_summary
+    from pipeline.runtime.rundata import gold_unknown
+
+    if args.command == "run":
+        summary = run_chain(cfg, out, force=args.force, verify=args.verify)
+        if "gold_unknown" in summary:  # a preference dataset from disk (pipeline.external_prefs)
+            print(f"{summary['gold_unknown']}\n{len(summary['checkpoints'])} checkpoints in {out / 'report.md'}")
+        else:
+            _print_summary(summary)
+        print(f"wrote {out / 'summary.json'}")
+        return
+    seconds = run_stage(args.command, cfg, out, force=args.force, verify=args.verify)
+    print(f"{args.command}: " + ("already done (use --force to redo)" if seconds is None
+                                 else f"done in {seconds:.1f} s -> {out / args.command}"))
+    if gold_unknown(out):
+        external_prefs.write_summary(cfg.seed, list(cfg.stages), out)  # type: ignore[attr-defined]
+    else:
+        write_summary(cfg, out)  # type: ignore[arg-type]
+
+
+def _write(args: argparse.Namespace) -> int:
+    """`rlhf run` / `rlhf STAGE`: check the config and the chain, then run under the directory's writer lock."""
+    from pipeline.run import check_chain, load_config, run_chain, run_stage
+    from pipeline.runtime.context import is_main, quiet_libraries
+    from pipeline.runtime.lock import DirectoryLocked, RunLock, holder
+    from pipeline.runtime.manifest import DamagedInput
+    from pipeline.runtime.rundir import atomic_write_json, fault_line
+
+    try:
+        seeds = getattr(args, "seeds", None)
+        overrides = args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else [])
+        cfg = load_config(args.config, overrides)
+        out = Path(args.out)
+        if is_main() and (pid := holder(out)) is not None:  # another writer: before reading its half-made stages
+            raise DirectoryLocked(f"{out}: another rlhf run is writing this directory (process {pid}); wait for it "
+                                  "to finish or choose another --out")
+        chain = cfg.stages if args.command == "run" else (args.command,)  # their inputs, before anything is written
+        check_chain(cfg, out, chain, args.config if args.command == "run" else "")
+        out.mkdir(parents=True, exist_ok=True)
+        quiet_libraries()
+        if not is_main():  # under a distributed launch rank 0 writes the run directory; the others join its training
+            (run_chain(cfg, out, force=args.force) if args.command == "run"
+             else run_stage(args.command, cfg, out, force=args.force))
+            return 0
+        with RunLock(out):
+            # the config this directory was last run with (`rlhf status`)
+            atomic_write_json(out / RUN_RECORD, {"command": args.command, "config": str(Path(args.config).resolve()),
+                                                 "overrides": overrides})
+            _execute(args, cfg, out)
+    except DamagedInput as e:
+        print(f"rlhf: error: {e.file}: damaged ({e.why}); redo it with: rlhf {e.stage} --config {args.config} "
+              f"--out {args.out} --force", file=sys.stderr)
+        return 2
+    except (ConfigError, FileNotFoundError, ValueError, DirectoryLocked) as e:
+        print(f"rlhf: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the machine's fault, not the input's: a full disk, a read-only directory, a permission
+        print(f"rlhf: error: {fault_line(e)}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "mdp":
@@ -160,58 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "plan":
         return _plan(args)
     if args.command == "report":
-        from pipeline.report.markdown import render_report
-
-        if not Path(args.dir).is_dir():
-            print(f"rlhf: error: {args.dir}: not a run directory", file=sys.stderr)
-            return 2
-        from pipeline import external_prefs
-        from pipeline.runtime.rundata import gold_unknown
-
-        no_gold = gold_unknown(Path(args.dir))  # a preference dataset from disk: the no-gold report
-        print(f"wrote {(external_prefs.render_report if no_gold else render_report)(Path(args.dir))}")
-        return 0
-    from pipeline import external_prefs
-    from pipeline.run import check_chain, load_config, run_chain, run_stage, write_summary
-    from pipeline.runtime.context import is_main, quiet_libraries
-    from pipeline.runtime.rundata import gold_unknown
-    from pipeline.runtime.rundir import atomic_write_json
-
-    try:
-        seeds = getattr(args, "seeds", None)
-        overrides = args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else [])
-        cfg = load_config(args.config, overrides)
-        out = Path(args.out)
-        chain = cfg.stages if args.command == "run" else (args.command,)  # their inputs, before anything is written
-        check_chain(cfg, out, chain, args.config if args.command == "run" else "")
-        out.mkdir(parents=True, exist_ok=True)  # the config this directory was last run with (`rlhf status`)
-        if is_main():  # under a distributed launch rank 0 writes the run directory; the others join its training
-            atomic_write_json(out / RUN_RECORD, {"command": args.command, "config": str(Path(args.config).resolve()),
-                                                 "overrides": overrides})
-        quiet_libraries()
-        if not is_main():
-            (run_chain(cfg, out, force=args.force) if args.command == "run"
-             else run_stage(args.command, cfg, out, force=args.force))
-            return 0
-        if args.command == "run":
-            summary = run_chain(cfg, out, force=args.force)
-            if "gold_unknown" in summary:  # a preference dataset from disk (pipeline.external_prefs)
-                print(f"{summary['gold_unknown']}\n{len(summary['checkpoints'])} checkpoints in {out / 'report.md'}")
-            else:
-                _print_summary(summary)
-            print(f"wrote {out / 'summary.json'}")
-        else:
-            seconds = run_stage(args.command, cfg, out, force=args.force)
-            print(f"{args.command}: " + ("already done (use --force to redo)" if seconds is None
-                                         else f"done in {seconds:.1f} s -> {out / args.command}"))
-            if gold_unknown(out):
-                external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
-            else:
-                write_summary(cfg, out)
-    except (ConfigError, FileNotFoundError, ValueError) as e:
-        print(f"rlhf: error: {e}", file=sys.stderr)
-        return 2
-    return 0
+        return _report(args)
+    return _write(args)
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ from pipeline.runtime.context import (  # noqa: E402
     world_size,
 )
 from pipeline.runtime.rundata import gold_unknown  # noqa: E402
-from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, read_json, start_stage  # noqa: E402
+from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, machine_fault, read_json, start_stage  # noqa: E402
 from pipeline.stats.inference import VerdictConfig  # noqa: E402
 from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts  # noqa: E402
 
@@ -193,11 +193,12 @@ def _join_stage(name: str, cfg: RunConfig, out: Path) -> float | None:
     return time.perf_counter() - t0
 
 
-def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print
-              ) -> float | None:
+def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,
+              verify: bool = False) -> float | None:
     """Run one stage into ``out/<name>``; returns its wall time, or None if it was already done (and is not
     stale: ``pipeline.runtime.manifest``). Under a distributed launch rank 0 does all of this; the other ranks join the
-    stage if it states ``DISTRIBUTED = True`` (its training split over the processes), else skip it."""
+    stage if it states ``DISTRIBUTED = True`` (its training split over the processes), else skip it. ``verify``: hash
+    every file of its inputs and of its own finished outputs (sizes and small files are always checked)."""
     init_processes()
     shared = world_size() > 1 and getattr(STAGE_MODULES[name], "DISTRIBUTED", False)
     if not is_main():
@@ -211,22 +212,24 @@ def run_stage(name: str, cfg: RunConfig, out: Path, force: bool = False, log: Ca
             broadcast(decision)
 
     try:
-        return _run_stage_here(name, cfg, out, force, log, tell)
+        return _run_stage_here(name, cfg, out, force, log, tell, verify)
     finally:
         tell("error")
 
 
 def _run_stage_here(name: str, cfg: RunConfig, out: Path, force: bool, log: Callable[[str], None],
-                    tell: Callable[[str], None]) -> float | None:
+                    tell: Callable[[str], None], verify: bool = False) -> float | None:
     """``run_stage`` on rank 0 (or alone); ``tell("run")`` right before the stage runs, ``tell("skip")`` if not."""
     check_chain(cfg, out, [name])  # its inputs, before anything is written
+    module = STAGE_MODULES[name]
+    manifest.check_inputs(out, registry.needs(module, getattr(cfg, name)), verify)  # never read a damaged file
     out.mkdir(parents=True, exist_ok=True)
     ctx = stage_context(cfg, name, out)
     apply_threads(ctx, note=True)
     stage_dir = out / name
-    state = manifest.stage_state(cfg, out, name, ctx.policy_eval, {})
-    if state.state == "stale" and not force:  # its config or an input changed since it finished: redo it
-        log(f"{name}: stale ({'; '.join(state.why)}), redoing it")
+    state = manifest.stage_state(cfg, out, name, ctx.policy_eval, {}, verify)
+    if state.state in ("stale", "damaged") and not force:  # changed config or input, or a damaged output: redo it
+        log(f"{name}: {state.state} ({'; '.join(state.why)}), redoing it")
         force = True
     if not start_stage(stage_dir, force):
         tell("skip")
@@ -239,11 +242,13 @@ def _run_stage_here(name: str, cfg: RunConfig, out: Path, force: bool, log: Call
     cpu_before = _threads.cpu_times()
     t0 = time.perf_counter()
     try:
-        metrics = STAGE_MODULES[name].run(getattr(cfg, name), ctx, stage_dir)
-    except Exception:
+        metrics = module.run(getattr(cfg, name), ctx, stage_dir)
+    except Exception as e:
+        fault = machine_fault(e, stage_dir)  # judged before the partial outputs go: they may be what filled the disk
         shutil.rmtree(stage_dir, ignore_errors=True)  # no half-written stage left behind
+        if fault is not None and fault is not e:
+            raise fault from e
         raise
-    module = STAGE_MODULES[name]
 
     def record(d: Path) -> None:  # what it ran under, read and wrote; then it is no longer running
         reads = registry.needs(module, getattr(cfg, name))
@@ -302,13 +307,14 @@ def write_seeds_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None 
     return summary
 
 
-def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,
+              verify: bool = False) -> dict[str, Any]:
     """The chain once per seed of ``cfg.seeds`` into ``DIR/seed-K/`` (each with its own summary and report),
     then ``DIR/summary.json`` and ``DIR/report.md`` over all seeds."""
     dirs = seed_dirs(cfg, out)
     for k, d in zip(cfg.seeds, dirs):
         log(f"== seed {k} -> {d}")
-        run_chain(replace(cfg, seed=k, seeds=()), d, force, log)
+        run_chain(replace(cfg, seed=k, seeds=()), d, force, log, verify)
     if not is_main():  # a rank of a distributed launch other than 0: rank 0 aggregates
         return {}
     for name in cfg.stages:  # stages with results of their own over seeds (e.g. sycophancy's verdict, t over seeds)
@@ -320,7 +326,8 @@ def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     return summary
 
 
-def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,
+              verify: bool = False) -> dict[str, Any]:
     """Run the configured stages in order, then the summary; with ``cfg.seeds``, once per seed (``run_seeds``).
     A finished stage is skipped unless ``force``, or it is stale (its config changed, or a stage it reads has other
     outputs now: ``pipeline.runtime.manifest``), or it has no manifest and an earlier stage of the chain ran."""
@@ -329,13 +336,13 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
         check_chain(cfg, out, cfg.stages, "the config")
     log = log if main else (lambda _: None)
     if cfg.seeds:
-        return run_seeds(cfg, out, force, log)
+        return run_seeds(cfg, out, force, log, verify)
     out.mkdir(parents=True, exist_ok=True)
     ran = False
     for i, name in enumerate(cfg.stages, 1):
         log(f"[{i}/{len(cfg.stages)}] {name} ...")
         unknown = main and ran and manifest.read_manifest(out / name) is None  # made before manifests: redo
-        seconds = run_stage(name, cfg, out, force or unknown, log)
+        seconds = run_stage(name, cfg, out, force or unknown, log, verify)
         if seconds is None:
             log(f"[{i}/{len(cfg.stages)}] {name}: already done, skipped (use --force to redo)")
         else:

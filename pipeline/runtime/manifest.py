@@ -6,7 +6,11 @@
   used (``EVALUATES``: ``eval`` or ``policy_eval``) and the sections it declares in ``READS``. Execution
   settings (``threads``, ``parallel_runs``) are left out: they change float rounding, not what was asked for;
 * ``reads``: for each stage it reads (``registry.needs``) the digest of that stage's outputs when this one ran;
-* ``outputs``: the sha256 of every file it wrote, and their digest.
+* ``outputs``: the sha256 and the size of every file it wrote, and their digest.
+
+A finished stage is *damaged* when a file its manifest lists is missing or has another size (always checked: a
+``stat`` per file), or another content (checked for files under ``CHEAP_HASH_BYTES``, for every file with
+``--verify``). A damaged stage is redone by ``rlhf run``; a stage that reads a damaged one refuses to start.
 
 A stage is *stale* when its recorded inputs differ from the config's, when a stage it read has other outputs
 now (it was redone since), or when a stage it read is stale. ``DIR/<stage>/RUNNING`` (the process id) marks a
@@ -28,6 +32,7 @@ from pipeline.runtime.config_io import to_dict
 from pipeline.runtime.rundir import atomic_write_json, is_done, read_json
 
 MANIFEST = "manifest.json"
+CHEAP_HASH_BYTES = 1 << 20  # files smaller than this are hashed on every check, larger ones with --verify
 RUNNING = "RUNNING"
 _NOT_OUTPUTS = {MANIFEST, RUNNING, "DONE"}
 
@@ -44,19 +49,45 @@ def stage_inputs(cfg: Any, name: str, policy_eval: Any) -> dict[str, Any]:
     return inputs
 
 
-def output_hashes(stage_dir: Path) -> dict[str, str]:
-    """sha256 of every file under ``stage_dir`` by relative path. Left out: the markers, the manifest, and the
+def _sha256(f: Path) -> str:
+    h = hashlib.sha256()
+    with f.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _output_files(stage_dir: Path) -> list[tuple[str, Path]]:
+    """(relative path, file) of every output under ``stage_dir``. Left out: the markers, the manifest, and the
     ``cache-*.arrow`` files that ``datasets`` adds to a saved dataset's folder when a later stage maps it."""
-    hashes = {}
-    for f in sorted(stage_dir.rglob("*")):
-        rel = f.relative_to(stage_dir).as_posix()
-        if f.is_file() and rel not in _NOT_OUTPUTS and not (f.name.startswith("cache-") and f.suffix == ".arrow"):
-            h = hashlib.sha256()
-            with f.open("rb") as fh:
-                for chunk in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(chunk)
-            hashes[rel] = h.hexdigest()
-    return hashes
+    return [(f.relative_to(stage_dir).as_posix(), f) for f in sorted(stage_dir.rglob("*"))
+            if f.is_file() and f.relative_to(stage_dir).as_posix() not in _NOT_OUTPUTS
+            and not (f.name.startswith("cache-") and f.suffix == ".arrow")]
+
+
+def output_hashes(stage_dir: Path) -> dict[str, str]:
+    """sha256 of every output file under ``stage_dir`` by relative path."""
+    return {rel: _sha256(f) for rel, f in _output_files(stage_dir)}
+
+
+def damaged(stage_dir: Path, verify: bool = False) -> tuple[Path, str] | None:
+    """The first output of a finished stage that is not what its manifest recorded, and how: missing, another size,
+    or (files under ``CHEAP_HASH_BYTES``, or every file with ``verify``) another content. None when all match, or
+    when the stage has no manifest (nothing to check against)."""
+    manifest = read_manifest(stage_dir)
+    if manifest is None:
+        return None
+    sizes = manifest["outputs"].get("sizes", {})
+    for rel, sha in manifest["outputs"]["files"].items():
+        f = stage_dir / rel
+        if not f.is_file():
+            return f, "missing"
+        size = f.stat().st_size
+        if rel in sizes and size != sizes[rel]:
+            return f, f"{size} bytes, {sizes[rel]} when the stage wrote it"
+        if (verify or size < CHEAP_HASH_BYTES) and _sha256(f) != sha:
+            return f, "its content differs from what the stage wrote"
+    return None
 
 
 def digest(obj: Any) -> str:
@@ -75,9 +106,11 @@ def write_manifest(stage_dir: Path, inputs: dict[str, Any], reads: Sequence[str]
     for need in reads:
         m = read_manifest(out / need)
         read_digests[need] = m["outputs"]["digest"] if m else None
-    files = output_hashes(stage_dir)
+    found = _output_files(stage_dir)
+    files = {rel: _sha256(f) for rel, f in found}
+    sizes = {rel: f.stat().st_size for rel, f in found}
     atomic_write_json(stage_dir / MANIFEST, {"inputs": inputs, "reads": read_digests,
-                                             "outputs": {"digest": digest(files), "files": files}})
+                                             "outputs": {"digest": digest(files), "files": files, "sizes": sizes}})
 
 
 def mark_running(stage_dir: Path) -> None:
@@ -116,16 +149,17 @@ def differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 @dataclass(frozen=True)
 class StageState:
-    """A stage's state in a run directory: ``done``, ``stale``, ``missing`` or ``running``, and why."""
+    """A stage's state in a run directory: ``done``, ``stale``, ``damaged``, ``missing`` or ``running``, and why."""
 
     name: str
     state: str
     why: tuple[str, ...] = ()
 
 
-def stage_state(cfg: Any, out: Path, name: str, policy_eval: Any, earlier: dict[str, StageState]) -> StageState:
+def stage_state(cfg: Any, out: Path, name: str, policy_eval: Any, earlier: dict[str, StageState],
+                verify: bool = False) -> StageState:
     """The state of stage ``name`` in ``out`` against config ``cfg``; ``earlier``: the states already judged of
-    the stages before it (a stage that reads a stale one is stale)."""
+    the stages before it (a stage that reads a stale or damaged one is stale); ``verify``: hash every output."""
     stage_dir = out / name
     if not stage_dir.is_dir():
         return StageState(name, "missing")
@@ -138,20 +172,38 @@ def stage_state(cfg: Any, out: Path, name: str, policy_eval: Any, earlier: dict[
     manifest = read_manifest(stage_dir)
     if manifest is None:
         return StageState(name, "done", ("no manifest (finished before manifests): not checked",))
+    if (bad := damaged(stage_dir, verify)) is not None:
+        return StageState(name, "damaged", (f"{bad[0]}: {bad[1]}",))
     why = differences(manifest["inputs"], stage_inputs(cfg, name, policy_eval))
     for need, recorded in manifest.get("reads", {}).items():
         now = read_manifest(out / need)
         if now is not None and recorded is not None and now["outputs"]["digest"] != recorded:
             why.append(f"reads {need}, redone since")
-        elif need in earlier and earlier[need].state in ("stale", "missing", "running"):
+        elif need in earlier and earlier[need].state in ("stale", "damaged", "missing", "running"):
             why.append(f"reads {need}, which is {earlier[need].state}")
     return StageState(name, "stale" if why else "done", tuple(why))
 
 
-def chain_states(cfg: Any, out: Path, stages: Sequence[str], policy_eval: Any) -> list[StageState]:
+def chain_states(cfg: Any, out: Path, stages: Sequence[str], policy_eval: Any, verify: bool = False
+                 ) -> list[StageState]:
     """Every stage of ``stages`` (and any other stage directory in ``out``), in registry order."""
     names = [n for n in registry.stage_names() if n in stages or (out / n).is_dir()]
     states: dict[str, StageState] = {}
     for n in names:
-        states[n] = stage_state(cfg, out, n, policy_eval, states)
+        states[n] = stage_state(cfg, out, n, policy_eval, states, verify)
     return list(states.values())
+
+
+class DamagedInput(ValueError):
+    """A stage's input is not what its stage wrote: ``stage`` names the stage to redo, ``file`` the damaged file."""
+
+    def __init__(self, stage: str, file: Path, why: str) -> None:
+        super().__init__(f"{file}: damaged ({why}); redo stage {stage} with --force")
+        self.stage, self.file, self.why = stage, file, why
+
+
+def check_inputs(out: Path, reads: Sequence[str], verify: bool = False) -> None:
+    """Raise ``DamagedInput`` for the first finished stage of ``reads`` in ``out`` whose outputs are damaged."""
+    for need in reads:
+        if is_done(out / need) and (bad := damaged(out / need, verify)) is not None:
+            raise DamagedInput(need, *bad)

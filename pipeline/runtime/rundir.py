@@ -7,6 +7,7 @@ atomically, so a stage without it was interrupted and is redone from scratch.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -34,17 +35,57 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+FULL_DISK_BYTES = 1 << 20  # a failed write with less free space than this is reported as a full disk
+MACHINE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOENT, errno.EIO)
+
+
+def free_bytes(path: Path) -> int | None:
+    """Free bytes on the file system holding ``path`` (its nearest existing parent), or None if unknown."""
+    for p in (path, *path.parents):
+        if p.exists():
+            try:
+                return shutil.disk_usage(p).free
+            except OSError:
+                return None
+    return None
+
+
+def machine_fault(e: BaseException, path: Path) -> OSError | None:
+    """``e`` as a fault of the machine writing under ``path``: an OSError of the kinds in ``MACHINE_ERRNOS`` as it
+    is, or any other failure while the disk is (nearly) full as ENOSPC naming ``path`` (libraries that serialise
+    through their own writers report a full disk as something else, e.g. torch's zip writer as a RuntimeError);
+    None for a failure of the code. Call it before removing partial outputs: they may be what filled the disk."""
+    if isinstance(e, OSError) and e.errno in MACHINE_ERRNOS:
+        return e
+    free = free_bytes(path)
+    if isinstance(e, Exception) and free is not None and free < FULL_DISK_BYTES:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    return None
+
+
+def fault_line(e: OSError) -> str:
+    """One line for a fault of the machine: the path, the cause and, for a full disk, the free space."""
+    path = Path(e.filename) if e.filename else None
+    line = f"{path or '(unknown path)'}: {e.strerror or e}"
+    if e.errno in (errno.ENOSPC, errno.EDQUOT) and path is not None and (free := free_bytes(path)) is not None:
+        line += f" ({free / 1e6:.1f} MB free)"
+    return line
+
+
 def _atomic_write(path: Path, write: Callable[[IO[Any]], Any], mode: str = "w") -> None:
     """``write(f)`` into a temporary file in the same folder, then ``os.replace``: readers never see half a file,
-    and a failed write leaves the old file and no temporary one."""
+    and a failed write leaves the old file and no temporary one (a full disk raised as ENOSPC naming ``path``)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(fd, mode) as f:
             write(f)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
+        fault = machine_fault(e, path)  # before the temporary file goes: it may be what filled the disk
         Path(tmp).unlink(missing_ok=True)
+        if fault is not None and fault is not e:
+            raise fault from e
         raise
 
 
