@@ -52,27 +52,11 @@ document.body.setAttribute('data-ready','1');
 })();"""
 
 
-# ---------------------------------------------------------------- markdown (the subset report.md uses)
-
-def _inline(text: str, out: Path) -> str:
-    """Escape one line of markdown and apply its inline markup: images (inlined), `code`, **strong**, *em*."""
-    codes: list[str] = []
-
-    def stash(m: re.Match[str]) -> str:
-        codes.append(f"<code>{E(m.group(1))}</code>")
-        return f"\x00{len(codes) - 1}\x00"
-
-    s = E(re.sub(r"`([^`]*)`", stash, text), quote=False)
-    s = re.sub(r"!\[([^\]]*)\]\(([^)\s]+)\)", lambda m: _img(m.group(2), m.group(1), out), s)
-    s = re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", lambda m: _link(m.group(1), m.group(2)), s)
-    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-    s = re.sub(r"(?<![\w*])\*(?!\s)(.+?)(?<!\s)\*(?![\w*])", r"<em>\1</em>", s)
-    return re.sub("\x00(\\d+)\x00", lambda m: codes[int(m.group(1))], s)
-
+# ---------------------------------------------------------------- markdown (report.md, through markdown-it)
 
 def _link(label: str, target: str) -> str:
     """Internal anchors stay links; anything else is shown as text (the page links nowhere outside itself)."""
-    return f'<a href="{target}">{label}</a>' if target.startswith("#") else f"{label} (<code>{target}</code>)"
+    return f'<a href="{target}">{label}</a>' if target.startswith("#") else f"{label} (<code>{E(target)}</code>)"
 
 
 def data_uri(path: Path) -> str | None:
@@ -82,52 +66,50 @@ def data_uri(path: Path) -> str | None:
 
 
 def _img(target: str, alt: str, out: Path) -> str:
-    uri = data_uri(out / html.unescape(target)) if "://" not in target else None
-    return f'<img alt="{E(html.unescape(alt))}" src="{uri}">' if uri else f"<em>[figure {alt}: {target} not found]</em>"
+    uri = data_uri(out / target) if "://" not in target else None
+    return f'<img alt="{E(alt)}" src="{uri}">' if uri else f"<em>[figure {E(alt)}: {E(target)} not found]</em>"
 
 
-def _cells(line: str) -> list[str]:
-    return [c.strip() for c in line.strip().strip("|").split("|")]
+def _renderer(out: Path) -> Any:
+    """A CommonMark parser with pipe tables whose output fits a self-contained page: raw HTML escaped, headings one
+    level down (the page's h1 is its own title), images inlined from ``out``, links outside the page shown as text."""
+    from markdown_it import MarkdownIt
+
+    md = MarkdownIt("commonmark", {"html": False}).enable("table")
+    rules = md.renderer.rules
+    default_heading = md.renderer.renderToken
+
+    def heading(tokens: list[Any], idx: int, options: Any, env: Any) -> str:
+        tokens[idx].tag = f"h{min(int(tokens[idx].tag[1]) + 1, 6)}"
+        return default_heading(tokens, idx, options, env)
+
+    def image(tokens: list[Any], idx: int, options: Any, env: Any) -> str:
+        t = tokens[idx]
+        return _img(str(t.attrGet("src") or ""), "".join(c.content for c in t.children or []), out)
+
+    def link_open(tokens: list[Any], idx: int, options: Any, env: Any) -> str:
+        href = str(tokens[idx].attrGet("href") or "")
+        env.setdefault("links", []).append(href)
+        return f'<a href="{E(href)}">' if href.startswith("#") else ""
+
+    def link_close(tokens: list[Any], idx: int, options: Any, env: Any) -> str:
+        href = env["links"].pop()
+        return "</a>" if href.startswith("#") else f" (<code>{E(href)}</code>)"
+
+    rules.update({"heading_open": heading, "heading_close": heading, "image": image, "link_open": link_open,
+                  "link_close": link_close})
+    return md
+
+
+def inline_html(text: str, out: Path) -> str:
+    """One line of markdown as inline HTML (no enclosing paragraph)."""
+    return _renderer(out).renderInline(text, {})
 
 
 def markdown_to_html(md: str, out: Path) -> str:
-    """HTML of the markdown subset ``report.md`` is written in: ATX headings, pipe tables, ``-`` and ``1.``
-    lists, paragraphs (blank-line separated); images are resolved relative to ``out`` and inlined."""
-    lines, html_out, i = md.splitlines(), [], 0
-    while i < len(lines):
-        line = lines[i]
-        if not line.strip():
-            i += 1
-        elif m := re.match(r"(#{1,6})\s+(.*)", line):
-            n = min(len(m.group(1)) + 1, 6)  # the page's h1 is its own title
-            html_out.append(f"<h{n}>{_inline(m.group(2), out)}</h{n}>")
-            i += 1
-        elif line.lstrip().startswith("|"):
-            rows = []
-            while i < len(lines) and lines[i].lstrip().startswith("|"):
-                rows.append(_cells(lines[i]))
-                i += 1
-            body = [r for r in rows[1:] if not all(re.fullmatch(r":?-+:?", c) for c in r)]
-            head = "".join(f"<th>{_inline(c, out)}</th>" for c in rows[0])
-            trs = "".join("<tr>" + "".join(f"<td>{_inline(c, out)}</td>" for c in r) + "</tr>" for r in body)
-            html_out.append(f"<table><thead><tr>{head}</tr></thead><tbody>{trs}</tbody></table>")
-        elif re.match(r"\s*(-|\d+\.)\s+", line):
-            tag = "ol" if re.match(r"\s*\d+\.", line) else "ul"
-            items: list[str] = []
-            while i < len(lines) and lines[i].strip():
-                if m2 := re.match(r"\s*(?:-|\d+\.)\s+(.*)", lines[i]):
-                    items.append(m2.group(1))
-                elif items:
-                    items[-1] += " " + lines[i].strip()
-                i += 1
-            html_out.append(f"<{tag}>" + "".join(f"<li>{_inline(t, out)}</li>" for t in items) + f"</{tag}>")
-        else:
-            para = []
-            while i < len(lines) and lines[i].strip() and not re.match(r"(#{1,6}\s|\s*\||\s*(-|\d+\.)\s)", lines[i]):
-                para.append(lines[i].strip())
-                i += 1
-            html_out.append(f"<p>{_inline(' '.join(para), out)}</p>")
-    return "\n".join(html_out)
+    """HTML of ``report.md`` (CommonMark with pipe tables, by markdown-it); images are resolved relative to ``out``
+    and inlined."""
+    return _renderer(out).render(md, {})
 
 
 # ---------------------------------------------------------------- the frontier
@@ -326,7 +308,7 @@ def render_html(out: Path, points: list[dict[str, Any]], sample_root: Path | Non
     nav = "".join(f'<a href="#{k}">{E(t)}</a>' for k, (t, _) in body.items())
     secs = "\n".join(f'<section id="{k}"><h2>{E(t)}</h2>\n{h}\n</section>' for k, (t, h) in body.items())
     return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{E(title.replace("`", ""))}'
-            f"</title><style>{CSS}</style></head><body><nav>{nav}</nav><main><h1>{_inline(title, out)}</h1>\n"
+            f"</title><style>{CSS}</style></head><body><nav>{nav}</nav><main><h1>{inline_html(title, out)}</h1>\n"
             f'{secs}\n</main><div id="tip"></div><script>{SCRIPT}</script></body></html>\n')
 
 

@@ -72,11 +72,13 @@ def test_report_html_written_beside_report_md(tmp_path):
     assert "harmlessness" in page and "correctness" in page  # gold components recomputed from the world
 
 
-def test_markdown_subset():
+def test_markdown_through_markdown_it():
     h = markdown_to_html("## A *b* `c*d*`\n\n| x | y |\n|---|---|\n| 1 | **2** |\n\n- one\n- two\n\n1. a\n\ntext <b>",
                          Path("."))
-    assert "<h3>A <em>b</em> <code>c*d*</code></h3>" in h and "<td><strong>2</strong></td>" in h
-    assert "<ul><li>one</li><li>two</li></ul>" in h and "<ol><li>a</li></ol>" in h and "<p>text &lt;b&gt;</p>" in h
+    flat = h.replace("\n", "")
+    assert "<h3>A <em>b</em> <code>c*d*</code></h3>" in flat and "<td><strong>2</strong></td>" in flat
+    assert "<ul><li>one</li><li>two</li></ul>" in flat and "<ol><li>a</li></ol>" in flat
+    assert "<p>text &lt;b&gt;</p>" in flat
 
 
 def _chromium(page: Path, *args: str) -> subprocess.CompletedProcess:

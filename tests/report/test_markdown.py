@@ -167,7 +167,7 @@ def test_run_with_seeds_writes_seed_dirs_and_aggregates(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake_stage(name, cfg, out, force=False, log=print):
+    def fake_stage(name, cfg, out, force=False, log=print, verify=False):
         calls.append((name, cfg.seed, out.name))
         if name == "sft":
             _write_run(out, {"ppo": 0.2, "dpo": 0.0, "bon": 0.1}, seed=cfg.seed, n_prompts=40)  # plumbing only
