@@ -92,6 +92,19 @@ def word_token_id(tokenizer: PreTrainedTokenizerFast, word: str) -> int:
     return tokenizer(" " + word, add_special_tokens=False)["input_ids"][0]
 
 
+def position_limit(model: PreTrainedModel) -> int:
+    """The positions a model was built for (``max_position_embeddings``, GPT-2's ``n_positions``): a context and
+    its continuation must fit in them (GPT-2's learned position table has no entry beyond)."""
+    cfg = model.config
+    return int(getattr(cfg, "max_position_embeddings", None) or getattr(cfg, "n_positions", None) or 10**6)
+
+
+def learned_positions(model: PreTrainedModel) -> int | None:
+    """The size of a model's learned position table (GPT-2's ``n_positions``), past which it cannot read; None for
+    rotary models (Llama, Qwen2), which run past their configured length."""
+    return int(model.config.n_positions) if hasattr(model.config, "n_positions") else None
+
+
 def load_tokenizer(path: str | Path) -> PreTrainedTokenizerFast:
     """Load a tokenizer saved with ``save_pretrained`` (ours or any local HF one)."""
     tok = AutoTokenizer.from_pretrained(str(path))

@@ -143,3 +143,32 @@ def test_smoke_dataset_has_no_gold(dataset_run):
     page = (dataset_run / "report.html").read_text()  # the page too, with no gold recomputed on dataset prompts
     assert "Gold is unknown for this run" in page and "correct answer" not in page
     assert "http://" not in page and "https://" not in page
+
+
+BPE_GPT2 = ["--set", "world.tokenizer=bpe", "--set", "pretrain.architecture=gpt2"]
+
+
+@pytest.mark.parametrize("config, stage", [("configs/smoke_cai.yaml", "cai_rl"), ("configs/smoke_prm.yaml", "prm")])
+def test_cai_and_prm_run_on_gpt2_over_bpe(tmp_path, config, stage):
+    """The critique-and-revise, AI-feedback and process-reward stages read no word-level token: on GPT-2 over a
+    byte-level BPE (some world words several tokens, a learned position table of fixed size) they run end to end."""
+    out = tmp_path / "run"
+    assert main(["run", "--config", config, "--out", str(out), *BPE_GPT2]) == 0
+    assert (out / stage / "DONE").exists()
+    cfg = json.loads((out / "pretrain" / "model" / "config.json").read_text())
+    assert cfg["model_type"] == "gpt2"
+    assert type_of_tokenizer(out / "world" / "tokenizer") == "BPE"
+
+
+def test_the_smoke_chain_runs_on_qwen2(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--config", "configs/smoke_bpe.yaml", "--out", str(out), "--set",
+                 "pretrain.architecture=qwen2"]) == 0
+    assert json.loads((out / "pretrain" / "model" / "config.json").read_text())["model_type"] == "qwen2"
+    assert json.loads((out / "summary.json").read_text())["policies"]
+
+
+def type_of_tokenizer(path):
+    from pipeline.modeling import load_tokenizer
+
+    return type(load_tokenizer(path).backend_tokenizer.model).__name__

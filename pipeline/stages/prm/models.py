@@ -157,7 +157,8 @@ def position_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_m
                     starts: list[int] | None = None) -> list[torch.Tensor]:
     """The head's logit at each listed position (plus ``feature`` when given), one 1-d tensor per row."""
     hidden = getattr(model, model.base_model_prefix)(input_ids=input_ids, attention_mask=attention_mask)[0]
-    logits = model.score(model.dropout(hidden))[..., 0].float()  # (B, T)
+    head = model.score if hasattr(model, "score") else model.classifier  # Llama / Qwen2 name it score, GPT-2 classifier
+    logits = head(model.dropout(hidden))[..., 0].float()  # (B, T)
     out = [logits[i, torch.tensor(pos, dtype=torch.long, device=logits.device)] for i, pos in enumerate(positions)]
     if feature is None:
         return out

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer
+from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer, position_limit
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, write_jsonl
@@ -88,8 +88,7 @@ def generate(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[str
     input_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids], device=policy.device)
     mask = torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids], device=policy.device)
     torch.manual_seed(seed)
-    limit = getattr(policy.config, "max_position_embeddings", None) or getattr(policy.config, "n_positions", 10**6)
-    max_new_tokens = max(1, min(max_new_tokens, limit - width))  # long prefixes: stay within the positions
+    max_new_tokens = max(1, min(max_new_tokens, position_limit(policy) - width))  # long prefixes: fit the positions
     gen = policy.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
                           top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=pad,
                           eos_token_id=tokenizer.eos_token_id)[:, width:]
