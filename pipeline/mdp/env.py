@@ -22,15 +22,19 @@ Besides the gymnasium API the env exposes the model arrays that tabular-IRL libr
   episodes have a fixed length); our mask of terminal states is ``terminal_mask``.
 * ``observation_matrix`` / ``feature_matrix`` identity ``(S', S')``; ``n_states`` =
   ``state_dim`` = ``obs_dim`` = ``S'``, ``n_actions`` = ``action_dim`` = ``A``;
-  ``state_space`` = ``pomdp_state_space`` = ``pomdp_observation_space`` = ``Discrete(S')``;
-  ``reward_matrix_sa`` ``(S, A)`` and ``reward_matrix_sas`` ``(S, A, S)``: our own arrays.
+  ``observation_space`` = ``state_space`` = ``pomdp_state_space`` = ``pomdp_observation_space`` =
+  ``Discrete(S')``: one state count for every space and array, so a peer that sizes its reward net from the
+  observation space reads the observation matrix with it; ``reward_matrix_sa`` ``(S, A)`` and
+  ``reward_matrix_sas`` ``(S, A, S)``: our own arrays.
 
 Wrapped envs: gymnasium 1.x wrappers (``TimeLimit``, anything ``gym.make`` adds) do not forward
 attributes, so hand peers ``env.unwrapped`` (or read ``env.get_wrapper_attr("horizon")``), and
 give ``TimeLimit`` ``max_episode_steps = env.unwrapped.horizon`` so sampled episodes and the
-peer's horizon agree.  ``step`` keeps our semantics: it ends (``terminated``) on arrival in a
-terminal and never visits ``z``; demonstrations sampled from it stop at the goal, so a peer
-fitting occupancies needs them padded with ``z`` up to the horizon.  ``reward_matrix`` exists
+peer's horizon agree.  ``step`` keeps our semantics by default: it ends (``terminated``) on arrival in
+a terminal and never visits ``z``.  With ``absorbing=True`` it runs the episodes the arrays describe: a
+terminal moves to ``z`` whatever the action, ``z`` absorbs (reward 0 after the arrival reward), and an
+episode ends only at the horizon (``truncated``), so a rollout has ``horizon + 1`` observations, as a peer
+fitting occupancies (``imitation``'s MCEIRL) counts them.  ``reward_matrix`` exists
 only for MDPs whose reward is a state reward (``ValueError`` otherwise).
 """
 
@@ -100,14 +104,14 @@ class TabularEnv(gym.Env[int, int]):
 
     metadata: dict[str, Any] = {"render_modes": []}
 
-    def __init__(self, mdp: MDP, *, horizon: int | None = None) -> None:
-        self.mdp = mdp
+    def __init__(self, mdp: MDP, *, horizon: int | None = None, absorbing: bool = False) -> None:
+        self.mdp, self.absorbing = mdp, absorbing
         given = horizon if horizon is not None else mdp.horizon
         self._horizon = int(given) if given is not None else peer_horizon(mdp=mdp)
         self._P, self._init = peer_transitions(mdp=mdp)
-        self.observation_space = spaces.Discrete(mdp.n_states)
-        self.action_space = spaces.Discrete(mdp.n_actions)
         self._view_space = spaces.Discrete(self._P.shape[0])
+        self.observation_space = self._view_space
+        self.action_space = spaces.Discrete(mdp.n_actions)
         self._state = 0
         self._t = 0
 
@@ -203,7 +207,7 @@ class TabularEnv(gym.Env[int, int]):
         """Sample ``s0 ~ mu0``; ``options={"state": s}`` starts in ``s`` instead."""
         super().reset(seed=seed)
         if options and "state" in options:
-            if not self.observation_space.contains(int(options["state"])):
+            if not 0 <= int(options["state"]) < self.mdp.n_states:
                 raise ValueError(f"invalid start state {options['state']!r}")
             self._state = int(options["state"])
         else:
@@ -215,10 +219,13 @@ class TabularEnv(gym.Env[int, int]):
         if not self.action_space.contains(action):
             raise ValueError(f"invalid action {action!r}")
         s, a = self._state, int(action)
-        s2 = int(self.np_random.choice(self.mdp.n_states, p=self.mdp.P[s, a]))
-        reward = float(self.mdp.R[s, a, s2])
+        if self.absorbing and (s == self.mdp.n_states or self.mdp.terminal[s]):  # on to z, and z absorbs
+            s2, reward = self.n_states - 1, 0.0
+        else:
+            s2 = int(self.np_random.choice(self.mdp.n_states, p=self.mdp.P[s, a]))
+            reward = float(self.mdp.R[s, a, s2])
         self._state = s2
         self._t += 1
-        terminated = bool(self.mdp.terminal[s2])
+        terminated = not self.absorbing and bool(self.mdp.terminal[s2])
         truncated = self._t >= self._horizon and not terminated
         return s2, reward, terminated, bool(truncated), {}

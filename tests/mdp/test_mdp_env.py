@@ -51,7 +51,7 @@ def test_model_arrays_via_unwrapped_have_peer_shapes(grid):
     assert u.feature_matrix.shape == (m, m)
     assert (u.state_dim, u.n_states, u.obs_dim, u.action_dim, u.n_actions) == (m, m, m, 4, 4)
     assert u.state_space.n == m and u.terminal_mask.shape == (n,) and u.terminal(0, 30)
-    assert env.observation_space.n == grid.mdp.n_states and env.action_space.n == 4
+    assert env.observation_space.n == m and env.action_space.n == 4  # one state count for spaces and arrays
 
 
 def test_reward_matrix_refuses_an_action_dependent_reward():
@@ -115,3 +115,65 @@ def test_terminated_and_truncated():
     assert term and not trunc and r == 5.0
     with pytest.raises(ValueError):
         env.step(7)
+
+
+def _goal_grid():
+    from pipeline.mdp.grid import make_grid
+
+    return make_grid(("S..", ".#.", "..G"), gamma=0.9, rewards={"G": 1.0}, step_reward=-0.1, slip=0.1).mdp
+
+
+def test_every_space_and_array_of_the_view_counts_the_same_states():
+    env = TabularEnv(_goal_grid())
+    m = env.n_states
+    assert m == env.mdp.n_states + 1  # the goal is terminal: the absorbing state is appended
+    assert env.observation_space.n == env.state_space.n == env.pomdp_observation_space.n == m
+    assert env.observation_matrix.shape == env.feature_matrix.shape == (m, m)
+    assert env.transition_matrix.shape == (m, 4, m) and env.reward_matrix.shape == env.initial_state_dist.shape == (m,)
+
+
+def test_absorbing_rollouts_are_the_episodes_the_arrays_describe():
+    """With absorbing=True an episode runs the whole horizon: after the goal, z for ever, so it has horizon + 1
+    observations, each a state of the view; its state frequencies match the arrays' occupancy."""
+    mdp = _goal_grid()
+    env = TabularEnv(mdp, horizon=12, absorbing=True)
+    z = env.n_states - 1
+    rng = np.random.default_rng(0)
+    pi = np.full((env.n_states, 4), 0.25)
+    counts = np.zeros(env.n_states)
+    for episode in range(400):
+        s, _ = env.reset(seed=episode)
+        obs, done = [s], False
+        while not done:
+            s, _, terminated, truncated, _ = env.step(int(rng.choice(4, p=pi[s])))
+            assert not terminated
+            obs.append(s)
+            done = truncated
+        assert len(obs) == env.horizon + 1 and all(env.observation_space.contains(o) for o in obs)
+        goal = next((i for i, o in enumerate(obs) if o < mdp.n_states and mdp.terminal[o]), None)
+        assert goal is None or all(o == z for o in obs[goal + 1:])
+        counts += np.bincount(obs, minlength=env.n_states)
+    D = np.zeros((env.horizon + 1, env.n_states))  # the occupancy of the arrays, step by step
+    D[0] = env.initial_state_dist
+    for t in range(env.horizon):
+        D[t + 1] = np.einsum("s,sa,sat->t", D[t], pi, env.transition_matrix)
+    assert np.abs(counts / 400 - D.sum(0)).max() < 0.25
+
+
+def test_imitation_mce_irl_trains_on_the_view_of_a_terminal_goal():
+    """imitation's MCEIRL (optional: pip install imitation --no-deps, and its seals / stable-baselines3) fits a
+    reward on rollouts of the absorbing view of a grid with a terminal goal."""
+    pytest.importorskip("imitation")
+    import torch as th
+    from imitation.algorithms import mce_irl
+    from imitation.rewards import reward_nets
+
+    env = TabularEnv(_goal_grid(), horizon=12, absorbing=True)
+    _, _, pi = mce_irl.mce_partition_fh(env)
+    _, om = mce_irl.mce_occupancy_measures(env, pi=pi)
+    net = reward_nets.BasicRewardNet(env.observation_space, env.action_space, use_action=False, use_next_state=False,
+                                     use_done=False, hid_sizes=[])
+    mce = mce_irl.MCEIRL(om, env, net, rng=np.random.default_rng(0), log_interval=None)
+    mce.train(max_iter=5)  # the shapes agree: the reward net reads the observation matrix
+    with th.no_grad():
+        assert np.isfinite(net(th.eye(env.n_states), None, None, None).numpy()).all()
