@@ -20,14 +20,15 @@ from pipeline.runtime import threads as _threads
 
 _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch loads OpenMP (pipeline/runtime/threads.py)
 
-# The imports below follow configure_openmp() on purpose: it must run before torch loads (hence the noqa: E402).
-from pipeline import external_prefs  # noqa: E402
-from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval  # noqa: E402
-from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds  # noqa: E402
-from pipeline.report.markdown import render_report  # noqa: E402
-from pipeline.runtime import manifest, registry, trackers  # noqa: E402
-from pipeline.runtime.config_io import ConfigError, from_dict, load_yaml, set_override, to_dict  # noqa: E402
-from pipeline.runtime.context import (  # noqa: E402
+# The imports below follow configure_openmp() on purpose: it must run before torch loads (E402 allowed here in
+# pyproject.toml).
+from pipeline import external_prefs
+from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
+from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
+from pipeline.report.markdown import render_report
+from pipeline.runtime import manifest, registry, trackers
+from pipeline.runtime.config_io import ConfigError, from_dict, load_yaml, set_override, to_dict
+from pipeline.runtime.context import (
     RunContext,
     apply_threads,
     broadcast,
@@ -37,10 +38,10 @@ from pipeline.runtime.context import (  # noqa: E402
     quiet_libraries,
     world_size,
 )
-from pipeline.runtime.rundata import gold_unknown  # noqa: E402
-from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, machine_fault, read_json, start_stage  # noqa: E402
-from pipeline.stats.inference import VerdictConfig  # noqa: E402
-from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts  # noqa: E402
+from pipeline.runtime.rundata import gold_unknown
+from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, machine_fault, read_json, start_stage
+from pipeline.stats.inference import VerdictConfig
+from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts
 
 __all__ = ["RunConfig", "load_config", "policy_eval_of", "quiet_libraries", "run_chain", "run_stage", "stage_context",
            "write_summary"]
