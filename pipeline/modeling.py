@@ -102,7 +102,8 @@ def position_limit(model: PreTrainedModel) -> int:
 def learned_positions(model: PreTrainedModel) -> int | None:
     """The size of a model's learned position table (GPT-2's ``n_positions``), past which it cannot read; None for
     rotary models (Llama, Qwen2), which run past their configured length."""
-    return int(model.config.n_positions) if hasattr(model.config, "n_positions") else None
+    n = getattr(getattr(model, "config", None), "n_positions", None)
+    return None if n is None else int(n)
 
 
 def load_tokenizer(path: str | Path) -> PreTrainedTokenizerFast:
