@@ -19,6 +19,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from pipeline.runtime.config_io import ConfigError
 from pipeline.runtime.registry import stage_names
@@ -174,7 +175,7 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _execute(args: argparse.Namespace, cfg: object, out: Path) -> None:
+def _execute(args: argparse.Namespace, cfg: Any, out: Path) -> None:
     """The run or the stage, on rank 0 (holding the directory's lock), with what it prints."""
     from pipeline import external_prefs
     from pipeline.run import run_chain, run_stage, write_summary
@@ -192,16 +193,16 @@ def _execute(args: argparse.Namespace, cfg: object, out: Path) -> None:
     print(f"{args.command}: " + ("already done (use --force to redo)" if seconds is None
                                  else f"done in {seconds:.1f} s -> {out / args.command}"))
     if gold_unknown(out):
-        external_prefs.write_summary(cfg.seed, list(cfg.stages), out)  # type: ignore[attr-defined]
+        external_prefs.write_summary(cfg.seed, list(cfg.stages), out)
     else:
-        write_summary(cfg, out)  # type: ignore[arg-type]
+        write_summary(cfg, out)
 
 
 def _write(args: argparse.Namespace) -> int:
     """`rlhf run` / `rlhf STAGE`: check the config and the chain, then run under the directory's writer lock."""
     from pipeline.run import check_chain, load_config, run_chain, run_stage
     from pipeline.runtime.context import is_main, quiet_libraries
-    from pipeline.runtime.lock import DirectoryLocked, RunLock, holder
+    from pipeline.runtime.lock import DirectoryLocked, RunLock, refuse_if_held
     from pipeline.runtime.manifest import DamagedInput
     from pipeline.runtime.rundir import atomic_write_json, fault_line
 
@@ -210,9 +211,8 @@ def _write(args: argparse.Namespace) -> int:
         overrides = args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else [])
         cfg = load_config(args.config, overrides)
         out = Path(args.out)
-        if is_main() and (pid := holder(out)) is not None:  # another writer: before reading its half-made stages
-            raise DirectoryLocked(f"{out}: another rlhf run is writing this directory (process {pid}); wait for it "
-                                  "to finish or choose another --out")
+        if is_main():
+            refuse_if_held(out)  # another writer: refused before its half-made stages are read
         chain = cfg.stages if args.command == "run" else (args.command,)  # their inputs, before anything is written
         check_chain(cfg, out, chain, args.config if args.command == "run" else "")
         out.mkdir(parents=True, exist_ok=True)

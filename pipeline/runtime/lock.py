@@ -27,6 +27,17 @@ def _holder_pid(path: Path) -> str:
         return "unknown"
 
 
+def _refusal(out: Path, pid: str) -> DirectoryLocked:
+    return DirectoryLocked(f"{out}: another rlhf run is writing this directory (process {pid}); wait for it to "
+                           "finish or choose another --out")
+
+
+def refuse_if_held(out: Path) -> None:
+    """Raise ``DirectoryLocked`` when another process holds ``out``'s lock (a check before reading its stages)."""
+    if (pid := holder(out)) is not None:
+        raise _refusal(out, pid)
+
+
 class RunLock:
     """``with RunLock(out):`` holds the exclusive writer's lock of run directory ``out`` (created if needed)."""
 
@@ -41,8 +52,7 @@ class RunLock:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.close()
-            raise DirectoryLocked(f"{self.out}: another rlhf run is writing this directory (process "
-                                  f"{_holder_pid(self.path)}); wait for it to finish or choose another --out") from None
+            raise _refusal(self.out, _holder_pid(self.path)) from None
         f.seek(0)
         f.truncate()
         f.write(f"{os.getpid()}\n")
