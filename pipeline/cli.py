@@ -227,8 +227,9 @@ def _write(args: argparse.Namespace) -> int:
                                                  "overrides": overrides})
             _execute(args, cfg, out)
     except DamagedInput as e:
+        sets = "".join(f" --set {o}" for o in args.set)
         print(f"rlhf: error: {e.file}: damaged ({e.why}); redo it with: rlhf {e.stage} --config {args.config} "
-              f"--out {args.out} --force", file=sys.stderr)
+              f"--out {args.out}{sets} --force", file=sys.stderr)
         return 2
     except (ConfigError, FileNotFoundError, ValueError, DirectoryLocked) as e:
         print(f"rlhf: error: {e}", file=sys.stderr)
