@@ -2,7 +2,9 @@
 resolve a difference of a given size (``prompts_needed``, ``seeds_needed``, read by ``rlhf plan`` and the report's
 power section), and the null simulation (``null_simulation``) that measures the family-wise false-resolution rate of
 the family-wise machinery against a simpler, uncorrected ``paired_bootstrap`` (one 95% percentile interval per verdict,
-seeds resampled with replacement), kept here for that comparison only.
+seeds resampled with replacement), kept here for that comparison only; and ``draw_calibration``, the error rates of
+verdicts read as claims about the methods when every draw of the upstream differs (true differences of 0 and of
+the margin, one draw or several).
 """
 
 from __future__ import annotations
@@ -112,6 +114,79 @@ def seeds_needed(sd_seed: float, delta: float, family_size: int = 1, level: floa
     return None
 
 
+FAMILY_BUDGETS: tuple[float | None, ...] = (0.5, 1.0, 2.0, 4.0, None)  # the simulated family: 4 KL budgets, any KL
+
+
+def simulated_draws(rng: np.random.Generator, n_draws: int, prompts: tuple[str, ...], n_checkpoints: int,
+                    seed_sd: float, run_sd: float, true_diff: float = 0.0
+                    ) -> tuple[list[Checkpoints], list[Checkpoints]]:
+    """Methods a and b on ``n_draws`` draws of the upstream (the model of ``null_simulation``): per draw s, prompt p,
+    method m, checkpoint c, gold = 0.5 + u_s + v_p + r_{m,s} + e_{m,c,p} + 0.01 c (+ ``true_diff`` for a), with
+    u_s ~ N(0, seed_sd^2) shared by both methods, v_p ~ N(0, 0.15^2) shared by every draw, r_{m,s} ~ N(0,
+    run_sd^2) the luck of a method's run on a draw (between-draw variance of the difference: 2 run_sd^2), e ~
+    N(0, 0.1^2); KL of checkpoint c is |c + N(0, 0.5^2)| per prompt."""
+    n_prompts = len(prompts)
+    settings = tuple(f"c{c}" for c in range(n_checkpoints))
+    a_s, b_s = [], []
+    v = rng.normal(0, 0.15, n_prompts)
+    for _ in range(n_draws):
+        u = rng.normal(0, seed_sd)
+        kl = np.arange(n_checkpoints)[:, None] + rng.normal(0, 0.5, (n_checkpoints, n_prompts))
+        trend = 0.01 * np.arange(n_checkpoints)[:, None]
+        tabs = []
+        for name in ("a", "b"):
+            run = rng.normal(0, run_sd) if run_sd > 0 else 0.0
+            g = 0.5 + u + v[None, :] + run + trend + rng.normal(0, 0.1, (n_checkpoints, n_prompts))
+            if name == "a" and true_diff:
+                g = g + true_diff
+            tabs.append(Checkpoints(name, settings, prompts, g, np.abs(kl)))
+        a_s.append(tabs[0])
+        b_s.append(tabs[1])
+    return a_s, b_s
+
+
+def family_outcomes(a_s: Sequence[Checkpoints], b_s: Sequence[Checkpoints], prompts: tuple[str, ...], n_boot: int,
+                    rep: int, margin: float | None, level: float = 0.95) -> list[str]:
+    """The outcome of every verdict of the family (``FAMILY_BUDGETS``) of a against b over the draws: one draw
+    conditional on it (prompts resampled), several with t over the draws (k - 1 df), Bonferroni over the family."""
+    k = len(a_s)
+    # t inference over draws reads no bootstrap draws: a few keep comparison_draws' contract at little cost
+    samplers = [Resampler(prompts, n_boot if k == 1 else 20, rep * 1000 + s) for s in range(k)]
+    ests = []
+    for kb in FAMILY_BUDGETS:
+        per = [comparison_draws(a, b, kb, samplers[s]) for s, (a, b) in enumerate(zip(a_s, b_s))]
+        if all(p is not None for p in per):
+            ests.append(combine_seeds(per, "t"))  # type: ignore[arg-type]
+    return [outcome(iv["ci_low"], iv["ci_high"], margin) for iv in family_intervals(ests, level)]
+
+
+def draw_calibration(n_draws: int, true_diff: float, margin: float, reps: int = 300, n_prompts: int = 120,
+                     n_checkpoints: int = 4, seed_sd: float = 0.04, run_sd: float = 0.02, n_boot: int = 300,
+                     seed: int = 0, level: float = 0.95) -> dict[str, float]:
+    """Family-wise error rates of the verdicts read as claims about the methods, with between-draw variance in
+    every draw (``simulated_draws``; ``run_sd`` also with one draw, unlike ``null_simulation``), a true
+    difference a - b of ``true_diff`` and equivalence margin ``margin`` fixed before the data:
+
+    * ``false_ahead``: the share of ``reps`` in which any verdict of the family claims an ordering the truth
+      contradicts (``a_ahead`` when true_diff <= 0, ``b_ahead`` when true_diff >= 0);
+    * ``false_equivalent``: the share in which any verdict claims ``equivalent`` although |true_diff| >= margin
+      (NaN when |true_diff| < margin, where equivalence is true).
+
+    One draw: the inference is conditional on the draw, so its rates say how often a one-draw verdict misleads
+    about the methods; several: t over the draws, which carries the between-draw variance."""
+    rng = np.random.default_rng(seed)
+    prompts = tuple(f"what is {i} + {i % 9} * 2 ?" for i in range(n_prompts))
+    wrong = {"a_ahead"} if true_diff < 0 else {"b_ahead"} if true_diff > 0 else {"a_ahead", "b_ahead"}
+    ahead = equivalent = 0
+    for r in range(reps):
+        a_s, b_s = simulated_draws(rng, n_draws, prompts, n_checkpoints, seed_sd, run_sd, true_diff)
+        ocs = family_outcomes(a_s, b_s, prompts, n_boot, r, margin, level)
+        ahead += any(oc in wrong for oc in ocs)
+        equivalent += "equivalent" in ocs
+    return {"false_ahead": ahead / reps,
+            "false_equivalent": equivalent / reps if abs(true_diff) >= margin else float("nan")}
+
+
 def null_simulation(n_seeds: int, method: str, reps: int = 400, n_prompts: int = 120, n_checkpoints: int = 4,
                     seed_sd: float = 0.04, run_sd: float = 0.02, n_boot: int = 400, seed: int = 0,
                     level: float = 0.95) -> float:
@@ -129,35 +204,13 @@ def null_simulation(n_seeds: int, method: str, reps: int = 400, n_prompts: int =
         raise ValueError(f"method must be 'old' or 'new', got {method!r}")
     rng = np.random.default_rng(seed)
     prompts = tuple(f"what is {i} + {i % 9} * 2 ?" for i in range(n_prompts))
-    budgets: tuple[float | None, ...] = (0.5, 1.0, 2.0, 4.0, None)
-    settings = tuple(f"c{c}" for c in range(n_checkpoints))
     false = 0
     for r in range(reps):
-        a_s, b_s = [], []
-        v = rng.normal(0, 0.15, n_prompts)
-        for _ in range(n_seeds):
-            u = rng.normal(0, seed_sd)
-            kl = np.arange(n_checkpoints)[:, None] + rng.normal(0, 0.5, (n_checkpoints, n_prompts))
-            trend = 0.01 * np.arange(n_checkpoints)[:, None]
-            tabs = []
-            for name in ("a", "b"):
-                run = rng.normal(0, run_sd) if n_seeds > 1 else 0.0
-                g = 0.5 + u + v[None, :] + run + trend + rng.normal(0, 0.1, (n_checkpoints, n_prompts))
-                tabs.append(Checkpoints(name, settings, prompts, g, np.abs(kl)))
-            a_s.append(tabs[0])
-            b_s.append(tabs[1])
+        a_s, b_s = simulated_draws(rng, n_seeds, prompts, n_checkpoints, seed_sd, run_sd if n_seeds > 1 else 0.0)
         if method == "old":
-            vs = [paired_bootstrap(a_s, b_s, kb, n_boot=n_boot, seed=r, level=level) for kb in budgets]
+            vs = [paired_bootstrap(a_s, b_s, kb, n_boot=n_boot, seed=r, level=level) for kb in FAMILY_BUDGETS]
             hit = any(x is not None and x["resolved"] for x in vs)
         else:
-            # t inference over seeds reads no draws: a few keep comparison_draws' contract at little cost
-            samplers = [Resampler(prompts, n_boot if n_seeds == 1 else 20, r * 1000 + s) for s in range(n_seeds)]
-            ests = []
-            for kb in budgets:
-                per = [comparison_draws(a, b, kb, samplers[s]) for s, (a, b) in enumerate(zip(a_s, b_s))]
-                if all(p is not None for p in per):
-                    ests.append(combine_seeds(per, "t"))  # type: ignore[arg-type]
-            ivs = family_intervals(ests, level)
-            hit = any(outcome(iv["ci_low"], iv["ci_high"], None) != "not_resolved" for iv in ivs)
+            hit = any(oc != "not_resolved" for oc in family_outcomes(a_s, b_s, prompts, n_boot, r, None, level))
         false += bool(hit)
     return false / reps

@@ -21,7 +21,7 @@ from pipeline.stats.inference import (
     split_prompts,
     verdict_text,
 )
-from pipeline.stats.power import null_simulation, prompts_needed, seeds_needed
+from pipeline.stats.power import draw_calibration, null_simulation, prompts_needed, seeds_needed
 
 EXPRS = [f"{a} + {b} * 2" for a in range(20) for b in range(10)]
 
@@ -219,3 +219,26 @@ def test_decisive_interval_never_ends_not_resolved():
         seen_wide_unresolved |= oc == "not_resolved"
     assert seen_wide_unresolved
     assert not decisive({"ci_low": -0.01, "ci_high": 0.01}, None)
+
+
+MARGIN = 0.04  # the equivalence margin of the draw calibration: fixed here, before any simulated data
+
+
+@pytest.mark.parametrize("k", [3, 5])
+@pytest.mark.parametrize("true_diff", [0.0, MARGIN, -MARGIN])
+def test_verdicts_over_draws_hold_their_level_with_between_draw_variance(k, true_diff):
+    """Every draw of the upstream differs (run luck sd 0.02 per method and draw): over k >= 2 draws the family's
+    false "ahead" (an ordering the truth contradicts) and false "equivalent" (at a true difference of exactly the
+    margin) stay at most 5%, within simulation error (2.5 binomial sd at 200 replications)."""
+    reps = 200
+    rates = draw_calibration(k, true_diff, MARGIN, reps=reps, seed=10 * k + int(100 * true_diff))
+    bound = 0.05 + 2.5 * np.sqrt(0.05 * 0.95 / reps)
+    assert rates["false_ahead"] <= bound
+    assert (true_diff == 0.0 and np.isnan(rates["false_equivalent"])) or rates["false_equivalent"] <= bound
+
+
+def test_one_draw_misleads_about_the_methods_when_draws_differ():
+    """One draw: the verdict is conditional on that draw, so with between-draw variance it claims an ordering of
+    two equal methods far more often than 5%: why the headline runs several draws."""
+    rates = draw_calibration(1, 0.0, MARGIN, reps=200, n_boot=200, seed=1)
+    assert rates["false_ahead"] > 0.1
