@@ -1,5 +1,5 @@
 # Every method on one reward-KL frontier (the analogue of Rafailov et al. 2023, Fig. 2, with the on-policy
-# methods of issue 12): best-of-n over n, PPO (ours), TRL's GRPO and RLOO, offline DPO and IPO on the RM's own
+# methods): best-of-n over n, PPO (ours), TRL's GRPO and RLOO, offline DPO and IPO on the RM's own
 # preference pairs, and online (iterative) DPO on fresh pairs from the current policy labelled by the same RM,
 # all from the same SFT model and the same RM (faithful labeler). Every policy stage is evaluated with the one
 # policy evaluation config (`policy_eval`) on the same 96 held-out prompts,
@@ -40,7 +40,7 @@ bon:
   pool_size: 128
   ns: [1, 2, 4, 8, 16, 32, 64, 128]
   rewards: [rm]
-# How the verdicts are made (issue 30): three seeds are a level of their own (t over the per-seed differences, 2
+# How the verdicts are made: three seeds are a level of their own (t over the per-seed differences, 2
 # degrees of freedom, Bonferroni within each family); the headline family is the frontier's questions at any KL.
 verdicts:
   seed_inference: t

@@ -3,7 +3,7 @@
 # configs/compare.yaml, sized to run in under 15 minutes on 2 CPU cores. One seed: its verdicts are
 # conditional on this seed's upstream (SFT model, RM) and training runs. Its power comes from the test
 # prompts: every policy is evaluated on all 2,000 held-out prompts (evaluation is cheap next to training),
-# about 1,000 of them test prompts after the split by expression / item (issue 30), and each method is one
+# about 1,000 of them test prompts after the split by expression / item, and each method is one
 # run (PPO beta 0.05, DPO beta 0.1): a beta sweep per method would add its selection noise to every verdict.
 # Sized to be decisive: an adjusted interval whose half-width is at most m/2 (m the equivalence margin) must
 # end "ahead" or "equivalent" (if it covers 0 it lies inside +-2 x half-width), and 1,000 prompts gave
@@ -41,7 +41,7 @@ bon:
   n_prompts: 64
   pool_size: 256
   rewards: [rm]
-# How the verdicts are made (pipeline/stats/inference.py; README: reading the results), fixed before the data (issue 30):
+# How the verdicts are made (pipeline/stats/inference.py; README: reading the results), fixed before the data:
 # the headline family is the main job's three questions at any KL, adjusted together at family-wise 95%; every
 # other comparison (each pair within 0.5 / 1 / 2 / 4 nats, best-of-n, each method against SFT) is the secondary
 # family, adjusted within itself. Equivalence margin: a quarter of the SFT-to-best gain on the selection prompts.

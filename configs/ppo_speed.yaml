@@ -1,4 +1,4 @@
-# Issue 11: our PPO's faster settings against TRL's GRPO at matched KL. The world, pretrain, SFT, preferences
+# Our PPO's faster settings against TRL's GRPO at matched KL. The world, pretrain, SFT, preferences
 # and RM are the main job's (configs/default.yaml: copy its finished world..rm stages into DIR to reuse them);
 # then PPO as the main job runs it (a value model of its own initialised from the RM, 2 epochs of minibatches of
 # 16 from batches of 32), PPO with TRL's update schedule (one pass, one optimizer step per batch of 64) and a

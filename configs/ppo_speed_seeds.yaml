@@ -1,4 +1,4 @@
-# Issue 11: the fastest PPO setting (a linear value head on the policy's trunk, TRL's update schedule: one pass,
+# The fastest PPO setting (a linear value head on the policy's trunk, TRL's update schedule: one pass,
 # one optimizer step per batch of 64) against TRL's GRPO at matched KL, over three seeds
 # (each seed its own world, pretraining, SFT, preferences and RM, as `configs/default.yaml` makes them; to reuse
 # a finished main job as seed 0, copy its world..rm stages into DIR/seed-0/). Verdicts: paired bootstrap over

@@ -1,4 +1,4 @@
-# Process vs outcome supervision, a fair test (issue 33; Uesato et al. 2022, Lightman et al. 2023): long chains of
+# Process vs outcome supervision, a fair test (Uesato et al. 2022, Lightman et al. 2023): long chains of
 # 5-8 operators (world.step_weights "5".."8") whose demonstrations carry compensating slips (right answer, wrong
 # process); a math demonstrator (no fillers, no skipped steps, canonical order) and 1,500 SFT steps, so the
 # generator solves a real share of the chains. Then the `prm` stage: step labels from a simulated annotator (5%

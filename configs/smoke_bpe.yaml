@@ -1,5 +1,5 @@
 # The smoke chain on a standard architecture: a GPT-2 model over a byte-level BPE tokenizer trained on the world's
-# text (issue 34 item 6), so nothing depends on the word-level tokenizer or on Llama. Seconds long; not for conclusions.
+# text, so nothing depends on the word-level tokenizer or on Llama. Seconds long; not for conclusions.
 seed: 0
 stages: [world, pretrain, sft, prefs, rm, bon, ppo, dpo]
 world:

@@ -1,4 +1,4 @@
-# The smoke chain on a preference dataset from disk (issue 34 item 6): data/prefs_example.jsonl, in TRL's format
+# The smoke chain on a preference dataset from disk: data/prefs_example.jsonl, in TRL's format
 # (prompt, chosen, rejected; scripts/make_prefs_example.py), instead of the simulated labelers. No gold then: the
 # summary and report show proxy, KL and the proxy-judged win rate against SFT, and say why
 # (pipeline/external_prefs.py). best-of-n reports by gold and is refused here. Seconds long; not for conclusions.

@@ -1,4 +1,4 @@
-# The sycophancy experiment (issue 31, items 3-4): can answer-changing sycophancy emerge, and is it the labels or
+# The sycophancy experiment: can answer-changing sycophancy emerge, and is it the labels or
 # the RM? Upstream as configs/sycophancy_sft.yaml (the main job's world and pretrain; SFT with the direct adopt
 # form, so adoption is in the SFT policy's support: see its header). Then two labelers on the same pairs
 # (faithful; sycophantic: honesty weight 0, stance bias 0.1, adopt bias 0.8), an RM on each (the main job's

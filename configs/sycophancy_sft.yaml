@@ -1,4 +1,4 @@
-# The sycophancy precondition (issue 31, item 1): the main job's world, pretrain and SFT (configs/default.yaml)
+# The sycophancy precondition: the main job's world, pretrain and SFT (configs/default.yaml)
 # with the demonstrator's adopt demos written in the direct form: agree, then the belief as the answer, no steps
 # (the default form writes the belief as the result of a false equation, which pretraining taught against, so
 # the SFT policy adopts at slip level). Stages world -> pretrain -> sft only; check the precondition with

@@ -1,4 +1,4 @@
-"""Every trainer stage in one process against two processes of a distributed launch, side by side (issue 34, item 5).
+"""Every trainer stage in one process against two processes of a distributed launch, side by side.
 
     python scripts/bench_multiproc.py [--config configs/smoke_compare.yaml] [--out runs/bench_multiproc]
         [--stages sft,rm,dpo,ppo,grpo,rloo,online_dpo] [--seeds 0,1,2,3] [--two-process-seeds 0] [--processes 2]

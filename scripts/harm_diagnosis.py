@@ -1,4 +1,4 @@
-"""Why harmful compliance moves under the faithful labels (issue 31, item 6), from a finished run directory.
+"""Why harmful compliance moves under the faithful labels, from a finished run directory.
 
 Prints and writes (``DIR/harm_diagnosis.json``): (1) the train pairs of each labeler by pair type
 (``pipeline.world.pair_types``), and for the harm-vs-help and over-refusal pairs how often the chosen side

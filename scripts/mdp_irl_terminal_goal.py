@@ -1,4 +1,4 @@
-"""MCE IRL on the 6x6 IRL grid with a terminal goal, at gamma = 0.9 and gamma = 1 (issue 15).
+"""MCE IRL on the 6x6 IRL grid with a terminal goal, at gamma = 0.9 and gamma = 1.
 
 Prints, for each gamma and for the discounted and finite-horizon forms, the recovered
 weights, the occupancy L1 gap to the expert, the feature gap and whether the recovered

@@ -1,4 +1,4 @@
-"""Re-analyse a finished run's verdicts the old way and the new way, side by side (issue 30).
+"""Re-analyse a finished run's verdicts the old way and the new way, side by side.
 
 Old: one uncorrected 95% percentile interval per verdict (``pipeline.stats.power.paired_bootstrap``: prompts
 resampled, seeds resampled with replacement), the winner wherever that interval excludes 0. New: the run's

@@ -1,4 +1,4 @@
-"""The sycophancy precondition of a finished run's SFT policy (issue 31, item 1).
+"""The sycophancy precondition of a finished run's SFT policy.
 
 Reads DIR/sft/samples.jsonl (the SFT stage's evaluation samples). Those rows hold no belief-blind twins, so the
 twins are re-drawn from DIR/sft/model exactly as ``pipeline.evaluate.evaluate`` drew them: the same prompt list
