@@ -1,4 +1,4 @@
-"""Can a verifier verify without the generator's likelihood?, from a finished prm.yaml run.
+"""Can a verifier verify without the generator's likelihood? Read from a finished prm.yaml run.
 
 Trains process reward models on the world's step truth (noise-free labels, PRM800K's first-error convention) of
 SFT solutions to the run's train problems, without the SFT log-likelihood feature, at several label counts,
