@@ -223,7 +223,8 @@ def _run_stage_here(name: str, cfg: RunConfig, out: Path, force: bool, log: Call
     """``run_stage`` on rank 0 (or alone); ``tell("run")`` right before the stage runs, ``tell("skip")`` if not."""
     check_chain(cfg, out, [name])  # its inputs, before anything is written
     module = STAGE_MODULES[name]
-    manifest.check_inputs(out, registry.needs(module, getattr(cfg, name)), verify)  # never read a damaged file
+    reads = registry.needs(module, getattr(cfg, name))
+    manifest.check_inputs(out, reads, verify)  # never read a damaged file
     out.mkdir(parents=True, exist_ok=True)
     ctx = stage_context(cfg, name, out)
     apply_threads(ctx, note=True)
@@ -252,7 +253,6 @@ def _run_stage_here(name: str, cfg: RunConfig, out: Path, force: bool, log: Call
         raise
 
     def record(d: Path) -> None:  # what it ran under, read and wrote; then it is no longer running
-        reads = registry.needs(module, getattr(cfg, name))
         manifest.write_manifest(d, manifest.stage_inputs(cfg, name, ctx.policy_eval), reads)
         manifest.clear_running(d)
 

@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stats.intervals import stderr
+from pipeline.stats.intervals import quantile_t, stderr
 
 SPLIT_SALT = "rlhf-lab/selection-test/v2"  # the hash salt of the split by identity (expression / item)
 RESOLVE_ATOL = 1e-9  # an interval "excludes 0" only beyond float rounding (identical methods give +-1e-17)
@@ -320,13 +320,6 @@ def combine_seeds(per_seed: Sequence[SeedComparison], seed_inference: str = "t")
     valid = draws[np.isfinite(draws)]
     se = float(valid.std(ddof=1)) if len(valid) > 1 else float("nan")
     return Estimate(float(ds.mean()), se, "prompts" if k == 1 else "conditional", tuple(map(float, ds)), draws)
-
-
-def quantile_t(p: float, df: int | None) -> float:
-    """The p quantile of Student's t on ``df`` degrees of freedom (the normal when ``df`` is None)."""
-    from scipy.stats import norm, t
-
-    return float(norm.ppf(p) if df is None else t.ppf(p, df))
 
 
 def family_intervals(estimates: Sequence[Estimate], level: float = 0.95, power: float = 0.8

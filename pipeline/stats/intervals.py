@@ -28,11 +28,16 @@ def stderr_rows(values: np.ndarray) -> list[float]:
     return (x.std(1, ddof=1) / np.sqrt(x.shape[1])).tolist()
 
 
+def quantile_t(p: float, df: int | None) -> float:
+    """The p quantile of Student's t on ``df`` degrees of freedom (the normal when ``df`` is None)."""
+    from scipy.stats import norm, t
+
+    return float(norm.ppf(p) if df is None else t.ppf(p, df))
+
+
 def t_quantile(level: float, df: int) -> float:
     """The two-sided Student t critical value t_{df, (1 + level) / 2} (e.g. 2.776 for level 0.95, df 4)."""
-    from scipy.stats import t as student_t
-
-    return float(student_t.ppf((1 + level) / 2, df))
+    return quantile_t((1 + level) / 2, df)
 
 
 def t_halfwidth(values: Sequence[float] | np.ndarray, level: float = 0.95) -> float | None:

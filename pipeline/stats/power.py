@@ -22,10 +22,10 @@ from pipeline.stats.inference import (
     comparison_draws,
     family_intervals,
     outcome,
-    quantile_t,
     select_checkpoints,
     split_and_choose,
 )
+from pipeline.stats.intervals import quantile_t
 
 
 def _resampled_means(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
