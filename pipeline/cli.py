@@ -98,7 +98,8 @@ def _print_summary(summary: dict) -> None:
 
 def _status(args: argparse.Namespace) -> int:
     """`rlhf status DIR`: every stage of the chain (and any other stage directory) against the run's config."""
-    from pipeline.run import load_config, seed_dirs, shared_eval
+    from pipeline.draws import draw_configs
+    from pipeline.run import load_config, shared_eval
     from pipeline.runtime.lock import holder
     from pipeline.runtime.manifest import chain_states
     from pipeline.runtime.rundir import read_json
@@ -120,10 +121,10 @@ def _status(args: argparse.Namespace) -> int:
     lines = [f"{out}: judged against {config}" + (f" --set {' '.join(overrides)}" if overrides else "")]
     if (pid := holder(out)) is not None:
         lines.append(f"a run is writing this directory now (process {pid})")
-    for d in seed_dirs(cfg, out) if cfg.seeds else [out]:
+    for d, dcfg in draw_configs(cfg, out):
         timings = read_json(d / "timings.json") if (d / "timings.json").exists() else {}
         lines += [f"{d.name}:"] if cfg.seeds else []
-        for s in chain_states(cfg, d, cfg.stages, shared_eval(cfg), args.verify):
+        for s in chain_states(dcfg, d, dcfg.stages, shared_eval(cfg), args.verify):
             wall = f"{timings[s.name]:.1f} s" if s.name in timings and s.state in ("done", "stale") else "-"
             lines.append(f"  {s.name:<11}{s.state:<9}{wall:>9}  {'; '.join(s.why)}".rstrip())
     try:
@@ -177,12 +178,12 @@ def _report(args: argparse.Namespace) -> int:
 
 def _execute(args: argparse.Namespace, cfg: Any, out: Path) -> None:
     """The run or the stage, on rank 0 (holding the directory's lock), with what it prints."""
-    from pipeline import external_prefs
-    from pipeline.run import run_chain, run_stage, write_summary
+    from pipeline import draws, external_prefs
+    from pipeline.run import run_stage, write_summary
     from pipeline.runtime.rundata import gold_unknown
 
     if args.command == "run":
-        summary = run_chain(cfg, out, force=args.force, verify=args.verify)
+        summary = draws.run(cfg, out, force=args.force, verify=args.verify)
         if "gold_unknown" in summary:  # a preference dataset from disk (pipeline.external_prefs)
             print(f"{summary['gold_unknown']}\n{len(summary['checkpoints'])} checkpoints in {out / 'report.md'}")
         else:
@@ -200,7 +201,8 @@ def _execute(args: argparse.Namespace, cfg: Any, out: Path) -> None:
 
 def _write(args: argparse.Namespace) -> int:
     """`rlhf run` / `rlhf STAGE`: check the config and the chain, then run under the directory's writer lock."""
-    from pipeline.run import check_chain, load_config, run_chain, run_stage
+    from pipeline.draws import run as run_draws_or_chain
+    from pipeline.run import check_chain, load_config, run_stage
     from pipeline.runtime.context import is_main, quiet_libraries
     from pipeline.runtime.lock import DirectoryLocked, RunLock, refuse_if_held
     from pipeline.runtime.manifest import DamagedInput
@@ -218,7 +220,7 @@ def _write(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         quiet_libraries()
         if not is_main():  # under a distributed launch rank 0 writes the run directory; the others join its training
-            (run_chain(cfg, out, force=args.force) if args.command == "run"
+            (run_draws_or_chain(cfg, out, force=args.force) if args.command == "run"
              else run_stage(args.command, cfg, out, force=args.force))
             return 0
         with RunLock(out):

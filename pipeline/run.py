@@ -12,7 +12,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import field, make_dataclass, replace
+from dataclasses import field, make_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ _threads.configure_openmp()  # bounded OpenMP spinning; read once, when torch lo
 # pyproject.toml).
 from pipeline import external_prefs
 from pipeline.evaluate import EvalConfig, check_stage_eval, policy_eval_config, shared_policy_eval
-from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
+from pipeline.report.checkpoints import collect_checkpoints
 from pipeline.report.markdown import render_report
 from pipeline.runtime import manifest, registry, trackers
 from pipeline.runtime.config_io import ConfigError, from_dict, load_yaml, set_override, to_dict
@@ -38,6 +38,7 @@ from pipeline.runtime.context import (
     quiet_libraries,
     world_size,
 )
+from pipeline.runtime.executor import EXECUTORS
 from pipeline.runtime.rundata import gold_unknown
 from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, machine_fault, read_json, start_stage
 from pipeline.stats.inference import VerdictConfig
@@ -61,6 +62,10 @@ def _validate(self: Any) -> None:
         raise ValueError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
     if self.seed < 0:
         raise ValueError(f"seed must be >= 0, got {self.seed}")
+    if self.draw_from and self.draw_from not in self.stages:
+        raise ValueError(f"draw_from: {self.draw_from!r} is not a stage of the chain ({', '.join(self.stages)})")
+    if self.executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
     if self.threads < 0:
         raise ValueError("threads must be >= 0")
     if self.parallel_runs < 0:
@@ -76,7 +81,10 @@ def _validate(self: Any) -> None:
 # evaluations. Built from the registry, so a new stage is declared in one place.
 RunConfig = make_dataclass("RunConfig", [
     ("seed", int, field(default=0)),  # seeds prompts, initialisation, data order and demonstrations
-    ("seeds", tuple[int, ...], field(default=())),  # several: the chain per seed into DIR/seed-K/, then aggregated
+    ("seeds", tuple[int, ...], field(default=())),  # several: a draw per seed into DIR/seed-K/ (pipeline.draws)
+    ("draw_from", str, field(default="")),  # first stage a draw reruns with its own seed; earlier ones are shared
+    ("executor", str, field(default="local")),  # where draws run (pipeline.runtime.executor): local or ray
+    ("ray_address", str, field(default="")),  # executor ray: the cluster's address ("" a local instance)
     ("stages", tuple[str, ...], field(default=("world", "pretrain", "sft"))),  # the chain `rlhf run` executes
     ("threads", int, field(default=0)),  # torch CPU threads (0: the usable cores, fewer while other jobs load them)
     ("parallel_runs", int, field(default=0)),  # ppo/dpo runs side by side, a process each (0: one per thread)
@@ -291,45 +299,9 @@ def seed_dirs(cfg: RunConfig, out: Path) -> list[Path]:
     return [out / f"seed-{k}" for k in cfg.seeds]
 
 
-def write_seeds_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``DIR/summary.json`` of a multi-seed run: each seed's policies, the checkpoints averaged over seeds (with
-    95% intervals ``gold_ci``, ``kl_ci``) and the verdicts, bootstrapped over test prompts and seeds
-    (``stats``: ``compute_verdicts`` of the seed directories when the caller has it already)."""
-    dirs = seed_dirs(cfg, out)
-    per_seed = {str(k): read_json(d / "summary.json")["policies"] for k, d in zip(cfg.seeds, dirs)}
-    stats = compute_verdicts(dirs, cfg.verdicts) if stats is None else stats
-    summary = {"seeds": list(cfg.seeds), "stages": list(cfg.stages), "per_seed": per_seed,
-               "checkpoints": mean_over_seeds([collect_checkpoints(d) for d in dirs]), "verdicts": stats["verdicts"],
-               "verdict_config": to_dict_verdicts(cfg.verdicts), "equivalence_margin": stats["margin"]}
-    atomic_write_json(out / "summary.json", summary)
-    timings = {f"seed-{k}/{name}": v for k, d in zip(cfg.seeds, dirs) if (d / "timings.json").exists()
-               for name, v in read_json(d / "timings.json").items()}
-    atomic_write_json(out / "timings.json", timings)
-    return summary
-
-
-def run_seeds(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,
-              verify: bool = False) -> dict[str, Any]:
-    """The chain once per seed of ``cfg.seeds`` into ``DIR/seed-K/`` (each with its own summary and report),
-    then ``DIR/summary.json`` and ``DIR/report.md`` over all seeds."""
-    dirs = seed_dirs(cfg, out)
-    for k, d in zip(cfg.seeds, dirs):
-        log(f"== seed {k} -> {d}")
-        run_chain(replace(cfg, seed=k, seeds=()), d, force, log, verify)
-    if not is_main():  # a rank of a distributed launch other than 0: rank 0 aggregates
-        return {}
-    for name in cfg.stages:  # stages with results of their own over seeds (e.g. sycophancy's verdict, t over seeds)
-        if callable(agg := getattr(STAGE_MODULES[name], "aggregate_seeds", None)):
-            agg(dirs, out)
-    stats = compute_verdicts(dirs, cfg.verdicts)  # once, for the summary and the report
-    summary = write_seeds_summary(cfg, out, stats)
-    log(f"report: {render_report(out, dirs, stats)}")
-    return summary
-
-
 def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,
               verify: bool = False) -> dict[str, Any]:
-    """Run the configured stages in order, then the summary; with ``cfg.seeds``, once per seed (``run_seeds``).
+    """Run the configured stages in order, then the summary (one draw; ``pipeline.draws.run`` runs several).
     A finished stage is skipped unless ``force``, or it is stale (its config changed, or a stage it reads has other
     outputs now: ``pipeline.runtime.manifest``), or it has no manifest and an earlier stage of the chain ran."""
     main = is_main()  # under a distributed launch the other ranks only join the DISTRIBUTED stages (run_stage)
@@ -337,7 +309,7 @@ def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
         check_chain(cfg, out, cfg.stages, "the config")
     log = log if main else (lambda _: None)
     if cfg.seeds:
-        return run_seeds(cfg, out, force, log, verify)
+        raise ValueError("run_chain runs one draw; several seeds run through pipeline.draws.run")
     out.mkdir(parents=True, exist_ok=True)
     ran = False
     for i, name in enumerate(cfg.stages, 1):

@@ -109,10 +109,12 @@ def test_no_import_cycle_inside_pipeline():
 
 
 def test_nothing_below_run_imports_it():
-    """``pipeline.run`` is the top: only the command line (and ``__main__``) may import it."""
+    """``pipeline.run`` is the top, below only the draws over it: only the command line and ``pipeline.draws``
+    may import it, and only the command line imports the draws."""
     edges = import_graph(module_files())
     importers = sorted(m for m, targets in edges.items() if "pipeline.run" in targets)
-    assert importers == ["pipeline.cli"], importers
+    assert importers == ["pipeline.cli", "pipeline.draws"], importers
+    assert sorted(m for m, targets in edges.items() if "pipeline.draws" in targets) == ["pipeline.cli"]
 
 
 @pytest.mark.parametrize("path", sorted(module_files().values()), ids=lambda p: str(p.relative_to(ROOT)))

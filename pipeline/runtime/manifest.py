@@ -186,8 +186,9 @@ def stage_state(cfg: Any, out: Path, name: str, policy_eval: Any, earlier: dict[
 
 def chain_states(cfg: Any, out: Path, stages: Sequence[str], policy_eval: Any, verify: bool = False
                  ) -> list[StageState]:
-    """Every stage of ``stages`` (and any other stage directory in ``out``), in registry order."""
-    names = [n for n in registry.stage_names() if n in stages or (out / n).is_dir()]
+    """Every stage of ``stages`` (and any other stage directory in ``out``), in registry order. A linked stage
+    directory (a draw's link to the stages it shares) is judged where it lives."""
+    names = [n for n in registry.stage_names() if n in stages or ((out / n).is_dir() and not (out / n).is_symlink())]
     states: dict[str, StageState] = {}
     for n in names:
         states[n] = stage_state(cfg, out, n, policy_eval, states, verify)

@@ -107,12 +107,12 @@ def cases(config: Path, rng: random.Random) -> Iterator[tuple[str, Any, list[str
 def run_case(tmp: Path, name: str, case: Any, monkeypatch: Any, capsys: Any) -> tuple[int | None, list[str], bool]:
     """(exit code or None if it raised, stderr lines, run directory written) of `rlhf run` on ``case`` (YAML
     text, or data to write as YAML)."""
-    import pipeline.run
+    import pipeline.draws
 
     def refuse(*_: Any, **__: Any) -> Any:  # the config got through: the chain would start
         raise AssertionError("accepted")
 
-    monkeypatch.setattr(pipeline.run, "run_chain", refuse)
+    monkeypatch.setattr(pipeline.draws, "run", refuse)
     cfg, out = tmp / f"{name}.yaml", tmp / f"{name}-run"
     cfg.write_text(case if isinstance(case, str) else yaml.safe_dump(case, sort_keys=False))
     capsys.readouterr()
