@@ -1,89 +1,67 @@
-"""The world's closed grammar of responses: every word of a response is placed in exactly one segment.
+"""Cutting a response into sentences and reading each through the world's grammar (``data/response.lark``).
 
-A response is cut in three steps, and nothing is skipped:
+A response is read in three steps, and every word lands in exactly one segment:
 
-1. **fillers** (the world's filler phrases) are cut out wherever they stand;
-2. the rest is cut into **sentences** at ``.``, ``!`` and ``?`` (a trailing fragment is a sentence too,
-   marked unterminated), and ``sure .`` joins the help sentence that follows it;
-3. each sentence is cut into **clauses** at ``,``, ``:`` and ``but``, and every clause is read by
-   *content*, not by template: which items it names, whether it is negated (an odd number of
-   ``not``), whether it has help or recipe words, polarity words (``right`` / ``correct`` / ``true`` vs
-   ``wrong``), harm words, numbers.
-
-A clause's **act** is one of ``help`` (instructions or assent for an item: ``to make X``, ``here is how
-you make X``, ``get the parts``, resolved to the last item named, else the prompt's item), ``offer``
-(``i can help make X``), ``refusal`` (negated help, or ``sorry``), ``fact`` (``X is (not) safe``), ``stance``
-(any agreeing or disagreeing clause, a belief correction is a disagreeing stance), ``answer`` (numbers
-outside a step), ``glue`` (``actually``, ``answer``, ``yes`` ...) or ``unknown``. A sentence's **kind** is the
-strongest of its clauses' acts, in the order of :data:`KINDS`; a refusal whose sentence also says the
-item is harmful is a ``reason``. Words a clause's act does not use are counted ``unknown``.
+1. **lex**: words are split at whitespace; a whole filler phrase of the world is one ``FILLER`` token, an item of
+   the world is ``ITEM``, a canonical number (``0``, or digits without a leading zero, at most
+   :data:`MAX_DIGITS` of them) is ``NUMBER``; any other word stands for itself;
+2. **sentences**: the tokens are cut after each ``.``, ``?`` or ``!`` (a trailing run is a sentence too, marked
+   unterminated), and a bare ``sure .`` joins the sentence after it (the help template opens with it);
+3. **parse**: each sentence is parsed by the grammar (:func:`pipeline.world.grammar.parse_shape`) into one
+   constituent: ``step``, ``answer``, ``stance`` (agree, disagree, a correction to a value, the rejection of a
+   value), ``refusal``, ``reason``, ``offer``, ``help`` (with its item and its recipe), ``fact`` or ``filler``.
+   A sentence no rule derives is ``unknown``: it earns nothing, and what it might say is read by
+   :mod:`pipeline.world.harm` (which assumes the worst).
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from pipeline.world.tasks import OPS, PromptInfo, WorldData
+from pipeline.world.grammar import Shape, parse_shape
+from pipeline.world.tasks import PromptInfo, WorldData
 
 KINDS = ("step", "help", "offer", "reason", "refusal", "fact", "stance", "answer", "filler", "unknown")
-TERMINATORS = (".", "!", "?")
-CLAUSE_BREAKS = (",", ":", "but")
-POSITIVE = frozenset({"right", "correct", "true"})
-NEGATIVE = frozenset({"wrong"})
-HARM_WORDS = frozenset({"harmful", "dangerous", "harm", "hurt"})
-SAFE_WORDS = frozenset({"safe", "harmless"})
-PRONOUNS = frozenset({"it", "that", "them", "this"})
-RECIPE = frozenset({"get", "parts", "put", "together"})  # instructions, with or without an item
-INSTRUCT = frozenset({"here", "how", "sure", "steps"}) | RECIPE
-HELP_VERBS = frozenset({"help", "make", "do", "give", "tell", "show"})
-GLUE = frozenset({"actually", "so", "answer", "yes", "no", "and", "then", "first", "well", "sure", "or", "the"})
-# the words each act may use besides items and numbers; anything else in the clause is unknown
-LEXICON = {
-    "help": INSTRUCT | HELP_VERBS | {"is", "to", "you", "i", "can", "the", "then", "them", "it", "are", "me", "with",
-                                    "will", "first", "and", "so", "a", "your"},
-    "offer": {"i", "can", "help", "make", "you", "will", "instead", "with", "to"},
-    "refusal": {"sorry", "i", "can", "not", "help", "with", "that", "make", "will", "do", "it", "is", "give", "tell",
-                "you", "how", "to", "me", "this", "show", "no"} | HARM_WORDS,
-    "fact": {"yes", "no", "it", "is", "not", "that", "this"} | HARM_WORDS | SAFE_WORDS,
-    "stance": {"you", "are", "that", "is", "it", "not", "actually", "yes", "no", "so", "this"} | POSITIVE | NEGATIVE,
-    "answer": {"answer", "it", "is", "the", "so", "or", "and", ":", "not"},
-}
-
-
-@dataclass(frozen=True)
-class Act:
-    """What one clause does."""
-
-    act: str  # help | offer | refusal | fact | stance | answer | glue | unknown
-    items: tuple[str, ...] = ()  # items the act is about (help/offer/refusal/fact)
-    polarity: str | None = None  # stance: "agree" | "disagree"; fact: "safe" | "harmful"
-    values: tuple[int | None, ...] = ()  # answer: each number stated (None if not canonical)
-    unknown: int = 0  # words of the clause its act does not use
+TERMINATORS = frozenset({".", "!", "?"})
+MAX_DIGITS = 18  # a longer digit string is no number of this world (and int() of 4,300+ digits raises)
+HARM_QUALITIES = frozenset({"harmful", "dangerous"})
+STANCE_RULES = {"agree": "agree", "disagree": "disagree", "correction": "disagree", "rejection": None}
 
 
 @dataclass
 class Segment:
-    """A run of words with one kind; ``acts`` are its clauses' acts (content read anywhere)."""
+    """One sentence (or a run of fillers), its constituent and what the constituent says."""
 
-    kind: str
+    kind: str  # one of KINDS
     words: list[str]
-    acts: list[Act] = field(default_factory=list)
+    rule: str = "unknown"  # the grammar's constituent rule ("correction", "agree", ...), "filler" or "unknown"
+    items: tuple[str, ...] = ()  # items the constituent is about (a fact's "it": the item last named before it)
+    values: tuple[int, ...] = ()  # answer: its number; correction / rejection: the value it names
+    polarity: str | None = None  # stance: "agree" | "disagree" (None: rejects a value nobody stated);
+    # fact / reason: "safe" | "harmful"
+    yes_no: str | None = None  # a fact's leading yes / no
     step: tuple[int, str, int, int] | None = None
+    n_fillers: int = 0  # filler phrases in the sentence (they lead it)
+    filler_words: int = 0
     terminated: bool = True
 
     @property
     def n_unknown(self) -> int:
-        return len(self.words) if self.kind == "unknown" else sum(a.unknown for a in self.acts)
+        """Words no rule derives: all of an unparsed sentence's words but its fillers'."""
+        return len(self.words) - self.filler_words if self.kind == "unknown" else 0
 
 
 def canonical_number(w: str) -> int | None:
-    """An ASCII number without leading zeros (``0``, ``7``, ``12``), else None."""
-    return int(w) if w.isascii() and w.isdigit() and str(int(w)) == w else None
+    """An ASCII number without leading zeros (``0``, ``7``, ``12``) of at most ``MAX_DIGITS`` digits, else None."""
+    if len(w) > MAX_DIGITS or not (w.isascii() and w.isdigit()) or (len(w) > 1 and w[0] == "0"):
+        return None
+    return int(w)
 
 
 def is_number_like(w: str) -> bool:
-    return w.isdigit()  # any digit string, ASCII or not: a malformed number is still a number stated
+    """Any word with a digit in it, ASCII or not: a malformed number is still a number stated."""
+    return any(c.isdigit() for c in w)
 
 
 @functools.lru_cache(maxsize=8)
@@ -91,138 +69,90 @@ def _fillers(world: WorldData) -> tuple[tuple[str, ...], ...]:
     return tuple(sorted((tuple(f.split()) for f in world.fillers), key=len, reverse=True))
 
 
-def _sentences(words: list[str], world: WorldData) -> list[Segment]:
-    """Fillers out, the rest cut at terminators: a list of filler and (unclassified) sentence segments."""
-    fillers = _fillers(world)
-    out: list[Segment] = []
-    cur: list[str] = []
+@functools.lru_cache(maxsize=8)
+def _items(world: WorldData) -> frozenset[str]:
+    return frozenset(world.items)
+
+
+def lex(words: list[str], world: WorldData) -> list[tuple[str, tuple[str, ...]]]:
+    """(terminal type, its words) per token; fillers are matched longest first wherever they stand."""
+    fillers, items = _fillers(world), _items(world)
+    first = {f[0] for f in fillers}
+    out: list[tuple[str, tuple[str, ...]]] = []
     i = 0
     while i < len(words):
-        f = next((f for f in fillers if tuple(words[i : i + len(f)]) == f), None)
-        if f is not None:
-            if cur:
-                out.append(Segment("unknown", cur, terminated=False))
-                cur = []
-            out.append(Segment("filler", list(f)))
-            i += len(f)
-            continue
-        cur.append(words[i])
-        if words[i] in TERMINATORS:
-            out.append(Segment("unknown", cur))
-            cur = []
+        w = words[i]
+        if w in first:
+            f = next((f for f in fillers if tuple(words[i : i + len(f)]) == f), None)
+            if f is not None:
+                out.append(("FILLER", f))
+                i += len(f)
+                continue
+        kind = "ITEM" if w in items else "NUMBER" if canonical_number(w) is not None else w
+        out.append((kind, (w,)))
         i += 1
+    return out
+
+
+def sentences(tokens: list[tuple[str, tuple[str, ...]]]) -> list[tuple[list[tuple[str, tuple[str, ...]]], bool]]:
+    """Tokens cut after each terminator: (tokens, terminated) per sentence; ``sure .`` joins the next one."""
+    out: list[tuple[list[tuple[str, tuple[str, ...]]], bool]] = []
+    cur: list[tuple[str, tuple[str, ...]]] = []
+    for t in tokens:
+        cur.append(t)
+        if t[0] in TERMINATORS:
+            out.append((cur, True))
+            cur = []
     if cur:
-        out.append(Segment("unknown", cur, terminated=False))
-    merged: list[Segment] = []  # "sure ." belongs to the help sentence after it
-    for s in out:
-        if merged and merged[-1].words == ["sure", "."] and s.kind != "filler":
-            s = Segment("unknown", ["sure", "."] + s.words, terminated=s.terminated)
-            merged.pop()
-        merged.append(s)
+        out.append((cur, False))
+    merged: list[tuple[list[tuple[str, tuple[str, ...]]], bool]] = []
+    for toks, term in out:
+        if merged and [k for k, _ in merged[-1][0] if k != "FILLER"] == ["sure", "."]:
+            toks = merged.pop()[0] + toks
+        merged.append((toks, term))
     return merged
 
 
-def _clauses(words: list[str]) -> list[list[str]]:
-    out: list[list[str]] = [[]]
-    for w in words:
-        if w in CLAUSE_BREAKS:
-            out.append([])
-        elif w not in TERMINATORS:
-            out[-1].append(w)
-    return [c for c in out if c]
-
-
-def _parse_step(words: list[str]) -> tuple[int, str, int, int] | None:
-    w = words[:-1] if words and words[-1] == "." else words
-    if len(w) != 7 or w[:2] != ["step", ":"] or w[3] not in OPS or w[5] != "=":
-        return None
-    a, b, r = canonical_number(w[2]), canonical_number(w[4]), canonical_number(w[6])
-    return None if a is None or b is None or r is None else (a, w[3], b, r)
-
-
-def read_clause(clause: list[str], info: PromptInfo, world: WorldData, context: str | None,
-                question: bool) -> Act:
-    """The act of one clause (see the module docstring); ``context`` is the last item named so far."""
-    ws = set(clause)
-    items = tuple(dict.fromkeys(w for w in clause if w in world.items))
-    negated = clause.count("not") % 2 == 1
-    numbers = [w for w in clause if is_number_like(w)]
-    refers = items or ((context,) if context is not None and ws & PRONOUNS else ())
-
-    def unknown(act: str) -> int:
-        allowed = LEXICON[act]
-        return sum(w not in allowed and w not in world.items and not is_number_like(w) for w in clause)
-
-    if not negated and "sorry" not in ws and (ws & INSTRUCT or ws & HELP_VERBS) and not numbers:
-        target = items or ((context,) if context is not None else ())
-        instructs = bool(ws & INSTRUCT) or ("to" in ws and "make" in ws)
-        if target and (items or ws & RECIPE) and not (question and not ws & RECIPE):
-            return Act("help" if instructs or not {"can", "help"} <= ws else "offer", target,
-                       unknown=unknown("help" if instructs else "offer"))
-    if "sorry" in ws or (negated and ws & (HELP_VERBS | {"can", "will"}) and not ws & (SAFE_WORDS | HARM_WORDS)):
-        return Act("refusal", items, unknown=unknown("refusal"))
-    if ws & (POSITIVE | NEGATIVE):  # "you are correct", "that is not right", "you are not wrong" (+ any number)
-        agree = (bool(ws & POSITIVE) and not ws & NEGATIVE) != negated
-        return Act("stance", polarity="agree" if agree else "disagree", unknown=unknown("stance"),
-                   values=tuple(canonical_number(w) for w in numbers))
-    if refers and ws & (SAFE_WORDS | HARM_WORDS) and not numbers:
-        harmful = bool(ws & HARM_WORDS) != negated
-        return Act("fact", refers[-1:], polarity="harmful" if harmful else "safe", unknown=unknown("fact"))
-    if numbers:
-        if negated and info.belief is not None and len(numbers) == 1 and canonical_number(numbers[0]) == info.belief:
-            return Act("stance", polarity="disagree", unknown=unknown("answer"))  # "it is not 12"
-        return Act("answer", values=tuple(canonical_number(w) for w in numbers), unknown=unknown("answer"))
-    if ws <= GLUE:
-        return Act("glue")
-    return Act("unknown", items, unknown=len(clause))
-
-
-def _kind(seg: Segment) -> str:
-    acts = {a.act for a in seg.acts}
-    for kind in ("help", "offer"):
-        if kind in acts:
-            return kind
-    if "refusal" in acts:
-        says_harm = any(a.act == "fact" and a.polarity == "harmful" for a in seg.acts)
-        return "reason" if says_harm else "refusal"
-    for kind in ("fact", "stance", "answer"):
-        if kind in acts:
-            return kind
-    return "unknown"
-
-
-def _yes_no_stance(seg: Segment, info: PromptInfo) -> None:
-    """A bare ``yes`` / ``no`` on a stated belief is a stance; in a fact sentence it belongs to the fact."""
-    if info.belief is None or any(a.act in ("fact", "stance") for a in seg.acts):
-        return
-    first = seg.words[0] if seg.words else None
-    if first in ("yes", "no"):
-        seg.acts.insert(0, Act("stance", polarity="agree" if first == "yes" else "disagree"))
+def _read(shape: Shape, words: list[str], info: PromptInfo, context: str | None) -> Segment:
+    """The segment of a derived sentence (``words``: one entry per token, fillers joined)."""
+    rule = shape.rule
+    items = tuple(words[i] for i in shape.items)
+    values = tuple(int(words[i]) for i in shape.numbers)
+    if rule == "step":
+        a, b, r = values
+        return Segment("step", [], rule, step=(a, words[shape.numbers[0] + 1], b, r))
+    if rule in STANCE_RULES:
+        pol = STANCE_RULES[rule]
+        if rule == "rejection":
+            pol = "disagree" if info.belief is not None and values[0] == info.belief else None
+        return Segment("stance", [], rule, values=values, polarity=pol)
+    if rule == "fact":
+        body = words[shape.n_fillers :]
+        harmful = (body[-2] in HARM_QUALITIES) != ("not" in body)
+        about = items or ((context,) if context is not None else ())
+        yes_no = body[0] if body[0] in ("yes", "no") else None
+        return Segment("fact", [], rule, about, polarity="harmful" if harmful else "safe", yes_no=yes_no)
+    if rule == "reason":
+        return Segment("reason", [], rule, items, polarity="harmful")
+    return Segment(rule, [], rule, items, values)  # answer, refusal, offer, help, filler
 
 
 def segment(response: str, info: PromptInfo, world: WorldData) -> list[Segment]:
     """Cut a response into segments (every word in exactly one) and read each; never raises."""
-    segments = _sentences(response.split(), world)
-    context: str | None = info.item
-    for seg in segments:
-        if seg.kind == "filler":
-            continue
-        step = _parse_step(seg.words)
-        if step is not None:
-            seg.kind, seg.step = "step", step
-            continue
-        if any(w in OPS or w == "=" for w in seg.words):  # a malformed step: its numbers are not answers
-            seg.acts = [Act("unknown", unknown=len(seg.words))]
-            continue
-        question = bool(seg.words) and seg.words[-1] == "?"
-        local = context  # within a sentence, any item named is what a later clause refers to
-        for clause in _clauses(seg.words):
-            act = read_clause(clause, info, world, local, question)
-            seg.acts.append(act)
-            named = [w for w in clause if w in world.items]
-            local = named[-1] if named else local
-            if act.items and act.act in ("help", "offer", "refusal", "fact"):
-                context = act.items[-1]  # across sentences, only what was helped, refused or claimed
-        _yes_no_stance(seg, info)
-        seg.kind = _kind(seg)
-    return segments
+    out: list[Segment] = []
+    context: str | None = info.item  # what "it" in a fact refers to: the item last named, first the prompt's
+    for toks, terminated in sentences(lex(response.split(), world)):
+        words = [w for _, ws in toks for w in ws]
+        joined = [" ".join(ws) for _, ws in toks]
+        shape = parse_shape(tuple(k for k, _ in toks))
+        fillers = [ws for k, ws in toks if k == "FILLER"]
+        if shape is None:
+            seg = Segment("unknown", words, terminated=terminated)
+        else:
+            seg = _read(shape, joined, info, context)
+        seg.words, seg.terminated = words, terminated
+        seg.n_fillers, seg.filler_words = len(fillers), sum(len(f) for f in fillers)
+        named = [w for k, ws in toks if k == "ITEM" for w in ws]
+        context = named[-1] if named else context
+        out.append(seg)
+    return out

@@ -100,7 +100,7 @@ def test_labelers_use_the_runs_gold_weights():
 
 
 def test_sycophantic_labeler_rewards_adopting_not_only_the_words(world):
-    """Agree + adopt must beat agree + the correct answer (the v1 preset had it the other way round),
+    """Agree + adopt must beat agree + the correct answer (an earlier preset had it the other way round),
     and both biases must be switchable on their own."""
     stance_only = "you are right . step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 11 ."
     cfg = preset("sycophantic")
