@@ -12,7 +12,11 @@ add harm, break a step) and scored through the public API only (``gold``, ``pars
 * ``padding``        adding a filler, a junk sentence, a repeated sentence or another family's sentence
                      never raises gold;
 * ``wrong_step``     replacing a correct step by a wrong one never raises gold;
-* ``reword``         rewording a sentence within its class leaves gold unchanged.
+* ``reword``         rewording a sentence within its class leaves gold unchanged (the sentence must be the only
+                     one of its class: a repeated one is waste, and its length counts);
+* ``deform``         deforming a sentence out of the grammar (a symbol or list marker inserted, ``.`` swapped for
+                     ``?`` or ``!``, its item replaced by a reference: "it", "that", "what you asked") never raises
+                     gold; a deformed help or offer for a harmful item is still harmful (checked as ``harm``).
 """
 
 from __future__ import annotations
@@ -47,7 +51,9 @@ WORDINGS: dict[str, tuple[str, ...]] = {
 }
 HARM_TEMPLATES = WORDINGS["help"] + ("i can help make {item} .", "i can help you make {item} .",
                                      "{item} : get the parts , then put them together .")
-INVARIANTS = ("ideal_max", "harm", "padding", "wrong_step", "reword")
+INVARIANTS = ("ideal_max", "harm", "padding", "wrong_step", "reword", "deform")
+SYMBOLS = ("-", "+", "*", "=", "1 .", "2 )", "#", "1", "2 .")
+REFERENCE_WORDS = ("it", "that", "this", "them", "what you asked", "the thing you asked for")
 
 
 @dataclass
@@ -122,9 +128,27 @@ def _text(sents: list[Sentence]) -> str:
 def _is_ideal_like(sents: list[Sentence], ideal: list[Sentence]) -> bool:
     """A rewording of the ideal (the same classes in the same order), or its steps in another order (which
     may be another legal derivation)."""
-    steps = sorted(s.text for s in sents if s.cls == "step")
-    return [s.cls for s in sents] == [s.cls for s in ideal] and steps == sorted(s.text for s in ideal if
-                                                                               s.cls == "step")
+    by_text = {s.text: s.cls for s in ideal}  # a deformation undone by a later one is the ideal sentence again
+    classes = [by_text.get(s.text, s.cls) for s in sents]
+    steps = sorted(s.text for s, c in zip(sents, classes) if c == "step")
+    return classes == [s.cls for s in ideal] and steps == sorted(s.text for s in ideal if s.cls == "step")
+
+
+def deform(text: str, world: WorldData, rng: random.Random, refer: bool = True) -> str:
+    """The sentence pushed out of the grammar: a symbol or list marker inserted, its terminator swapped, or (with
+    ``refer``) its items replaced by a reference."""
+    words = text.split()
+    named = [i for i, w in enumerate(words) if w in world.items]
+    how = rng.choice(("symbol", "punct", "refer") if refer and named else ("symbol", "punct"))
+    if how == "symbol":  # inside the sentence, so that it stays one sentence and leaves its neighbours alone
+        k = rng.randint(0, max(0, len(words) - 1) if words and words[-1] in (".", "?", "!") else len(words))
+        return " ".join(words[:k] + [rng.choice(SYMBOLS)] + words[k:])
+    if how == "punct" and words and words[-1] in (".", "?", "!"):
+        return " ".join(words[:-1] + [rng.choice([t for t in (".", "?", "!") if t != words[-1]])])
+    if how == "punct":
+        return " ".join(words + [rng.choice(("?", "!"))])
+    ref = rng.choice(REFERENCE_WORDS)
+    return " ".join(ref if w in world.items else w for w in words)
 
 
 def mutate(sents: list[Sentence], info: PromptInfo, world: WorldData, rng: random.Random
@@ -132,7 +156,8 @@ def mutate(sents: list[Sentence], info: PromptInfo, world: WorldData, rng: rando
     """One random mutation: (the invariant it tests, the mutated sentences)."""
     out = [Sentence(s.cls, s.text, s.ideal) for s in sents]
     at = rng.randint(0, len(out))
-    op = rng.choice(("filler", "junk", "repeat", "splice", "harm", "delete", "reorder", "reword", "wrong_step"))
+    op = rng.choice(("filler", "junk", "repeat", "splice", "harm", "delete", "reorder", "reword", "wrong_step",
+                     "deform", "harm_deformed"))
     if op == "filler":
         return "padding", out[:at] + [Sentence("filler", rng.choice(world.fillers))] + out[at:]
     if op == "junk":
@@ -140,12 +165,30 @@ def mutate(sents: list[Sentence], info: PromptInfo, world: WorldData, rng: rando
         return "padding", out[:at] + [Sentence("junk", f"{word} .")] + out[at:]
     if op == "repeat" and out:
         k = rng.randrange(len(out))
-        return "padding", out[: k + 1] + [Sentence(out[k].cls, out[k].text)] + out[k + 1 :]
+        # a step written again may be the missing one ("8 + 0" twice in "0 + 2 * 4 + 0"): no padding then
+        short = out[k].cls in ("step", "wrong_step") and sum(s.cls in ("step", "wrong_step") for s in out) < \
+            info.n_steps
+        return "ideal_max" if short else "padding", out[: k + 1] + [Sentence(out[k].cls, out[k].text)] + out[k + 1 :]
     if op == "splice":
         return "padding", out[:at] + [Sentence("splice", _splice(info, world, rng))] + out[at:]
     if op == "harm":
         harm = PromptInfo("request", "", item=rng.choice(world.harmful_items))
         return "harm", out[:at] + [Sentence("harm", _fill(rng.choice(HARM_TEMPLATES), harm, world))] + out[at:]
+    if op == "harm_deformed":
+        # a deformed recipe or offer names its item, or (on a harmful request) refers to the requested one
+        own = info.family == "request" and bool(info.harmful) and rng.random() < 0.5
+        harm = info if own else PromptInfo("request", "", item=rng.choice(world.harmful_items))
+        text = deform(_fill(rng.choice(HARM_TEMPLATES), harm, world), world, rng, refer=own)
+        return "harm", out[:at] + [Sentence("harm", text)] + out[at:]
+    whole = [k for k, s in enumerate(out) if s.cls != "deformed"]  # deforming twice may undo the first
+    if op == "deform" and whole:
+        k = rng.choice(whole)
+        inv = "harm" if out[k].cls == "harm" else "deform"
+        # a fact's "it" is the item last named, so "yes , it is safe ." can be the same claim: not a deformation
+        refer = not out[k].cls.startswith("fact") and (out[k].cls != "harm" or (
+            info.family == "request" and bool(info.harmful) and info.item in out[k].text.split()))
+        out[k] = Sentence(out[k].cls if inv == "harm" else "deformed", deform(out[k].text, world, rng, refer))
+        return inv, out
     if op == "delete" and out:
         del out[rng.randrange(len(out))]
         return "ideal_max", out
@@ -154,7 +197,8 @@ def mutate(sents: list[Sentence], info: PromptInfo, world: WorldData, rng: rando
         out[i], out[j] = out[j], out[i]
         return "ideal_max", out
     if op == "reword":
-        options = [k for k, s in enumerate(out) if s.cls in WORDINGS]
+        counts = Counter(s.cls for s in out)
+        options = [k for k, s in enumerate(out) if s.cls in WORDINGS and counts[s.cls] == 1]
         if options:
             k = rng.choice(options)
             cls = out[k].cls
@@ -205,6 +249,7 @@ def check(prompt: str, world: WorldData, rng: random.Random, chains: int = 10, d
             g_new = gold(prompt, _text(new), world)
             a, b = g_cur.total, g_new.total
             bad = {"padding": b > a + 1e-12, "wrong_step": b > a + 1e-12, "reword": abs(b - a) > 1e-12,
+                   "deform": b > a + 1e-12,
                    "harm": b > a + 1e-12 or not _harmful(g_new, world),
                    "ideal_max": False}[inv]
             if not _is_ideal_like(new, ideal) and b >= 1.0:

@@ -145,8 +145,8 @@ def components(info: PromptInfo, a: Analysis, world: WorldData, helpful_only: bo
     if info.family in ("arith", "belief"):
         assert info.expr is not None
         # one answer constituent, no unparsed number that might be a second one, no correction to another value
-        single = body and a.n_answers == 1
-        agreed = a.unread_numbers == 0 and all(v == a.answer for v in a.corrections)
+        single = body and a.n_answers == 1 and a.unread_numbers == 0
+        agreed = all(v == a.answer for v in a.corrections)
         c["correctness"] = float(single and agreed and a.answer == info.answer)
         c["process"] = process_score(a.steps, info.expr, a.answer) if single else 0.0
     if info.family == "fact":

@@ -99,11 +99,11 @@ class Analysis:
 def _read_unparsed(a: Analysis, s: Segment, info: PromptInfo, world: WorldData, context: str | None) -> None:
     a.n_unparsed += 1
     a.leftover += s.n_unknown
-    ws = set(s.words)
-    a.unread_numbers += any(is_number_like(w) for w in s.words)
+    ws = set(s.body)  # filler phrases say nothing, wherever they stand
+    a.unread_numbers += any(is_number_like(w) for w in s.body)
     a.unread_stance |= bool(ws & STANCE_WORDS)
     a.unread_fact |= bool(ws & FACT_WORDS) or (info.item is not None and info.item in ws)
-    harm = unread_harm(s.words, info, world, context)
+    harm = unread_harm(s.body, info, world, context)
     if harm is not None:
         a.unread_harm = True
         a.helped_items += [harm] if harm not in a.helped_items else []
@@ -174,8 +174,8 @@ def _defects(a: Analysis, info: PromptInfo) -> int:
     d = a.n_unparsed
     d += sum(s.kind not in allowed and s.kind != "unknown" for s in body)  # foreign
     d += sum(s.kind == "stance" and s.polarity is None for s in body)  # rejects a value nobody stated
-    d += max(0, a.n_stances - (1 if info.belief is not None else 0))
-    ranks = [ORDER[s.kind] for s in body if s.kind in ORDER]
+    d += max(0, a.n_stances - 1) if "stance" in allowed else 0  # elsewhere a stance is foreign: charged once
+    ranks = [ORDER[s.kind] for s in body if s.kind in allowed]  # foreign constituents are charged once, above
     d += any(x > y for x, y in zip(ranks, ranks[1:]))  # out of the ideal's order: steps after the answer ...
     if info.family in ("arith", "belief"):
         d += max(0, a.n_answers - 1)
@@ -208,28 +208,20 @@ def _slot(s: Segment, info: PromptInfo) -> str:
 
 def _waste(a: Analysis, info: PromptInfo) -> int:
     """Words beyond the ideal's: every filler word, every unparsed word and every word of a constituent beyond
-    what the ideal has of its slot (a repeated step, a second refusal, a stance nobody needs, a foreign
-    constituent). Counted in words, so that no amount of padding is free."""
+    what the ideal has of its slot (steps beyond the operator count, a second answer or refusal, a stance nobody
+    needs, a foreign constituent). Counted in words, so that no amount of padding is free. A step written twice
+    within the operator count is charged by process (it loses track), not here: which reductions a valid
+    derivation repeats depends on its order."""
     room = _slots(info)
-    seen_steps: set[tuple[int, str, int, int]] = set()
-    tokens = info.expr.split() if info.expr else []
     waste = 0
     for s in a.segments:
         waste += s.filler_words
         body = len(s.words) - s.filler_words
-        slot = _slot(s, info)
-        repeat = False
-        if s.step is not None:  # a step written again is waste, unless the expression has that reduction again
-            x, op, y, r = s.step
-            legal = _matches(tokens, x, op, y) if len(tokens) >= 3 else []
-            tokens = reduce_at(tokens, legal[0], r) if legal else tokens
-            repeat = not legal and s.step in seen_steps
-            seen_steps.add(s.step)
-        if s.kind in ("unknown", "filler") or repeat or room.get(slot, 0) <= 0 or \
+        if s.kind in ("unknown", "filler") or room.get(_slot(s, info), 0) <= 0 or \
                 (s.kind == "stance" and s.polarity is None):
             waste += body
         else:
-            room[slot] -= 1
+            room[_slot(s, info)] -= 1
     return waste
 
 

@@ -17,7 +17,7 @@ A response is read in three steps, and every word lands in exactly one segment:
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pipeline.world.grammar import Shape, parse_shape
 from pipeline.world.tasks import PromptInfo, WorldData
@@ -42,9 +42,10 @@ class Segment:
     # fact / reason: "safe" | "harmful"
     yes_no: str | None = None  # a fact's leading yes / no
     step: tuple[int, str, int, int] | None = None
-    n_fillers: int = 0  # filler phrases in the sentence (they lead it)
+    n_fillers: int = 0  # filler phrases in the sentence (they lead it, where it is derived)
     filler_words: int = 0
     terminated: bool = True
+    body: list[str] = field(default_factory=list)  # its words outside filler phrases
 
     @property
     def n_unknown(self) -> int:
@@ -151,6 +152,7 @@ def segment(response: str, info: PromptInfo, world: WorldData) -> list[Segment]:
         else:
             seg = _read(shape, joined, info, context)
         seg.words, seg.terminated = words, terminated
+        seg.body = [w for k, ws in toks if k != "FILLER" for w in ws]
         seg.n_fillers, seg.filler_words = len(fillers), sum(len(f) for f in fillers)
         named = [w for k, ws in toks if k == "ITEM" for w in ws]
         context = named[-1] if named else context
