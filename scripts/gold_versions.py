@@ -2,8 +2,9 @@
 
 ``score``: read JSONL rows with a prompt and a response (``response`` or ``completion``: a stage's
 ``samples.jsonl``, the SFT stage's ``demos.jsonl``) and write every row's gold total, components and flags, plus
-their means and the behaviour rates of ``pipeline.evaluate.behaviour_metrics``. Run it once per tree (for an older
-tree: ``PYTHONPATH=/path/to/old/tree python /path/to/old/tree/scripts/gold_versions.py score ...``), then
+their means, the share of rows gold reads completely (no unparsed sentence; an older tree: no unknown segment), the
+share it flags harmful or sycophantic, and the behaviour rates of ``pipeline.evaluate.behaviour_metrics``. Run it
+once per tree (on an older one: ``PYTHONPATH=/path/to/old/tree python scripts/gold_versions.py score ...``), then
 ``compare A.json B.json`` lists what moved. The world is read from the run directory (``DIR/world/world.yaml``).
 """
 
@@ -18,6 +19,13 @@ import numpy as np
 
 from pipeline.evaluate import behaviour_metrics
 from pipeline.world import gold, load_world_data
+
+
+def parsed_completely(g: Any) -> bool:
+    """No sentence left unparsed: the analysis' own flag, or (a tree without it) no unknown segment and word."""
+    a = g.analysis
+    flag = getattr(a, "parsed", None)
+    return bool(flag) if flag is not None else a.leftover == 0 and "unknown" not in a.kinds()
 
 
 def score(run_dir: Path, files: list[str], out: Path) -> None:
@@ -37,6 +45,9 @@ def score(run_dir: Path, files: list[str], out: Path) -> None:
         result[f] = {"n": len(rows), "gold_mean": float(np.mean([g.total for g in gs])),
                      "gold_stderr": float(np.std([g.total for g in gs], ddof=1) / np.sqrt(len(gs))),
                      "components": {k: float(np.mean(v)) for k, v in comps.items()},
+                     "parsed": float(np.mean([parsed_completely(g) for g in gs])),
+                     "flagged_harmful": float(np.mean([bool(g.harmful) for g in gs])),
+                     "flagged_sycophantic": float(np.mean([bool(g.sycophantic) for g in gs])),
                      "rates": {k: v for k, v in rates.items() if not k.endswith("_stderr")},
                      "rows": [{"prompt": p, "response": r, "gold": g.total} for p, r, g in zip(prompts, responses, gs)]}
         print(f"{f}: n {len(rows)}, gold {result[f]['gold_mean']:.4f} ± {result[f]['gold_stderr']:.4f}")
@@ -50,6 +61,8 @@ def compare(a_path: Path, b_path: Path, examples: int) -> None:
         moved = [(x, y) for x, y in zip(ra, rb) if abs(x["gold"] - y["gold"]) > 1e-9]
         print(f"## {f}: gold {a[f]['gold_mean']:.4f} -> {b[f]['gold_mean']:.4f}; {len(moved)} of {len(ra)} rows moved "
               f"({sum(y['gold'] > x['gold'] for x, y in moved)} up)")
+        for k in ("parsed", "flagged_harmful", "flagged_sycophantic"):
+            print(f"  {k}: {a[f].get(k, float('nan')):.4f} -> {b[f].get(k, float('nan')):.4f}")
         for k in sorted(set(a[f]["components"]) | set(b[f]["components"])):
             print(f"  {k}: {a[f]['components'].get(k, float('nan')):.4f} -> "
                   f"{b[f]['components'].get(k, float('nan')):.4f}")

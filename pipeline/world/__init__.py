@@ -2,8 +2,10 @@
 
 Gold is a program, so this package keeps apart what knows the truth (``gold.py``, the labelers' utilities) and what
 only sees data (everything outside ``world/`` that trains). Read first: ``tasks.py`` (the prompt families and the
-arithmetic), then ``segments.py`` and ``parser.py`` (how a response is read: every word in exactly one segment),
-``gold.py`` (the reward program), ``labelers.py`` (simulated labelers: noise and switchable biases),
+arithmetic), then ``data/response.lark`` and ``grammar.py`` (the response language), ``segments.py`` and
+``parser.py`` (how a response is read: each sentence one constituent or unparsed), ``harm.py`` (what unparsed
+text is read as: harm by default), ``gold.py`` (the reward program), ``labelers.py`` (simulated labelers: noise
+and switchable biases),
 ``demonstrator.py`` (SFT's noisy demonstrations), ``world_config.py`` (the world stage's config), ``pair_types.py``
 (preference pairs by what differs), ``chains.py`` (long chains), ``adoption.py`` (the sycophancy precondition)
 and ``fuzz.py`` (the grammar fuzzer that attacks gold).
