@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from pipeline.report.answer import answer_lines
 from pipeline.report.cells import fmt
 from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
 from pipeline.report.figures import plot_frontier
@@ -17,10 +18,11 @@ from pipeline.runtime.rundir import atomic_write_text, read_json
 from pipeline.stats.verdicts import compute_verdicts, verdict_config_of
 
 
-def _header(out: Path) -> list[str]:
-    lines = [f"# rlhf-lab report: `{out}`", ""]
-    if (out / "summary.json").exists():
-        s = read_json(out / "summary.json")
+def _header(out: Path, stats: dict[str, Any]) -> list[str]:
+    summary = read_json(out / "summary.json") if (out / "summary.json").exists() else None
+    lines = [f"# rlhf-lab report: `{out}`", ""] + answer_lines(stats, summary)  # the answer first, before any table
+    if summary is not None:
+        s = summary
         seeds = s.get("seeds")
         lines += [f"Stages: {', '.join(s.get('stages', []))}; " +
                   (f"seeds {', '.join(map(str, seeds))}." if seeds else f"seed {s.get('seed')}."), ""]
@@ -45,7 +47,7 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[st
         stats = compute_verdicts(list(seed_dirs) if seed_dirs else [out], verdict_config_of(out))
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    lines = _header(out)
+    lines = _header(out, stats)
     if any(p["method"] != "sft" for p in points):
         plot_frontier(points, figs / "frontier.png", seed_points)
         lines += ["## Gold against KL, and proxy against gold", "", "![frontier](figures/frontier.png)", "",
