@@ -1,7 +1,9 @@
 """`rlhf`: the command line. Thin over pipeline.run and the stages.
 
-    rlhf run   --config FILE --out DIR [--seeds 0,1,2] [--force] [--set key=value ...]
-               (--seeds, or a top-level `seeds:` list: the chain per seed into DIR/seed-K/, then aggregated)
+    rlhf run   --config FILE --out DIR [--seeds 0,1,2] [--executor local|ray [--ray-address ADDR]] [--force]
+               [--set key=value ...]
+               (--seeds, or a top-level `seeds:` list: the chain per seed into DIR/seed-K/, then aggregated;
+               --executor ray: each draw a Ray task, pipeline.runtime.executor)
     rlhf STAGE --config FILE --out DIR [--force] [--set key=value ...]   (STAGE: any of STAGE_NAMES below)
     rlhf report DIR                                                     (render DIR/report.md)
     rlhf plan  DIR [--diff X]                                           (power: MDEs, prompts and seeds needed)
@@ -16,12 +18,14 @@ vanished directory, permission) one line naming the path and the cause, exit cod
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from pipeline.runtime.config_io import ConfigError
+from pipeline.runtime.executor import EXECUTORS
 from pipeline.runtime.registry import stage_names
 
 STAGE_NAMES = stage_names()
@@ -56,6 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_args(run)
     run.add_argument("--seeds", type=parse_seeds, default=None, metavar="K,K,...",
                      help="run the chain once per seed into DIR/seed-K/ and aggregate (same as `seeds:` in the config)")
+    run.add_argument("--executor", choices=EXECUTORS, default=None,
+                     help="where the draws of --seeds run: local (in turn, in this process) or ray (a Ray task each; "
+                     "same as `executor:` in the config)")
+    run.add_argument("--ray-address", default=None, metavar="ADDR",
+                     help="with --executor ray: the cluster to run on (default: a local Ray instance for the run; "
+                     "same as `ray_address:`)")
     for name in STAGE_NAMES:
         _add_run_args(sub.add_parser(name, help=f"run the {name} stage alone"))
     rep = sub.add_parser("report", help="render DIR/report.md (figures, table, summary) from a run directory")
@@ -199,19 +209,28 @@ def _execute(args: argparse.Namespace, cfg: Any, out: Path) -> None:
         write_summary(cfg, out)
 
 
+def _run_flag_overrides(args: argparse.Namespace) -> list[str]:
+    """``rlhf run``'s own flags as the ``--set`` overrides they stand for (values quoted: an address stays a
+    string)."""
+    seeds, executor, address = (getattr(args, a, None) for a in ("seeds", "executor", "ray_address"))
+    return ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else []) + (
+        [f"executor={executor}"] if executor else []) + ([f"ray_address={json.dumps(address)}"] if address else [])
+
+
 def _write(args: argparse.Namespace) -> int:
     """`rlhf run` / `rlhf STAGE`: check the config and the chain, then run under the directory's writer lock."""
     from pipeline.draws import run as run_draws_or_chain
     from pipeline.run import check_chain, load_config, run_stage
+    from pipeline.runtime import executor
     from pipeline.runtime.context import is_main, quiet_libraries
     from pipeline.runtime.lock import DirectoryLocked, RunLock, refuse_if_held
     from pipeline.runtime.manifest import DamagedInput
     from pipeline.runtime.rundir import atomic_write_json, fault_line
 
     try:
-        seeds = getattr(args, "seeds", None)
-        overrides = args.set + ([f"seeds=[{','.join(map(str, seeds))}]"] if seeds else [])
+        overrides = args.set + _run_flag_overrides(args)
         cfg = load_config(args.config, overrides)
+        executor.check(cfg)  # Ray importable where it will run the draws, before anything is written
         out = Path(args.out)
         if is_main():
             refuse_if_held(out)  # another writer: refused before its half-made stages are read

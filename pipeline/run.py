@@ -66,6 +66,10 @@ def _validate(self: Any) -> None:
         raise ValueError(f"draw_from: {self.draw_from!r} is not a stage of the chain ({', '.join(self.stages)})")
     if self.executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
+    if self.ray_cpus_per_draw < 0:
+        raise ValueError(f"ray_cpus_per_draw must be >= 0, got {self.ray_cpus_per_draw}")
+    if self.ray_gpus_per_draw < 0:
+        raise ValueError(f"ray_gpus_per_draw must be >= 0, got {self.ray_gpus_per_draw:g}")
     if self.threads < 0:
         raise ValueError("threads must be >= 0")
     if self.parallel_runs < 0:
@@ -85,6 +89,9 @@ RunConfig = make_dataclass("RunConfig", [
     ("draw_from", str, field(default="")),  # first stage a draw reruns with its own seed; earlier ones are shared
     ("executor", str, field(default="local")),  # where draws run (pipeline.runtime.executor): local or ray
     ("ray_address", str, field(default="")),  # executor ray: the cluster's address ("" a local instance)
+    # executor ray: CPUs a draw's task asks for (0: threads, or 1 when that is 0); the draw's threads when threads is 0
+    ("ray_cpus_per_draw", int, field(default=0)),
+    ("ray_gpus_per_draw", float, field(default=0.0)),  # executor ray: GPUs a draw's task asks for (0.5: two per GPU)
     ("stages", tuple[str, ...], field(default=("world", "pretrain", "sft"))),  # the chain `rlhf run` executes
     ("threads", int, field(default=0)),  # torch CPU threads (0: the usable cores, fewer while other jobs load them)
     ("parallel_runs", int, field(default=0)),  # ppo/dpo runs side by side, a process each (0: one per thread)
