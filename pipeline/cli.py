@@ -219,6 +219,7 @@ def _run_flag_overrides(args: argparse.Namespace) -> list[str]:
 
 def _write(args: argparse.Namespace) -> int:
     """`rlhf run` / `rlhf STAGE`: check the config and the chain, then run under the directory's writer lock."""
+    from pipeline.draws import DrawsFailed
     from pipeline.draws import run as run_draws_or_chain
     from pipeline.run import check_chain, load_config, run_stage
     from pipeline.runtime import executor
@@ -257,6 +258,9 @@ def _write(args: argparse.Namespace) -> int:
         return 2
     except OSError as e:  # the machine's fault, not the input's: a full disk, a read-only directory, a permission
         print(f"rlhf: error: {fault_line(e)}", file=sys.stderr)
+        return 1
+    except DrawsFailed as e:  # every draw failed on the executor: named one by one, nothing gathered
+        print(f"rlhf: error: {e}", file=sys.stderr)
         return 1
     return 0
 

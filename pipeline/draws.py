@@ -26,9 +26,14 @@ from pipeline.runtime.context import is_main
 from pipeline.runtime.rundir import atomic_write_json, read_json
 from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts
 
-__all__ = ["draw_configs", "draw_stages", "run", "run_draw", "run_draws", "shared_stages", "write_draws_summary"]
+__all__ = ["DrawsFailed", "draw_configs", "draw_stages", "run", "run_draw", "run_draws", "shared_stages",
+           "write_draws_summary"]
 
 SHARED_DIR = "shared"
+
+
+class DrawsFailed(RuntimeError):
+    """Every draw of a run failed (each retried where the executor retries): nothing to gather."""
 
 
 def shared_stages(cfg: RunConfig) -> tuple[str, ...]:
@@ -46,8 +51,9 @@ def draw_configs(cfg: RunConfig, out: Path) -> list[tuple[Path, RunConfig]]:
     ``DIR/shared`` (the shared stages, if any) and every ``DIR/seed-K`` (the draw stages, seed K)."""
     if not cfg.seeds:
         return [(out, cfg)]
-    shared = [(out / SHARED_DIR, replace(cfg, seeds=(), stages=shared_stages(cfg), draw_from=""))]
-    return shared[:bool(shared_stages(cfg))] + [
+    shared = [(out / SHARED_DIR, replace(cfg, seeds=(), stages=shared_stages(cfg), draw_from=""))
+              ] if shared_stages(cfg) else []
+    return shared + [
         (d, replace(cfg, seed=k, seeds=(), stages=draw_stages(cfg), draw_from="")) for k, d in zip(cfg.seeds,
                                                                                               seed_dirs(cfg, out))]
 
@@ -88,8 +94,8 @@ def run_draws(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     if not is_main():  # a rank of a distributed launch other than 0: rank 0 aggregates
         return {}
     ok = replace(cfg, seeds=tuple(k for k in cfg.seeds if k not in failed))
-    if not ok.seeds:
-        raise RuntimeError(f"every draw failed: {', '.join(f'seed-{k}: {why}' for k, why in failed.items())}")
+    if not ok.seeds:  # the machine's or the cluster's fault, told in one line by the command line
+        raise DrawsFailed(f"every draw failed: {', '.join(f'seed-{k}: {why}' for k, why in failed.items())}")
     dirs = seed_dirs(ok, out)
     for name in draw_stages(cfg):  # stages with results of their own over draws (sycophancy's t over seeds)
         if callable(agg := getattr(STAGE_MODULES[name], "aggregate_seeds", None)):

@@ -5,5 +5,6 @@ Then ``registry.py`` (the stage list), ``rundir.py`` (atomic writes, a stage's `
 restart), ``rundata.py`` (the files a finished run holds for its readers), ``manifest.py`` (what each stage
 was made from, and staleness), ``config_io.py`` (frozen dataclass configs from YAML, strict keys, ``--set``),
 ``threads.py`` (torch threads that fit the machine's load), ``parallel.py`` (independent runs side by side in
-processes) and ``trackers.py`` (TensorBoard / JSONL metric streams).
+processes), ``executor.py`` (where a run's independent draws go: this process, or Ray tasks), ``lock.py`` (one
+writer per run directory) and ``trackers.py`` (TensorBoard / JSONL metric streams).
 """
