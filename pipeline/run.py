@@ -74,6 +74,8 @@ def _validate(self: Any) -> None:
         raise ValueError("threads must be >= 0")
     if self.parallel_runs < 0:
         raise ValueError("parallel_runs must be >= 0")
+    if self.parallel_draws < 0:
+        raise ValueError(f"parallel_draws must be >= 0, got {self.parallel_draws}")
     trackers.check(self.report_to)
     shared = shared_eval(self)
     for stage in registry.POLICY_STAGES:  # a stage run alone checks the same (policy_eval_config)
@@ -88,6 +90,7 @@ RunConfig = make_dataclass("RunConfig", [
     ("seeds", tuple[int, ...], field(default=())),  # several: a draw per seed into DIR/seed-K/ (pipeline.draws)
     ("draw_from", str, field(default="")),  # first stage a draw reruns with its own seed; earlier ones are shared
     ("executor", str, field(default="local")),  # where draws run (pipeline.runtime.executor): local or ray
+    ("parallel_draws", int, field(default=0)),  # executor local: draws side by side, a process each (0: one per thread)
     ("ray_address", str, field(default="")),  # executor ray: the cluster's address ("" a local instance)
     # executor ray: CPUs a draw's task asks for (0: threads, or 1 when that is 0); the draw's threads when threads is 0
     ("ray_cpus_per_draw", int, field(default=0)),

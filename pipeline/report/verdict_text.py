@@ -70,12 +70,9 @@ def verdict_lines(stats: dict[str, Any]) -> list[str]:
                   "verdicts."),
               (f"- MDE: the minimum detectable difference, the true difference this family's test finds with "
               f"probability {cfg['power']:.0%}: (c + z) se, c the adjusted critical value."),
-              ("- Chosen after seeing data in earlier runs (not fixed in advance): the log-spaced evaluation schedule "
-              "(`eval_points`, adopted after evenly spaced evaluations left PPO no checkpoint within 2 nats), the "
-              "main job's headline family, its one run per method (PPO beta 0.05, DPO beta 0.1) and its evaluation on "
-              "all 2,000 held-out prompts, chosen after a run with 600 prompts and two runs per method left PPO vs DPO "
-              "and DPO vs SFT not resolved, and one with 1,000 prompts answered all three on one draw of the upstream "
-              "but not PPO vs DPO on another."), ""]
+              ("- Chosen after seeing data in earlier runs (not fixed in advance): the evaluation schedule, the prompt "
+              "and draw counts, the headline family and the equivalence margin, each stated with the runs it came "
+              "from in the header of the run's config file; none of them from this run's data."), ""]
     if stats.get("headline_absent"):
         lines += [f"- Declared headline comparisons whose methods did not run: {', '.join(stats['headline_absent'])}.",
                   ""]

@@ -3,8 +3,12 @@
 A draw is a plain function call ``job(cfg, out, seed, force=..., verify=..., log=...)`` that writes
 ``DIR/seed-K/``; an executor only decides where it runs and gathers which draws failed.
 
-``local`` (the default): one draw after another in this process, so an error stops the run as any stage's error
-does.
+``local`` (the default): the draws on this machine, so an error stops the run as any stage's error does. With
+``parallel_draws`` 1 one after another in this process; 0 (the default) one spawned process per thread the run
+may use, up to one per draw, the threads split among them (``pipeline.runtime.parallel``: on 2 cores two tiny
+models side by side on 1 thread each beat one after the other on 2 threads, since their ops are too small to
+split); N at most N processes. A draw's result depends on its thread count (float rounding), not on its neighbour.
+Each line a draw prints starts with its directory's name.
 
 ``ray``: each draw one Ray task (``pip install -e ".[ray]"``), on the cluster at ``ray_address``, or with it empty
 on a local instance started for the run (every usable core, no dashboard) and shut down after it. Ray is imported
@@ -55,12 +59,54 @@ Job = Callable[..., Any]
 def run_all(job: Job, cfg: Any, out: Path, force: bool, verify: bool, log: Callable[[str], None]) -> dict[int, str]:
     """Run ``job`` once per seed of ``cfg.seeds`` on ``cfg.executor``; returns the failed draws, seed -> why."""
     if cfg.executor == "local":
-        for k in cfg.seeds:
-            job(cfg, out, k, force=force, verify=verify, log=log)
+        _run_local(job, cfg, out, force, verify, log)
         return {}
     if cfg.executor == "ray":
         return _run_ray(job, cfg, out, force, verify, log)
     raise ValueError(f"executor: unknown executor {cfg.executor!r} (known: {', '.join(EXECUTORS)})")
+
+
+class Prefixed:
+    """A picklable log function for a draw in a worker process: each line prefixed with ``seed-K: ``."""
+
+    def __init__(self, seed: int) -> None:
+        self.prefix = f"seed-{seed}: "
+
+    def __call__(self, line: str) -> None:
+        print(self.prefix + line, flush=True)
+
+
+def _draw_in_worker(job: Job, cfg: Any, out: Path, seed: int, force: bool, verify: bool) -> Any:
+    return job(cfg, out, seed, force=force, verify=verify, log=Prefixed(seed))
+
+
+def local_plan(cfg: Any) -> tuple[int, int]:
+    """(worker processes, threads each) of the local executor for ``cfg.seeds``' draws."""
+    from pipeline.runtime.parallel import plan
+    from pipeline.runtime.threads import usable_cores
+
+    threads = cfg.threads or usable_cores()
+    return plan(len(cfg.seeds), threads, cfg.parallel_draws, single_process_only=_shares_one_device())
+
+
+def _shares_one_device() -> bool:
+    """A distributed launch (every rank takes part in every draw) or a GPU (the draws would contend for it)."""
+    import torch
+
+    return int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
+
+
+def _run_local(job: Job, cfg: Any, out: Path, force: bool, verify: bool, log: Callable[[str], None]) -> None:
+    workers, each = local_plan(cfg)
+    if workers <= 1:
+        for k in cfg.seeds:
+            job(cfg, out, k, force=force, verify=verify, log=log)
+        return
+    from pipeline.runtime.parallel import map_runs
+
+    log(f"== {len(cfg.seeds)} draws in {workers} processes of {each} thread{'s' * (each > 1)} each")
+    worker_cfg = replace(cfg, threads=each)
+    map_runs(_draw_in_worker, [(job, worker_cfg, out, k, force, verify) for k in cfg.seeds], workers, each)
 
 
 def check(cfg: Any) -> None:

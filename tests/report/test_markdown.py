@@ -174,9 +174,12 @@ def test_run_with_seeds_writes_seed_dirs_and_aggregates(tmp_path, monkeypatch):
         return 0.0
 
     monkeypatch.setattr(run_mod, "run_stage", fake_stage)
-    monkeypatch.setattr(run_mod, "check_chain", lambda *a, **k: None)  # the faked sft reads no world stage
+    import pipeline.draws as draws_mod
+
+    for mod in (run_mod, draws_mod):  # the faked sft reads no world stage
+        monkeypatch.setattr(mod, "check_chain", lambda *a, **k: None)
     config = tmp_path / "c.yaml"
-    config.write_text("stages: [sft]\n")
+    config.write_text("stages: [sft]\nparallel_draws: 1\n")  # in this process, where the stage is faked
     out = tmp_path / "run"
     assert main(["run", "--config", str(config), "--out", str(out), "--seeds", "0,1,2"]) == 0
     assert calls == [("sft", k, f"seed-{k}") for k in (0, 1, 2)]
