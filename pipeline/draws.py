@@ -1,7 +1,8 @@
 """Draws: the unit of a claim about methods. A run with ``seeds`` runs the chain once per seed into ``DIR/seed-K/``
 and gathers them: verdicts with seeds as a level (``pipeline.stats.verdicts``), the per-draw table, the summary.
 
-A draw is the chain *from* ``draw_from`` on, with its own seed for data, labels, models and evaluation samples.
+A draw is the chain *from* ``draw_from`` on, with its own seed for data, labels, models and evaluation samples
+(``draw_config``).
 The stages before it (e.g. ``world`` and ``pretrain`` when ``draw_from: sft``: every method of every draw starts
 from one pretrained base, as in practice) run once, with the config's ``seed``, into ``DIR/shared/``, and every
 draw's directory links them (``DIR/seed-K/pretrain -> ../shared/pretrain``). Empty ``draw_from``: the whole chain
@@ -53,9 +54,7 @@ def draw_configs(cfg: RunConfig, out: Path) -> list[tuple[Path, RunConfig]]:
         return [(out, cfg)]
     shared = [(out / SHARED_DIR, replace(cfg, seeds=(), stages=shared_stages(cfg), draw_from=""))
               ] if shared_stages(cfg) else []
-    return shared + [
-        (d, replace(cfg, seed=k, seeds=(), stages=draw_stages(cfg), draw_from="")) for k, d in zip(cfg.seeds,
-                                                                                              seed_dirs(cfg, out))]
+    return shared + [(d, draw_config(cfg, k)) for k, d in zip(cfg.seeds, seed_dirs(cfg, out))]
 
 
 def link_shared(cfg: RunConfig, out: Path, draw_dir: Path) -> None:
@@ -71,13 +70,25 @@ def link_shared(cfg: RunConfig, out: Path, draw_dir: Path) -> None:
             link.symlink_to(target, target_is_directory=True)
 
 
+EVAL_SEED_STRIDE = 1000  # draw K's evaluations sample with the config's seeds + K x this: a stream of its own
+
+
+def draw_config(cfg: RunConfig, seed: int) -> RunConfig:
+    """The config draw ``seed`` runs its stages under: that seed, its own evaluation sampling seeds, its stages."""
+    shift = EVAL_SEED_STRIDE * seed
+    return replace(cfg, seed=seed, seeds=(), stages=draw_stages(cfg), draw_from="",
+                   eval=replace(cfg.eval, seed=cfg.eval.seed + shift),
+                   policy_eval=None if cfg.policy_eval is None else replace(cfg.policy_eval,
+                                                                            seed=cfg.policy_eval.seed + shift))
+
+
 def run_draw(cfg: RunConfig, out: Path, seed: int, force: bool = False, verify: bool = False,
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """One draw: the draw stages with ``seed`` into ``DIR/seed-<seed>/``, its summary and report there."""
     d = out / f"seed-{seed}"
     link_shared(cfg, out, d)
     log(f"== draw {seed} -> {d}")
-    return run_chain(replace(cfg, seed=seed, seeds=(), stages=draw_stages(cfg), draw_from=""), d, force, log, verify)
+    return run_chain(draw_config(cfg, seed), d, force, log, verify)
 
 
 def run_draws(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,

@@ -35,7 +35,7 @@ def draw_from(config: Path) -> str:
     return data.get("draw_from") or "sft"
 
 
-def one_draw(config: Path, base: Path, seed: int, threads: int, work: Path) -> dict[str, Any]:
+def one_draw(config: Path, base: Path, seed: int, threads: int, work: Path, keep: bool = False) -> dict[str, Any]:
     """One draw of ``config`` with ``seed`` in a fresh directory under ``work``: per-stage seconds and wall."""
     out = work / f"{config.stem}-{time.monotonic_ns()}"
     for name in SHARED:
@@ -51,7 +51,10 @@ def one_draw(config: Path, base: Path, seed: int, threads: int, work: Path) -> d
     timings = json.loads((out / f"seed-{seed}" / "timings.json").read_text())
     result = {"config": str(config), "stages": timings, "draw_s": sum(timings.values()), "wall_s": wall,
               "probe_before": probe, "probe_after": machine_probe()}
-    shutil.rmtree(out, ignore_errors=True)
+    if keep:
+        result["dir"] = str(out)
+    else:
+        shutil.rmtree(out, ignore_errors=True)
     return result
 
 
@@ -70,12 +73,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--json", type=Path, default=Path("bench_draw.json"))
+    ap.add_argument("--keep", type=Path, default=None, help="keep the run directories under this folder")
     args = ap.parse_args()
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench_draw-") as tmp:
+        work, keep = (args.keep, True) if args.keep else (Path(tmp), False)
         for _ in range(args.repeat):
-            pair = {"before": one_draw(args.before, args.base, args.seed, args.threads, Path(tmp)),
-                    "after": one_draw(args.after, args.base, args.seed, args.threads, Path(tmp))}
+            pair = {"before": one_draw(args.before, args.base, args.seed, args.threads, work, keep),
+                    "after": one_draw(args.after, args.base, args.seed, args.threads, work, keep)}
             pair["ratio"] = ratios(pair["before"], pair["after"])
             runs.append(pair)
             args.json.write_text(json.dumps({"threads": args.threads, "seed": args.seed, "runs": runs}, indent=1))
