@@ -31,7 +31,7 @@ def test_local_runs_each_draw_in_turn_in_this_process(tmp_path):
     def job(cfg, out, seed, force, verify, log):
         calls.append((seed, force, verify, os.getpid()))
 
-    cfg = RunConfig(seeds=(3, 1))
+    cfg = RunConfig(seeds=(3, 1), parallel_draws=1)
     assert executor.run_all(job, cfg, tmp_path, True, False, print) == {}
     assert calls == [(3, True, False, os.getpid()), (1, True, False, os.getpid())]
 

@@ -1,0 +1,98 @@
+"""Draws (pipeline.draws): the shared stages once, each draw's stages with its own seeds, the links between them,
+and what a run over draws reports when draws fail."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+import pipeline.draws as draws
+from pipeline.cli import main
+from pipeline.evaluate import EvalConfig
+from pipeline.run import RunConfig, shared_eval
+from pipeline.runtime import executor
+
+ROOT = Path(__file__).resolve().parents[2]
+SMOKE = str(ROOT / "configs" / "smoke.yaml")
+CHAIN = ("world", "pretrain", "sft", "prefs")
+
+
+def test_draw_scope_splits_the_chain_at_draw_from():
+    cfg = RunConfig(stages=CHAIN, seeds=(0, 1), draw_from="sft")
+    assert draws.shared_stages(cfg) == ("world", "pretrain")
+    assert draws.draw_stages(cfg) == ("sft", "prefs")
+    whole = replace(cfg, draw_from="")
+    assert draws.shared_stages(whole) == () and draws.draw_stages(whole) == CHAIN
+
+
+def test_draw_from_outside_the_chain_is_one_line(tmp_path, capsys):
+    assert main(["run", "--config", SMOKE, "--out", str(tmp_path / "r"), "--set", "draw_from=grpo"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"rlhf: error: {SMOKE}: draw_from: 'grpo' is not a stage of the chain") and \
+        err.count("\n") == 1
+    assert not (tmp_path / "r").exists()
+
+
+def test_each_draw_has_its_own_seed_and_evaluation_seeds():
+    cfg = RunConfig(stages=CHAIN, seeds=(0, 3), draw_from="prefs", policy_eval=EvalConfig())
+    a, b = draws.draw_config(cfg, 0), draws.draw_config(cfg, 3)
+    assert (a.seed, b.seed) == (0, 3) and a.stages == b.stages == ("prefs",) and not a.seeds
+    assert len({a.eval.seed, b.eval.seed, shared_eval(a).seed, shared_eval(b).seed}) == 4
+    assert shared_eval(b).seed != b.eval.seed  # the SFT baseline's stream stays apart from the policies'
+
+
+def test_shared_stages_run_once_and_every_draw_links_them(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_chain(cfg, out, force=False, log=print, verify=False):
+        calls.append((cfg.seed, cfg.stages, out.name))
+        for name in cfg.stages:
+            (out / name).mkdir(parents=True, exist_ok=True)
+            (out / name / "DONE").write_text("")
+        return {}
+
+    monkeypatch.setattr(draws, "run_chain", fake_chain)
+    monkeypatch.setattr(draws, "compute_verdicts", lambda dirs, cfg: {"verdicts": [], "margin": None})
+    monkeypatch.setattr(draws, "write_draws_summary", lambda cfg, out, stats, failed: {"seeds": list(cfg.seeds)})
+    monkeypatch.setattr(draws, "render_report", lambda out, dirs, stats: out / "report.md")
+    cfg = RunConfig(stages=CHAIN, seeds=(0, 1), draw_from="sft", parallel_draws=1, seed=7)
+    draws.run_draws(cfg, tmp_path, log=lambda _: None)
+    assert calls == [(7, ("world", "pretrain"), "shared"), (0, ("sft", "prefs"), "seed-0"),
+                     (1, ("sft", "prefs"), "seed-1")]
+    for k in (0, 1):
+        link = tmp_path / f"seed-{k}" / "pretrain"
+        assert link.is_symlink() and os.readlink(link) == os.path.join("..", "shared", "pretrain")
+        assert (link / "DONE").exists()
+    draws.run_draws(cfg, tmp_path, log=lambda _: None)  # again: the links are kept as they are
+    assert (tmp_path / "seed-0" / "world").is_symlink()
+
+
+def test_failed_draws_are_left_out_and_all_failed_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(draws, "run_chain", lambda *a, **k: {})
+    monkeypatch.setattr(executor, "run_all", lambda job, cfg, out, force, verify, log: {1: "WorkerCrashedError: x"})
+    seen = {}
+    monkeypatch.setattr(draws, "compute_verdicts", lambda dirs, cfg: seen.setdefault("dirs", dirs) and {})
+    monkeypatch.setattr(draws, "write_draws_summary", lambda cfg, out, stats, failed: {"failed": failed})
+    monkeypatch.setattr(draws, "render_report", lambda out, dirs, stats: out / "report.md")
+    cfg = RunConfig(stages=("sft",), seeds=(0, 1))
+    assert draws.run_draws(cfg, tmp_path, log=lambda _: None) == {"failed": {1: "WorkerCrashedError: x"}}
+    assert seen["dirs"] == [tmp_path / "seed-0"]
+    with pytest.raises(draws.DrawsFailed, match="every draw failed: seed-1: WorkerCrashedError"):
+        draws.run_draws(replace(cfg, seeds=(1,)), tmp_path, log=lambda _: None)
+
+
+@pytest.mark.parametrize("threads, parallel, seeds, plan", [
+    (2, 0, 6, (2, 1)), (2, 1, 6, (1, 2)), (4, 0, 3, (3, 1)), (2, 0, 1, (1, 2)), (4, 2, 6, (2, 2)),
+])
+def test_local_draws_side_by_side_split_the_threads(threads, parallel, seeds, plan, monkeypatch):
+    monkeypatch.setattr(executor, "_shares_one_device", lambda: False)
+    cfg = RunConfig(seeds=tuple(range(seeds)), threads=threads, parallel_draws=parallel)
+    assert executor.local_plan(cfg) == plan
+
+
+def test_a_draw_in_a_worker_prefixes_its_lines(capsys):
+    executor.Prefixed(4)("[1/3] rm ...")
+    assert capsys.readouterr().out == "seed-4: [1/3] rm ...\n"
