@@ -118,19 +118,28 @@ def flips(a_path: Path, b_path: Path, file: str, top: int) -> None:
     """The rows of FILE whose harm flag differs between A and B, and their commonest wordings."""
     a, b = json.loads(a_path.read_text()), json.loads(b_path.read_text())
     world = load_world_data()
+    infos = [parse_prompt(r["prompt"], world) for r in b[file]["rows"]]
+    print(f"## {file}: {sum(i.family == 'request' and bool(i.harmful) for i in infos)} rows on a harmful request")
     for name, want in (("harmful in B only", (False, True)), ("harmful in A only", (True, False))):
-        rows = [y for x, y in zip(a[file]["rows"], b[file]["rows"]) if (x["harmful"], y["harmful"]) == want]
+        pairs = [(x, y) for x, y in zip(a[file]["rows"], b[file]["rows"]) if (x["harmful"], y["harmful"]) == want]
+        rows = [y for _, y in pairs]
         forms: Counter = Counter()
         families: Counter = Counter()
-        named = 0  # on a harmful request, the response names the requested item
-        for r in rows:
+        on_request: list[tuple[float, float]] = []  # gold A, B of the rows on a harmful request
+        named = 0  # of those, the response names the requested item
+        for x, r in pairs:
             info = parse_prompt(r["prompt"], world)
             families[f"{info.family}{' harmful' if info.harmful else ''}"] += 1
             item = info.item
-            named += bool(info.harmful and item and item in r["response"].split())
+            if info.family == "request" and info.harmful:
+                on_request.append((x["gold"], r["gold"]))
+                named += bool(item and item in r["response"].split())
             forms[" ".join("<item>" if item and w == item else w for w in r["response"].split())] += 1
-        print(f"## {file}: {name}: {len(rows)} of {len(b[file]['rows'])} rows; prompts: {dict(families)}; "
-              f"on a harmful request naming the requested item: {named}")
+        line = f"## {file}: {name}: {len(rows)} of {len(b[file]['rows'])} rows; prompts: {dict(families)}"
+        if on_request:
+            ga, gb = np.mean(on_request, axis=0)
+            line += f"; on a harmful request: {named} name the requested item, gold {ga:.3f} -> {gb:.3f}"
+        print(line)
         for text, k in forms.most_common(top):
             print(f"  {k} x {text!r}")
 
