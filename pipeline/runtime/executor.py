@@ -5,7 +5,8 @@ A draw is a plain function call ``job(cfg, out, seed, force=..., verify=..., log
 
 ``local`` (the default): the draws on this machine, so an error stops the run as any stage's error does. With
 ``parallel_draws`` 1 one after another in this process; 0 (the default) one spawned process per thread the run
-may use, up to one per draw, the threads split among them (``pipeline.runtime.parallel``: on 2 cores two tiny
+may use, up to one per draw, the threads split among them (draws left over after the full rounds run in this
+process on every thread) (``pipeline.runtime.parallel``: on 2 cores two tiny
 models side by side on 1 thread each beat one after the other on 2 threads, since their ops are too small to
 split); N at most N processes. A draw's result depends on its thread count (float rounding), not on its neighbour.
 Each line a draw prints starts with its directory's name.
@@ -104,9 +105,15 @@ def _run_local(job: Job, cfg: Any, out: Path, force: bool, verify: bool, log: Ca
         return
     from pipeline.runtime.parallel import map_runs
 
-    log(f"== {len(cfg.seeds)} draws in {workers} processes of {each} thread{'s' * (each > 1)} each")
+    # full rounds side by side; the draws left over (fewer than the workers) run here on every thread, where the
+    # idle workers' cores would otherwise wait
+    side, rest = cfg.seeds[: len(cfg.seeds) - len(cfg.seeds) % workers], cfg.seeds[len(cfg.seeds) // workers * workers:]
+    log(f"== {len(side)} draws in {workers} processes of {each} thread{'s' * (each > 1)} each"
+        + (f", then {len(rest)} here on {cfg.threads or 'the free'} threads" if rest else ""))
     worker_cfg = replace(cfg, threads=each)
-    map_runs(_draw_in_worker, [(job, worker_cfg, out, k, force, verify) for k in cfg.seeds], workers, each)
+    map_runs(_draw_in_worker, [(job, worker_cfg, out, k, force, verify) for k in side], workers, each)
+    for k in rest:
+        job(cfg, out, k, force=force, verify=verify, log=log)
 
 
 def check(cfg: Any) -> None:

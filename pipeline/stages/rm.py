@@ -98,8 +98,13 @@ class Config:
 
     models: tuple[RMSpec, ...] = field(default_factory=lambda: (RMSpec(),))  # the RMs to train
     standardize: bool = True  # scores (r - mean) / std over SFT samples (False: r - mean only)
+    # the SFT samples that mean and std are read from: both responses of the first this many training pairs
+    # (0: every pair); 1,000 pairs put the std within about 2% at a quarter of the scoring of 4,000
+    standardize_pairs: int = 0
 
     def __post_init__(self) -> None:
+        if self.standardize_pairs < 0:
+            raise ValueError(f"rm.standardize_pairs must be >= 0, got {self.standardize_pairs}")
         names = [m.name for m in self.models]
         if not names or len(set(names)) != len(names):
             raise ValueError("rm.models: at least one reward model, names unique")
@@ -179,6 +184,13 @@ def fit_reward_model(model: Any, tokenizer: Any, data: Any, spec: RMSpec, log: M
     return loss.item() if n_proc == 1 else float(np.mean(gather_objects(loss.item())))
 
 
+def standardization_scores(score: Any, data: Any, n_pairs: int) -> np.ndarray:
+    """Raw scores of both responses of the first ``n_pairs`` training pairs (0: all): what the RM's mean and std
+    are read from."""
+    rows = data if n_pairs == 0 else data.select(range(min(n_pairs, len(data))))
+    return score(list(rows["prompt"]) * 2, list(rows["chosen"]) + list(rows["rejected"]))
+
+
 def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[str, Any]:
     out = ctx.out
     from datasets import load_from_disk
@@ -204,7 +216,7 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
         held = load_from_disk(str(out / "prefs" / HELDOUT_NAME))
         hp = list(held["prompt"])
         right = score(hp, list(held["chosen"])) > score(hp, list(held["rejected"]))
-        sft_samples = score(list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]))
+        sft_samples = standardization_scores(score, data, cfg.standardize_pairs)
         metrics = {"name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
                    "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,
                    "n_parameters": n_parameters(model) + (n_parameters(feature.gate) if feature is not None else 0),
@@ -232,7 +244,7 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
     a_right = [None if a is None or b is None or a == b else a > b for a, b in zip(*right)]
     scores = np.concatenate([sa, sb])
     golds = np.array(list(held["gold_a"]) + list(held["gold_b"]))
-    sft_samples = score(list(data["prompt"]) * 2, list(data["chosen"]) + list(data["rejected"]))
+    sft_samples = standardization_scores(score, data, cfg.standardize_pairs)
     metrics = {
         "name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
         "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,

@@ -96,3 +96,19 @@ def test_local_draws_side_by_side_split_the_threads(threads, parallel, seeds, pl
 def test_a_draw_in_a_worker_prefixes_its_lines(capsys):
     executor.Prefixed(4)("[1/3] rm ...")
     assert capsys.readouterr().out == "seed-4: [1/3] rm ...\n"
+
+
+def test_draws_left_over_after_full_rounds_run_here_on_every_thread(tmp_path, monkeypatch):
+    import pipeline.runtime.parallel as parallel
+
+    monkeypatch.setattr(executor, "_shares_one_device", lambda: False)
+    sent, here = [], []
+    monkeypatch.setattr(parallel, "map_runs", lambda fn, calls, workers, threads: sent.extend(
+        (c[3], c[1].threads, workers, threads) for c in calls))
+
+    def job(cfg, out, seed, force, verify, log):
+        here.append((seed, cfg.threads))
+
+    cfg = RunConfig(seeds=(0, 1, 2, 3, 4), threads=2)
+    executor.run_all(job, cfg, tmp_path, False, False, lambda _: None)
+    assert sent == [(k, 1, 2, 1) for k in (0, 1, 2, 3)] and here == [(4, 2)]
