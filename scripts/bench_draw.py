@@ -2,11 +2,11 @@
 
     python scripts/bench_draw.py --base DIR --before A.yaml --after B.yaml [--seed 1] [--threads 2] [--json PATH]
 
-DIR holds the finished shared stages (``world``, ``pretrain``) both configs share (run
-``rlhf run --config B.yaml --set stages=[world,pretrain] --out DIR`` first). For each config the draw stages (from
-its ``draw_from``, else from ``sft``) run once with ``--seeds SEED`` in a fresh directory whose ``shared/`` is a
-copy of DIR's, one after the other, with the host probe (``pipeline.runtime.threads.machine_probe``) before and
-after each. ``--repeat 2`` runs before, after, before, after, and the ratio is taken per pair (the machines are
+DIR holds finished shared stages (e.g. ``world``, ``pretrain``, ``sft`` of a run's ``shared/``): each config
+copies those of its stages before its ``draw_from`` (else ``sft``); a copied stage made under another config is
+redone, outside the draw's timings. For each config the draw stages run once with ``--seeds SEED`` in a fresh
+directory, one after the other, with the host probe (``pipeline.runtime.threads.machine_probe``) before and after
+each. ``--repeat 2`` runs before, after, before, after, and the ratio is taken per pair (the machines are
 shared and their speed drifts). Writes JSON: each run's per-stage seconds and wall, the ratios before / after per
 stage and in total, and the probes.
 """
@@ -27,19 +27,24 @@ import yaml
 
 from pipeline.runtime.threads import machine_probe
 
-SHARED = ("world", "pretrain")
-
 
 def draw_from(config: Path) -> str:
     data = yaml.safe_load(config.read_text())
     return data.get("draw_from") or "sft"
 
 
+def shared_stages(config: Path) -> list[str]:
+    """The stages of ``config`` before its draw_from: those DIR provides (copied), the draw runs the rest."""
+    stages = yaml.safe_load(config.read_text())["stages"]
+    return stages[: stages.index(draw_from(config))]
+
+
 def one_draw(config: Path, base: Path, seed: int, threads: int, work: Path, keep: bool = False) -> dict[str, Any]:
     """One draw of ``config`` with ``seed`` in a fresh directory under ``work``: per-stage seconds and wall."""
     out = work / f"{config.stem}-{time.monotonic_ns()}"
-    for name in SHARED:
-        shutil.copytree(base / name, out / "shared" / name, symlinks=True)
+    for name in shared_stages(config):  # a stage DIR lacks (or made under another config) runs before the draw
+        if (base / name).is_dir():
+            shutil.copytree(base / name, out / "shared" / name, symlinks=True)
     probe = machine_probe()
     cmd = [sys.executable, "-m", "pipeline", "run", "--config", str(config), "--out", str(out), "--seeds", str(seed),
            "--set", f"draw_from={draw_from(config)}", "--set", f"threads={threads}", "--set", "parallel_draws=1"]
