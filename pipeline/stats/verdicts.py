@@ -50,7 +50,8 @@ def _table(method: str, rows: dict[str, dict[str, tuple[float, float]]]) -> Chec
 
 def load_per_prompt(out: Path) -> tuple[dict[str, Checkpoints], list[str]]:
     """Per method the per-prompt gold and KL of every checkpoint that has them: SFT from ``sft/samples.jsonl``
-    (KL 0), best-of-n from ``bon/per_prompt.json``, policy runs from ``<stage>/<run>/eval_prompts.jsonl``.
+    (KL 0; in a draw sharing its SFT model, the draw's own step-0 evaluation: ``draw_sft_rows``), best-of-n from
+    ``bon/per_prompt.json``, policy runs from ``<stage>/<run>/eval_prompts.jsonl``.
     Returns the tables and the methods that have checkpoints but no per-prompt data."""
     tables: dict[str, Checkpoints] = {}
     missing: list[str] = []
@@ -87,7 +88,21 @@ def load_per_prompt(out: Path) -> tuple[dict[str, Checkpoints], list[str]]:
     for label, rows in rows_m.items():
         if label not in missing and (t := _table(label, rows)) is not None:
             tables[label] = t
+    if (out / "sft").is_symlink() and (own := draw_sft_rows(rows_m)) and (t := _table("sft", {"sft": own})):
+        tables["sft"] = t
     return tables, sorted(set(missing))
+
+
+def draw_sft_rows(rows_m: dict[str, dict[str, dict[str, tuple[float, float]]]]) -> dict[str, tuple[float, float]]:
+    """SFT's per-prompt gold in a draw that shares its SFT model (``sft/`` a link, ``pipeline.draws``): the first
+    policy run's step-0 evaluation, which is the SFT model sampled with this draw's own evaluation seed. The shared
+    ``sft/samples.jsonl`` is one sample for every draw, so its noise would be common to all of them and missing
+    from the spread of their differences."""
+    for rows in rows_m.values():
+        for setting, by_prompt in rows.items():
+            if setting.endswith(" step=0"):
+                return {p: (g, 0.0) for p, (g, _) in by_prompt.items()}
+    return {}
 
 
 def comparison_pairs(methods: list[str]) -> list[tuple[str, str]]:

@@ -112,3 +112,12 @@ def test_draws_left_over_after_full_rounds_run_here_on_every_thread(tmp_path, mo
     cfg = RunConfig(seeds=(0, 1, 2, 3, 4), threads=2)
     executor.run_all(job, cfg, tmp_path, False, False, lambda _: None)
     assert sent == [(k, 1, 2, 1) for k in (0, 1, 2, 3)] and here == [(4, 2)]
+
+
+def test_a_draw_sharing_its_sft_model_reads_sft_from_its_own_step_0_evaluation():
+    from pipeline.stats.verdicts import draw_sft_rows
+
+    rows = {"ppo": {"ppo_b0.05 beta=None step=50": {"p": (0.9, 2.0)},
+                    "ppo_b0.05 beta=None step=0": {"p": (0.4, 0.001), "q": (0.2, 0.0)}}}
+    assert draw_sft_rows(rows) == {"p": (0.4, 0.0), "q": (0.2, 0.0)}
+    assert draw_sft_rows({"ppo": {"ppo_b0.05 beta=None step=50": {"p": (0.9, 2.0)}}}) == {}
