@@ -23,6 +23,7 @@ from typing import Any
 from pipeline.report.checkpoints import collect_checkpoints, mean_over_seeds
 from pipeline.report.markdown import render_report
 from pipeline.run import STAGE_MODULES, RunConfig, check_chain, run_chain, seed_dirs
+from pipeline.runtime import executor
 from pipeline.runtime.context import is_main
 from pipeline.runtime.rundir import atomic_write_json, read_json
 from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts
@@ -96,8 +97,6 @@ def run_draws(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     """The shared stages once, every draw of ``cfg.seeds`` (through the configured executor), then
     ``DIR/summary.json`` and ``DIR/report.md`` over the draws. A draw that failed twice is named in the summary
     (``failed_draws``) and left out of the verdicts; the others are kept."""
-    from pipeline.runtime import executor
-
     if shared := shared_stages(cfg):
         log(f"== shared stages {', '.join(shared)} (seed {cfg.seed}) -> {out / SHARED_DIR}")
         run_chain(replace(cfg, seeds=(), stages=shared, draw_from=""), out / SHARED_DIR, force, log, verify)

@@ -5,17 +5,23 @@
 Each RUN is a finished run directory over several draws (``rlhf run ... --seeds ...``) of the same config with a
 different ``draw_from`` (read from its ``summary.json``): e.g. ``sft`` (a draw reruns SFT, labels, RM and the
 policy runs), ``prefs`` (one SFT model shared, labels on rerun) and ``ppo`` (SFT, labels and RM shared, only the
-policy runs rerun). For every headline comparison and run it prints the variance of the per-draw differences
-(``pipeline.stats.verdicts``, t over draws) and the mean within-draw variance from the prompts (each draw's own
-one-draw bootstrap standard error, squared). Nested scopes give the components by difference:
+policy runs rerun). For every headline comparison and run it prints the per-draw differences, their standard
+deviation, and the mean one-draw bootstrap standard error over prompt identities. The draws of a run share its
+held-out prompts (the world is shared), so the spread between draws holds the evaluation's sampling noise but not
+which prompts were drawn; the bootstrap standard error is the prompt-set uncertainty that a t over draws leaves
+out. Nested scopes give the components of the between-draw variance by difference:
 
-    prompts            = mean_d se_d^2                        (evaluation noise of one draw)
-    policy run         = Var(ppo scope)   - prompts
-    labels and RM      = Var(prefs scope) - Var(ppo scope)
-    SFT                = Var(sft scope)   - Var(prefs scope)
+    policy run + evaluation sampling  = Var(ppo scope)
+    labels and RM                     = Var(prefs scope) - Var(ppo scope)
+    SFT                               = Var(sft scope)   - Var(prefs scope)
 
-each with few draws behind it, so a negative difference is noise, printed as it is (not clipped). Markdown to
-stdout, JSON to ``--json``.
+each with few draws behind it, so a negative difference is noise, printed as it is (not clipped). Then, per run,
+a sensitivity of its headline intervals to the prompt set: the t interval over draws with the mean one-draw
+bootstrap variance added, se^2 = a + b with a = sd^2 / K and b = se_prompts^2, at the family's Bonferroni t
+critical value on Welch-Satterthwaite degrees of freedom (a + b)^2 / (a^2 / (K - 1) + b^2 / (n - 1)), n the test
+prompts of one draw; conservative, since that bootstrap variance also holds the sampling noise the spread between
+draws already has.
+Markdown to stdout, JSON to ``--json``.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.stats.intervals import quantile_t
 from pipeline.stats.verdicts import compute_verdicts, verdict_config_of
 
 
@@ -48,22 +55,34 @@ def scope_rows(run: Path) -> dict[str, Any]:
                for p in per_draw]
         diffs = np.array(v["per_seed_diff"], dtype=float)
         rows[key] = {"diffs": diffs.tolist(), "var_between": float(diffs.var(ddof=1)),
-                     "prompt_var": float(np.mean(np.square(ses))), "n_draws": len(diffs)}
+                     "prompt_var": float(np.mean(np.square(ses))), "n_draws": len(diffs),
+                     "ci": [v["ci_low"], v["ci_high"]], "outcome": v["outcome"], "family_size": v["family_size"],
+                     "level": v["level"], "margin": v["margin"], "n_test_per_draw": v["n_test"] // len(diffs)}
     return {"draw_from": summary.get("draw_from"), "dir": str(run), "rows": rows}
 
 
 def components(scopes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """The nested differences, for scopes given widest first (sft, prefs, ppo)."""
+    """The nested differences of the between-draw variances, for scopes given widest first (sft, prefs, ppo)."""
     out: dict[str, dict[str, float]] = {}
     names = [s["draw_from"] for s in scopes]
     for key in scopes[0]["rows"]:
         var = [s["rows"][key]["var_between"] for s in scopes]
-        prompts = float(np.mean([s["rows"][key]["prompt_var"] for s in scopes]))
-        comp = {"prompts": prompts, f"within scope {names[-1]}": var[-1] - prompts}
+        comp = {f"within scope {names[-1]}": var[-1]}
         for i in range(len(scopes) - 1):
             comp[f"{names[i]} minus {names[i + 1]}"] = var[i] - var[i + 1]
+        comp["prompt set (one-draw bootstrap se^2)"] = float(np.mean([s["rows"][key]["prompt_var"] for s in scopes]))
         out[key] = comp
     return out
+
+
+def with_prompt_set(r: dict[str, Any]) -> tuple[float, float, float]:
+    """(mean, low, high) of a headline difference with the prompt-set variance added (module docstring)."""
+    k, d = r["n_draws"], float(np.mean(r["diffs"]))
+    a, b = r["var_between"] / k, r["prompt_var"]
+    df = (a + b) ** 2 / (a**2 / (k - 1) + b**2 / max(1, r["n_test_per_draw"] - 1))
+    crit = quantile_t(1 - (1 - r["level"]) / (2 * r["family_size"]), round(df))
+    se = float(np.sqrt(a + b))
+    return d, d - crit * se, d + crit * se
 
 
 def main() -> None:
@@ -87,6 +106,15 @@ def main() -> None:
     print("|---|" + "---|" * len(next(iter(comps.values()))))
     for key, c in comps.items():
         print(f"| {key} | " + " | ".join(f"{v * 1e4:+.2f}e-4" for v in c.values()) + " |")
+    print("\n| run (draws) | comparison | t over draws (as the run's verdict) | with the prompt set | outcome then |")
+    print("|---|---|---|---|---|")
+    for sc in scopes:
+        for key, r in sc["rows"].items():
+            d, lo, hi = with_prompt_set(r)
+            m = r["margin"] or 0.0
+            oc = "ahead" if lo > 0 or hi < 0 else "equivalent" if -m <= lo and hi <= m else "not resolved"
+            print(f"| from `{sc['draw_from']}` ({r['n_draws']}) | {key} | [{r['ci'][0]:+.3f}, {r['ci'][1]:+.3f}] "
+                  f"{r['outcome']} | {d:+.3f} [{lo:+.3f}, {hi:+.3f}] | {oc} |")
     if args.json:
         args.json.write_text(json.dumps({"scopes": scopes, "components": comps}, indent=1))
 
