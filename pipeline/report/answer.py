@@ -36,9 +36,10 @@ def scope_text(summary: dict[str, Any]) -> str:
     shared = summary.get("shared_stages") or []
     start = summary.get("draw_from") or (summary.get("stages") or ["?"])[0]
     if not shared:
-        return f"A draw is the whole chain from `{start}` on, each with its own seed."
+        return f"A draw is the whole chain from `{start}` on, every stage with the draw's own seed."
     return (f"A draw is the chain from `{start}` on, with its own seed for data, labels, models and evaluation "
-            f"samples; every draw shares {', '.join(f'`{s}`' for s in shared)} (run once, in `shared/`).")
+            f"samples; every draw shares {', '.join(f'`{s}`' for s in shared)} (run once, in `shared/`), so the "
+            "intervals are conditional on those and on the held-out prompts, which vary in no draw.")
 
 
 def answer_lines(stats: dict[str, Any], summary: dict[str, Any] | None = None) -> list[str]:
