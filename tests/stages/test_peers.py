@@ -83,7 +83,7 @@ def test_config_file_errors_name_the_field(tmp_path):
 
 def test_compare_config_runs_every_method():
     cfg = load_config("configs/compare.yaml")
-    assert cfg.seeds == (0, 1, 2)
+    assert len(cfg.seeds) >= 5 and cfg.draw_from == "prefs" and cfg.verdicts.equivalence_margin > 0
     assert {"bon", "ppo", "dpo", "grpo", "rloo", "online_dpo"} <= set(cfg.stages)
     assert {r.loss for r in cfg.dpo.runs} == {"sigmoid", "ipo"}
 
