@@ -134,7 +134,7 @@ def _status(args: argparse.Namespace) -> int:
     for d, dcfg in draw_configs(cfg, out):
         timings = read_json(d / "timings.json") if (d / "timings.json").exists() else {}
         lines += [f"{d.name}:"] if cfg.seeds else []
-        for s in chain_states(dcfg, d, dcfg.stages, shared_eval(cfg), args.verify):
+        for s in chain_states(dcfg, d, dcfg.stages, shared_eval(dcfg), args.verify):
             wall = f"{timings[s.name]:.1f} s" if s.name in timings and s.state in ("done", "stale") else "-"
             lines.append(f"  {s.name:<11}{s.state:<9}{wall:>9}  {'; '.join(s.why)}".rstrip())
     try:

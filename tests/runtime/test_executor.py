@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.cli import _run_flag_overrides, build_parser, main
+from pipeline.draws import draw_config
 from pipeline.run import RunConfig, load_config, shared_eval
 from pipeline.runtime import executor
 from pipeline.runtime.manifest import chain_states
@@ -202,8 +203,8 @@ def test_a_draw_killed_mid_stage_is_retried_and_the_run_completes(tmp_path):
     assert summary["failed_draws"] == {} and summary["seeds"] == [0, 1]
     # every stage of the retried draw judged against its config, each file's hash checked
     cfg = load_config(SMOKE, [])
-    draw = replace(cfg, seed=1)
-    states = {s.name: s.state for s in chain_states(draw, out / "seed-1", draw.stages, shared_eval(cfg), True)}
+    draw = draw_config(cfg, 1)  # the draw's seed and its own evaluation seeds
+    states = {s.name: s.state for s in chain_states(draw, out / "seed-1", draw.stages, shared_eval(draw), True)}
     assert set(states.values()) == {"done"} and len(states) == len(cfg.stages), states
 
 
