@@ -43,6 +43,11 @@ def shared_stages(cfg: RunConfig) -> tuple[str, ...]:
     return cfg.stages[:cfg.stages.index(cfg.draw_from)] if cfg.draw_from else ()
 
 
+def shared_config(cfg: RunConfig) -> RunConfig:
+    """The config the shared stages run under, once, into ``DIR/shared``: the run's own seed, no draws."""
+    return replace(cfg, seeds=(), stages=shared_stages(cfg), draw_from="")
+
+
 def draw_stages(cfg: RunConfig) -> tuple[str, ...]:
     """The stages each draw runs with its own seed: ``draw_from`` and every stage after it."""
     return cfg.stages[len(shared_stages(cfg)):]
@@ -53,8 +58,7 @@ def draw_configs(cfg: RunConfig, out: Path) -> list[tuple[Path, RunConfig]]:
     ``DIR/shared`` (the shared stages, if any) and every ``DIR/seed-K`` (the draw stages, seed K)."""
     if not cfg.seeds:
         return [(out, cfg)]
-    shared = [(out / SHARED_DIR, replace(cfg, seeds=(), stages=shared_stages(cfg), draw_from=""))
-              ] if shared_stages(cfg) else []
+    shared = [(out / SHARED_DIR, shared_config(cfg))] if shared_stages(cfg) else []
     return shared + [(d, draw_config(cfg, k)) for k, d in zip(cfg.seeds, seed_dirs(cfg, out))]
 
 
@@ -99,7 +103,7 @@ def run_draws(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     (``failed_draws``) and left out of the verdicts; the others are kept."""
     if shared := shared_stages(cfg):
         log(f"== shared stages {', '.join(shared)} (seed {cfg.seed}) -> {out / SHARED_DIR}")
-        run_chain(replace(cfg, seeds=(), stages=shared, draw_from=""), out / SHARED_DIR, force, log, verify)
+        run_chain(shared_config(cfg), out / SHARED_DIR, force, log, verify)
     failed = executor.run_all(run_draw, cfg, out, force, verify, log)
     if not is_main():  # a rank of a distributed launch other than 0: rank 0 aggregates
         return {}

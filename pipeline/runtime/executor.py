@@ -83,18 +83,11 @@ def _draw_in_worker(job: Job, cfg: Any, out: Path, seed: int, force: bool, verif
 
 def local_plan(cfg: Any) -> tuple[int, int]:
     """(worker processes, threads each) of the local executor for ``cfg.seeds``' draws."""
-    from pipeline.runtime.parallel import plan
+    from pipeline.runtime import parallel
     from pipeline.runtime.threads import usable_cores
 
     threads = cfg.threads or usable_cores()
-    return plan(len(cfg.seeds), threads, cfg.parallel_draws, single_process_only=_shares_one_device())
-
-
-def _shares_one_device() -> bool:
-    """A distributed launch (every rank takes part in every draw) or a GPU (the draws would contend for it)."""
-    import torch
-
-    return int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
+    return parallel.plan(len(cfg.seeds), threads, cfg.parallel_draws, parallel.shares_one_device())
 
 
 def _run_local(job: Job, cfg: Any, out: Path, force: bool, verify: bool, log: Callable[[str], None]) -> None:
@@ -107,7 +100,8 @@ def _run_local(job: Job, cfg: Any, out: Path, force: bool, verify: bool, log: Ca
 
     # full rounds side by side; the draws left over (fewer than the workers) run here on every thread, where the
     # idle workers' cores would otherwise wait
-    side, rest = cfg.seeds[: len(cfg.seeds) - len(cfg.seeds) % workers], cfg.seeds[len(cfg.seeds) // workers * workers:]
+    cut = len(cfg.seeds) - len(cfg.seeds) % workers
+    side, rest = cfg.seeds[:cut], cfg.seeds[cut:]
     log(f"== {len(side)} draws in {workers} processes of {each} thread{'s' * (each > 1)} each"
         + (f", then {len(rest)} here on {cfg.threads or 'the free'} threads" if rest else ""))
     worker_cfg = replace(cfg, threads=each)

@@ -34,13 +34,18 @@ def plan(n_runs: int, threads: int, parallel_runs: int, single_process_only: boo
     return (1, threads) if workers <= 1 else (workers, max(1, threads // workers))
 
 
+def shares_one_device() -> bool:
+    """A distributed launch (every rank takes part in every run) or a GPU (the runs would contend for it): one
+    process runs them all."""
+    import torch
+
+    return int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
+
+
 def run_workers(ctx: RunContext, stage: str, n_runs: int, threads: int) -> tuple[int, int]:
     """(worker processes, threads each) for ``stage``'s ``n_runs`` runs (``plan``: one process where a launch or a
     GPU shares every run), noted in ``DIR/threads.json`` (``workers``)."""
-    import torch
-
-    shared = int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.cuda.is_available()
-    workers, each = plan(n_runs, threads, ctx.parallel_runs, shared)
+    workers, each = plan(n_runs, threads, ctx.parallel_runs, shares_one_device())
     if (ctx.out / "threads.json").exists() and int(os.environ.get("RANK", "0")) == 0:
         note_stage(ctx.out, "workers", stage, {"processes": workers, "threads_each": each})
     return workers, each

@@ -13,7 +13,7 @@ import pipeline.draws as draws
 from pipeline.cli import main
 from pipeline.evaluate import EvalConfig
 from pipeline.run import RunConfig, shared_eval
-from pipeline.runtime import executor
+from pipeline.runtime import executor, parallel
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
@@ -84,12 +84,12 @@ def test_failed_draws_are_left_out_and_all_failed_is_one_line(tmp_path, monkeypa
         draws.run_draws(replace(cfg, seeds=(1,)), tmp_path, log=lambda _: None)
 
 
-@pytest.mark.parametrize("threads, parallel, seeds, plan", [
+@pytest.mark.parametrize("threads, parallel_draws, seeds, plan", [
     (2, 0, 6, (2, 1)), (2, 1, 6, (1, 2)), (4, 0, 3, (3, 1)), (2, 0, 1, (1, 2)), (4, 2, 6, (2, 2)),
 ])
-def test_local_draws_side_by_side_split_the_threads(threads, parallel, seeds, plan, monkeypatch):
-    monkeypatch.setattr(executor, "_shares_one_device", lambda: False)
-    cfg = RunConfig(seeds=tuple(range(seeds)), threads=threads, parallel_draws=parallel)
+def test_local_draws_side_by_side_split_the_threads(threads, parallel_draws, seeds, plan, monkeypatch):
+    monkeypatch.setattr(parallel, "shares_one_device", lambda: False)
+    cfg = RunConfig(seeds=tuple(range(seeds)), threads=threads, parallel_draws=parallel_draws)
     assert executor.local_plan(cfg) == plan
 
 
@@ -99,9 +99,7 @@ def test_a_draw_in_a_worker_prefixes_its_lines(capsys):
 
 
 def test_draws_left_over_after_full_rounds_run_here_on_every_thread(tmp_path, monkeypatch):
-    import pipeline.runtime.parallel as parallel
-
-    monkeypatch.setattr(executor, "_shares_one_device", lambda: False)
+    monkeypatch.setattr(parallel, "shares_one_device", lambda: False)
     sent, here = [], []
     monkeypatch.setattr(parallel, "map_runs", lambda fn, calls, workers, threads: sent.extend(
         (c[3], c[1].threads, workers, threads) for c in calls))
