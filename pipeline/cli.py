@@ -219,8 +219,7 @@ def _run_flag_overrides(args: argparse.Namespace) -> list[str]:
 
 def _write(args: argparse.Namespace) -> int:
     """`rlhf run` / `rlhf STAGE`: check the config and the chain, then run under the directory's writer lock."""
-    from pipeline.draws import DrawsFailed
-    from pipeline.draws import run as run_draws_or_chain
+    from pipeline import draws
     from pipeline.run import check_chain, load_config, run_stage
     from pipeline.runtime import executor
     from pipeline.runtime.context import is_main, quiet_libraries
@@ -240,7 +239,7 @@ def _write(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         quiet_libraries()
         if not is_main():  # under a distributed launch rank 0 writes the run directory; the others join its training
-            (run_draws_or_chain(cfg, out, force=args.force) if args.command == "run"
+            (draws.run(cfg, out, force=args.force) if args.command == "run"
              else run_stage(args.command, cfg, out, force=args.force))
             return 0
         with RunLock(out):
@@ -259,7 +258,7 @@ def _write(args: argparse.Namespace) -> int:
     except OSError as e:  # the machine's fault, not the input's: a full disk, a read-only directory, a permission
         print(f"rlhf: error: {fault_line(e)}", file=sys.stderr)
         return 1
-    except DrawsFailed as e:  # every draw failed on the executor: named one by one, nothing gathered
+    except draws.DrawsFailed as e:  # every draw failed on the executor: named one by one, nothing gathered
         print(f"rlhf: error: {e}", file=sys.stderr)
         return 1
     return 0
