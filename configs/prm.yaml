@@ -24,7 +24,7 @@ sft:
   batch_size: 64
   lr: 2.0e-3
   max_length: 128
-  demonstrator: {compensate_rate: 0.5, filler_rate: 0.0, skip_steps_rate: 0.0, alt_order_rate: 0.0}
+  demonstrator: {compensate_rate: 0.5, misconception_rate: 1.0, filler_rate: 0.0, skip_steps_rate: 0.0, alt_order_rate: 0.0}
 eval:
   n_prompts: 128
   samples_per_prompt: 1

@@ -54,6 +54,8 @@ class DemonstratorConfig:
     filler_rate: float = 0.3  # chance of each of up to three filler phrases
     compensate_rate: float = 0.0  # after a wrong step, the first later step reading the wrong value writes the true
     # running value (a compensating slip: right answer, wrong process; pipeline.world.chains; 0: never)
+    misconception_rate: float = 0.0  # each step a systematic misconception applies to (chains.misconceived: a wrong
+    # times-table entry, the smaller-from-larger subtraction bug) is written that same wrong way (0: never)
     adopt_form: str = "steps"  # how an adopt demo is written (ADOPT_FORMS): "steps", agree and steps whose last
     # result is the belief (a false equation); "direct", agree and the belief as the answer, no steps
 
@@ -119,8 +121,9 @@ def worked_steps(expr: str, rng: random.Random, cfg: DemonstratorConfig, max_val
     with probability ``wrong_step_rate`` (by -2..2, the wrong value carried on). Falls back to the
     canonical solution if a value would leave the number range."""
     alt = rng.random() < cfg.alt_order_rate
-    if cfg.compensate_rate > 0:  # slips that still reach the right answer (off by default)
-        return worked_chain(expr, rng, cfg.wrong_step_rate, cfg.compensate_rate, alt, max_value)
+    if cfg.compensate_rate > 0 or cfg.misconception_rate > 0:  # off by default
+        return worked_chain(expr, rng, cfg.wrong_step_rate, cfg.compensate_rate, alt, max_value,
+                            cfg.misconception_rate)
     for _ in range(20):
         tokens, out = expr.split(), []
         while len(tokens) > 1:
