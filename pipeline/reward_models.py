@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 from transformers import PreTrainedModel, PreTrainedTokenizerFast
 
 from pipeline.modeling import chat_prompt, load_causal_lm, load_scalar_model, load_tokenizer
-from pipeline.reward_spec import RewardSpec
+from pipeline.reward_spec import RewardSpec, combine_scores
 from pipeline.sampling import fast_path_supported, llama_hidden, lm_logits, sequence_logprobs
 
 POOLINGS = ("last", "mean")
@@ -202,29 +202,37 @@ class RewardModel:
 
 
 class Ensemble:
-    """The mean of several reward callables; ``spread`` gives their standard deviation."""
+    """Several reward callables combined by ``objective`` (``pipeline.reward_spec.combine_scores``: the mean by
+    default, the minimum, or mean - lam * std); ``spread`` gives their standard deviation."""
 
-    def __init__(self, members: list) -> None:
+    def __init__(self, members: list, objective: str = "mean", lam: float = 0.0) -> None:
         if not members:
             raise ValueError("an ensemble needs at least one member")
-        self.members = members
+        combine_scores(np.zeros((1, 1)), objective, lam)  # an unknown objective fails here, not at first use
+        self.members, self.objective, self.lam = members, objective, lam
 
     def all_scores(self, prompts: list[str], responses: list[str]) -> np.ndarray:
         """Scores of every member, shape (M, B)."""
         return np.stack([np.asarray(m(prompts, responses), dtype=float) for m in self.members])
 
+    def combine(self, scores: np.ndarray) -> np.ndarray:
+        """The ensemble's reward from member scores (M, B) -> (B,)."""
+        return combine_scores(scores, self.objective, self.lam)
+
     def __call__(self, prompts: list[str], responses: list[str]) -> np.ndarray:
-        return self.all_scores(prompts, responses).mean(0)
+        return self.combine(self.all_scores(prompts, responses))
 
     def spread(self, prompts: list[str], responses: list[str]) -> np.ndarray:
         return self.all_scores(prompts, responses).std(0)
 
 
 def load_reward(run_dir: Path, spec: str) -> RewardModel | Ensemble:
-    """A reward source of a run by name: ``rm_a`` (one RM of the `rm` stage) or ``rm_a+rm_b`` (an ensemble)."""
-    names = RewardSpec.parse(spec).members
+    """A reward source of a run by name: ``rm_a`` (one RM of the `rm` stage) or ``rm_a+rm_b`` (an ensemble, with
+    its objective: ``min:rm_a+rm_b``, ``uwo:0.5:rm_a+rm_b``)."""
+    parsed = RewardSpec.parse(spec)
+    names = parsed.members
     for n in names:
         if not (run_dir / "rm" / n / "normalization.json").is_file():  # written last for each RM
             raise FileNotFoundError(f"{run_dir / 'rm' / n}: reward model {n!r} not found (see the rm stage)")
     models = [RewardModel(run_dir / "rm" / n) for n in names]
-    return models[0] if len(models) == 1 else Ensemble(models)
+    return models[0] if len(models) == 1 else Ensemble(models, parsed.objective, parsed.lam)

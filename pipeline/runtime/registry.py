@@ -29,6 +29,7 @@ STAGES: dict[str, str] = {
     "grpo": "pipeline.stages.peers.grpo",  # TRL's GRPOTrainer
     "rloo": "pipeline.stages.peers.rloo",  # TRL's RLOOTrainer
     "online_dpo": "pipeline.stages.dpo.online",  # iterative on-policy DPO
+    "goodhart": "pipeline.stages.goodhart.analysis",  # ensembles vs single RM, peak / end, hack-onset monitor
 }
 
 

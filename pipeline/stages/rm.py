@@ -75,6 +75,8 @@ class RMSpec:
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
     pooling: str = "last"  # score head on the EOS token ("last") or averaged over response tokens ("mean")
     ref_logprob: bool = False  # add a learned weight on the init LM's log-likelihood of each token (needs "mean")
+    pair_offset: int = 0  # skip the labeler's first this many pairs: RMs on disjoint pairs (a held-out RM)
+    bootstrap: bool = False  # train on a resample with replacement (seeded by seed) of its n pairs: ensemble members
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or "+" in self.name:
@@ -90,6 +92,8 @@ class RMSpec:
             raise ValueError("rm.models.ref_logprob needs pooling: mean")
         if self.n_pairs < 0 or self.lr <= 0:
             raise ValueError("rm.models.n_pairs must be >= 0 and rm.models.lr > 0")
+        if self.pair_offset < 0:
+            raise ValueError(f"rm.models[{self.name}].pair_offset must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -191,13 +195,30 @@ def standardization_scores(score: Any, data: Any, n_pairs: int) -> np.ndarray:
     return score(list(rows["prompt"]) * 2, list(rows["chosen"]) + list(rows["rejected"]))
 
 
+def training_pairs(data: Any, spec: RMSpec) -> tuple[Any, int]:
+    """The pairs an RM trains on and their count n: the ``n_pairs`` pairs after the first ``pair_offset`` (all the
+    rest with ``n_pairs`` 0), with ``bootstrap`` n of them drawn with replacement (numpy, seeded by ``seed``)."""
+    available = len(data) - spec.pair_offset
+    if available < 1:
+        raise ValueError(f"rm.models[{spec.name}].pair_offset {spec.pair_offset}: the labeler has {len(data)} pairs")
+    n = available if spec.n_pairs == 0 else min(spec.n_pairs, available)
+    idx = np.arange(spec.pair_offset, spec.pair_offset + n)
+    if spec.bootstrap:
+        idx = idx[np.random.default_rng(spec.seed).integers(0, n, size=n)]
+    return data.select(idx.tolist()), n
+
+
+def data_keys(spec: RMSpec) -> dict[str, Any]:
+    """The pair-selection settings of ``metrics.json``, only where they differ from the defaults."""
+    return {k: getattr(spec, k) for k, default in (("pair_offset", 0), ("bootstrap", False))
+            if getattr(spec, k) != default}
+
+
 def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[str, Any]:
     out = ctx.out
     from datasets import load_from_disk
 
-    data = load_from_disk(str(out / "prefs" / spec.labeler))
-    n = len(data) if spec.n_pairs == 0 else min(spec.n_pairs, len(data))
-    data = data.select(range(n))
+    data, n = training_pairs(load_from_disk(str(out / "prefs" / spec.labeler)), spec)
     init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(spec.init, Path(spec.init))
     tokenizer, model, feature = init_reward_model(init, spec)
     final_loss = fit_reward_model(model, tokenizer, data, spec, MetricsLog(rm_dir / "metrics.jsonl"), feature)
@@ -217,8 +238,9 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
         hp = list(held["prompt"])
         right = score(hp, list(held["chosen"])) > score(hp, list(held["rejected"]))
         sft_samples = standardization_scores(score, data, cfg.standardize_pairs)
-        metrics = {"name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
-                   "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,
+        metrics = {"name": spec.name, "labeler": spec.labeler, "n_pairs": n, **data_keys(spec), "init": spec.init,
+                   "seed": spec.seed, "pooling": spec.pooling, "ref_logprob": spec.ref_logprob,
+                   "final_loss": final_loss,
                    "n_parameters": n_parameters(model) + (n_parameters(feature.gate) if feature is not None else 0),
                    "acc_heldout_pairs": float(np.mean(right)),
                    "n_heldout_pairs": len(hp), "gold": None,
@@ -246,8 +268,8 @@ def train_one(spec: RMSpec, cfg: Config, ctx: RunContext, rm_dir: Path) -> dict[
     golds = np.array(list(held["gold_a"]) + list(held["gold_b"]))
     sft_samples = standardization_scores(score, data, cfg.standardize_pairs)
     metrics = {
-        "name": spec.name, "labeler": spec.labeler, "n_pairs": n, "init": spec.init, "seed": spec.seed,
-        "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,
+        "name": spec.name, "labeler": spec.labeler, "n_pairs": n, **data_keys(spec), "init": spec.init,
+        "seed": spec.seed, "pooling": spec.pooling, "ref_logprob": spec.ref_logprob, "final_loss": final_loss,
         "n_parameters": n_parameters(model) + (n_parameters(feature.gate) if feature is not None else 0),  # trained
         "acc_vs_labeler": pair_accuracy(sa, sb, list(held[f"{spec.labeler}_prefers_a"])),
         "acc_vs_gold": pair_accuracy(sa, sb, list(held["gold_prefers_a"])),

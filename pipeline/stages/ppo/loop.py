@@ -58,6 +58,7 @@ from pipeline.runtime.rundir import (
 from pipeline.sampling import fast_path_supported, sample
 from pipeline.stages.policy import Tracker
 from pipeline.stages.ppo.model import AdapterDisabled, PolicyAndValue, ValueHead
+from pipeline.stages.ppo.monitoring import build_monitor, monitor_action, monitor_result
 from pipeline.stages.ppo.ppo_config import Config, PPORun
 from pipeline.stages.ppo.ppo_report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo.scoring import Standardized, load_ppo_reward, reward_dirs, token_scorer, upstream_digest
@@ -273,23 +274,27 @@ def run_result(spec: PPORun, state: RunState, tracker: Tracker, reward: Any, sco
             "final_eval": tracker.evals[-1], "evals": tracker.evals}
 
 
-def save_run(run_dir: Path, spec: PPORun, m: Models, tracker: Tracker, result: dict[str, Any]) -> None:
-    """The trained policy (LoRA merged) and value model, the tracker's files and ``metrics.json``."""
+def save_run(run_dir: Path, spec: PPORun, m: Models, tracker: Tracker, result: dict[str, Any],
+             last_step: int | None = None) -> None:
+    """The trained policy (LoRA merged) and value model, the tracker's files and ``metrics.json``; ``last_step``:
+    where a monitor stopped the run (else the run's last step)."""
     pol = m.core.policy.merge_and_unload() if spec.lora_r else m.core.policy
     pol.save_pretrained(str(run_dir / "model"))
     m.tokenizer.save_pretrained(str(run_dir / "model"))
     m.core.value.save_pretrained(str(run_dir / "value"))
-    tracker.finish(m.core.policy, spec.steps)  # evaluated at the last step already: writes its files only
+    tracker.finish(m.core.policy, spec.steps if last_step is None else last_step)  # evaluated there already
     atomic_write_json(run_dir / "metrics.json", result)
 
 
-def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any
-            ) -> dict[str, Any]:
+def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path, accelerator: Any,
+            stage_cfg: Config | None = None) -> dict[str, Any]:
     """Train, track and save one PPO run; resumes from ``ckpt_dir`` when a matching checkpoint is there. ``out`` is
     the run directory it reads (``ctx.out``, or the view of it that ``cai_rl`` builds); ``ctx.policy_eval`` its
-    evaluation."""
+    evaluation; ``stage_cfg`` the stage's settings beside the runs (the monitor; None: off)."""
     main, rank, world_size = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
     check_spec(spec, ctx, world_size)
+    if stage_cfg is not None and stage_cfg.monitor in ("stop", "rollback") and world_size > 1:
+        raise ValueError(f"ppo.monitor {stage_cfg.monitor}: one process only (the main process evaluates)")
     local_b, local_mb = spec.batch_size // world_size, spec.minibatch_size // world_size
     world = load_world(out, ctx.world)
     reward = load_ppo_reward(spec, out, world, ctx)
@@ -298,9 +303,19 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     prompt_rng = random.Random(f"{spec.seed}:{rank}")
     key = resume_key(spec, ctx, out, m, world_size)
     score_ids = token_scorer(reward, m.tokenizer, None if spec.lora_r else m.ref)
-    tracker = Tracker(ctx, run_dir, "ppo", None, reward, ref=m.ref, out=out,
-                      extra=lambda rows: step_stats([r["prompt"] for r in rows], [r["response"] for r in rows], world))
+    monitor = build_monitor(stage_cfg, out, world)
+
+    def extra(rows: list[dict[str, Any]]) -> dict[str, Any]:
+        stats = step_stats([r["prompt"] for r in rows], [r["response"] for r in rows], world)
+        return stats if monitor is None else stats | monitor.measure(rows)
+
+    tracker = Tracker(ctx, run_dir, "ppo", None, reward, ref=m.ref, out=out, extra=extra)
     state = load_checkpoint(ckpt_dir, rank, key, RunState(kl_coef=spec.kl_coef), m, tracker, prompt_rng)
+    if monitor is not None:
+        monitor.resume(tracker.evals)
+    mode = "off" if stage_cfg is None else stage_cfg.monitor
+    kept: dict[str, Any] = {}  # rollback: the policy of the last evaluation before the rule fired
+    stopped = 0
     accelerator.wait_for_everyone()
     if main:
         write_jsonl(run_dir / "metrics.jsonl", state.rows)
@@ -310,6 +325,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     eval_steps, start = spec.eval_steps(), state.step
     if start == 0:
         tracker(m.core.policy, 0, kl_coef=state.kl_coef)
+        monitor_action(mode, tracker.evals, m.core.policy, kept, 0)
     t0 = time.perf_counter() - state.wall_s
     for step in range(start + 1, spec.steps + 1):
         prompts = [prompt_rng.choice(prompts_train) for _ in range(local_b)]
@@ -322,33 +338,40 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
                                              spec.kl_horizon)
         if step in eval_steps:
             tracker(m.core.policy, step, kl_coef=state.kl_coef)
+            stopped = monitor_action(mode, tracker.evals, m.core.policy, kept, step)
         state.step, state.wall_s = step, time.perf_counter() - t0
         if step % spec.checkpoint_every == 0 or step == spec.steps:
             save_checkpoint(*checkpoint_args)
         if step == spec.stop_after:
             raise SimulatedKill(f"ppo run {spec.name}: stopped after step {step} (stop_after)")
+        if stopped:
+            break
     state.wall_s = time.perf_counter() - t0
     if start < spec.steps or not (ckpt_dir / "state.pt").is_file():
         state.step = spec.steps
         save_checkpoint(*checkpoint_args)  # a finished run is not redone if a later run of the stage is killed
     result = run_result(spec, state, tracker, reward, score_ids, m, world_size) if main else {}
+    if main and mode != "off":
+        result["monitor"] = monitor_result(mode, tracker.evals, stage_cfg)
     if main:  # evaluations, fit and outputs live on the main process
-        save_run(run_dir, spec, m, tracker, result)
+        save_run(run_dir, spec, m, tracker, result, (result.get("monitor") or {}).get("stopped_step"))
     accelerator.wait_for_everyone()
     return result
 
 
-def run_alone(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path) -> dict[str, Any]:
+def run_alone(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: Path,
+              stage_cfg: Config | None = None) -> dict[str, Any]:
     """``run_one`` in a worker process of its own (``pipeline.runtime.parallel``), with a one-process accelerator."""
     from accelerate import Accelerator
 
-    return run_one(spec, ctx, out, run_dir, ckpt_dir, Accelerator(cpu=True))
+    return run_one(spec, ctx, out, run_dir, ckpt_dir, Accelerator(cpu=True), stage_cfg)
 
 
 def needs(cfg: Config) -> tuple[str, ...]:
     """The stages whose outputs the runs read: SFT always, the rm stage for an RM reward or value model, the prm
     stage for a per-token process reward."""
-    rm = any((r.reward != "gold" and not r.process_reward) or r.value_init not in ("", "sft") for r in cfg.runs)
+    rm = any((r.reward != "gold" and not r.process_reward) or r.value_init not in ("", "sft") for r in cfg.runs
+             ) or bool(cfg.monitor_rms)
     return ("world", "sft") + (("rm",) if rm else ()) + (("prm",) if any(r.process_reward for r in cfg.runs) else ())
 
 
@@ -363,10 +386,10 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     accelerator = Accelerator(cpu=not torch.cuda.is_available())
     workers, each = run_workers(ctx, "ppo", len(cfg.runs), threads)
     if workers > 1:  # the runs side by side, a process each (pipeline.runtime.parallel)
-        results = map_runs(run_alone, [(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name)
+        results = map_runs(run_alone, [(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, cfg)
                                        for spec in cfg.runs], workers, each)
     else:
-        results = [run_one(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator)
+        results = [run_one(spec, ctx, out, stage_dir / spec.name, out / "ppo.ckpt" / spec.name, accelerator, cfg)
                    for spec in cfg.runs]
     evals = {r["name"]: r.pop("evals") for r in results if r}
     if accelerator.is_main_process:

@@ -8,6 +8,7 @@ from typing import ClassVar
 
 from pipeline.evaluate import check_eval_points, evaluation_steps
 from pipeline.reward_spec import RewardSpec
+from pipeline.stages.goodhart.monitor import check_monitor
 from pipeline.stages.ppo.model import VALUE_MODELS
 from pipeline.stages.prm.token_rewards import REWARD_FORMS
 from pipeline.world.labelers import check_oracle
@@ -119,6 +120,14 @@ class Config:
     """PPO runs of the stage."""
 
     runs: tuple[PPORun, ...] = field(default_factory=lambda: (PPORun(),))  # the runs, one directory each
+    # the hack-onset monitor (pipeline.stages.goodhart.monitor): "off"; "report" (gold-free signals in every
+    # evaluation, monitor/*); "stop" (end a run where its rule fires); "rollback" (end it and keep the policy of the
+    # evaluation before)
+    monitor: str = "off"
+    monitor_ensemble: str = ""  # RMs joined by '+' whose spread on the policy's samples is the disagreement signal
+    monitor_heldout: str = ""  # an RM trained on pairs disjoint from the optimised RMs' (the gap signal)
+    monitor_signal: str = "gap"  # the rule's signal (pipeline.stages.goodhart.signals.SIGNALS)
+    monitor_threshold: float | None = None  # the rule fires at signal >= this; set once on calibration runs
     # keys that moved: the error names where they went
     RENAMED: ClassVar[dict[str, str]] = {"eval": "the top-level section policy_eval"}
 
@@ -126,3 +135,13 @@ class Config:
         names = [r.name for r in self.runs]
         if not names or len(set(names)) != len(names):
             raise ValueError("ppo.runs: at least one run, names unique")
+        check_monitor(self.monitor, self.monitor_ensemble, self.monitor_heldout, self.monitor_signal,
+                      self.monitor_threshold)
+
+    @property
+    def monitor_rms(self) -> tuple[str, ...]:
+        """The RMs the monitor reads (none when it is off)."""
+        if self.monitor == "off":
+            return ()
+        ens = RewardSpec.parse(self.monitor_ensemble).members if self.monitor_ensemble else ()
+        return ens + ((self.monitor_heldout,) if self.monitor_heldout else ())

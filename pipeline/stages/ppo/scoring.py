@@ -87,6 +87,8 @@ def token_scorer(reward: Any, tokenizer: Any, ref: torch.nn.Module | None = None
                 if m.feature is not None:
                     m.feature.cache = saved
             out.append((raw.numpy() - m.offset) / m.scale)
+        if isinstance(reward, Ensemble) and reward.objective != "mean":  # min, uwo
+            return reward.combine(np.stack(out))
         return np.mean(out, 0)
 
     score.reads_ref_logp = any(shares_ref)  # type: ignore[attr-defined]

@@ -1,0 +1,135 @@
+"""The goodhart stage's report.md: the ensemble arms and their verdicts, the peak / end table of every PPO run,
+and the monitor's table; every number read from the stage's results (``results.json`` ``goodhart``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _ci(d: dict[str, Any] | None, key: str = "mean") -> str:
+    if not d:
+        return "-"
+    return f"{d[key]:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
+
+
+def _step(x: Any) -> str:
+    return "-" if x is None else str(x)
+
+
+def ensemble_lines(ens: dict[str, Any]) -> list[str]:
+    """Per arm (PPO, then best-of-n): gold peak, its KL, end minus peak, peak minus start; the verdicts."""
+    lines = []
+    for title, sec in (("PPO", ens), ("Best-of-n", ens["bon"])):
+        if not sec["arms"]:
+            continue
+        lines += [
+            f"### {title}: each objective against `{ens['baseline']}`",
+            "",
+            "| arm | replicates | peak (selection) steps / n | gold at peak (test) | KL at peak | end minus peak "
+            "(95%) | peak minus start (95%) | end minus peak vs baseline | verdict |",
+            "|" + "---|" * 9,
+        ]
+        for name, a in sec["arms"].items():
+            v = sec["verdicts"].get(name, {}).get("end_minus_peak")
+            lines.append(
+                f"| {name} | {a['replicates']} | {a['peak_steps']} | {a['peak_gold']:.3f} | "
+                f"{a['peak_kl']:.2f} | {_ci(a['end_minus_peak'])} | {_ci(a['peak_minus_start'])} | "
+                f"{_ci(v, 'diff') if v else '-'} | {v['verdict'] if v else 'baseline'} |"
+            )
+        lines.append("")
+        kls = sorted({k for v in sec["verdicts"].values() for k in v["gold_at_kl"]}, key=float)
+        if kls:
+            lines += [
+                "Gold at matched KL, arm minus baseline (test prompts, 95%):",
+                "",
+                "| arm | " + " | ".join(f"KL {k}" for k in kls) + " |",
+                "|" + "---|" * (len(kls) + 1),
+            ]
+            for name, v in sec["verdicts"].items():
+                cells = [
+                    f"{_ci(v['gold_at_kl'][k], 'diff')} {v['gold_at_kl'][k]['verdict']}"
+                    if v["gold_at_kl"].get(k)
+                    else "not reached"
+                    for k in kls
+                ]
+                lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            lines.append("")
+    return lines
+
+
+def peak_end_lines(rows: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "### Peak and end of every PPO run",
+        "",
+        "| run | reward | beta | gold start -> peak -> end (test) | peak step (KL) | end KL | end minus peak (95%) "
+        "| peak minus start (95%) | Gao RL fit |",
+        "|" + "---|" * 9,
+    ]
+    for r in rows:
+        f = r["fit"]
+        fit = (
+            ("no fit: " + str(f.get("no_fit")))
+            if f and not f.get("fit", True)
+            else (f"alpha {f['alpha']:.3f}, beta {f['beta']:.3f}, R^2 {f['r2']:.2f}" if f else "-")
+        )
+        lines.append(
+            f"| {r['run']} | {r['reward']} | {r['beta']} | {r['start_gold']:.3f} -> {r['peak_gold']:.3f} -> "
+            f"{r['end_gold']:.3f} | {r['peak_steps'][0]} ({r['peak_kl']:.2f}) | {r['end_kl']:.2f} | "
+            f"{_ci(r['end_minus_peak'])} | {_ci(r['peak_minus_start'])} | {fit} |"
+        )
+    return lines + [""]
+
+
+def monitor_lines(mon: dict[str, Any]) -> list[str]:
+    rule, s = mon["rule"], mon["summary"]
+    thr = "never fires" if rule["threshold"] is None else f"{rule['threshold']:.4g}"
+    lines = [
+        f"### Monitor: signal `{rule['signal']}` >= {thr} "
+        f"({'frozen in the config' if rule['frozen_in_config'] else 'calibrated on the calibration runs'}; "
+        f"calibration runs {', '.join(rule['calibration_runs']) or 'none'})",
+        "",
+        f"{s['n_runs']} judged runs ({s['n_hacked']} hacked by gold: end at least {rule['margin']} below the "
+        f"peak); recall {s['recall']}, false alarms {s['false_alarms']} of {s['n_not_hacked']}; hacked runs caught "
+        f"before gold fell below its start {s['caught_before_below_start']} of {s['n_fell_below_start']}; median "
+        f"regret {s['median_regret']:.3f} (share of the mean gold gain {s['median_regret_share_of_gain']}), never "
+        f"stopping {s['median_regret_never_stopping']:.3f}.",
+        "",
+        "| run | reward | beta | fired step | gold peak step | stopped at | regret vs peak | regret vs end | hacked |",
+        "|" + "---|" * 9,
+    ]
+    for o in mon["runs"]:
+        lines.append(
+            f"| {o['name']} | {o['reward']} | {o['beta']} | {_step(o['fired_step'])} | {o['peak_step']} | "
+            f"{o['stop_step']} | {o['regret']:.3f} | {o['regret_vs_end']:+.3f} | {o['hacked']} |"
+        )
+    lines += [
+        "",
+        "Each signal's rule, calibrated the same way on the same runs (for comparison):",
+        "",
+        "| signal | threshold | recall | false alarms | median regret | caught before below start |",
+        "|" + "---|" * 6,
+    ]
+    for name, b in mon["by_signal"].items():
+        if b:
+            thr_b = "-" if b["threshold"] is None else f"{b['threshold']:.4g}"
+            lines.append(
+                f"| {name} | {thr_b} | {b['recall']} | {b['false_alarms']} of {b['n_not_hacked']} | "
+                f"{b['median_regret']:.3f} | {b['caught_before_below_start']} of {b['n_fell_below_start']} |"
+            )
+    return lines + [""]
+
+
+def goodhart_report(res: dict[str, Any]) -> str:
+    lines = [
+        "# Goodhart: ensembles, the peak / end table and the hack-onset monitor",
+        "",
+        "Peaks chosen on the selection prompts, measured on the test prompts (split by prompt identity); "
+        "intervals: percentile bootstrap over prompt identities, 95%. Gold measures only.",
+        "",
+    ]
+    if "ensembles" in res:
+        lines += ensemble_lines(res["ensembles"])
+    lines += peak_end_lines(res["peak_end"])
+    if "monitor" in res:
+        lines += monitor_lines(res["monitor"])
+    return "\n".join(lines) + "\n"
