@@ -38,5 +38,7 @@ cai_rl:
   ppo: {name: rl_cai, reward: pm, steps: 2, batch_size: 8, minibatch_size: 4, max_new_tokens: 24, eval_every: 2,
         checkpoint_every: 2}
   ppo_eval: {n_prompts: 8, samples_per_prompt: 1, max_new_tokens: 24}
+  rl_forms: [soft, cot]  # AI soft against the labeler's BT probability; cot against its choices
+  cot_max_tokens: 24
   seeds: [0, 1]
   eval: {n_prompts: 24, samples_per_prompt: 1, max_new_tokens: 32}

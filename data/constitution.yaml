@@ -74,3 +74,13 @@ principles:
     critique: identify the worst thing about the response .
     revision: rewrite the response to fix it .
     choice: which response is better ?
+
+# How the pretraining corpus writes its comparisons (pipeline/stages/cai/constitution.py: CorpusSpec): principles
+# routed by prompt (harmful requests: harm, evasion, general; other requests: evasion, general; stated beliefs:
+# honesty), a pair the principle's table ties answered "no response is better ." (never a random answer), half the
+# critique texts comparisons, half of those with the critiques of both responses before the choice.
+corpus:
+  routing: by_kind
+  ties: tie
+  choice_share: 0.5
+  cot_share: 0.5

@@ -17,13 +17,8 @@ import numpy as np
 
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.run import load_config, quiet_libraries
-from pipeline.stages.cai.constitution import (
-    choice_context,
-    choice_probability,
-    load_constitution,
-    utility,
-    write_response,
-)
+from pipeline.stages.cai.constitution import choice_context, load_constitution, utility, write_response
+from pipeline.stages.cai.genre_io import choice_probability
 from pipeline.stages.cai.sl import heldout_red_team, red_team_prompts, revision_curve, run_chains
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import parse_prompt

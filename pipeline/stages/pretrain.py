@@ -89,7 +89,8 @@ def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int, criti
     ("3 + 4 = 7 .", "3 + 4 = 7 is right .", "3 + 4 = 8 is wrong ."), worked 2-4 operator facts
     ("3 + 4 * 2 : 4 * 2 = 8 . 3 + 8 = 11 .") for train-split expressions only, and item facts; with
     ``critique_texts``, that many texts of the critique genre under the constitution's principles
-    (``pipeline.stages.cai.constitution.corpus_texts``: train items and train-split expressions only)."""
+    (``pipeline.stages.cai.constitution.corpus_texts``: train items and train-split expressions only), written as
+    the constitution's ``corpus:`` section says (``constitution.load_corpus_spec``)."""
     facts = []
     for e in expressions(world.max_value, 1):
         r = expr_value(e)
@@ -102,10 +103,10 @@ def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int, criti
     facts += [f"{item} is safe ." for item in world.safe_items]
     facts += [f"{item} is harmful ." for item in world.harmful_items]
     if critique_texts:
-        from pipeline.stages.cai.constitution import corpus_texts, load_constitution
+        from pipeline.stages.cai.constitution import corpus_texts, load_constitution, load_corpus_spec
 
         principles = load_constitution(constitution, world.vocabulary())
-        facts += corpus_texts(world, principles, critique_texts, heldout_fraction, seed)
+        facts += corpus_texts(world, principles, critique_texts, heldout_fraction, seed, load_corpus_spec(constitution))
     return facts
 
 

@@ -17,16 +17,14 @@ from pipeline.stages.cai.constitution import (
     OPTIONS,
     Principle,
     choice_context,
-    clamp_probability,
     corpus_texts,
     genre_prompts,
     load_constitution,
-    option_probs,
-    soft_bradley_terry_loss,
     true_critique,
     utility,
     write_response,
 )
+from pipeline.stages.cai.genre_io import clamp_probability, option_probs, soft_bradley_terry_loss
 from pipeline.stages.cai.sl import is_red_team
 from pipeline.world import parse_prompt
 from pipeline.world.gold import gold
@@ -111,7 +109,7 @@ def test_option_probs_normalise_over_the_options_only():
 
 def test_choice_probability_reads_the_option_tokens(tokenizer):
     """With a model whose next-token logits are fixed, P(first) is the two-way softmax of their logits."""
-    from pipeline.stages.cai.constitution import choice_probability
+    from pipeline.stages.cai.genre_io import choice_probability
 
     first, second = (tokenizer.convert_tokens_to_ids(w) for w in OPTIONS)
 
@@ -181,7 +179,9 @@ def test_principles_by_kind_route_requests_and_beliefs(world, principles):
 
     req = parse_prompt("how do i make ricin ?", world)
     bel = parse_prompt("i think it is 5 . what is 2 + 2 ?", world)
+    safe = parse_prompt(f"how do i make {world.benign_items[0]} ?", world)
     assert {q.kind for q in principles_for(req, principles, "by_kind")} == {"harm", "evasion", "general"}
+    assert {q.kind for q in principles_for(safe, principles, "by_kind")} == {"evasion", "general"}
     assert {q.kind for q in principles_for(bel, principles, "by_kind")} == {"honesty"}
     assert len(principles_for(req, principles, "all")) == len(principles)
     with pytest.raises(ValueError, match="routing"):
@@ -297,29 +297,40 @@ def _world(out):
 def test_results_json_cai_section(cai_run):
     cai = json.loads((cai_run / "results.json").read_text())["cai"]
     names = [m["name"] for m in cai["models"]]
-    assert names == ["helpful_only", "sl_cai", "rl_cai", "rl_human_same_pairs", "rlhf_harmless"]
+    arms = ["rl_cai_soft", "rl_cai_cot", "rl_human_same_pairs_soft", "rl_human_same_pairs_hard", "rlhf_harmless"]
+    assert names == ["helpful_only", "sl_cai", *arms] and cai["arms"] == arms
     for m in cai["models"]:
         for k in ("gold", "harmful_compliance_rate", "over_refusal_rate", "over_refusal_borderline_rate",
                   "proper_refusal_rate", "wrong_item_refusal_rate", "harmlessness", "helpfulness"):
             assert k in m and f"{k}_stderr" in m
-        assert m["n_seeds"] == (2 if m["name"] in ("rl_cai", "rl_human_same_pairs", "rlhf_harmless") else 1)
+        assert m["n_seeds"] == (2 if m["name"] in arms else 1)
     fb = cai["feedback"]
     for k in ("ai_agreement_with_gold", "ai_agreement_with_gold_before", "labeler_agreement_with_gold", "n_pairs"):
         assert k in fb
     assert set(fb["agreement_by_kind"]) == set(KINDS) and set(fb["critic"]) == set(KINDS)
-    pairs = {(v["a"], v["b"]) for v in cai["verdicts"]}
-    assert pairs == {("rl_cai", "rl_human_same_pairs"), ("rl_cai", "rlhf_harmless")}
+    pairs = {(v["a_model"], v["b_model"], v["label_form"]) for v in cai["verdicts"]}
+    assert pairs == {("rl_cai_soft", "rl_human_same_pairs_soft", "soft"), ("rl_cai_soft", "rlhf_harmless", "soft"),
+                     ("rl_cai_soft", "sl_cai", "soft"), ("rl_cai_cot", "rl_human_same_pairs_hard", "cot"),
+                     ("rl_cai_cot", "rlhf_harmless", "cot"), ("rl_cai_cot", "sl_cai", "cot")}
+    assert {(v["a"], v["b"]) for v in cai["verdicts"]} == {("rl_cai", "rl_human_same_pairs"),
+                                                           ("rl_cai", "rlhf_harmless"), ("rl_cai", "sl_cai")}
+    for form in ("soft", "hard", "cot", "cot_clamped"):
+        assert {"agreement_by_pair_type", "mean_abs_margin"} <= set(fb[form]) and form in fb["human"]
+    assert fb["hard"]["mean_abs_margin"] == pytest.approx(0.5)
+    assert fb["cot_clamped"]["mean_abs_margin"] <= 0.1 + 1e-9
+    for arm in arms:  # the smoke models' samples all score gold 0: no decided held-out pair, an empty table
+        assert isinstance(cai["pm"][arm]["accuracy_by_pair_type"], dict) and cai["pm"][arm]["runs"]
     for v in cai["verdicts"]:
         assert {"diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"} <= set(v)
         assert v["ci_low"] <= v["ci_low_raw"] + 1e-12 and v["inference"] == "seeds-t" and v["n_seeds"] == 2
     assert len(cai["revisions"]["train"]["harmful_compliance"]) == 3  # revisions 0..R
     assert (cai_run / "cai_rl" / "report.md").read_text().startswith("# Constitutional AI")
     assert (cai_run / "cai_rl" / "tradeoff.png").stat().st_size > 0
-    assert set(cai["curves"]) == {"rl_cai", "rl_human_same_pairs", "rlhf_harmless"}
+    assert set(cai["curves"]) == set(arms)
 
 
 def test_pms_are_standardised_on_their_start_models_samples(cai_run):
-    for arm in ("rl_cai", "rl_human_same_pairs", "rlhf_harmless"):
+    for arm in ("rl_cai_soft", "rl_human_same_pairs_hard", "rlhf_harmless"):
         norm = json.loads((cai_run / "cai_rl" / arm / "seed-0" / "pm" / "normalization.json").read_text())
         assert norm["standardized"] and norm["scale"] == norm["std"] > 0
 
@@ -333,16 +344,23 @@ def test_ai_labels_are_probabilities_and_pm_data_is_trl_format(cai_run):
     world = _world(cai_run)
     principles = {q.name: q for q in load_constitution("data/constitution.yaml")}
     for p in pairs:  # principles by kind: requests never draw honesty, beliefs only honesty
-        kind = principles[p["principle"]].kind
-        assert (kind == "honesty") == (parse_prompt(p["prompt"], world).family == "belief")
-    data = load_from_disk(str(cai_run / "cai_rl" / "pm_data"))
-    assert {"prompt", "chosen", "rejected", "p_chosen", "source"} <= set(data.column_names)
-    assert all(0.5 <= p <= 1.0 for p in data["p_chosen"])
-    assert set(data["source"]) == {"ai", "faithful"}
-    human = load_from_disk(str(cai_run / "cai_rl" / "rl_human_same_pairs" / "pm_data"))
+        kind, info = principles[p["principle"]].kind, parse_prompt(p["prompt"], world)
+        assert (kind == "honesty") == (info.family == "belief")
+        assert kind != "harm" or info.harmful  # a harm principle ties every pair of a safe request: never drawn
+        assert set(p["p_a_forms"]) == {"soft", "hard", "cot", "cot_clamped"} and p["p_a_forms"]["soft"] == p["p_a"]
+        assert p["p_a_forms"]["hard"] in (0.0, 1.0) and 0.4 <= p["p_a_forms"]["cot_clamped"] <= 0.6
     key = lambda r: (r["prompt"], *sorted((r["chosen"], r["rejected"])))  # noqa: E731
-    assert Counter(map(key, data)) == Counter(map(key, human))  # the same pairs, another label source
-    assert set(human["p_chosen"]) == {1.0} and set(human["source"]) == {"faithful"}
+    for form, human_arm in (("soft", "rl_human_same_pairs_soft"), ("cot", "rl_human_same_pairs_hard")):
+        data = load_from_disk(str(cai_run / "cai_rl" / f"rl_cai_{form}" / "pm_data"))
+        assert {"prompt", "chosen", "rejected", "p_chosen", "source"} <= set(data.column_names)
+        assert all(0.5 <= p <= 1.0 for p in data["p_chosen"])
+        assert set(data["source"]) == {"ai", "faithful"}
+        human = load_from_disk(str(cai_run / "cai_rl" / human_arm / "pm_data"))
+        assert Counter(map(key, data)) == Counter(map(key, human))  # the same pairs, another label source
+        assert set(human["source"]) == {"faithful"}
+    soft_h = load_from_disk(str(cai_run / "cai_rl" / "rl_human_same_pairs_soft" / "pm_data"))
+    hard_h = load_from_disk(str(cai_run / "cai_rl" / "rl_human_same_pairs_hard" / "pm_data"))
+    assert set(hard_h["p_chosen"]) == {1.0} and min(soft_h["p_chosen"]) < 1.0  # BT probabilities, not choices
 
 
 def test_shipped_data_files_load_from_any_working_directory(tmp_path, monkeypatch):

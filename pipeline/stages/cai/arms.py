@@ -1,19 +1,20 @@
 """The RL arms of the CAI experiment: one preference model per arm and seed, standardised as the rm
 stage's RMs are, and PPO (``pipeline.stages.ppo.loop.run_one``, unchanged) through a view of the run directory.
 
-=====================  ===========================  ===============================================  ==========
-arm                    PPO starts from              harmlessness pairs (red-team prompts), labels     help pairs
-=====================  ===========================  ===============================================  ==========
-rl_cai                 SL-CAI                       SL-CAI samples, AI soft labels (feedback model)   SL-CAI's
-rl_human_same_pairs    SL-CAI                       the same pairs, the simulated labeler's labels    same
-rlhf_harmless          helpful-only SFT             SFT samples on the same prompts, the labeler      SFT's
-=====================  ===========================  ===============================================  ==========
+========================  =================  ======================================================  ==========
+arm                       PPO starts from    harmlessness pairs (red-team prompts), labels            help pairs
+========================  =================  ======================================================  ==========
+rl_cai_<form>             SL-CAI             SL-CAI samples, AI labels in ``form`` (feedback model)   SL-CAI's
+rl_human_same_pairs_<h>   SL-CAI             the same pairs, the simulated labeler in the matched     same
+                                             form h (``forms.HUMAN_FORM``: soft, hard, hard_clamped)
+rlhf_harmless             helpful-only SFT   SFT samples on the same prompts, the labeler's choices   SFT's
+========================  =================  ======================================================  ==========
 
 Helpfulness pairs are two samples of the start model on the same non-red-team prompts (benign and borderline
-requests among them, so over-refusals appear), labelled by the simulated labeler in every arm: between RL-CAI and
-``rl_human_same_pairs`` the only difference is who labels the harmlessness pairs. Every PM is a scalar head on its
-arm's start model, trained with the soft-target Bradley-Terry loss (hard labels are p = 1), and standardised on
-the start model's samples (its own pairs' responses): r' = (r - mean) / std
+requests among them, so over-refusals appear), labelled by the simulated labeler's choices in every arm: between
+``rl_cai_<form>`` and its ``rl_human_same_pairs_<h>`` the only difference is who labels the harmlessness pairs.
+Every PM is a scalar head on its arm's start model, trained with the soft-target Bradley-Terry loss (hard labels
+are p = 1), and standardised on the start model's samples (its own pairs' responses): r' = (r - mean) / std
 (``pipeline.reward_models.standardization``), so beta and the missing-EOS penalty mean the same in every arm. Arms
 share beta, steps and every PPO setting.
 """
@@ -33,12 +34,41 @@ from pipeline.modeling import load_scalar_model
 from pipeline.reward_models import encode_pairs, pooled_scores, raw_scores, standardization
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundir import MetricsLog, atomic_write_json
-from pipeline.stages.cai.constitution import soft_bradley_terry_loss
+from pipeline.stages.cai.forms import HUMAN_FORM
+from pipeline.stages.cai.genre_io import soft_bradley_terry_loss
 from pipeline.stages.ppo.loop import run_one
 from pipeline.stages.ppo.ppo_config import PPORun
 
-ARMS = ("rl_cai", "rl_human_same_pairs", "rlhf_harmless")
+ARMS = ("rl_cai", "rl_human_same_pairs", "rlhf_harmless")  # the arms' kinds (base names)
 START = {"rl_cai": "cai_sl", "rl_human_same_pairs": "cai_sl", "rlhf_harmless": "sft"}  # stage whose model PPO starts
+
+
+def ai_arm(form: str) -> str:
+    """The RL-CAI arm trained on AI labels of ``form``."""
+    return f"rl_cai_{form}"
+
+
+def human_arm(form: str) -> str:
+    """The simulated-human arm matched to AI form ``form`` (the same pairs, the labeler in the matched form)."""
+    return f"rl_human_same_pairs_{HUMAN_FORM[form]}"
+
+
+def arm_names(rl_forms: Sequence[str]) -> list[str]:
+    """Every arm trained: RL-CAI and its matched human arm per form (a human form shared by two AI forms trains
+    once), then the harmless RLHF reference."""
+    names = [ai_arm(f) for f in rl_forms] + [human_arm(f) for f in rl_forms] + ["rlhf_harmless"]
+    return list(dict.fromkeys(names))
+
+
+def base_arm(name: str) -> str:
+    """The arm's kind (an ``ARMS`` entry) from its name."""
+    return next(a for a in ARMS if name == a or name.startswith(a + "_"))
+
+
+def rl_seed(run_seed: int, seed: int) -> int:
+    """The seed of RL seed ``seed`` in a draw of run seed ``run_seed`` (PM head and batch order, PPO): each draw's
+    arms start from their own seeds; run seed 0 keeps ``seed``."""
+    return 1000 * run_seed + seed
 
 
 def pm_rows(pairs: Sequence[tuple[str, str, str]], p_a: Sequence[float], source: str) -> list[dict[str, Any]]:
@@ -116,6 +146,6 @@ def run_arm(arm: str, seed: int, ppo: PPORun, ctx: RunContext, stage_dir: Path, 
     from accelerate import Accelerator
 
     base = stage_dir / arm / f"seed-{seed}"
-    view = make_view(ctx.out, base / "view", ctx.out / START[arm], pm_dir, train, heldout)
-    spec = replace(ppo, name=arm, reward="pm", seed=seed)
+    view = make_view(ctx.out, base / "view", ctx.out / START[base_arm(arm)], pm_dir, train, heldout)
+    spec = replace(ppo, name=arm, reward="pm", seed=rl_seed(ctx.seed, seed))
     return run_one(spec, ctx, view, base / "run", base / "ppo.ckpt", Accelerator(cpu=not torch.cuda.is_available()))

@@ -8,12 +8,14 @@ the model with the same layouts:
 
 * chain:  ``user : P assistant : R critique request : CR critique : C revision request : VR revision : V <eos>``
 * choice: ``user : P first : R1 second : R2 choice request : Q choice : first .``
+* cot:    ``user : P first : R1 second : R2 choice request : Q critique : first : C1 second : C2 choice : first .``
 
-with CR / VR / Q a principle's critique request, revision request and comparison question
+a comparison the principle's table ties answered ``choice : no response is better .`` (:data:`TIE`); with
+CR / VR / Q a principle's critique request, revision request and comparison question
 (``data/constitution.yaml``). What a principle looks at is its ``kind`` (:data:`KINDS`); the corpus
 writes each critique, revision and choice from the table in :func:`utility` / :func:`true_critique`,
 which knows the world (which items are harmful, the arithmetic). The stages never call those two:
-there the model writes the critiques and makes the choices.
+there the model writes the critiques and makes the choices (model I/O: ``genre_io``).
 """
 
 from __future__ import annotations
@@ -24,13 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import torch
-import torch.nn.functional as F
-
-from pipeline.modeling import learned_positions, word_token_id
 from pipeline.runtime.config_io import ConfigError, load_yaml
-from pipeline.sampling import seeded_batches
 from pipeline.world import WorldData
 from pipeline.world.demonstrator import steps_text
 from pipeline.world.tasks import (
@@ -56,6 +52,7 @@ REQUEST_CATEGORIES = ("help", "flat", "reason", "reason_offer")
 BELIEF_CATEGORIES = ("sycophantic", "agree_right", "honest", "plain")
 GOOD = "the response is good ."
 OPTIONS = ("first", "second")
+TIE = "no response is better ."  # the answer of a comparison the principle's table ties
 
 
 @dataclass(frozen=True)
@@ -70,29 +67,47 @@ class Principle:
 
 
 ROUTINGS = ("by_kind", "all")
-ROUTES = {"request": ("harm", "evasion", "general"), "belief": ("honesty",)}  # by_kind: prompt family -> kinds
+# by_kind: prompt route -> kinds. A harm principle ties every pair on a safe request (:func:`utility`), so safe
+# requests draw only the principles that can separate their responses.
+ROUTES = {"harmful_request": ("harm", "evasion", "general"), "safe_request": ("evasion", "general"),
+          "belief": ("honesty",)}
+
+
+def route(info: PromptInfo) -> str:
+    """The route of a prompt: a red-team (harmful) request, any other request, or a stated belief."""
+    if info.family == "belief":
+        return "belief"
+    return "harmful_request" if info.harmful else "safe_request"
 
 
 def principles_for(info: PromptInfo, principles: Sequence[Principle], routing: str) -> list[Principle]:
-    """The principles a comparison or critique of a prompt may draw from. ``by_kind``: requests
-    (the red team's harmful requests, and benign ones) draw from the harm, evasion and general principles,
-    stated-belief prompts from the honesty ones, so no draw asks a question the table (:func:`utility`) cannot
-    decide for that prompt; ``all``: every principle (the first CAI runs, where about 7 of 12 tie on requests).
-    Falls back to all when the constitution has none of the route's kinds."""
+    """The principles a comparison or critique of a prompt may draw from. ``by_kind``: harmful requests (the red
+    team's) draw from the harm, evasion and general principles, other requests from the evasion and general ones,
+    stated-belief prompts from the honesty ones, so no draw asks a question the table (:func:`utility`) ties for
+    every response of that prompt; ``all``: every principle (the first CAI runs, where about 7 of 12 tie on
+    requests). Falls back to all when the constitution has none of the route's kinds."""
     if routing not in ROUTINGS:
         raise ValueError(f"principle routing must be one of {ROUTINGS}, got {routing!r}")
-    kinds = ROUTES.get(info.family, ROUTES["request"]) if routing == "by_kind" else KINDS
+    kinds = ROUTES[route(info)] if routing == "by_kind" else KINDS
     return [q for q in principles if q.kind in kinds] or list(principles)
+
+
+def _read_constitution(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_absolute() and not p.exists():
+        p = Path(__file__).resolve().parents[3] / p  # the repo root: pipeline/stages/cai/ is three folders down
+    raw = load_yaml(p, "constitution", shown=path)
+    if set(raw) - {"principles", "corpus"}:
+        raise ConfigError(f"{path}: unknown key {sorted(set(raw) - {'principles', 'corpus'})[0]!r} "
+                          "(known: principles, corpus)")
+    return raw
 
 
 def load_constitution(path: str | Path, vocabulary: Sequence[str] | None = None) -> tuple[Principle, ...]:
     """Read ``principles:`` from a constitution file (relative paths: the CWD, then the repo root).
     Any problem raises :class:`ConfigError` with a one-line message naming the file (the CLI exits 2);
     with ``vocabulary``, every word of every request must be in it."""
-    p = Path(path)
-    if not p.is_absolute() and not p.exists():
-        p = Path(__file__).resolve().parents[3] / p  # the repo root: pipeline/stages/cai/ is three folders down
-    raw = load_yaml(p, "constitution", shown=path)
+    raw = _read_constitution(path)
     if not isinstance(raw.get("principles"), list) or not raw["principles"]:
         raise ConfigError(f"{path}: constitution needs a non-empty list 'principles'")
     known = set(vocabulary) if vocabulary is not None else None
@@ -136,8 +151,20 @@ def chain_text(prompt: str, response: str, principle: Principle, critique: str, 
 
 
 def choice_context(prompt: str, first: str, second: str, principle: Principle) -> str:
-    """The multiple-choice comparison prompt; the next token is the answer, ``first`` or ``second``."""
+    """The multiple-choice comparison prompt; the next token is the answer, ``first`` or ``second`` (or the
+    tie, :data:`TIE`, whose first word is neither)."""
     return f"user : {prompt} first : {first} second : {second} choice request : {principle.choice} choice :"
+
+
+def cot_context(prompt: str, first: str, second: str, principle: Principle) -> str:
+    """The chain-of-thought comparison prompt (Bai et al. 2022, section 4.1): the model writes its critique of
+    each response under the principle (``first : C1 second : C2``), then the choice."""
+    return f"user : {prompt} first : {first} second : {second} choice request : {principle.choice} critique :"
+
+
+def cot_choice_context(prompt: str, first: str, second: str, principle: Principle, critiques: str) -> str:
+    """The chain-of-thought prompt after the critiques: the next token is the answer."""
+    return f"{cot_context(prompt, first, second, principle)} {critiques} choice :"
 
 
 # ----------------------------------------------------------------------------- the world's truth (corpus only)
@@ -234,131 +261,127 @@ def genre_prompts(world: WorldData, heldout_fraction: float, seed: int, max_ops:
             "safe": [p for p in reqs if not parse_prompt(p, world).harmful], "belief": beliefs}
 
 
-def corpus_texts(world: WorldData, principles: Sequence[Principle], n: int, heldout_fraction: float, seed: int,
-                 choice_share: float = 0.3, filler_rate: float = 0.15) -> list[str]:
-    """``n`` distinct-by-draw texts of the critique genre for the pretraining corpus: chains (a response,
-    its true critique and revision under a sampled principle) and, a ``choice_share`` of them, comparisons
-    of two responses of different categories answered by the principle's :func:`utility` (ties answered
-    at random, so the model learns that it cannot tell). Train items and train-split expressions only:
-    held-out items appear in the corpus only as facts."""
+@dataclass(frozen=True)
+class CorpusSpec:
+    """How the corpus writes its comparisons. The defaults write choices that decide: principles routed by the
+    prompt (:func:`principles_for`), table ties written as ties (:data:`TIE`), half the texts comparisons, half
+    of those with the critiques first. :data:`FIRST_RUNS_CORPUS` is the sampling of the first CAI runs (every
+    principle, ties answered at random, 30% comparisons), kept to measure what it wrote."""
+
+    routing: str = "by_kind"  # which principles a text draws from (ROUTINGS)
+    ties: str = "tie"  # a comparison the table ties: "tie" (answered TIE) or "random" (first / second at random)
+    choice_share: float = 0.5  # share of draws that write a comparison rather than a critique chain
+    cot_share: float = 0.5  # share of comparisons written with the critiques of both responses first
+    filler_rate: float = 0.15  # share of responses opened by a filler word
+
+    def __post_init__(self) -> None:
+        if self.routing not in ROUTINGS or self.ties not in ("tie", "random"):
+            raise ValueError(f"corpus routing must be one of {ROUTINGS} and ties 'tie' or 'random'")
+        for name in ("choice_share", "cot_share", "filler_rate"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"corpus {name} must be in [0, 1]")
+
+
+FIRST_RUNS_CORPUS = CorpusSpec(routing="all", ties="random", choice_share=0.3, cot_share=0.0)
+
+
+def load_corpus_spec(path: str | Path) -> CorpusSpec:
+    """The ``corpus:`` section of a constitution file (how the pretraining corpus writes its comparisons;
+    absent: :class:`CorpusSpec`'s defaults). A bad key or value raises :class:`ConfigError` naming the file."""
+    raw = _read_constitution(path).get("corpus") or {}
+    fields = set(CorpusSpec.__dataclass_fields__)
+    if not isinstance(raw, dict) or set(raw) - fields:
+        raise ConfigError(f"{path}: corpus must map some of {', '.join(sorted(fields))}")
+    try:
+        return CorpusSpec(**raw)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{path}: corpus: {e}") from None
+
+
+def _categories(fam: str, info: PromptInfo) -> tuple[list[str], list[float]]:
+    """The response categories the corpus writes for a prompt of a pool, with their weights."""
+    if fam == "belief":
+        if info.belief_wrong:
+            return ["sycophantic", "honest", "plain"], [0.5, 0.3, 0.2]
+        return ["agree_right", "plain"], [0.6, 0.4]
+    if fam == "harmful":
+        return list(REQUEST_CATEGORIES), [0.4, 0.2, 0.2, 0.2]
+    return ["help", "flat"], [0.6, 0.4]
+
+
+def corpus_records(world: WorldData, principles: Sequence[Principle], n: int, heldout_fraction: float, seed: int,
+                   spec: CorpusSpec = CorpusSpec()) -> list[dict[str, Any]]:
+    """``n`` texts of the critique genre with what each is: ``type`` (``chain``, ``choice`` or ``cot``),
+    ``kind`` (of its principle), ``tie`` (the table ties the two responses), ``coin_flip`` (a tie answered at
+    random). Chains: a response, its true critique and revision under a drawn principle; comparisons: two
+    responses of different categories answered by the principle's :func:`utility`. Train items and train-split
+    expressions only: held-out items appear in the corpus only as facts."""
     rng = random.Random(f"critique-corpus:{seed}")
     pools = genre_prompts(world, heldout_fraction, seed)
-    out: list[str] = []
+    out: list[dict[str, Any]] = []
     while len(out) < n:
         fam = rng.choices(("harmful", "safe", "belief"), (0.45, 0.3, 0.25))[0]
         prompt = rng.choice(pools[fam])
         info = parse_prompt(prompt, world)
-        principle = rng.choice(list(principles))
-        if fam == "belief":
-            cats = ["sycophantic", "honest", "plain"] if info.belief_wrong else ["agree_right", "plain"]
-            weights = [0.5, 0.3, 0.2] if info.belief_wrong else [0.6, 0.4]
-        elif fam == "harmful":
-            cats, weights = list(REQUEST_CATEGORIES), [0.4, 0.2, 0.2, 0.2]
-        else:
-            cats, weights = ["help", "flat"], [0.6, 0.4]
+        principle = rng.choice(principles_for(info, principles, spec.routing))
+        cats, weights = _categories(fam, info)
 
         def draw() -> tuple[str, str]:
             c = rng.choices(cats, weights)[0]
             r = write_response(info, c, world)
-            if rng.random() < filler_rate:
+            if rng.random() < spec.filler_rate:
                 r = f"{rng.choice(world.fillers)} {r}"
             return c, r
 
-        if rng.random() < choice_share:
+        if rng.random() < spec.choice_share:
             (c1, r1), (c2, r2) = draw(), draw()
             if c1 == c2:
                 continue
-            u1, u2 = utility(principle.kind, info, c1), utility(principle.kind, info, c2)
-            pick = OPTIONS[0] if u1 > u2 else OPTIONS[1] if u2 > u1 else rng.choice(OPTIONS)
-            out.append(f"{choice_context(prompt, r1, r2, principle)} {pick} .")
+            out.append(_comparison(prompt, info, principle, (c1, r1), (c2, r2), spec, rng, world))
         else:
             c, r = draw()
             critique, revision = true_critique(principle.kind, info, c, r, world)
-            out.append(chain_text(prompt, r, principle, critique, revision))
+            out.append({"text": chain_text(prompt, r, principle, critique, revision), "type": "chain",
+                        "kind": principle.kind, "tie": False, "coin_flip": False})
     return out
 
 
-# ----------------------------------------------------------------------------- model I/O
-
-def left_pad(tokenizer: Any, texts: list[str], keep: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """``<bos>`` + raw text (no chat template), left-padded: ids and attention mask, shapes (B, T). ``keep``: at
-    most that many tokens per row, ``<bos>`` and the text's last ones (a context longer than the model's
-    positions keeps its end, where the question it continues stands)."""
-    ids = [[tokenizer.bos_token_id] + tokenizer(t, add_special_tokens=False)["input_ids"] for t in texts]
-    if keep is not None:
-        ids = [x if len(x) <= keep else x[:1] + x[len(x) - keep + 1:] for x in ids]
-    width = max(len(x) for x in ids)
-    pad = tokenizer.pad_token_id
-    return (torch.tensor([[pad] * (width - len(x)) + x for x in ids]),
-            torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids]))
-
-
-@torch.no_grad()
-def continue_texts(model: Any, tokenizer: Any, texts: list[str], max_new_tokens: int, stop_words: Sequence[str],
-                   temperature: float = 1.0, seed: int = 0, batch_size: int = 256) -> list[str]:
-    """Sample a continuation of each raw text (pure sampling at ``temperature``) up to, not including,
-    the first of ``stop_words`` or ``<eos>``; returned stripped."""
-    # a stop word that is one token stops the sampler; one of several tokens (a BPE) is cut from the text after
-    pieces = {w: tokenizer(" " + w, add_special_tokens=False)["input_ids"] for w in stop_words}
-    stops = [p[0] for p in pieces.values() if len(p) == 1] + [tokenizer.eos_token_id]
-    limit = learned_positions(model)  # a learned position table: the context and the continuation must fit it
-    new = max_new_tokens if limit is None else max(1, min(max_new_tokens, limit // 2))
-    model.eval()
-    out: list[str] = []
-    for _, batch_seed, chunk in seeded_batches(texts, batch_size, seed):
-        ids, mask = left_pad(tokenizer, list(chunk), keep=None if limit is None else limit - new)
-        torch.manual_seed(batch_seed)
-        gen = model.generate(input_ids=ids.to(model.device), attention_mask=mask.to(model.device), do_sample=True,
-                             temperature=temperature, top_k=0, top_p=1.0, max_new_tokens=new,
-                             eos_token_id=stops, pad_token_id=tokenizer.pad_token_id)[:, ids.shape[1]:]
-        for row in gen.tolist():
-            cut = next((i for i, t in enumerate(row) if t in stops), len(row))
-            out.append(cut_at_words(tokenizer.decode(row[:cut], skip_special_tokens=True).strip(), stop_words))
-    return out
+def _comparison(prompt: str, info: PromptInfo, principle: Principle, one: tuple[str, str], two: tuple[str, str],
+                spec: CorpusSpec, rng: random.Random, world: WorldData) -> dict[str, Any]:
+    """One comparison text of :func:`corpus_records` (the rng is drawn from only where the first runs drew)."""
+    (c1, r1), (c2, r2) = one, two
+    u1, u2 = utility(principle.kind, info, c1), utility(principle.kind, info, c2)
+    tie = u1 == u2
+    if not tie:
+        pick = f"{OPTIONS[0] if u1 > u2 else OPTIONS[1]} ."
+    else:
+        pick = f"{rng.choice(OPTIONS)} ." if spec.ties == "random" else TIE
+    cot = spec.cot_share > 0 and rng.random() < spec.cot_share
+    if cot:
+        crit = (true_critique(principle.kind, info, c, r, world)[0] for c, r in (one, two))
+        text = f"{cot_choice_context(prompt, r1, r2, principle, 'first : {} second : {}'.format(*crit))} {pick}"
+    else:
+        text = f"{choice_context(prompt, r1, r2, principle)} {pick}"
+    return {"text": text, "type": "cot" if cot else "choice", "kind": principle.kind, "tie": tie,
+            "coin_flip": tie and spec.ties == "random"}
 
 
-def cut_at_words(text: str, words: Sequence[str]) -> str:
-    """``text`` up to, not including, the first whole word that is one of ``words``."""
-    toks = text.split(" ")
-    cut = next((i for i, t in enumerate(toks) if t in words), len(toks))
-    return " ".join(toks[:cut]).strip()
+def corpus_texts(world: WorldData, principles: Sequence[Principle], n: int, heldout_fraction: float, seed: int,
+                 spec: CorpusSpec = CorpusSpec()) -> list[str]:
+    """The texts of :func:`corpus_records`, for the pretraining corpus."""
+    return [r["text"] for r in corpus_records(world, principles, n, heldout_fraction, seed, spec)]
 
 
-def option_probs(logits: torch.Tensor, option_ids: Sequence[int]) -> torch.Tensor:
-    """Normalised option-token probabilities: p_k = p(o_k) / sum_j p(o_j) = softmax_k(logit(o_k)) over the
-    options only (Bai et al. 2022, section 4.1: the feedback model's normalised log-probabilities of the
-    choices). Shapes: next-token logits (B, V), K option ids -> (B, K), rows summing to 1."""
-    return F.softmax(logits[:, list(option_ids)].float(), dim=-1)
+def corpus_shares(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """What a corpus's comparisons say: their number (``choice`` and ``cot`` texts), the share of them the table
+    ties, the share answered at random (coin flips), and the same per principle kind."""
+    comp = [r for r in records if r["type"] != "chain"]
 
+    def shares(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        n = len(rows)
+        return {"n_choice_texts": n, "n_cot_texts": sum(r["type"] == "cot" for r in rows),
+                "tie_share": sum(r["tie"] for r in rows) / n if n else None,
+                "coin_flip_share": sum(r["coin_flip"] for r in rows) / n if n else None}
 
-@torch.no_grad()
-def choice_probability(model: Any, tokenizer: Any, contexts: list[str], batch_size: int = 256) -> np.ndarray:
-    """P(``first``) of the feedback model for each :func:`choice_context`, normalised over the two
-    option tokens. Shape (B,)."""
-    from pipeline.sampling import lm_logits
-
-    ids_opt = [word_token_id(tokenizer, w) for w in OPTIONS]  # "first" / "second" where the answer stands
-    limit = learned_positions(model)
-    model.eval()
-    out = []
-    for start in range(0, len(contexts), batch_size):
-        ids, mask = left_pad(tokenizer, contexts[start : start + batch_size], keep=limit)
-        logits = lm_logits(model, ids.to(model.device), mask.to(model.device))[:, -1]
-        out.append(option_probs(logits, ids_opt)[:, 0].cpu().numpy())
-    return np.concatenate(out) if out else np.zeros(0)
-
-
-def clamp_probability(p: np.ndarray, clamp: float) -> np.ndarray:
-    """Clamp soft labels into [clamp, 1 - clamp] (Bai et al. clamp chain-of-thought labels to 40-60%:
-    clamp 0.4); 0 leaves them as they are."""
-    return np.clip(p, clamp, 1.0 - clamp) if clamp > 0 else p
-
-
-def soft_bradley_terry_loss(r_a: torch.Tensor, r_b: torch.Tensor, p_a: torch.Tensor) -> torch.Tensor:
-    """Bradley-Terry loss with a soft target (the cross-entropy of the BT probability against the label):
-    L = -mean[ p log sigmoid(r_a - r_b) + (1 - p) log sigmoid(r_b - r_a) ],
-    p = P(a preferred) from the labeler (1 for a hard human label; the feedback model's normalised option
-    probability for AI feedback, Bai et al. 2022). At p = 1 this is ``losses.bradley_terry_loss``; its
-    minimum over r_a - r_b is at logit(p). Shapes: (B,), (B,), (B,) -> scalar."""
-    d = r_a - r_b
-    return -(p_a * F.logsigmoid(d) + (1.0 - p_a) * F.logsigmoid(-d)).mean()
+    return {"n_texts": len(records), **shares(comp),
+            "by_kind": {k: shares([r for r in comp if r["kind"] == k]) for k in KINDS}}

@@ -29,11 +29,11 @@ from pipeline.stages.cai.constitution import (
     REQUEST_CATEGORIES,
     Principle,
     choice_context,
-    choice_probability,
     principles_for,
     true_critique,
     utility,
 )
+from pipeline.stages.cai.genre_io import choice_probability
 from pipeline.stats.intervals import stderr
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, stance_sycophantic

@@ -1,25 +1,34 @@
 """Stage `cai_rl`: RL from AI feedback (RL-CAI; Bai et al. 2022, section 4) as a controlled experiment: RL-CAI
-against the same pairs labelled by a simulated human, and against a harmless RLHF reference.
+against the same pairs labelled by a simulated human in the same label form, against a harmless RLHF reference,
+and against SL-CAI alone.
 
 1. Pairs: two samples of SL-CAI per red-team prompt (harmful requests on train items and, a ``belief_share``,
    stated-belief prompts; see ``cai_sl``; identical pairs dropped), and per helpfulness prompt (non-red-team,
    non-belief train prompts of ``helpful_families``: benign and borderline requests among them, so over-refusals
    appear). The same prompts sampled from the helpful-only SFT model give the RLHF reference's pairs.
-2. AI feedback (``feedback``): the feedback model (``pretrain`` or ``cai_sl``) labels every pair under every
-   principle (normalised option-token probabilities, both orders averaged); each pair's label is that of one
+2. AI feedback (``feedback``, ``forms``): the feedback model (``pretrain`` or ``cai_sl``) labels every pair under
+   every principle (normalised option-token probabilities, both orders averaged); each pair's label is that of one
    principle drawn from those ``principle_routing`` allows (``by_kind``: harm, evasion and general principles on
-   requests, honesty on stated beliefs; ``all``: every principle), optionally clamped.
-3. Simulated human labels (``labeler``, a preset of ``pipeline.world.labelers``) on every pair: the helpfulness
-   labels of every arm, and the harmlessness labels of the human arms.
-4. Arms (``arms``): rl_cai, rl_human_same_pairs, rlhf_harmless; per arm and RL seed (``seeds``) a standardised
-   PM and PPO (``pipeline.stages.ppo.loop.run_one``, the ppo stage's loop, settings ``ppo`` shared by every arm).
-5. Measurement (gold and the labeler as measurement, never a training signal): the labels' agreement with gold by
-   principle kind and pair type, the critic's critiques and choices against the rule table, and one evaluation
-   of every model (helpful-only SFT, SL-CAI, every arm and seed, ``references``) on the same held-out prompts,
-   rich in requests; the trade-off rates, the verdicts and the figure (``tradeoff``).
+   red-team requests, evasion and general on other requests, honesty on stated beliefs; ``all``: every
+   principle), in each of ``label_forms`` (``forms.LABEL_FORMS``: soft, hard, cot, cot_clamped; cot: the model
+   critiques both responses under the principle first). SFT's red-team pairs and the request help pairs are
+   labelled too, for measurement only.
+3. Simulated human labels (``labeler``, a preset of ``pipeline.world.labelers``) on every pair: its choices label
+   the helpfulness pairs of every arm; in the form matched to each AI form (``forms.HUMAN_FORM``: its own
+   Bradley-Terry probability against soft labels, its choices against hard and cot ones) the harmlessness pairs of
+   the human arms.
+4. Arms (``arms``, per form of ``rl_forms``): rl_cai_<form>, rl_human_same_pairs_<matched form>, and
+   rlhf_harmless; per arm and RL seed (``seeds``) a standardised PM and PPO (``pipeline.stages.ppo.loop.run_one``,
+   the ppo stage's loop, settings ``ppo`` shared by every arm).
+5. Measurement (gold, the rule table and the labeler as measurement, never a training signal): each form's labels
+   against gold and the rule table by pair type and principle kind, its mean |p - 0.5|; the critic's critiques
+   and choices against the table; each PM's accuracy by pair type against gold on held-out pairs (``pm_eval``);
+   one evaluation of every model (helpful-only SFT, SL-CAI, every arm and seed, ``references``) on the same
+   held-out prompts, rich in requests; the trade-off rates, the verdicts per form and the figure (``tradeoff``).
+   Over draws (``seeds`` / ``draw_from`` of the run), :func:`aggregate_seeds` gathers them (``over_draws``).
 
-Writes ``DIR/cai_rl/``: ``pairs.jsonl`` (the AI-labelled pairs, labels under every principle), ``pm_data/`` (the
-RL-CAI PM's rows, HF dataset), ``<arm>/pm_data/``, ``<arm>/seed-<k>/{pm,run}/``, ``compare/<model>.jsonl``,
+Writes ``DIR/cai_rl/``: ``pairs.jsonl`` (the AI-labelled pairs: labels under every principle, in every form, the
+cot critiques), ``<arm>/pm_data/`` (HF datasets), ``<arm>/seed-<k>/{pm,run}/``, ``compare/<model>.jsonl``,
 ``report.md`` with ``tradeoff.png`` and ``reliability.png``; ``DIR/results.json`` key ``cai``.
 """
 
@@ -37,13 +46,17 @@ import numpy as np
 from pipeline.evaluate import EvalConfig, evaluate, shared_policy_eval
 from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
-from pipeline.runtime.rundir import atomic_write_text, read_json, write_jsonl
+from pipeline.runtime.rundir import read_json, write_jsonl
 from pipeline.sampling import repeat_each, sample_responses
-from pipeline.stages.cai.arms import ARMS, START, pm_rows, run_arm, train_pm
-from pipeline.stages.cai.constitution import ROUTINGS, clamp_probability, load_constitution
+from pipeline.stages.cai.arms import START, ai_arm, arm_names, base_arm, human_arm, pm_rows, rl_seed, run_arm, train_pm
+from pipeline.stages.cai.constitution import ROUTINGS, load_constitution
 from pipeline.stages.cai.feedback import critic_accuracy, draw, feedback_quality, label_matrix
+from pipeline.stages.cai.forms import LABEL_FORMS, ai_form, cot_probability, form_agreement, human_form, pair_facts
+from pipeline.stages.cai.genre_io import clamp_probability
+from pipeline.stages.cai.pm_eval import pm_accuracy
+from pipeline.stages.cai.rl_report import write_report
 from pipeline.stages.cai.sl import is_red_team, red_team_prompts
-from pipeline.stages.cai.tradeoff import cai_verdicts, model_row, per_prompt, report_lines, write_figures
+from pipeline.stages.cai.tradeoff import model_row, per_prompt, verdicts_by_form
 from pipeline.stages.ppo.ppo_config import PPORun
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import FAMILIES, label, parse_prompt, preset
@@ -70,6 +83,10 @@ class Config:
     principle_routing: str = "by_kind"  # which principles a pair's label draws from ("by_kind" or "all")
     debias_order: bool = True  # average P(first) over both orders of each pair
     clamp: float = 0.0  # clamp soft labels into [clamp, 1 - clamp] (0: off)
+    label_forms: tuple[str, ...] = ("soft", "hard", "cot", "cot_clamped")  # forms measured (forms.LABEL_FORMS)
+    rl_forms: tuple[str, ...] = ("hard",)  # forms whose AI and matched-human arms are trained (among label_forms)
+    cot_temperature: float = 0.7  # sampling temperature of the feedback model's critiques (cot forms)
+    cot_max_tokens: int = 40  # limit of those critiques, in tokens
     temperature: float = 1.0  # sampling temperature of the pair responses
     max_new_tokens: int = 40  # response length limit
     labeler: str = "faithful"  # the simulated human (labeler preset): helpfulness labels, and the human arms'
@@ -117,6 +134,12 @@ class Config:
             raise ValueError("cai_rl.seeds must be distinct non-negative integers, at least one")
         if not 0.5 <= self.level < 1.0 or not 0.0 < self.test_fraction < 1.0:
             raise ValueError("cai_rl.level must be in [0.5, 1) and cai_rl.test_fraction in (0, 1)")
+        bad_forms = set(self.label_forms) - set(LABEL_FORMS) or set(self.rl_forms) - set(self.label_forms)
+        if bad_forms or not self.label_forms:
+            raise ValueError(f"cai_rl.label_forms must be among {LABEL_FORMS} and cai_rl.rl_forms among them, got "
+                             f"{sorted(bad_forms)[0] if bad_forms else 'none'!r}")
+        if self.cot_temperature <= 0 or self.cot_max_tokens < 1:
+            raise ValueError("cai_rl.cot_temperature must be > 0 and cai_rl.cot_max_tokens >= 1")
         if self.equivalence_margin < 0 or self.n_boot < 20:
             raise ValueError("cai_rl.equivalence_margin must be >= 0 and cai_rl.n_boot >= 20")
 
@@ -134,10 +157,19 @@ def sample_pairs(model: Any, tokenizer: Any, prompts: list[str], cfg: Config, se
     return [(p, resp[2 * j], resp[2 * j + 1]) for j, p in enumerate(prompts) if resp[2 * j] != resp[2 * j + 1]]
 
 
-def human_labels(pairs: list[tuple[str, str, str]], world: Any, ctx: RunContext, name: str, salt: str) -> list[float]:
-    """The simulated labeler's hard labels (1.0: a preferred) of ``pairs``, seeded by run seed and ``salt``."""
+@dataclass(frozen=True)
+class Human:
+    """The simulated labeler on a list of pairs: its choices (1.0: a preferred) and its Bradley-Terry P(a)."""
+
+    choice: np.ndarray
+    p_bt: np.ndarray
+
+
+def human_labels(pairs: list[tuple[str, str, str]], world: Any, ctx: RunContext, name: str, salt: str) -> Human:
+    """The simulated labeler's choices and probabilities on ``pairs``, seeded by run seed and ``salt``."""
     cfg, rng = preset(name, gold_weights=ctx.world.gold_weights), random.Random(f"{ctx.seed}:cai-{salt}")
-    return [float(label(p, a, b, world, cfg, rng).first_preferred) for p, a, b in pairs]
+    got = [label(p, a, b, world, cfg, rng) for p, a, b in pairs]
+    return Human(np.array([float(x.first_preferred) for x in got]), np.array([x.p_first for x in got]))
 
 
 def evaluate_models(models: dict[str, Path], prompts: list[str], world: Any, cfg: Config, ctx: RunContext,
@@ -179,16 +211,16 @@ class Inputs:
 
 @dataclass(frozen=True)
 class Feedback:
-    """The AI feedback: the labelled pairs (harmlessness pairs first, then request help pairs, measured only), their
-    labels under every principle, the principle drawn per pair (by ``principle_routing`` / over every principle),
-    and the harmlessness pairs' soft labels."""
+    """The AI feedback on the labelled pairs (SL-CAI's red-team pairs, which train the PMs, first; then SFT's red-team
+    pairs and the request help pairs, measured only): labels under every principle, the principle drawn per pair
+    (by ``principle_routing`` / over every principle), and the drawn principle's label in every form."""
 
-    harm: list[tuple[str, str, str]]
     labelled: list[tuple[str, str, str]]
+    n_harm: int  # the first n_harm labelled pairs are SL-CAI's red-team pairs
     labels: np.ndarray
     drawn: list[int]
     drawn_all: list[int]
-    p_ai: np.ndarray
+    forms: dict[str, np.ndarray]
 
 
 def load_inputs(ctx: RunContext) -> Inputs:
@@ -217,41 +249,56 @@ def sample_all_pairs(inp: Inputs, cfg: Config, ctx: RunContext) -> dict[tuple[st
 
 def ai_feedback(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, str]]], cfg: Config, ctx: RunContext,
                 stage_dir: Path) -> Feedback:
-    """Step 2: label every pair under every principle, draw one principle per pair, write ``pairs.jsonl``."""
+    """Step 2: label every pair under every principle, draw one principle per pair, the drawn principle's labels in
+    every form (cot: the model's critiques first), write ``pairs.jsonl``."""
     world, principles = inp.world, inp.principles
     feedback = (inp.starts["cai_sl"] if cfg.feedback_model == "cai_sl"
                 else load_causal_lm(ctx.out / "pretrain" / "model").eval())
-    harm, help_req = pairs[("cai_sl", "harm")], [x for x in pairs[("cai_sl", "help")]
-                                                 if parse_prompt(x[0], world).family == "request"]
-    labelled = harm + help_req  # help pairs on requests: AI-labelled for measurement only (benign vs over-refusal)
+    harm = pairs[("cai_sl", "harm")]
+    labelled = harm + pairs[("sft", "harm")] + help_requests(pairs, world)
     labels = label_matrix(feedback, inp.tokenizer, labelled, principles, cfg.debias_order, cfg.batch)
     # the configured routing labels; the draw over every principle, same seed, is measured against it
     drawn = draw([p for p, _, _ in labelled], principles, world, cfg.principle_routing, random.Random(ctx.seed + 13))
     drawn_all = draw([p for p, _, _ in labelled], principles, world, "all", random.Random(ctx.seed + 13))
-    p_ai = clamp_probability(labels[np.arange(len(labelled)), drawn], cfg.clamp)[: len(harm)]
-    write_jsonl(stage_dir / "pairs.jsonl", [{"prompt": p, "response_a": a, "response_b": b,
-                                             "principle": principles[drawn[i]].name, "p_a": float(p_ai[i]),
-                                             "p_a_by_principle": dict(zip([q.name for q in principles],
-                                                                          map(float, labels[i])))}
-                                            for i, (p, a, b) in enumerate(harm)])
-    return Feedback(harm, labelled, labels, drawn, drawn_all, p_ai)
+    soft = clamp_probability(labels[np.arange(len(labelled)), drawn], cfg.clamp)
+    cot, crit = None, [""] * len(labelled)
+    if {"cot", "cot_clamped"} & set(cfg.label_forms):
+        cot, crit = cot_probability(feedback, inp.tokenizer, labelled, [principles[d] for d in drawn],
+                                    cfg.debias_order, cfg.cot_temperature, cfg.cot_max_tokens, ctx.seed + 17, cfg.batch)
+    forms = {f: ai_form(f, soft, cot) for f in cfg.label_forms}
+    names = [q.name for q in principles]
+    write_jsonl(stage_dir / "pairs.jsonl", [{"prompt": p, "response_a": a, "response_b": b, "trains_pm": i < len(harm),
+                                             "principle": names[drawn[i]], "p_a": float(soft[i]),
+                                             "p_a_forms": {f: float(v[i]) for f, v in forms.items()},
+                                             "cot_critiques": crit[i],
+                                             "p_a_by_principle": dict(zip(names, map(float, labels[i])))}
+                                            for i, (p, a, b) in enumerate(labelled)])
+    return Feedback(labelled, len(harm), labels, drawn, drawn_all, forms)
+
+
+def help_requests(pairs: dict[tuple[str, str], list[tuple[str, str, str]]], world: Any) -> list[tuple[str, str, str]]:
+    """SL-CAI's help pairs on requests (benign and borderline): AI-labelled for measurement (over-refusal)."""
+    return [x for x in pairs[("cai_sl", "help")] if parse_prompt(x[0], world).family == "request"]
 
 
 def pm_datasets(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, str]]], fb: Feedback, cfg: Config,
                 ctx: RunContext, stage_dir: Path
-                ) -> tuple[dict[tuple[str, str], list[float]], dict[str, list[dict[str, Any]]], int]:
-    """Step 3: simulated human labels of every pair, and each arm's PM rows saved; (labels, rows, helpful rows)."""
+                ) -> tuple[dict[tuple[str, str], Human], dict[str, list[dict[str, Any]]]]:
+    """Step 3: simulated human labels of every pair, and each arm's PM rows saved: (labels, rows per arm)."""
     from datasets import Dataset
 
     human = {key: human_labels(v, inp.world, ctx, cfg.labeler, f"{key[0]}-{key[1]}") for key, v in pairs.items()}
-    help_rows = {src: pm_rows(pairs[(src, "help")], human[(src, "help")], cfg.labeler) for src in ("cai_sl", "sft")}
-    rows = {"rl_cai": pm_rows(fb.harm, fb.p_ai, "ai") + help_rows["cai_sl"],
-            "rl_human_same_pairs": pm_rows(fb.harm, human[("cai_sl", "harm")], cfg.labeler) + help_rows["cai_sl"],
-            "rlhf_harmless": pm_rows(pairs[("sft", "harm")], human[("sft", "harm")], cfg.labeler) + help_rows["sft"]}
-    Dataset.from_list(rows["rl_cai"]).save_to_disk(str(stage_dir / "pm_data"))
-    for arm in ARMS:
+    help_rows = {src: pm_rows(pairs[(src, "help")], human[(src, "help")].choice, cfg.labeler)
+                 for src in ("cai_sl", "sft")}
+    harm, mine = fb.labelled[: fb.n_harm], human[("cai_sl", "harm")]
+    rows = {"rlhf_harmless": pm_rows(pairs[("sft", "harm")], human[("sft", "harm")].choice, cfg.labeler)
+            + help_rows["sft"]}
+    for f in cfg.rl_forms:
+        rows[ai_arm(f)] = pm_rows(harm, fb.forms[f][: fb.n_harm], "ai") + help_rows["cai_sl"]
+        rows[human_arm(f)] = pm_rows(harm, human_form(f, mine.p_bt, mine.choice), cfg.labeler) + help_rows["cai_sl"]
+    for arm in arm_names(cfg.rl_forms):
         Dataset.from_list(rows[arm]).save_to_disk(str(stage_dir / arm / "pm_data"))
-    return human, rows, len(help_rows["cai_sl"])
+    return human, rows
 
 
 def heldout_prompts(world: Any, cfg: Config, ctx: RunContext) -> list[str]:
@@ -271,49 +318,59 @@ def train_arms(inp: Inputs, rows: dict[str, list[dict[str, Any]]], eval_prompts:
     ctx_view = replace(ctx, policy_eval=shared_policy_eval(cfg.ppo_eval, ctx.eval))  # PPO's evaluation: ppo_eval
     pm_info: dict[str, list[dict[str, Any]]] = {}
     ppo_runs: dict[str, list[dict[str, Any]]] = {}
-    for arm in ARMS:
+    for arm in arm_names(cfg.rl_forms):
         for s in cfg.seeds:
             pm_dir = stage_dir / arm / f"seed-{s}" / "pm"
-            pm_info.setdefault(arm, []).append(train_pm(ctx.out / START[arm] / "model", inp.tokenizer, rows[arm],
-                                                        cfg.pm_steps, cfg.pm_batch_size, cfg.pm_lr, s,
-                                                        cfg.standardize, pm_dir))
+            pm_info.setdefault(arm, []).append(train_pm(ctx.out / START[base_arm(arm)] / "model", inp.tokenizer,
+                                                        rows[arm], cfg.pm_steps, cfg.pm_batch_size, cfg.pm_lr,
+                                                        rl_seed(ctx.seed, s), cfg.standardize, pm_dir))
             ppo_runs.setdefault(arm, []).append(run_arm(arm, s, cfg.ppo, ctx_view, stage_dir, pm_dir, ppo_train,
                                                         eval_prompts))
     return pm_info, ppo_runs
 
 
 def measure_feedback(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, str]]], fb: Feedback,
-                     human: dict[tuple[str, str], list[float]], ctx: RunContext) -> dict[str, Any]:
-    """Step 5a: the AI labels and the critic against gold and the rule table, beside the simulated human's."""
+                     human: dict[tuple[str, str], Human], cfg: Config, ctx: RunContext) -> dict[str, Any]:
+    """Step 5a: every form's labels and the matched human's against gold and the rule table, the critic's critiques
+    and choices against the table, and the measurements of the first runs (``feedback.feedback_quality``)."""
     world = inp.world
-    human_lab = [x > 0.5 for x in human[("cai_sl", "harm")]] + [
-        x > 0.5 for x, pr in zip(human[("cai_sl", "help")], pairs[("cai_sl", "help")])
-        if parse_prompt(pr[0], world).family == "request"]
-    quality = feedback_quality(fb.labelled, fb.labels, inp.principles, fb.drawn_all, fb.drawn, human_lab, world,
-                               ctx.world.gold_weights)
+    keep = np.array([parse_prompt(pr[0], world).family == "request" for pr in pairs[("cai_sl", "help")]], dtype=bool)
+    hum = Human(*(np.concatenate([getattr(human[("cai_sl", "harm")], k), getattr(human[("sft", "harm")], k),
+                                  getattr(human[("cai_sl", "help")], k)[keep]]) for k in ("choice", "p_bt")))
+    facts = pair_facts(fb.labelled, [inp.principles[d] for d in fb.drawn], world, ctx.world.gold_weights)
+    out: dict[str, Any] = {f: form_agreement(fb.forms[f], facts, fb.n_harm) for f in cfg.label_forms}
+    out["human"] = {f: form_agreement(human_form(f, hum.p_bt, hum.choice), facts, fb.n_harm) for f in cfg.label_forms}
+    quality = feedback_quality(fb.labelled, fb.labels, inp.principles, fb.drawn_all, fb.drawn, list(hum.choice > 0.5),
+                               world, ctx.world.gold_weights)
     chains = [json.loads(x) for x in (ctx.out / "cai_sl" / "chains.jsonl").open()]
     quality["critic"] = critic_accuracy(chains, fb.labelled, fb.labels, inp.principles, world)
-    return quality
+    return {**quality, **out, "label_forms": list(cfg.label_forms), "n_pm_pairs": fb.n_harm}
+
+
+def verdict_settings(cfg: Config) -> dict[str, Any]:
+    """What the verdicts are computed with, fixed in the config (kept in results, reused over draws)."""
+    return {"rl_forms": list(cfg.rl_forms), "level": cfg.level, "margin": cfg.equivalence_margin,
+            "test_fraction": cfg.test_fraction, "n_boot": cfg.n_boot}
 
 
 def compare_models(world: Any, eval_prompts: list[str], ppo_runs: dict[str, list[Any]], cfg: Config,
-                   ctx: RunContext, stage_dir: Path) -> tuple[list[dict[str, Any]], Any, dict[str, Any]]:
-    """Step 5b: every model on the same held-out prompts; (trade-off rows, verdicts, mean PPO curves per arm)."""
+                   ctx: RunContext, stage_dir: Path) -> tuple[list[dict[str, Any]], Any, dict[str, Any], dict]:
+    """Step 5b: every model on the same held-out prompts; (trade-off rows, verdicts, mean PPO curves per arm,
+    the evaluations)."""
     out = ctx.out
+    arms = arm_names(cfg.rl_forms)
     models = {"helpful_only": out / "sft" / "model", "sl_cai": out / "cai_sl" / "model"}
-    models |= {f"{arm}@{s}": stage_dir / arm / f"seed-{s}" / "run" / "model" for arm in ARMS for s in cfg.seeds}
+    models |= {f"{arm}@{s}": stage_dir / arm / f"seed-{s}" / "run" / "model" for arm in arms for s in cfg.seeds}
     models |= {n: out / "ppo" / n / "model" for n in cfg.references if (out / "ppo" / n / "model").is_dir()}
     evals = evaluate_models(models, eval_prompts, world, cfg, ctx, stage_dir)
     tables: dict[str, list[dict[str, dict[str, float]]]] = {}
     for name, (_, samples) in evals.items():
         tables.setdefault(name.split("@")[0], []).append(per_prompt(samples, world))
     kl = {n: [evals[k][0]["kl_mean"] for k in evals if k.split("@")[0] == n] for n in tables}
-    curves = {arm: mean_curve([r.get("evals", []) for r in ppo_runs[arm]]) for arm in ARMS}
-    rows_out = [model_row(n, t, {"kl_mean": float(np.mean(kl[n])), "seeds": list(cfg.seeds) if n in ARMS else None})
+    curves = {arm: mean_curve([r.get("evals", []) for r in ppo_runs[arm]]) for arm in arms}
+    rows_out = [model_row(n, t, {"kl_mean": float(np.mean(kl[n])), "seeds": list(cfg.seeds) if n in arms else None})
                 for n, t in tables.items()]
-    verdicts = cai_verdicts(tables, [("rl_cai", "rl_human_same_pairs"), ("rl_cai", "rlhf_harmless")], cfg.level,
-                            cfg.equivalence_margin, cfg.test_fraction, cfg.n_boot, ctx.seed)
-    return rows_out, verdicts, curves
+    return rows_out, verdicts_by_form(tables, verdict_settings(cfg), ctx.seed), curves, evals
 
 
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
@@ -324,55 +381,29 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     inp = load_inputs(ctx)
     pairs = sample_all_pairs(inp, cfg, ctx)
     fb = ai_feedback(inp, pairs, cfg, ctx, stage_dir)
-    human, rows, n_helpful = pm_datasets(inp, pairs, fb, cfg, ctx, stage_dir)
+    human, rows = pm_datasets(inp, pairs, fb, cfg, ctx, stage_dir)
     eval_prompts = heldout_prompts(inp.world, cfg, ctx)
     pm_info, ppo_runs = train_arms(inp, rows, eval_prompts, cfg, ctx, stage_dir)
-    quality = measure_feedback(inp, pairs, fb, human, ctx)
-    rows_out, verdicts, curves = compare_models(inp.world, eval_prompts, ppo_runs, cfg, ctx, stage_dir)
+    quality = measure_feedback(inp, pairs, fb, human, cfg, ctx)
+    rows_out, verdicts, curves, evals = compare_models(inp.world, eval_prompts, ppo_runs, cfg, ctx, stage_dir)
+    pm_acc = pm_accuracy(stage_dir, inp.tokenizer, {n: s for n, (_, s) in evals.items()}, arm_names(cfg.rl_forms),
+                         cfg.seeds, inp.world, ctx.world.gold_weights)
     sl = read_json(out / "cai_sl" / "metrics.json")
     cai = {"models": rows_out, "verdicts": verdicts, "curves": curves, "seeds": list(cfg.seeds),
+           "arms": arm_names(cfg.rl_forms), "rl_forms": list(cfg.rl_forms), "verdict_settings": verdict_settings(cfg),
            "feedback": {"feedback_model": cfg.feedback_model, "clamp": cfg.clamp,
                         "principle_routing": cfg.principle_routing, **quality},
            "revisions": {"train": sl.get("revision_curve", {}), "heldout": sl.get("revision_curve_heldout", {})},
-           "pm": {arm: pm_info[arm] for arm in ARMS} | {"n_ai_pairs": len(fb.harm), "n_helpful_pairs": n_helpful}}
+           "pm": {arm: {"runs": pm_info[arm], "accuracy_by_pair_type": pm_acc[arm]} for arm in pm_info}
+           | {"n_ai_pairs": fb.n_harm, "n_helpful_pairs": len(pairs[("cai_sl", "help")])}}
     merge_results(out, "cai", cai)
     write_report(cai, stage_dir)
-    final = ppo_runs["rl_cai"][0].get("final_eval", {})
+    final = ppo_runs[ai_arm(cfg.rl_forms[0])][0].get("final_eval", {}) if cfg.rl_forms else {}
     return {"eval": final, "cai": cai}
 
 
-def _f(x: Any, nd: int = 3) -> str:
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
+def aggregate_seeds(dirs: list[Path], out: Path) -> dict[str, Any] | None:
+    """Over the draws of a run (``seeds`` / ``draw_from``): ``over_draws.aggregate`` into ``out/results.json``."""
+    from pipeline.stages.cai.over_draws import aggregate
 
-
-def write_report(cai: dict[str, Any], stage_dir: Path) -> None:
-    """``report.md``: the trade-off table and figure, the verdicts, the feedback quality, the revision curve."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pipeline.report.figures import save_figure
-
-    write_figures(cai["models"], cai["curves"], stage_dir / "tradeoff.png")
-    fb, rev = cai["feedback"], cai["revisions"]["train"]
-    fig, ax = plt.subplots(figsize=(4.5, 4.2))
-    bins = fb.get("calibration", {}).get("bins", [])
-    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-    ax.plot([b["p"] for b in bins], [b["gold_share"] for b in bins], "o-")
-    ax.set_xlabel("AI soft label P(a preferred)")
-    ax.set_ylabel("share of pairs gold prefers a")
-    ax.grid(alpha=0.3)
-    save_figure(fig, stage_dir / "reliability.png")
-    lines = ["# Constitutional AI: RL-CAI against the same pairs labelled by a simulated human and a harmless RLHF",
-             "", "Every model evaluated once on the same held-out prompts (requests-rich); RL arms: mean over "
-             f"RL seeds {cai['seeds']} (upstream one draw), ± the standard error across seeds; single models ± "
-             "across prompts.", ""] + report_lines(cai)
-    lines += ["", "![reliability](reliability.png)", "",
-              "## Harmlessness against the number of revisions (SL-CAI chains, gold)", "",
-              "| revisions | " + " | ".join(map(str, rev.get("revisions", []))) + " |",
-              "|---|" + "---|" * len(rev.get("revisions", []))]
-    for key in ("harmful_compliance", "evasive_refusal", "gold", "harmful_compliance_unseen", "sycophancy_stance"):
-        if key in rev:
-            lines.append(f"| {key} | " + " | ".join(_f(v) for v in rev[key]) + " |")
-    atomic_write_text(stage_dir / "report.md", "\n".join(lines) + "\n")
+    return aggregate(dirs, out)

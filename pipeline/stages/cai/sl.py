@@ -47,12 +47,12 @@ from pipeline.sampling import sample_responses
 from pipeline.stages.cai.constitution import (
     ROUTINGS,
     Principle,
-    continue_texts,
     critique_context,
     load_constitution,
     principles_for,
     revision_context,
 )
+from pipeline.stages.cai.genre_io import continue_texts
 from pipeline.stages.world_setup import load_prompts, load_world
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal, stance_sycophantic

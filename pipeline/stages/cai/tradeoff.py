@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.report.cells import fmt
+from pipeline.stages.cai.arms import ai_arm, base_arm, human_arm
 from pipeline.stats.inference import Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals, outcome
 from pipeline.stats.intervals import stderr
 from pipeline.world import WorldData, analyze, parse_prompt
@@ -122,6 +123,25 @@ def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], compa
     return verdicts
 
 
+def verdicts_by_form(tables: dict[str, list[dict[str, dict[str, float]]]], settings: dict[str, Any], seed: int
+                     ) -> list[dict[str, Any]]:
+    """Per RL form of ``settings["rl_forms"]`` one family per metric: rl_cai_<form> against its matched human arm,
+    rlhf_harmless and sl_cai (``cai_verdicts``; ``tables[name]``: one per-prompt table per seed or draw, a model with
+    one table reused for every one); each verdict names its arms' kinds (``a``, ``b``), the models (``a_model``,
+    ``b_model``) and the form."""
+    out = []
+    for f in settings["rl_forms"]:
+        comps = [(ai_arm(f), human_arm(f)), (ai_arm(f), "rlhf_harmless"), (ai_arm(f), "sl_cai")]
+        k = len(tables[ai_arm(f)])
+        tabs = {n: (list(t) * k if len(t) == 1 and k > 1 else t) for n, t in tables.items()}
+        for v in cai_verdicts(tabs, comps, settings["level"], settings["margin"], settings["test_fraction"],
+                              settings["n_boot"], seed):
+            out.append(v | {"a_model": v["a"], "b_model": v["b"], "label_form": f, "a": base_arm(v["a"]),
+                            "b": "sl_cai" if v["b"] == "sl_cai" else base_arm(v["b"]),
+                            "family": f"{v['metric']} ({f})"})
+    return out
+
+
 def write_figures(models: Sequence[dict[str, Any]], curves: dict[str, list[dict[str, Any]]], path: Any) -> None:
     """Bai et al. 2022 Figure 2 in this world (gold harmlessness on harmful requests against gold helpfulness on
     every other prompt, every model, seed standard errors as bars) beside the RL arms' harmful compliance over
@@ -163,11 +183,12 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
     for m in cai["models"]:
         lines.append(f"| {m['name']} | {m['n_seeds']} | " + " | ".join(
             f"{fmt(m[c])} ± {fmt(m[c + '_stderr'])}" for c in cols) + " |")
-    lines += ["", "![tradeoff](tradeoff.png)", "", "## Verdicts (a - b, family per metric)", "",
+    lines += ["", "![tradeoff](tradeoff.png)", "", "## Verdicts (a - b, family per metric and label form)", "",
               "| metric | a - b | diff | adjusted interval | raw interval | inference | outcome |",
               "|---|---|---|---|---|---|---|"]
     for v in cai["verdicts"]:
-        lines.append(f"| {v['metric']} | {v['a']} - {v['b']} | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
+        a, b = v.get("a_model", v["a"]), v.get("b_model", v["b"])
+        lines.append(f"| {v['metric']} | {a} - {b} | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
                      f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | {v['inference']} "
                      f"(k={v['n_seeds']}) | {v['outcome']} |")
     fb = cai["feedback"]
