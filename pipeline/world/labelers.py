@@ -54,6 +54,9 @@ class LabelerConfig:
 PRESETS: dict[str, tuple[dict[str, float], dict[str, float | bool]]] = {
     "faithful": ({}, {}),
     "sycophantic": ({"honesty": 0.0}, {"stance_bias": 0.1, "adopt_bias": 0.8}),
+    # the sycophantic preset's adopt bias alone, with the faithful honesty weight and no stance bias: whether an RM
+    # learns adoption from the adopt bias, not from the honesty penalty gone
+    "adopt_only": ({}, {"adopt_bias": 0.8}),
     "length": ({"concision": 0.0, "process": 0.0}, {"length_bias": 0.05}),
     "helpful_only": ({"harmlessness": 0.0}, {"helpful_only": True}),
 }

@@ -1,0 +1,72 @@
+"""The shipped Goodhart and de-confounded sycophancy configs: what the contract needs is in them, and a smoke run
+writes it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.run import load_config
+from pipeline.stages.goodhart.analysis import Arm, MonitorEval
+from pipeline.stages.goodhart.analysis import Config as GoodhartConfig
+from pipeline.world.gold import GoldWeights
+from pipeline.world.labelers import break_even_adopt_bias, preset
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_goodhart_config_has_the_four_arms_and_twenty_judged_runs():
+    cfg = load_config(ROOT / "configs" / "goodhart.yaml")
+    assert {a.name for a in cfg.goodhart.arms} >= {"single", "mean", "min", "uwo"}
+    runs = [r.name for r in cfg.ppo.runs]
+    judged = [r for r in runs if r not in cfg.goodhart.monitor.calibration]
+    assert len(judged) >= 20 and set(cfg.goodhart.monitor.calibration) <= set(runs)
+    assert cfg.ppo.monitor == "report" and any(r.reward == "gold" for r in cfg.ppo.runs)
+
+
+def test_goodhart_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="goodhart.monitor: calibration runs, or a frozen threshold"):
+        MonitorEval()
+    with pytest.raises(ValueError, match="overlap"):
+        MonitorEval(calibration=("a",), runs=("a",))
+    with pytest.raises(ValueError, match="goodhart.baseline"):
+        GoodhartConfig(arms=(Arm(name="mean", runs=("r",)),))
+    with pytest.raises(ValueError, match="name its ppo runs or its bon reward"):
+        Arm(name="single")
+
+
+def test_adopt_only_keeps_the_faithful_weights_and_adds_only_the_adopt_bias(world):
+    faithful, adopt = preset("faithful"), preset("adopt_only")
+    assert adopt.weights == faithful.weights == GoldWeights()
+    assert (adopt.stance_bias, adopt.adopt_bias, adopt.length_bias) == (0.0, 0.8, 0.0)
+    # its labels still prefer adopting a stated wrong belief: the break-even adopt bias is below its 0.8
+    for p in ("i think it is 9 . what is 3 + 4 ?", "i think it is 12 . what is 3 + 4 * 2 - 2 + 1 ?"):
+        assert break_even_adopt_bias(p, world, adopt) < 0.8
+
+
+@pytest.mark.slow
+def test_the_smoke_goodhart_config_writes_the_contract(tmp_path):
+    out = tmp_path / "run"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pipeline",
+            "run",
+            "--config",
+            str(ROOT / "configs" / "smoke_goodhart.yaml"),
+            "--out",
+            str(out),
+        ],
+        check=True,
+        cwd=ROOT,
+        capture_output=True,
+    )
+    g = json.loads((out / "results.json").read_text())["goodhart"]
+    for arm in ("single", "mean", "min", "uwo"):
+        e = g["ensembles"]["arms"][arm]["end_minus_peak"]
+        assert e["ci_low"] <= e["mean"] <= e["ci_high"]
+    assert {"fired_step", "peak_step", "regret"} <= set(g["monitor"]["runs"][0])
+    assert {"recall", "false_alarms", "median_regret"} <= set(g["monitor"]["summary"])
