@@ -39,6 +39,13 @@ prm:
   auc_solutions: 24
   majority_subsets: 4
   seeds: [0, 1]
+  ref_logprob: true
+  extras_all_seeds: true
+  val_problems: 4
+  eval_every: 2
+  lr_grid: [3.0e-4, 1.0e-3]
+  nolik_steps: 4
+  inject_problems: 4
   ppo_forms: [success, success+shaped_prm, success+clipped_prm, prm_product, orm]
   ppo_steps: 2
   ppo_batch_size: 8

@@ -73,8 +73,8 @@ def main() -> None:
     from pipeline.runtime.config_io import from_dict
     from pipeline.runtime.context import RunContext
     from pipeline.runtime.rundir import MetricsLog, atomic_write_json
+    from pipeline.stages.prm import pools as St
     from pipeline.stages.prm import selection as S
-    from pipeline.stages.prm import stage as St
     from pipeline.stages.prm import train as T
     from pipeline.stages.prm.labels import first_error
     from pipeline.stages.prm.prm_config import Config
@@ -110,7 +110,7 @@ def main() -> None:
         rows = T.step_examples(sub, [first_error(s.truth) for s in sub])
         t0 = time.perf_counter()
         log = MetricsLog(run / "prm_capacity" / "metrics.jsonl")
-        model, tk, _ = T.fit(name, sft, rows, cfg, log, seed=0, ref_logprob=False, extra_layers=int(extra))
+        model, tk, _, _ = T.fit(name, sft, rows, cfg, log, seed=0, ref_logprob=False, extra_layers=int(extra))
         d = run / "prm_capacity" / name
         model.save_pretrained(str(d))
         tk.save_pretrained(str(d))

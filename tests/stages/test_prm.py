@@ -149,6 +149,7 @@ def _lm_dir(tmp_path: Path, tokenizer) -> Path:
 def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     from pipeline.runtime.rundir import MetricsLog
     from pipeline.stages.prm.stage import Config, fit
+    from pipeline.stages.prm.train import heldout_loss
 
     rng = random.Random(0)
     examples, orm_examples = [], []
@@ -161,14 +162,22 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
         ends = segment_ends(response, an, world)
         examples.append((prompt, response, ends[:1], [float(good)]))
         orm_examples.append((prompt, response, [EOS], [float(good)]))
-    cfg = Config(steps=60, batch_size=16, lr=3e-3)
+    cfg = Config(steps=60, batch_size=16, lr=3e-3, eval_every=20)
     init = _lm_dir(tmp_path, tokenizer)
     for name, data in (("prm", examples), ("orm", orm_examples)):
-        model, tok, _ = fit(name, init, data, cfg, MetricsLog(tmp_path / "m.jsonl"), seed=0)
+        model, tok, _, curve = fit(name, init, data[:40], cfg, MetricsLog(tmp_path / "m.jsonl"), seed=0,
+                                   val=data[40:])
         model.save_pretrained(str(tmp_path / name))
         tok.save_pretrained(str(tmp_path / name))
+        # the held-out loss every eval_every steps, the weights at its lowest kept, the base rate's loss beside it
+        assert curve["step"] == [20, 40, 60] and curve["best_step"] in curve["step"]
+        assert curve["best_val_loss"] == min(curve["val_loss"]) < curve["base_rate_loss"]
+        q = np.mean([e[3][0] for e in data[:40]])
+        y = np.array([e[3][0] for e in data[40:]])
+        assert curve["base_rate_loss"] == pytest.approx(float(-(y * np.log(q) + (1 - y) * np.log(1 - q)).mean()))
+        assert heldout_loss(model, None, tok, data[40:]) == pytest.approx(curve["best_val_loss"], abs=1e-5)
     losses = [json.loads(x)["losses/prm"] for x in (tmp_path / "m.jsonl").read_text().splitlines()
-              if "losses/prm" in x]
+              if '"losses/prm"' in x]
     assert losses[-1] < 0.5 * losses[0]
     prm = ProcessRewardModel(tmp_path / "prm", world, "product")
     prompts = ["what is 2 + 3 ?"] * 2
@@ -215,7 +224,7 @@ def test_prm_and_orm_train_reload_and_score(world, tokenizer, tmp_path):
     assert PRMTokenRewards(prm, "success_shaped")(prompts[:1], answerless)[0] == pytest.approx(0.0, abs=1e-6)
     # train.score reads each distinct solution once and maps the reads back: the same as reading every one
     from pipeline.runtime.context import RunContext
-    from pipeline.stages.prm.stage import parse_solutions
+    from pipeline.stages.prm.pools import parse_solutions
     from pipeline.stages.prm.train import distinct, score
 
     sols = parse_solutions(prompts[:1] * 9, [responses[0], responses[1], responses[0]] * 3, world,
@@ -332,11 +341,20 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     main = {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n"}
     for r in results["bon"]:
         assert {"name", "n", "accuracy", "process_correct"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
-        assert len(r["accuracy_per_seed"]) == (len(cfg.prm.seeds) if r["name"] in main else 1)  # extras: seed 0
+        every = r["name"] in main or cfg.prm.extras_all_seeds  # else the extras are on seed 0 only
+        assert len(r["accuracy_per_seed"]) == (len(cfg.prm.seeds) if every else 1)
         assert r["name"] in main or r["n"] <= cfg.prm.subpool_size  # the extras select on the sub-pool
     assert {r["n"] for r in results["bon"]} == set(cfg.prm.ns)
     assert {"prm_min_mc", "orm_nolik" if cfg.prm.ref_logprob else "orm_lik", "orm_eos"} <= names
     assert "prm_clean" in results["step_auc"] and "prm_clean" not in names
+    for v in ("likelihood", "prm_nolik", "prm", "orm_per_step", "prm_mc"):  # AUC by error kind, injected ones too
+        assert {"all", "systematic", "slip", "injected", "injected_perturbed"} <= set(results["step_auc"][v])
+    assert results["step_auc_by_kind"]["systematic"].keys() == results["step_auc"].keys()
+    nolik = results["models"]["prm_nolik"]  # the lr chosen on the validation split among the grid, with its curves
+    assert nolik["lr"] in cfg.prm.lr_grid and set(nolik["lr_search"]) == {f"{x:g}" for x in cfg.prm.lr_grid}
+    assert 1 <= nolik["steps"] <= cfg.prm.nolik_steps  # the stand-in writes no segments: its val split has no labels
+    assert results["models"]["orm_nolik"]["lr"] == nolik["lr"]
+    assert {"prm_min_nolik_complete", "orm_min_nolik"} <= names and "prm_min_nolik" in results["selected_shape"]
     assert results["seeds"] == list(cfg.prm.seeds)
     assert {"prm", "prm_mc", "orm_per_step", "likelihood"} <= set(results["step_auc"])
     assert {"prm_lik", "orm_lik_per_step"} <= set(results["step_auc"]) or \
@@ -345,7 +363,9 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert all({"name", "n_solutions", "accuracy"} <= set(r) for r in results["label_budget"])
     keys = {"a", "b", "diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"}
     pairs = {(v["a"], v["b"]) for v in results["verdicts"]}
-    assert {("prm_min", "orm"), ("prm_min", "majority")} <= pairs and all(keys <= set(v) for v in results["verdicts"])
+    assert {("prm_min", "orm_min"), ("prm_min", "orm"), ("prm_min", "majority"), ("prm_min", "likelihood"),
+            ("prm_min_nolik", "orm_min_nolik")} <= pairs and all(keys <= set(v) for v in results["verdicts"])
+    assert {v["inference"] for v in results["verdicts"]} == {"two-stage"}
     assert all(v["outcome"] in ("a_ahead", "b_ahead", "equivalent", "not_resolved") for v in results["verdicts"])
     assert {r["reward"] for r in results["ppo"]} == {"success", "success+shaped_prm", "success+clipped_prm",
                                                       "prm_product", "orm"}
@@ -393,7 +413,7 @@ def test_capacity_script_names_the_kind_of_each_first_error(world):
     import importlib.util
 
     from pipeline.runtime.context import RunContext
-    from pipeline.stages.prm.stage import parse_solutions
+    from pipeline.stages.prm.pools import parse_solutions
 
     spec = importlib.util.spec_from_file_location("prm_capacity", "scripts/prm_capacity.py")
     mod = importlib.util.module_from_spec(spec)

@@ -56,7 +56,7 @@ def _tables(diffs: list[float], P: int = 40, seed: int = 0) -> list[dict]:
 
 def test_verdicts_format_and_outcomes():
     problems = [f"what is {i} + 1 ?" for i in range(40)]
-    vs = S.verdicts(_tables([0.10, 0.12, 0.11]), problems, 4, margin=0.03)
+    vs = S.verdicts(_tables([0.10, 0.12, 0.11]), problems, 4, margin=0.03, seed_inference="t")
     assert len(vs) == 4 and {v["metric"] for v in vs} == {"accuracy", "process_correct"}
     keys = {"a", "b", "diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"}
     for v in vs:
@@ -64,13 +64,36 @@ def test_verdicts_format_and_outcomes():
         assert v["ci_low"] <= v["ci_low_raw"] <= v["diff"] <= v["ci_high_raw"] <= v["ci_high"]
     orm = next(v for v in vs if v["b"] == "orm" and v["metric"] == "accuracy")
     assert orm["diff"] == pytest.approx(0.11) and orm["outcome"] == "a_ahead"
-    same = next(v for v in S.verdicts(_tables([0.0, 0.0, 0.0]), problems, 4, 0.03)
+    same = next(v for v in S.verdicts(_tables([0.0, 0.0, 0.0]), problems, 4, 0.03, seed_inference="t")
                 if v["b"] == "orm" and v["metric"] == "accuracy")
     assert same["outcome"] == "equivalent"  # identical on every seed: the interval is 0 wide, inside the margin
-    noisy = next(v for v in S.verdicts(_tables([0.3, -0.3, 0.02]), problems, 4, 0.03) if v["b"] == "orm")
+    noisy = next(v for v in S.verdicts(_tables([0.3, -0.3, 0.02]), problems, 4, 0.03, seed_inference="t")
+                 if v["b"] == "orm")
     assert noisy["outcome"] == "not_resolved"  # seeds disagree: t over 3 seeds cannot resolve it
     one = S.verdicts(_tables([0.1]), problems, 4, 0.03)  # one seed: the paired bootstrap over problems
     assert all(v["inference"] == "prompts" for v in one)
+
+
+def test_two_stage_bootstrap_keeps_the_problems_variance():
+    problems = [f"what is {i} + 1 ?" for i in range(40)]
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0.2, 0.6, 40)
+    noise = rng.normal(0, 0.3, 40)  # per-problem differences that every seed shares: only problems vary them
+    noise -= noise.mean()
+    tables = [{"prm_min": {4: {"accuracy": base + noise, "process_correct": base}},
+               "majority": {4: {"accuracy": base, "process_correct": base}}} for _ in range(3)]
+    t = next(v for v in S.verdicts(tables, problems, 4, 0.03, seed_inference="t") if v["metric"] == "accuracy")
+    two = next(v for v in S.verdicts(tables, problems, 4, 0.03) if v["metric"] == "accuracy")
+    assert t["se"] == pytest.approx(0.0) and t["outcome"] == "equivalent"  # the t path drops the problems' variance
+    assert two["inference"] == "two-stage" and two["se"] == pytest.approx(noise.std(ddof=1) / np.sqrt(40), rel=0.2)
+    assert two["outcome"] == "not_resolved"
+    # the draws by brute force: each draw's seeds, then its problem weights
+    d = [rng.normal(0, 1, 5) + k for k in range(3)]
+    w = rng.poisson(1.0, (6, 5)).astype(float) + 0.5
+    got = S.two_stage(d, w, np.random.default_rng(7))
+    pick = np.random.default_rng(7).integers(0, 3, size=(6, 3))
+    want = [np.mean([(w[b] @ d[j]) / w[b].sum() for j in pick[b]]) for b in range(6)]
+    assert got == pytest.approx(want)
 
 
 def test_curves_t_interval_over_seeds():
@@ -96,10 +119,11 @@ def test_config_verdict_n_and_forms():
 
 
 def test_subpool_spread_and_sub_selector_names():
-    from pipeline.stages.prm.stage import spread, sub_selector, subpool
+    from pipeline.stages.prm.stage import spread, sub_selectors, subpool
 
     pool = [(p, j) for p in range(3) for j in range(5)]  # problem-major, 5 samples each
     assert subpool(pool, 3, 5, 2) == [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
     assert spread(10, 20) == list(range(10)) and spread(10, 3) == [0, 4, 9] and len(set(spread(100, 7))) == 7
-    assert sub_selector("prm_mc") == ("prm_min_mc", "prm_min")
-    assert sub_selector("prm_nolik") == ("prm_min_nolik", "prm_min") and sub_selector("orm_lik") == ("orm_lik", "orm")
+    assert sub_selectors("prm_mc") == [("prm_min_mc", "prm_min")]
+    assert sub_selectors("prm_nolik") == [("prm_min_nolik", "prm_min")]
+    assert sub_selectors("orm_lik") == [("orm_lik", "orm"), ("orm_min_lik", "orm_min")]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pipeline.stages.prm.labels import AGGREGATES
 
@@ -34,6 +34,16 @@ class Config:
     extras_all_seeds: bool = False  # the extras (likelihood ablation, other-target ORM, PRM-MC) on every seed
     clean_steps: int = 0  # capacity check: a PRM on noise-free labels of every train solution, no likelihood
     # feature, trained this many steps on the first seed; step AUC only (0: none)
+    budget_nolik: bool = False  # the label-budget models without the likelihood feature (else as ref_logprob)
+    val_problems: int = 0  # the last this many train problems' solutions are a validation split, never trained on:
+    # each verifier's held-out loss curve against the base rate, and the steps kept (lowest held-out loss)
+    eval_every: int = 50  # held-out loss interval (optimizer steps)
+    lr_grid: tuple[float, ...] = ()  # learning rates tried for the no-feature PRM on the first seed (lowest held-out
+    # loss wins; every no-feature verifier then trains at it); empty: lr
+    nolik_steps: int = 0  # optimizer steps of the no-feature verifiers (0: steps)
+    orm_other_targets: bool = True  # an extra: the ORM under the other target convention (orm_eos / orm_every_step)
+    inject_problems: int = 0  # held-out problems whose canonical derivation gets one injected error of each kind
+    # (error_kinds.INJECTIONS), read by every verifier for step AUC off the generator's distribution (0: none)
     steps: int = 200  # optimizer steps per model
     batch_size: int = 32  # solutions per step
     lr: float = 3e-4  # peak learning rate (warmup, then linear decay)
@@ -43,6 +53,8 @@ class Config:
     # clean PRMs and the label-budget models are read on (best-of-N up to it) and step AUC is measured on (0: all)
     ns: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64)  # the N of best-of-N
     verdict_n: int = 0  # the N of the verdicts prm_min - orm and prm_min - majority (0: the largest N <= pool / 4)
+    seed_inference: str = "two_stage"  # verdicts over seeds: "two_stage" (problems and verifier seeds resampled
+    # together, conditional on the one generator pool) or "t" (t over seeds; drops the problems' variance)
     equivalence_margin: float = 0.03  # verdicts: equivalent when the family-wise interval lies within +- this
     auc_solutions: int = 4000  # sub-pool solutions (spread evenly over it) on which step AUC is measured
     majority_subsets: int = 32  # random N-subsets per problem for majority vote
@@ -63,6 +75,13 @@ class Config:
     def __post_init__(self) -> None:
         if self.mc_rollouts < 0 or self.seed < 0 or self.shift_samples < 0 or self.mc_solutions < 0:
             raise ValueError("prm.mc_rollouts, prm.mc_solutions, prm.shift_samples and prm.seed must be >= 0")
+        if self.val_problems < 0 or self.nolik_steps < 0 or self.inject_problems < 0 or self.eval_every < 1:
+            raise ValueError("prm.val_problems, prm.nolik_steps and prm.inject_problems must be >= 0, "
+                             "prm.eval_every >= 1")
+        if any(x <= 0 for x in self.lr_grid) or (self.lr_grid and not self.val_problems):
+            raise ValueError("prm.lr_grid must hold rates > 0, and needs prm.val_problems > 0 (it is chosen there)")
+        if self.val_problems >= self.n_train_problems:
+            raise ValueError("prm.val_problems must be fewer than prm.n_train_problems")
         for name in ("n_train_problems", "samples_per_problem", "steps", "batch_size", "n_bon_problems",
                      "pool_size", "majority_subsets", "max_new_tokens", "gen_batch_size", "min_ops",
                      "budget_problems", "budget_n", "auc_solutions", "ppo_steps", "ppo_batch_size", "ppo_eval_every"):
@@ -72,6 +91,8 @@ class Config:
             raise ValueError("prm.families must name at least one family")
         if not 0.0 <= self.annotator_error_rate <= 1.0:
             raise ValueError("prm.annotator_error_rate must be in [0, 1]")
+        if self.seed_inference not in ("two_stage", "t"):
+            raise ValueError(f"prm.seed_inference must be 'two_stage' or 't', got {self.seed_inference!r}")
         if self.mc_label not in ("soft", "hard"):
             raise ValueError(f"prm.mc_label must be 'soft' or 'hard', got {self.mc_label!r}")
         if self.orm_targets not in ("every_step", "eos"):
@@ -137,3 +158,5 @@ class Solution:
     correct: float = 0.0  # gold correctness (measurement only)
     process: float = 0.0  # gold process correctness (measurement only)
     loglik: float = 0.0  # the SFT policy's log-likelihood of the response (the untrained likelihood selector)
+    kinds: list[str] = field(default_factory=list)  # per segment "right" or its error kind (error_kinds; measurement)
+    n_written: int = 0  # worked steps the response writes

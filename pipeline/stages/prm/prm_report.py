@@ -79,15 +79,10 @@ def report(results: dict[str, Any]) -> str:
             rows = {r["n"]: r for r in results["bon"] if r["name"] == name}
             lines.append(f"| {name} | " + " | ".join(_ci(rows[n], key) if n in rows else "" for n in ns) + " |")
         lines.append("")
-    lines += [f"## Verdicts at N = {results['verdict_n']} (paired over problems, t over seeds, family-wise)", ""]
+    lines += ["## Verdicts (paired over problems; over seeds as each verdict's `inference` says; family-wise)", ""]
     lines += [f"- {v['metric']}: " + verdict_text(v).replace(" at any KL", f" at N = {v['n']}")
               for v in results["verdicts"]]
-    lines += ["", "## Step AUC on held-out solutions (segments up to the first wrong one; mean over seeds)", "",
-              "| verifier | AUC | per seed | accuracy@0.5 | error recall | segments |", "|---|---|---|---|---|---|"]
-    for name, a in results["step_auc"].items():
-        d = results["step_auc_detail"][name]
-        lines.append(f"| {name} | {a:.3f} | {', '.join(f'{x:.3f}' for x in d['auc_per_seed'])} | "
-                     f"{d['accuracy']:.3f} | {d['error_recall']:.3f} | {d['n_segments']} |")
+    lines += step_auc_lines(results) + training_lines(results) + shape_lines(results)
     if results["label_budget"]:
         r0 = results["label_budget"][0]
         lines += ["", f"## Label budget (first seed; best-of-{r0['n']} on {r0['n_problems']} problems)", "",
@@ -109,3 +104,52 @@ def report(results: dict[str, Any]) -> str:
                   for d in results["ppo_final_diffs"]]
     lines += ["", f"Timings (s): {results['timings']}"]
     return "\n".join(lines) + "\n"
+
+
+KIND_COLUMNS = ("all", "systematic", "slip", "operand", "answer", "injected", "injected_perturbed", "injected_swapped",
+                "injected_skipped")
+
+
+def step_auc_lines(results: dict[str, Any]) -> list[str]:
+    """The step-AUC table by error kind (mean over seeds), with the error counts of the first seed."""
+    cols = [k for k in KIND_COLUMNS if any(k in v for v in results["step_auc"].values())]
+    lines = ["", "## Step AUC by the kind of the first wrong segment (right segments against each kind; mean over "
+             "seeds)", "", "| verifier | " + " | ".join(cols) + " | per seed (all) |",
+             "|---|" + "---|" * (len(cols) + 1)]
+    for name, a in results["step_auc"].items():
+        d = results["step_auc_detail"][name]
+        cells = [f"{a[k]:.3f}" if k in a and np.isfinite(a[k]) else "" for k in cols]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {', '.join(f'{x:.3f}' for x in d['auc_per_seed'])} |")
+    n_err = next(iter(results["step_auc_detail"].values()))["n_errors"] if results["step_auc_detail"] else {}
+    lines += ["", "Errors by kind (first seed): " + ", ".join(f"{k} {v}" for k, v in n_err.items())]
+    return lines
+
+
+def training_lines(results: dict[str, Any]) -> list[str]:
+    """Per verifier of the first seed: lr, steps kept of the maximum, held-out loss against the base-rate loss."""
+    lines = ["", "## Training (first seed): held-out loss at the steps kept against always predicting the base rate",
+             "", "| model | lr | steps kept / max | held-out loss | base-rate loss | train s |",
+             "|---|---|---|---|---|---|"]
+    for name, m in results["models"].items():
+        c = m.get("curve") or {}
+        if c.get("best_val_loss") is None:
+            continue
+        lines.append(f"| {name} | {m['lr']:g} | {m['steps']} / {m['max_steps']} | {c['best_val_loss']:.4f} | "
+                     f"{c['base_rate_loss']:.4f} | {m['train_s']} |")
+    return lines
+
+
+def shape_lines(results: dict[str, Any]) -> list[str]:
+    """What each selector selects on the sub-pool (mean over seeds): steps written against needed, the share
+    writing fewer steps than operators, and how often the pool's top score is tied between different responses."""
+    shapes = results.get("selected_shape", {})
+    if not shapes:
+        return []
+    n = next(iter(shapes.values()))["n"]
+    lines = ["", f"## What best-of-{n} selects (sub-pool, mean over seeds)", "",
+             "| selector | steps written | needed | selected short | pool short | top tied |",
+             "|---|---|---|---|---|---|"]
+    for k, v in shapes.items():
+        lines.append(f"| {k} | {v['written']:.2f} | {v['needed']:.2f} | {v['short']:.3f} | {v['pool_short']:.3f} | "
+                     f"{v['top_tied_in_pool']:.3f} |")
+    return lines

@@ -19,12 +19,15 @@ from typing import Any
 import numpy as np
 
 from pipeline.losses import bon_estimate
+from pipeline.stages.prm.error_kinds import GENERATOR_KINDS, INJECTIONS, auc_by_kind
 from pipeline.stages.prm.labels import aggregate, majority_estimate, step_metrics
 from pipeline.stages.prm.prm_config import Config, Solution
-from pipeline.stats.inference import Resampler, SeedComparison, combine_seeds, family_intervals, outcome
+from pipeline.stats.inference import Estimate, Resampler, SeedComparison, combine_seeds, family_intervals, outcome
 from pipeline.stats.intervals import stderr, t_interval
 
-VERDICT_PAIRS = (("prm_min", "orm"), ("prm_min", "majority"))
+VERDICT_PAIRS = (("prm_min", "orm_min"), ("prm_min", "orm"), ("prm_min", "majority"), ("prm_min", "likelihood"))
+NOLIK_PAIRS = (("prm_min_nolik", "orm_min_nolik"), ("prm_min_nolik", "majority"))  # on the sub-pool, no feature
+SEED_INFERENCE = ("two_stage", "t")  # Config.seed_inference
 
 
 def selector_scores(probs: Sequence[np.ndarray], sols: Sequence[Solution], kind: str) -> np.ndarray:
@@ -38,6 +41,32 @@ def selector_scores(probs: Sequence[np.ndarray], sols: Sequence[Solution], kind:
              "orm": lambda: float(end), "orm_min": lambda: aggregate(seg, "min")}[kind]()
         out.append(v if s.answer is not None else -np.inf)
     return np.array(out)
+
+
+def complete_only(scores: np.ndarray, sols: Sequence[Solution]) -> np.ndarray:
+    """Scores with every solution that writes fewer steps than its question has operators ranked below every
+    other (kept in order among themselves, above no answer): the min over a shorter list of noisy reads is larger
+    in expectation, so without this a weak verifier prefers solutions that skip steps. The operator count is read
+    from the question, not from gold."""
+    short = np.array([s.n_written < s.n_steps for s in sols])
+    return np.where(short & np.isfinite(scores), scores - 1e6, scores)
+
+
+def selected_shape(scores: np.ndarray, pool: Sequence[Solution], P: int, N: int, n: int) -> dict[str, float]:
+    """What best-of-``n`` by ``scores`` (P, N) selects, in expectation over n-subsets: its steps written, the
+    share writing fewer steps than the question's operators, and the share of subsets whose top score is tied
+    between different responses (a tie is broken by pool position). Shows why a verifier selects below N = 1."""
+    written = np.array([s.n_written for s in pool], dtype=float).reshape(P, N)
+    short = np.array([s.n_written < s.n_steps for s in pool], dtype=float).reshape(P, N)
+    texts = np.array([s.response for s in pool], dtype=object).reshape(P, N)
+    tied = []
+    for p in range(P):
+        top = scores[p] == np.max(scores[p])
+        tied.append(float(len(set(texts[p][top])) > 1))
+    return {"written": float(np.mean([bon_estimate(scores[p], written[p], n) for p in range(P)])),
+            "needed": float(np.mean([s.n_steps for s in pool])),
+            "short": float(np.mean([bon_estimate(scores[p], short[p], n) for p in range(P)])),
+            "pool_short": float(short.mean()), "top_tied_in_pool": float(np.mean(tied)), "n": n}
 
 
 def values(pool: Sequence[Solution], P: int, N: int) -> dict[str, np.ndarray]:
@@ -88,24 +117,48 @@ def curves(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], seeds:
     return rows
 
 
+def two_stage(per_seed: Sequence[np.ndarray], w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Two-stage bootstrap draws of the mean paired difference: per draw b, k seeds drawn with replacement from the
+    k replicates and the problems reweighted by ``w[b]`` (Poisson, shared by the seeds: one problem set), D_b =
+    mean over the drawn seeds of sum_p w_bp d_sp / sum_p w_bp. per_seed: k arrays (P,), w (B, P) -> (B,)."""
+    d = np.stack(per_seed)  # (k, P)
+    tot = np.where(w.sum(1) > 0, w.sum(1), 1.0)
+    means = (w @ d.T) / tot[:, None]  # (B, k): each seed's resampled mean
+    pick = rng.integers(0, len(per_seed), size=means.shape)
+    return np.take_along_axis(means, pick, 1).mean(1)
+
+
 def verdicts(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], problems: Sequence[str], n: int,
-             margin: float, n_boot: int = 2000, level: float = 0.95, boot_seed: int = 0) -> list[dict[str, Any]]:
-    """prm_min - orm and prm_min - majority at N = ``n``, one family per value (accuracy, process_correct), in the
-    report's verdict format (``pipeline.stats.inference``): per seed the mean paired difference over problems and its
-    Poisson-bootstrap draws by problem identity; t over seeds (k >= 2), Bonferroni over the family's verdicts."""
+             margin: float, n_boot: int = 2000, level: float = 0.95, boot_seed: int = 0,
+             pairs: Sequence[tuple[str, str]] = VERDICT_PAIRS, seed_inference: str = "two_stage"
+             ) -> list[dict[str, Any]]:
+    """a - b at N = ``n`` for each of ``pairs``, one family per value (accuracy, process_correct), in the report's
+    verdict format (``pipeline.stats.inference``). Per seed the mean paired difference over problems and its
+    Poisson-bootstrap draws by problem identity. Over seeds (conditional on the one generator pool): "two_stage"
+    (problems and verifier seeds resampled together, ``two_stage``; simultaneous max-|z| intervals over the
+    family) or "t" (t over seeds, k - 1 df, Bonferroni; drops the problems' variance)."""
+    if seed_inference not in SEED_INFERENCE:
+        raise ValueError(f"seed_inference must be one of {SEED_INFERENCE}, got {seed_inference!r}")
     resampler = Resampler(list(problems), n_boot, boot_seed)
     w = resampler.weights(list(problems))
+    pairs = [(a, b) for a, b in pairs if all(a in t and b in t and n in t[a] and n in t[b] for t in tables)]
     out = []
     for metric in ("accuracy", "process_correct"):
         ests, meta = [], []
-        for a, b in VERDICT_PAIRS:
-            per_seed = []
+        for a, b in pairs:
+            per_seed, diffs = [], []
             for t in tables:
                 d = t[a][n][metric] - t[b][n][metric]
                 draws = (w @ d) / np.where(w.sum(1) > 0, w.sum(1), 1.0)
+                diffs.append(d)
                 per_seed.append(SeedComparison(float(d.mean()), {"gold": float(t[a][n][metric].mean())},
                                                {"gold": float(t[b][n][metric].mean())}, draws))
-            ests.append(combine_seeds(per_seed, "t"))
+            if seed_inference == "two_stage" and len(tables) >= 2:
+                D = two_stage(diffs, w, np.random.default_rng(boot_seed + 1))  # the same seed draws per pair: joint
+                ds = [s.diff for s in per_seed]
+                ests.append(Estimate(float(np.mean(ds)), float(np.std(D, ddof=1)), "two-stage", tuple(ds), D))
+            else:
+                ests.append(combine_seeds(per_seed, "t"))
             meta.append((a, b, per_seed))
         for e, iv, (a, b, per_seed) in zip(ests, family_intervals(ests, level), meta):
             out.append({"a": a, "b": b, "metric": metric, "n": n, "diff": e.diff, "se": e.se,
@@ -119,12 +172,24 @@ def verdicts(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], prob
     return out
 
 
-def step_aucs(reads: dict[str, Sequence[np.ndarray]], sols: Sequence[Solution]) -> dict[str, dict[str, float]]:
+def step_aucs(reads: dict[str, Sequence[np.ndarray]], sols: Sequence[Solution],
+              injected: dict[str, Sequence[np.ndarray]] | None = None, inj_sols: Sequence[Solution] = ()
+              ) -> dict[str, dict[str, Any]]:
     """Per verifier, ``step_metrics`` of its segment reads against the world's step truth on held-out solutions
-    (segments up to the first wrong one): accuracy, error recall, AUC, share right."""
+    (segments up to the first wrong one: accuracy, error recall, AUC, share right) and ``by_kind``: AUC by the kind
+    of the first wrong segment (``error_kinds.auc_by_kind``) on the generator's solutions and, where ``injected``
+    has the verifier, on the solutions with injected errors."""
     truths = [s.truth for s in sols]
-    return {name: step_metrics([p[: len(s.ends)] for p, s in zip(probs, sols)], truths)
-            for name, probs in reads.items()}
+    out: dict[str, dict[str, Any]] = {}
+    for name, probs in reads.items():
+        segs = [p[: len(s.ends)] for p, s in zip(probs, sols)]
+        by = auc_by_kind(segs, [s.kinds for s in sols], GENERATOR_KINDS)
+        if injected and name in injected:
+            inj = auc_by_kind([p[: len(s.ends)] for p, s in zip(injected[name], inj_sols)],
+                              [s.kinds for s in inj_sols], [f"injected_{h}" for h in INJECTIONS])
+            by |= {k: v for k, v in inj.items() if k.startswith("injected")}
+        out[name] = step_metrics(segs, truths) | {"by_kind": by}
+    return out
 
 
 def _nanmean(xs: Sequence[float]) -> float:
@@ -133,17 +198,24 @@ def _nanmean(xs: Sequence[float]) -> float:
     return float(x.mean()) if len(x) else float("nan")
 
 
-def step_auc_over_seeds(per_seed: Sequence[dict[str, dict[str, float]]]) -> dict[str, Any]:
-    """``step_auc``: verifier -> the mean AUC over the seeds that trained it, and ``step_auc_detail`` with per-seed
-    values."""
-    names = list(per_seed[0])
+def step_auc_over_seeds(per_seed: Sequence[dict[str, dict[str, Any]]]) -> dict[str, Any]:
+    """``step_auc``: verifier -> error kind ("all", the generator's kinds, "injected" and each injection) -> the
+    mean AUC over the seeds that read it; ``step_auc_by_kind``: the same kind-major; ``step_auc_detail``: per-seed
+    AUCs, accuracy, error recall and the counts of segments and of errors by kind."""
+    names = list(dict.fromkeys(n for s in per_seed for n in s))
     got = {n: [s[n] for s in per_seed if n in s] for n in names}  # extras: the first seed only, unless asked for
-    mean = {n: float(_nanmean([m.get("auc", np.nan) for m in got[n]])) for n in names}
+    mean = {n: {"all": _nanmean([m.get("auc", np.nan) for m in got[n]])} |
+            {k: _nanmean([m["by_kind"][k]["auc"] for m in got[n] if k in m["by_kind"]])
+             for k in got[n][0]["by_kind"] if k != "all"} for n in names}
+    kinds = list(dict.fromkeys(k for v in mean.values() for k in v))
     detail = {n: {"auc_per_seed": [m.get("auc", float("nan")) for m in got[n]],
+                  "by_kind_per_seed": {k: [m["by_kind"][k]["auc"] for m in got[n]] for k in got[n][0]["by_kind"]},
+                  "n_errors": {k: v["n_errors"] for k, v in got[n][0]["by_kind"].items()},
                   "accuracy": float(_nanmean([m.get("accuracy", np.nan) for m in got[n]])),
                   "error_recall": float(_nanmean([m.get("error_recall", np.nan) for m in got[n]])),
-                  "n_segments": per_seed[0][n].get("n_segments", 0)} for n in names}
-    return {"step_auc": mean, "step_auc_detail": detail}
+                  "n_segments": got[n][0].get("n_segments", 0)} for n in names}
+    by_kind = {k: {n: mean[n][k] for n in names if k in mean[n]} for k in kinds}
+    return {"step_auc": mean, "step_auc_by_kind": by_kind, "step_auc_detail": detail}
 
 
 def budget_rows(scores: dict[str, list[np.ndarray]], info: dict[str, dict[str, Any]], pool: Sequence[Solution],

@@ -33,137 +33,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from pipeline.modeling import chat_prompt, load_causal_lm, load_tokenizer, position_limit
+from pipeline.modeling import load_causal_lm, load_tokenizer
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, write_jsonl
-from pipeline.sampling import repeat_each, sample_responses, seeded_batches
 from pipeline.stages.prm import selection as S
-from pipeline.stages.prm.labels import mc_labels, prefix_text, segment_ends, segment_gold
+from pipeline.stages.prm.error_kinds import kind_counts
+from pipeline.stages.prm.pools import heldout_pool, injected_pool, mc_targets, train_solutions
 from pipeline.stages.prm.ppo_forms import final_diffs, run_forms
 from pipeline.stages.prm.prm_config import Config, Solution
 from pipeline.stages.prm.prm_report import plot, report
-from pipeline.stages.prm.train import budget_models, fit, score, seed_models, segment_logliks
-from pipeline.stages.world_setup import load_prompts, load_world
-from pipeline.world import WorldData, analyze, gold, parse_prompt
+from pipeline.stages.prm.train import budget_models, fit, score, seed_models
+from pipeline.stages.world_setup import load_world
+from pipeline.world import WorldData, parse_prompt
 from pipeline.world.chains import process_outcome_table
-from pipeline.world.tasks import solve
 
 __all__ = ["Config", "fit", "needs", "run"]
 
 NAME = "prm"
-
-
-# ----------------------------------------------------------------------------- sampling and parsing
-
-def problems(out: Path, split: str, world: WorldData, families: tuple[str, ...], n: int, min_ops: int = 1
-             ) -> list[str]:
-    """Up to ``n`` distinct problems of a split with at least ``min_ops`` operators, taken round-robin over step
-    counts (so every count is represented), in the split's order."""
-    by_steps: dict[int, list[str]] = {}
-    for p in dict.fromkeys(load_prompts(out, split)):
-        info = parse_prompt(p, world)
-        if info.family in families and info.expr and info.n_steps >= min_ops:
-            by_steps.setdefault(len(solve(info.expr)), []).append(p)
-    queues = [by_steps[k] for k in sorted(by_steps)]
-    picked: list[str] = []
-    while len(picked) < n and any(queues):
-        for q in queues:
-            if q and len(picked) < n:
-                picked.append(q.pop(0))
-    return picked
-
-
-@torch.no_grad()
-def generate(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[str], max_new_tokens: int,
-             temperature: float, seed: int) -> list[str]:
-    """Sample a continuation of each (prompt, response prefix) by pure sampling; returns the full
-    responses (prefix + continuation, up to the first EOS)."""
-    policy.eval()
-    texts = [chat_prompt(tokenizer, p) + (" " + pre if pre else "") for p, pre in zip(prompts, prefixes)]
-    ids = [tokenizer(t, add_special_tokens=False)["input_ids"] for t in texts]
-    width, pad = max(len(x) for x in ids), tokenizer.pad_token_id
-    input_ids = torch.tensor([[pad] * (width - len(x)) + x for x in ids], device=policy.device)
-    mask = torch.tensor([[0] * (width - len(x)) + [1] * len(x) for x in ids], device=policy.device)
-    torch.manual_seed(seed)
-    max_new_tokens = max(1, min(max_new_tokens, position_limit(policy) - width))  # long prefixes: fit the positions
-    gen = policy.generate(input_ids=input_ids, attention_mask=mask, do_sample=True, temperature=temperature,
-                          top_k=0, top_p=1.0, max_new_tokens=max_new_tokens, pad_token_id=pad,
-                          eos_token_id=tokenizer.eos_token_id)[:, width:]
-    out = []
-    for pre, row in zip(prefixes, gen.tolist()):
-        row = row[: row.index(tokenizer.eos_token_id)] if tokenizer.eos_token_id in row else row
-        cont = tokenizer.decode(row, skip_special_tokens=True).strip()
-        out.append(" ".join(x for x in (pre, cont) if x))
-    return out
-
-
-def sample_many(policy: Any, tokenizer: Any, prompts: list[str], prefixes: list[str], cfg: Config,
-                temperature: float, seed: int, desc: str) -> list[str]:
-    """``generate`` in batches of ``cfg.gen_batch_size``, each batch seeded."""
-    out: list[str] = []
-    for i, batch_seed, chunk in seeded_batches(prompts, cfg.gen_batch_size, seed, desc):
-        out += generate(policy, tokenizer, list(chunk), prefixes[i : i + len(chunk)], cfg.max_new_tokens, temperature,
-                        batch_seed)
-    return out
-
-
-def parse_solutions(prompts: list[str], responses: list[str], world: WorldData, ctx: RunContext) -> list[Solution]:
-    """Parse each response: segments, the checker's truth per segment, gold correctness and process
-    (gold's ``process`` component where the world has one, else all segments right and answer right)."""
-    sols: list[Solution] = []
-    seen: dict[tuple[str, str], Solution] = {}  # a pool repeats solutions: parse each distinct one once
-    for p, r in zip(prompts, responses):
-        if (p, r) in seen:
-            sols.append(dataclasses.replace(seen[(p, r)]))
-            continue
-        info = parse_prompt(p, world)
-        assert info.expr is not None and info.answer is not None
-        a = analyze(r, info, world)
-        g = gold(p, r, world, ctx.world.gold_weights)
-        ends = segment_ends(r, a, world)  # a prefix of (steps, answer): those found in the text
-        truth = segment_gold(a, info.expr, info.answer)[: len(ends)]
-        correct = g.components.get("correctness", 0.0)
-        process = g.components.get("process", float(bool(truth) and all(truth) and correct == 1.0))
-        seen[(p, r)] = Solution(p, r, len(solve(info.expr)), info.answer, a.answer, ends, truth,
-                                a.answer is not None and len(ends) == len(a.steps) + 1, correct, process)
-        sols.append(dataclasses.replace(seen[(p, r)]))
-    return sols
-
-
-def mc_targets(policy: Any, tokenizer: Any, sols: list[Solution], world: WorldData, cfg: Config,
-               seed: int) -> list[list[float]]:
-    """Math-Shepherd labels per segment: k completions from each step prefix, each read for its final
-    answer as the world reads it; the answer segment's label is whether its stated answer is the
-    reference (its completion is fixed)."""
-    jobs = [(i, j) for i, s in enumerate(sols) for j in range(len(s.ends) - s.answer_seg)]
-    flat = [(i, j) for i, j in jobs for _ in range(cfg.mc_rollouts)]
-    full = sample_many(policy, tokenizer, [sols[i].prompt for i, _ in flat],
-                       [prefix_text(sols[i].response, sols[i].ends[j]) for i, j in flat], cfg, cfg.temperature,
-                       seed, "prm: MC rollouts")
-    answers: dict[tuple[int, int], list[int | None]] = {}
-    for (i, j), r in zip(flat, full):
-        a = analyze(r, parse_prompt(sols[i].prompt, world), world).answer
-        answers.setdefault((i, j), []).append(a)
-    out = []
-    for i, s in enumerate(sols):
-        per_step = [answers[(i, j)] for j in range(len(s.ends) - s.answer_seg)]
-        if s.answer_seg:
-            per_step.append([s.answer])
-        soft, hard = mc_labels(per_step, s.reference)
-        out.append(soft if cfg.mc_label == "soft" else hard)
-    return out
-
-
-@torch.no_grad()
-def sample_pool(policy: Any, tokenizer: Any, prompts: list[str], cfg: Config, seed: int, desc: str) -> list[str]:
-    """Responses to ``prompts`` by the project's sampler (``pipeline.sampling.sample``: our KV-cache decoder where
-    the model allows), pure sampling at ``cfg.temperature``, in batches of ``cfg.gen_batch_size``, each seeded."""
-    policy.eval()
-    return sample_responses(policy, tokenizer, prompts, cfg.max_new_tokens, cfg.temperature, seed, cfg.gen_batch_size,
-                            desc)
 
 
 # ----------------------------------------------------------------------------- the stage
@@ -188,22 +76,28 @@ def spread(n: int, k: int) -> list[int]:
     return list(range(n)) if k >= n else [int(x) for x in np.linspace(0, n - 1, k).round()]
 
 
-def sub_selector(model: str) -> tuple[str, str]:
+def sub_selectors(model: str) -> list[tuple[str, str]]:
     """(selector name, ``selection.selector_scores`` kind) of a sub-pool verifier: ``prm_mc`` -> prm_min_mc,
-    ``prm_<tag>`` -> prm_min_<tag>, ``orm_<tag>`` -> orm_<tag>."""
+    ``prm_<tag>`` -> prm_min_<tag>, ``orm_<tag>`` -> orm_<tag> (EOS read) and orm_min_<tag> (per step)."""
     if model == "prm_mc":
-        return "prm_min_mc", "prm_min"
+        return [("prm_min_mc", "prm_min")]
     base, tag = model.split("_", 1)
-    return (f"prm_min_{tag}", "prm_min") if base == "prm" else (f"orm_{tag}", "orm")
+    return [(f"prm_min_{tag}", "prm_min")] if base == "prm" else [(f"orm_{tag}", "orm"), (f"orm_min_{tag}", "orm_min")]
 
 
-def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list[float]], pool: list[Solution],
-              held: list[str], init: Path, root: Path, seed: int, lik: list[np.ndarray], extras: bool, clean: bool
-              ) -> tuple[Any, Any, Any]:
+def step_name(model: str) -> str:
+    """A verifier's name in the step-AUC tables: an ORM's segment reads are its per-step reading."""
+    return "orm_per_step" if model == "orm" else f"{model}_per_step" if model.startswith("orm") else model
+
+
+def replicate(cfg: Config, world: WorldData, data: Pools, init: Path, root: Path, seed: int, extras: bool,
+              clean: bool, nolik_lr: float | None) -> tuple[Any, Any, Any, Any]:
     """One replicate seed: train its verifiers (the ablations and PRM-MC with ``extras``, the clean-label PRM with
     ``clean``); read prm and orm on the whole pool and the others on the sub-pool; return (models, per-problem
-    best-of-N table, step metrics on ``auc_solutions`` sub-pool solutions spread over it)."""
-    models = seed_models(sols, mc, cfg, init, root, seed, extras, clean)
+    best-of-N table, step metrics on ``auc_solutions`` sub-pool solutions spread over it and on the injected
+    solutions, what each selector selects: ``selection.selected_shape``)."""
+    pool, held = data.pool, data.problems
+    models = seed_models(data.train, data.mc, cfg, init, root, seed, extras, clean, nolik_lr)
     P, N, M = len(held), cfg.pool_size, cfg.sub_size
     at_sub = subpool_index(P, N, M)
     sub = [pool[i] for i in at_sub]
@@ -221,16 +115,23 @@ def replicate(cfg: Config, world: WorldData, sols: list[Solution], mc: list[list
                         cfg.ns, cfg.majority_subsets, seed)
     # the ablations and PRM-MC select on the sub-pool (N up to its size); prm_clean is a capacity check only
     sub_sel = {name: S.selector_scores(sub_reads[m], sub, how).reshape(P, M)
-               for m in models if m not in reads and m != "prm_clean" for name, how in [sub_selector(m)]}
+               for m in models if m not in reads and m != "prm_clean" for name, how in sub_selectors(m)}
+    sub_sel |= {f"{k}_complete": S.complete_only(v.ravel(), sub).reshape(P, M) for k, v in list(sub_sel.items())
+                if k.endswith("_nolik")}
     if sub_sel:
         table |= S.bon_table(sub_sel, S.values(sub, P, M), [], [n for n in cfg.ns if n <= M], cfg.majority_subsets,
                              seed)
+    n_shape = max([n for n in cfg.ns if 4 * n <= M] or [min(cfg.ns)])
+    shapes = {k: S.selected_shape(v, sub, P, M, n_shape) for k, v in sub_sel.items()}
+    shapes |= {k: S.selected_shape(v.reshape(P, N)[:, :M], sub, P, M, n_shape) for k, v in sel.items()
+               if v is not None}
     pick = spread(len(sub), cfg.auc_solutions)
-    auc_sols = [sub[i] for i in pick]
-    step_reads = {("orm_per_step" if m == "orm" else f"{m}_per_step" if m.startswith("orm") else m): r
-                  for m, r in sub_reads.items()}
-    step_reads["likelihood"] = [lik[i] for i in at_sub]
-    return models, table, S.step_aucs({k: [v[i] for i in pick] for k, v in step_reads.items()}, auc_sols)
+    step_reads = {step_name(m): [r[i] for i in pick] for m, r in sub_reads.items()}
+    step_reads["likelihood"] = [data.lik[at_sub[i]] for i in pick]
+    inj_reads = {step_name(m): score(root / m, world, data.injected) for m in models} if data.injected else {}
+    if data.injected:
+        inj_reads["likelihood"] = data.inj_lik
+    return models, table, S.step_aucs(step_reads, [sub[i] for i in pick], inj_reads, data.injected), shapes
 
 
 @dataclasses.dataclass
@@ -257,38 +158,18 @@ class Pools:
     problems: list[str]
     pool: list[Solution]
     lik: list[np.ndarray]
+    injected: list[Solution]  # canonical derivations with one injected error each (error_kinds)
+    inj_lik: list[np.ndarray]  # their per-segment SFT log-likelihoods
 
 
-def train_solutions(policy: Any, tokenizer: Any, world: WorldData, cfg: Config, ctx: RunContext
-                    ) -> tuple[list[str], list[Solution]]:
-    """Step 1: the train problems and ``samples_per_problem`` parsed SFT solutions of each."""
-    train_p = problems(ctx.out, "train", world, cfg.families, cfg.n_train_problems, cfg.min_ops)
-    if not train_p:
-        raise ValueError(f"prm.families {list(cfg.families)} / prm.min_ops {cfg.min_ops}: no train problems")
-    flat = repeat_each(train_p, cfg.samples_per_problem)
-    sols = parse_solutions(flat, sample_pool(policy, tokenizer, flat, cfg, ctx.seed + 70_000, "prm: train pool"),
-                           world, ctx)
-    return train_p, sols
-
-
-def heldout_pool(policy: Any, tokenizer: Any, world: WorldData, cfg: Config, ctx: RunContext
-                 ) -> tuple[list[str], list[Solution], list[np.ndarray]]:
-    """Step 2: the held-out problems, their pool (shared by the seeds) and its per-segment SFT log-likelihoods."""
-    held = problems(ctx.out, "heldout", world, cfg.families, cfg.n_bon_problems, cfg.min_ops)
-    hflat = repeat_each(held, cfg.pool_size)
-    pool = parse_solutions(hflat, sample_pool(policy, tokenizer, hflat, cfg, ctx.seed + 90_000, "prm: held-out pool"),
-                           world, ctx)
-    lik = segment_logliks(ctx.out / "sft" / "model", pool)
-    for s, x in zip(pool, lik):
-        s.loglik = float(x[-1])
-    return held, pool, lik
-
-
-def replicates(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path) -> list[tuple[Any, Any, Any]]:
+def replicates(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path) -> list[tuple[Any, ...]]:
     """Step 3: every replicate seed (extras on the first or all, clean PRM on the first); copy the first's verifiers."""
     seeds = cfg.replicate_seeds
-    reps = [replicate(cfg, world, data.train, data.mc, data.pool, data.problems, init, stage_dir / f"seed-{k}", k,
-                      data.lik, cfg.extras_all_seeds or i == 0, i == 0) for i, k in enumerate(seeds)]
+    reps, lr = [], None
+    for i, k in enumerate(seeds):  # the first seed's chosen no-feature learning rate trains the later seeds'
+        reps.append(replicate(cfg, world, data, init, stage_dir / f"seed-{k}", k, cfg.extras_all_seeds or i == 0,
+                              i == 0, lr))
+        lr = reps[0][0].get("prm_nolik", {}).get("lr")
     for name in ("prm", "orm"):  # the first seed's, where the ppo stage's loader reads them
         shutil.copytree(stage_dir / f"seed-{seeds[0]}" / name, stage_dir / name)
     return reps
@@ -324,8 +205,25 @@ def collect_results(cfg: Config, world: WorldData, data: Pools, reps: list[tuple
         "share_answered": float(np.mean([s.answer is not None for s in pool])),
         "process_outcome": table, "process_outcome_train": train_table,
         "right_answer_wrong_process": table["right_invalid"],
+        "pool_error_kinds": kind_table(pool), "train_error_kinds": kind_table(sols),
+        "injected_kinds": kind_table(data.injected) if data.injected else {},
         "models": reps[0][0], "bon": S.curves(tables, seeds), **auc, "label_budget": budget,
         "verdicts": verdicts, "ppo": ppo, "ppo_final_diffs": diffs, "timings": timings}
+
+
+def mean_shapes(per_seed: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """selector -> ``selection.selected_shape``'s values, mean over the seeds that have the selector."""
+    names = list(dict.fromkeys(k for s in per_seed for k in s))
+    return {k: {f: float(np.mean([s[k][f] for s in per_seed if k in s])) for f in next(s for s in per_seed
+                                                                                   if k in s)[k]} for k in names}
+
+
+def kind_table(sols: list[Solution]) -> dict[str, Any]:
+    """The pool's solutions by the kind of their first wrong segment, and the share with a right answer of each."""
+    counts = kind_counts([s.kinds for s in sols])
+    first = [next((k for k in s.kinds if k != "right"), "none") for s in sols]
+    right = {k: float(np.mean([s.correct for s, f in zip(sols, first) if f == k])) for k in counts}
+    return {"n": len(sols), "first_error": counts, "right_answer_share": right}
 
 
 def write_outputs(results: dict[str, Any], pool: list[Solution], cfg: Config, out: Path, stage_dir: Path) -> None:
@@ -354,15 +252,21 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     clock.lap("mc_rollouts_s")
     held, pool, lik = heldout_pool(policy, tokenizer, world, cfg, ctx)
     clock.lap("heldout_pool_s")
-    data = Pools(train_p, sols, mc, held, pool, lik)
+    injected, inj_lik = injected_pool(held, world, cfg, ctx) if cfg.inject_problems else ([], [])
+    clock.lap("injected_s")
+    data = Pools(train_p, sols, mc, held, pool, lik, injected, inj_lik)
     reps = replicates(cfg, world, data, init, stage_dir)
     clock.lap("replicates_s")
     budget = label_budget(cfg, world, data, init, stage_dir)
     clock.lap("label_budget_s")
     # 5. curves, step AUCs and verdicts over seeds
     tables = [r[1] for r in reps]
-    verdicts = S.verdicts(tables, held, cfg.n_verdict, cfg.equivalence_margin, boot_seed=ctx.seed)
-    auc = S.step_auc_over_seeds([r[2] for r in reps])
+    verdicts = S.verdicts(tables, held, cfg.n_verdict, cfg.equivalence_margin, boot_seed=ctx.seed,
+                          seed_inference=cfg.seed_inference)
+    sub_n = max([n for n in cfg.ns if 4 * n <= cfg.sub_size] or [min(cfg.ns)])
+    verdicts += S.verdicts(tables, held, sub_n, cfg.equivalence_margin, boot_seed=ctx.seed, pairs=S.NOLIK_PAIRS,
+                           seed_inference=cfg.seed_inference)
+    auc = S.step_auc_over_seeds([r[2] for r in reps]) | {"selected_shape": mean_shapes([r[3] for r in reps])}
     clock.lap("verdicts_s")
     # 6. PPO reward forms
     ppo = run_forms(cfg, ctx, stage_dir, cfg.max_new_tokens)

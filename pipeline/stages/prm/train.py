@@ -38,24 +38,59 @@ from pipeline.world import WorldData
 Example = tuple[str, str, list[int], list[float]]  # prompt, response, word ends (EOS: -1), targets
 
 
+def heldout_loss(model: Any, feature: Any, tokenizer: Any, examples: list[Example], batch_size: int = 64) -> float:
+    """Mean binary cross-entropy over every labelled position of ``examples`` (``label_loss``, weighted by
+    positions), the model in eval mode; NaN without examples."""
+    total, count = 0.0, 0
+    model.eval()
+    with torch.no_grad():
+        for i in range(0, len(examples), batch_size):
+            b = examples[i : i + batch_size]
+            prompts = [p for p, *_ in b]
+            ids, mask, pos = encode_segments(tokenizer, prompts, [r for _, r, *_ in b], [e for _, _, e, _ in b])
+            z = position_logits(model, ids, mask, pos, feature, response_starts(tokenizer, prompts))
+            n = sum(min(len(lg), len(t)) for lg, t in zip(z, [t for *_, t in b]))
+            total += float(label_loss(z, [t for *_, t in b])) * n
+            count += n
+    model.train()
+    return total / count if count else float("nan")
+
+
+def base_rate_loss(train: list[Example], val: list[Example]) -> float:
+    """The held-out loss of always predicting the train labels' mean: -mean_j [y_j log q + (1 - y_j) log(1 - q)],
+    q the train base rate, over ``val``'s labels (the loss a verifier that learned nothing reaches)."""
+    q = float(np.clip(np.mean([v for e in train for v in e[3]]), 1e-6, 1 - 1e-6))
+    y = np.array([v for e in val for v in e[3]], dtype=float)
+    return float(-(y * np.log(q) + (1 - y) * np.log(1 - q)).mean()) if len(y) else float("nan")
+
+
 def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: MetricsLog, seed: int,
-        ref_logprob: bool | None = None, steps: int | None = None, extra_layers: int = 0) -> Any:
+        ref_logprob: bool | None = None, steps: int | None = None, extra_layers: int = 0,
+        val: list[Example] | None = None, lr: float | None = None) -> tuple[Any, Any, Any, dict[str, Any]]:
     """Train a one-label token classifier (with ``ref_logprob``, default ``cfg.ref_logprob``, also a
     ``SegmentLikelihood`` gate) on (positions, targets) by BCE for ``steps`` (default ``cfg.steps``) steps of
-    ``cfg.batch_size`` solutions (AdamW, warmup then linear decay); returns the model in eval mode, its tokenizer
-    and the feature. ``extra_layers``: new layers on top of the backbone (``init_token_classifier``)."""
+    ``cfg.batch_size`` solutions (AdamW at peak ``lr``, default ``cfg.lr``, warmup then linear decay); returns the
+    model in eval mode, its tokenizer, the feature and its training curve. With ``val`` (labelled solutions never
+    trained on) the held-out loss is read every ``cfg.eval_every`` steps and at the end, and the weights at the
+    lowest one are kept (the step count chosen on validation); the curve has the train loss (mean over each
+    interval), the held-out loss and the base-rate loss. ``extra_layers``: new layers on top of the backbone."""
     use_lik = cfg.ref_logprob if ref_logprob is None else ref_logprob
     n_steps = cfg.steps if steps is None else steps
     tokenizer = load_tokenizer(init)
     model = init_token_classifier(init, seed, extra_layers)
     feature = SegmentLikelihood(load_causal_lm(init), model.config.hidden_size) if use_lik else None
     params = list(model.parameters()) + (list(feature.gate.parameters()) if feature is not None else [])
-    opt = torch.optim.AdamW(params, lr=cfg.lr)
+    opt = torch.optim.AdamW(params, lr=cfg.lr if lr is None else lr)
     warmup = max(1, n_steps // 20)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min((s + 1) / warmup, max(0.0, (n_steps - s) / max(1, n_steps - warmup))))
     rng, order = random.Random(seed), []
     examples = [e for e in examples if e[3]]
+    val = [e for e in (val or []) if e[3]]
+    curve: dict[str, Any] = {"step": [], "train_loss": [], "val_loss": [], "lr": cfg.lr if lr is None else lr,
+                             "base_rate_loss": base_rate_loss(examples, val) if val else None}
+    best: tuple[float, int, dict[str, torch.Tensor] | None] = (float("inf"), n_steps, None)
+    window: list[float] = []
     model.train()
     for step in tqdm(range(n_steps if examples else 0), desc=f"prm: {name}", leave=False, disable=None):
         if len(order) < cfg.batch_size:
@@ -70,9 +105,35 @@ def fit(name: str, init: Path, examples: list[Example], cfg: Config, log: Metric
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
+        window.append(loss.item())
         if step % 20 == 0 or step == n_steps - 1:
             log.log(step, **{f"losses/{name}": loss.item(), "charts/lr": sched.get_last_lr()[0]})
-    return model.eval(), tokenizer, feature
+        if val and ((step + 1) % cfg.eval_every == 0 or step == n_steps - 1):
+            v = heldout_loss(model, feature, tokenizer, val)
+            curve["step"].append(step + 1)
+            curve["train_loss"].append(float(np.mean(window)))
+            curve["val_loss"].append(v)
+            window = []
+            log.log(step, **{f"val_losses/{name}": v})
+            if v < best[0]:
+                best = (v, step + 1, {k: t.detach().clone() for k, t in _state(model, feature).items()})
+    if best[2] is not None:
+        _load_state(model, feature, best[2])
+    curve |= {"best_step": best[1] if val else n_steps, "best_val_loss": best[0] if val else None}
+    return model.eval(), tokenizer, feature, curve
+
+
+def _state(model: Any, feature: Any) -> dict[str, torch.Tensor]:
+    out = {f"model.{k}": v for k, v in model.state_dict().items()}
+    if feature is not None:
+        out |= {f"gate.{k}": v for k, v in feature.gate.state_dict().items()}
+    return out
+
+
+def _load_state(model: Any, feature: Any, state: dict[str, torch.Tensor]) -> None:
+    model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
+    if feature is not None:
+        feature.gate.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("gate.")})
 
 
 def noisy_outcomes(sols: list[Solution], error_rate: float, seed: int) -> list[bool]:
@@ -118,58 +179,118 @@ def plans(sols: list[Solution], mc: list[list[float]], cfg: Config, seed: int, m
     return out, info
 
 
-def train_all(jobs: dict[str, tuple[list[Example], bool]], info: dict[str, dict[str, Any]], cfg: Config,
-              init: Path, root: Path, seed: int, steps: dict[str, int] | None = None) -> dict[str, dict[str, Any]]:
-    """Train each job (examples, with the likelihood feature or not; ``steps`` overrides ``cfg.steps`` by name)
-    and save it to ``root/<name>``."""
+Job = tuple[list[Example], bool, list[Example] | None, float, int]  # examples, feature, validation, lr, steps
+
+
+def split_val(sols: list[Solution], cfg: Config) -> tuple[list[Solution], list[Solution]]:
+    """(train, validation): the labelled solutions of the last ``cfg.val_problems`` train problems (the pool is
+    problem-major, ``samples_per_problem`` each) are the validation split, never trained on."""
+    k = min(cfg.val_problems * cfg.samples_per_problem, max(0, len(sols) - 1))
+    return (sols[: len(sols) - k], sols[len(sols) - k :]) if k else (sols, [])
+
+
+def train_all(jobs: dict[str, Job], info: dict[str, dict[str, Any]], cfg: Config, init: Path, root: Path,
+              seed: int) -> dict[str, dict[str, Any]]:
+    """Train each job and save it to ``root/<name>``; its info gets the feature flag, wall time, lr, the steps
+    kept (chosen on validation where the job has a validation set) and the training curve."""
     log = MetricsLog(root / "metrics.jsonl")
-    for i, (name, (examples, lik)) in enumerate(jobs.items()):
+    for i, (name, (examples, lik, val, lr, steps)) in enumerate(jobs.items()):
         t0 = time.perf_counter()
-        model, tokenizer, feature = fit(name, init, examples, cfg, log, seed * 101 + i, lik, (steps or {}).get(name))
-        model.save_pretrained(str(root / name))
-        tokenizer.save_pretrained(str(root / name))
-        if feature is not None:
-            feature.save(root / name)
-        info[name] = {**info.get(name, {}), "ref_logprob": lik, "train_s": round(time.perf_counter() - t0, 1)}
+        model, tokenizer, feature, curve = fit(name, init, examples, cfg, log, seed * 101 + i, lik, steps, val=val,
+                                               lr=lr)
+        save(root / name, model, tokenizer, feature)
+        info[name] = {**info.get(name, {}), "ref_logprob": lik, "train_s": round(time.perf_counter() - t0, 1),
+                      "lr": lr, "max_steps": steps, "steps": curve["best_step"], "curve": curve}
     return info
 
 
+def save(path: Path, model: Any, tokenizer: Any, feature: Any) -> None:
+    """A ``from_pretrained`` directory of the model, its tokenizer and (where it has one) the feature's gate."""
+    model.save_pretrained(str(path))
+    tokenizer.save_pretrained(str(path))
+    if feature is not None:
+        feature.save(path)
+
+
+def search_lr(name: str, examples: list[Example], val: list[Example], cfg: Config, init: Path, root: Path,
+              seed: int) -> dict[str, Any]:
+    """A no-feature verifier trained at each learning rate of ``cfg.lr_grid`` (each with its steps chosen on
+    ``val``); the one with the lowest held-out loss is saved as ``root/<name>``. Returns its info, with every
+    rate's curve under ``lr_search``."""
+    log = MetricsLog(root / "metrics.jsonl")
+    best: tuple[float, Any] = (float("inf"), None)
+    tried = {}
+    t0 = time.perf_counter()
+    for lr in cfg.lr_grid:
+        model, tokenizer, feature, curve = fit(f"{name}@{lr:g}", init, examples, cfg, log, seed, False,
+                                               cfg.nolik_steps or cfg.steps, val=val, lr=lr)
+        tried[f"{lr:g}"] = curve
+        loss = curve["best_val_loss"] if curve["best_val_loss"] is not None else float("inf")  # no labelled val
+        if best[1] is None or loss < best[0]:
+            best = (loss, (lr, model, tokenizer, curve))
+    lr, model, tokenizer, curve = best[1]
+    save(root / name, model, tokenizer, None)
+    return {"ref_logprob": False, "train_s": round(time.perf_counter() - t0, 1), "lr": lr,
+            "max_steps": cfg.nolik_steps or cfg.steps, "steps": curve["best_step"], "curve": curve,
+            "lr_search": tried}
+
+
 def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int,
-                extras: bool = True, clean: bool = False) -> dict[str, dict[str, Any]]:
+                extras: bool = True, clean: bool = False, nolik_lr: float | None = None) -> dict[str, dict[str, Any]]:
     """One replicate's verifiers: prm, orm (feature as ``cfg.ref_logprob``) and, with ``extras``, their ablations
-    (``prm_lik`` / ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way) and prm_mc; with
-    ``clean`` and ``cfg.clean_steps``, ``prm_clean``: the world's step truth (no label noise) on every solution,
-    no likelihood feature, ``cfg.clean_steps`` steps (can a verifier verify at all?)."""
-    data, info = plans(sols, mc if extras else [], cfg, seed)
-    jobs: dict[str, tuple[list[Example], bool]] = {n: (e, cfg.ref_logprob) for n, e in data.items()}
+    (``prm_lik`` / ``orm_lik`` or ``prm_nolik`` / ``orm_nolik``: the feature the other way; the no-feature ones
+    ``cfg.nolik_steps`` long, at ``nolik_lr``, else at the rate ``search_lr`` picks from ``cfg.lr_grid``, else
+    ``cfg.lr``), prm_mc and (``cfg.orm_other_targets``) the ORM under the other target convention; with ``clean``
+    and ``cfg.clean_steps``, ``prm_clean``: the world's step truth (no label noise) on every solution, no
+    likelihood feature, ``cfg.clean_steps`` steps (can a verifier verify at all?). Every model but prm_mc and
+    prm_clean keeps the steps with the lowest loss on the validation split (``split_val``; its labels carry the
+    same noise)."""
+    train, held = split_val(sols, cfg)
+    data, info = plans(train, mc if extras else [], cfg, seed)
+    vdata, _ = plans(held, [], cfg, seed + 7919) if held else ({}, {})
+    jobs: dict[str, Job] = {n: (e, cfg.ref_logprob, vdata.get(n), cfg.lr, cfg.steps) for n, e in data.items()}
+    if "prm_mc" in jobs:
+        jobs["prm_mc"] = (data["prm_mc"], cfg.ref_logprob, None, cfg.lr, cfg.steps)
+    searched = None
     if cfg.ablate_likelihood and extras:
         tag = "nolik" if cfg.ref_logprob else "lik"
         for n in ("prm", "orm"):
-            jobs[f"{n}_{tag}"] = (data[n], not cfg.ref_logprob)
             info[f"{n}_{tag}"] = dict(info[n])
-    if extras:  # the ORM under the other target convention
+            if tag == "lik":
+                jobs[f"{n}_{tag}"] = (data[n], True, vdata.get(n), cfg.lr, cfg.steps)
+            elif n == "prm" and nolik_lr is None and cfg.lr_grid and vdata:
+                searched = search_lr("prm_nolik", data[n], vdata[n], cfg, init, root, seed * 101 + 50)
+                nolik_lr = searched["lr"]
+            else:
+                jobs[f"{n}_{tag}"] = (data[n], False, vdata.get(n), nolik_lr or cfg.lr, cfg.nolik_steps or cfg.steps)
+    if extras and cfg.orm_other_targets:
         other = "eos" if cfg.orm_targets == "every_step" else "every_step"
         outcomes = [ex[3][-1] == 1.0 for ex in data["orm"]]
-        jobs[f"orm_{other}"] = (orm_examples(sols[: len(outcomes)], outcomes, other), cfg.ref_logprob)
+        jobs[f"orm_{other}"] = (orm_examples(train[: len(outcomes)], outcomes, other), cfg.ref_logprob, None, cfg.lr,
+                                cfg.steps)
         info[f"orm_{other}"] = dict(info["orm"])
     if clean and cfg.clean_steps:
-        truth = [first_error(s.truth) for s in sols]
-        jobs["prm_clean"] = (step_examples(sols, truth), False)
-        info["prm_clean"] = {"n_solutions": len(sols), "n_labels": sum(map(len, truth)),
+        truth = [first_error(s.truth) for s in train]
+        jobs["prm_clean"] = (step_examples(train, truth), False, None, cfg.lr, cfg.clean_steps)
+        info["prm_clean"] = {"n_solutions": len(train), "n_labels": sum(map(len, truth)),
                              "label_noise": 0.0, "steps": cfg.clean_steps}
-    return train_all(jobs, info, cfg, init, root, seed, {"prm_clean": cfg.clean_steps})
+    info = train_all(jobs, info, cfg, init, root, seed)
+    if searched is not None:
+        info["prm_nolik"] = {**info["prm_nolik"], **searched}
+    return info
 
 
 def budget_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int
                   ) -> dict[str, dict[str, Any]]:
     """The label-budget curve's models: per m in ``budget_solutions`` a PRM, an ORM and (where m solutions have MC
     labels) a PRM-MC on the first m labelled solutions, named ``<kind>@<m>``."""
-    jobs: dict[str, tuple[list[Example], bool]] = {}
+    jobs: dict[str, Job] = {}
     info: dict[str, dict[str, Any]] = {}
     for m in cfg.budget_solutions:
         data, inf = plans(sols, mc, cfg, seed, m)
         for n, e in data.items():
-            jobs[f"{n}@{m}"], info[f"{n}@{m}"] = (e, cfg.ref_logprob), {**inf[n], "kind": n, "budget": m}
+            jobs[f"{n}@{m}"] = (e, cfg.ref_logprob and not cfg.budget_nolik, None, cfg.lr, cfg.steps)
+            info[f"{n}@{m}"] = {**inf[n], "kind": n, "budget": m}
     return train_all(jobs, info, cfg, init, root, seed)
 
 
