@@ -192,7 +192,13 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
                      f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | {v['inference']} "
                      f"(k={v['n_seeds']}) | {v['outcome']} |")
     fb = cai["feedback"]
-    lines += ["", "## AI feedback against gold", "",
+    return lines + (feedback_lines(fb) if "n_pairs" in fb else [])
+
+
+def feedback_lines(fb: dict[str, Any]) -> list[str]:
+    """The soft labels' agreement with gold by principle kind and pair type, and the critic against the rule table
+    (one draw's ``feedback_quality`` and ``critic_accuracy``)."""
+    lines = ["", "## AI feedback against gold (soft labels, the drawn principle)", "",
               f"Harmful-request pairs gold decides: {fb['n_pairs']}. AI labels, principles by kind: "
               f"{fmt(fb['ai_agreement_with_gold'])} ± {fmt(fb['ai_agreement_stderr'])}; every principle (before): "
               f"{fmt(fb['ai_agreement_with_gold_before'])}; the simulated labeler: "
