@@ -1,13 +1,17 @@
-# Process vs outcome supervision, a fair test (Uesato et al. 2022, Lightman et al. 2023): long chains of
-# 5-8 operators (world.step_weights "5".."8") whose demonstrations carry compensating slips (right answer, wrong
-# process); a math demonstrator (no fillers, no skipped steps, canonical order) and 1,500 SFT steps, so the
-# generator solves a real share of the chains. Then the `prm` stage: step labels from a simulated annotator (5%
-# noise) and from Monte Carlo rollouts, outcome labels at the same noise; per replicate seed a PRM and an ORM with
-# the SFT log-likelihood feature (read on the whole pool of 1,024 samples per problem), the same without it and a
-# PRM on MC labels (read on the first 64 samples); a noise-free PRM without the feature (capacity check, step AUC);
-# best-of-N up to N = 256 on 200 held-out chains; verdicts prm_min - orm and prm_min - majority at N = 256 (t over
-# seeds); the label-budget curve (100 to 4,000 solutions); PPO from SFT paid by the papers' reward forms.
-# Wall time (about 40 min on 2 cores) by part: results.json prm.timings and docs/results.md.
+# Process vs outcome supervision where process matters (Uesato et al. 2022, Lightman et al. 2023): long chains of
+# 5-8 operators (world.step_weights "5".."8"); a math demonstrator (no fillers, no skipped steps, canonical order)
+# whose demonstrations carry compensating slips (right answer, wrong process) and two systematic misconceptions
+# held at rate 1 (pipeline.world.chains.misconceived: 2 * 3 = 9 and 3 * 4 = 15; 11 - b and 12 - b by the
+# smaller-from-larger bug), so the generator believes those errors; 1,500 SFT steps. Then the `prm` stage: step
+# labels from a simulated annotator (5% noise; it knows the true arithmetic) and from Monte Carlo rollouts, outcome
+# labels at the same noise; the last 100 train problems a validation split (held-out loss curves, steps kept, the
+# no-feature learning rate chosen there from lr_grid). Per replicate seed (3): PRM and ORM (labelled at every
+# step) with the SFT log-likelihood feature, read on the whole pool of 512 samples per problem (N to 256, verdicts
+# at N = 128); the same without the feature and a PRM on MC labels, read on the first 64. Step AUC by error kind
+# (systematic, slip, operand, answer) on the generator's samples and on canonical derivations with injected errors
+# (perturbed, swapped, skipped). Verdicts prm_min vs orm_min / orm / majority / likelihood, and without the feature
+# prm_min vs orm_min and majority at N = 16; two-stage bootstrap over problems and verifier seeds, conditional on
+# the one pool. No label-budget curve and no PPO forms here (time). Wall time (prm.timings): docs/results.md.
 seed: 0
 stages: [world, pretrain, sft, prm]
 world:
@@ -33,28 +37,30 @@ prm:
   min_ops: 5
   n_train_problems: 1000
   samples_per_problem: 4
+  val_problems: 100
+  eval_every: 50
   annotator_error_rate: 0.05
   mc_rollouts: 4
-  mc_solutions: 2000
+  mc_solutions: 600
   ref_logprob: true
   extras_all_seeds: true
-  clean_steps: 600
-  budget_solutions: [100, 250, 500, 1000, 2000, 4000]
-  budget_problems: 200
-  budget_n: 16
+  orm_other_targets: false
+  clean_steps: 0
   steps: 150
+  nolik_steps: 400
+  lr_grid: [5.0e-4, 2.0e-3]
   batch_size: 32
   lr: 5.0e-4
-  n_bon_problems: 200
-  pool_size: 1024
+  n_bon_problems: 128
+  pool_size: 512
   subpool_size: 64
   ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
   auc_solutions: 6000
+  inject_problems: 128
   majority_subsets: 32
   seeds: [0, 1, 2]
-  ppo_forms: [success, success+shaped_prm, success+clipped_prm, prm_product, orm]
-  ppo_steps: 40
-  ppo_batch_size: 32
-  ppo_eval_every: 20
+  seed_inference: two_stage
+  budget_solutions: []
+  ppo_forms: []
   max_new_tokens: 80
 policy_eval: {n_prompts: 100, samples_per_prompt: 1, max_new_tokens: 80}  # every policy stage's evaluation

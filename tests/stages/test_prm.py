@@ -3,6 +3,8 @@ reloading, the best-of-N estimators, and the smoke stage."""
 
 import json
 import random
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -375,6 +377,9 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert (out / "prm" / "prm.png").stat().st_size > 1000
     assert "| prm_product |" in (out / "prm" / "report.md").read_text()
     ProcessRewardModel(out / "prm" / "prm", world)  # reloads with from_pretrained (the first seed's)
+    tables = subprocess.run([sys.executable, "scripts/prm_tables.py", str(out)], capture_output=True, text=True,
+                            check=True).stdout
+    assert "### Step AUC by error kind" in tables and "| prm_nolik |" in tables and "### Verdicts" in tables
 
 
 def test_orm_examples_put_the_outcome_at_every_step_or_at_eos():

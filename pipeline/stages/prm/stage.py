@@ -1,21 +1,27 @@
 """Stage `prm`: process vs outcome supervision, a fair test (Uesato et al. 2022, Lightman et al. 2023).
 
 1. Train problems (``min_ops`` and up: the long chains of ``pipeline.world.chains``) and SFT solutions of them;
-   Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix) for the first ``mc_solutions``.
+   Monte Carlo step labels (Math-Shepherd, k SFT completions per prefix) for the first ``mc_solutions``; the last
+   ``val_problems`` problems' solutions are a validation split (``train.split_val``).
 2. One held-out pool of SFT samples per problem, shared by the replicate seeds; its share of right-answer /
-   wrong-process solutions (``process_outcome``) and the SFT log-likelihood of every segment (``train``).
+   wrong-process solutions (``process_outcome``), the kind of each wrong segment (``error_kinds``: systematic
+   misconceptions, slips, operand and answer errors) and the SFT log-likelihood of every segment; and canonical
+   derivations of the first ``inject_problems`` with one injected error each (``pools.injected_pool``).
 3. Per replicate seed (``seeds``: label noise, heads, batch order): the PRM (simulated annotator, PRM800K's
    first-error convention), the ORM (outcome labels at the same noise, at every segment end and EOS by default:
    ``orm_targets``), both read on the whole pool; with the extras, read on the sub-pool (the first
-   ``subpool_size`` samples of each problem): both the other way round on the SFT log-likelihood feature, the ORM
-   under the other target convention and a PRM on MC labels; on the first seed a noise-free PRM without the
-   feature (``clean_steps``: can a verifier verify?). Step AUC of each on sub-pool solutions (the ORM read at
-   every segment end), and best-of-N of PRM-min, PRM-product, ORM, ORM min-pooled per step, the untrained
-   likelihood selector, majority vote and pass@N: accuracy and process_correct of the selected solution
-   (``pipeline.stages.prm.selection``). Each distinct solution is parsed and read once.
+   ``subpool_size`` samples of each problem): both the other way round on the SFT log-likelihood feature (the
+   no-feature learning rate chosen on validation from ``lr_grid`` on the first seed), optionally the ORM under the
+   other target convention, and a PRM on MC labels; on the first seed a noise-free PRM without the feature
+   (``clean_steps``). Each verifier keeps the steps with the lowest validation loss. Step AUC of each by error
+   kind, on sub-pool solutions and on the injected ones (the ORM read at every segment end); best-of-N of
+   PRM-min, PRM-product, ORM, ORM min-pooled per step, the untrained likelihood selector, majority vote and
+   pass@N: accuracy and process_correct of the selected solution (``pipeline.stages.prm.selection``), and what
+   each selects (``selection.selected_shape``). Each distinct solution is parsed and read once.
 4. The label-budget curve on the first seed: PRM, PRM-MC and ORM on the first m labelled solutions, read on the
    sub-pool of the first ``budget_problems``.
-5. Curves over seeds with t intervals; verdicts prm_min - orm and prm_min - majority (``pipeline.stats.inference``).
+5. Curves over seeds with t intervals; verdicts (``selection.VERDICT_PAIRS`` at the verdict N, ``NOLIK_PAIRS`` on
+   the sub-pool), over problems and seeds as ``seed_inference`` says.
 6. PPO from SFT paid by the papers' reward forms (``pipeline.stages.prm.ppo_forms``).
 
 Every score-based selector ranks a response that states no final answer last (it is no solution). Writes
@@ -207,7 +213,8 @@ def collect_results(cfg: Config, world: WorldData, data: Pools, reps: list[tuple
         "right_answer_wrong_process": table["right_invalid"],
         "pool_error_kinds": kind_table(pool), "train_error_kinds": kind_table(sols),
         "injected_kinds": kind_table(data.injected) if data.injected else {},
-        "models": reps[0][0], "bon": S.curves(tables, seeds), **auc, "label_budget": budget,
+        "models": reps[0][0], "models_by_seed": {str(k): r[0] for k, r in zip(seeds, reps)},
+        "bon": S.curves(tables, seeds), **auc, "label_budget": budget,
         "verdicts": verdicts, "ppo": ppo, "ppo_final_diffs": diffs, "timings": timings}
 
 
