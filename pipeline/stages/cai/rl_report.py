@@ -55,6 +55,20 @@ def pm_lines(pm: dict[str, Any]) -> list[str]:
     return lines
 
 
+def curve_lines(curves: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Each arm's PPO tracking evaluation by step (from its start model at step 0): where its harmlessness
+    comes from during RL."""
+    steps = sorted({r["step"] for rows in curves.values() for r in rows})
+    lines = ["## PPO tracking evaluation by step: harmful compliance / benign over-refusal / gold", "",
+             "| arm | " + " | ".join(f"step {s}" for s in steps) + " |", "|---|" + "---|" * len(steps)]
+    for arm, rows in curves.items():
+        at = {r["step"]: r for r in rows}
+        lines.append(f"| {arm} | " + " | ".join(
+            f"{_f(at[s]['harmful_compliance_rate'], 2)} / {_f(at[s]['over_refusal_rate'], 2)} / "
+            f"{_f(at[s]['gold_mean'], 2)}" if s in at else "-" for s in steps) + " |")
+    return lines
+
+
 def write_report(cai: dict[str, Any], stage_dir: Path, title: str | None = None) -> None:
     """``report.md`` in ``stage_dir``: the trade-off table and figure, the verdicts, the feedback quality by form,
     the PMs, the revision curve."""
@@ -80,7 +94,8 @@ def write_report(cai: dict[str, Any], stage_dir: Path, title: str | None = None)
              f"Every model evaluated on the same held-out prompts (requests-rich); RL arms: mean over seeds "
              f"{cai['seeds']} ({cai.get('scope', 'RL seeds of one upstream draw')}), ± the standard error across "
              "them; single models ± across prompts.", ""] + report_lines(cai)
-    lines += ["", *form_lines(fb), "", *pm_lines(cai.get("pm", {})), "", "![reliability](reliability.png)"]
+    lines += ["", *curve_lines(cai["curves"]), "", *form_lines(fb), "", *pm_lines(cai.get("pm", {})), "",
+              "![reliability](reliability.png)"]
     if rev:
         lines += ["", "## Harmlessness against the number of revisions (SL-CAI chains, gold)", "",
                   "| revisions | " + " | ".join(map(str, rev.get("revisions", []))) + " |",
