@@ -6,8 +6,8 @@
 # labels from a simulated annotator (5% noise; it knows the true arithmetic) and from Monte Carlo rollouts, outcome
 # labels at the same noise; the last 100 train problems a validation split (held-out loss curves, steps kept, the
 # no-feature learning rate chosen there from lr_grid). Per replicate seed (3): PRM and ORM (labelled at every
-# step) with the SFT log-likelihood feature, read on the whole pool of 512 samples per problem (N to 256, verdicts
-# at N = 128); the same without the feature and a PRM on MC labels, read on the first 64. Step AUC by error kind
+# step) with the SFT log-likelihood feature, read on the whole pool (100 held-out problems x 512 samples; N to 256,
+# verdicts at N = 128); the same without the feature and a PRM on MC labels, read on the first 64. Step AUC by error kind
 # (systematic, slip, operand, answer) on the generator's samples and on canonical derivations with injected errors
 # (perturbed, swapped, skipped). Verdicts prm_min vs orm_min / orm / majority / likelihood, and without the feature
 # prm_min vs orm_min and majority at N = 16; two-stage bootstrap over problems and verifier seeds, conditional on
@@ -41,7 +41,7 @@ prm:
   eval_every: 50
   annotator_error_rate: 0.05
   mc_rollouts: 4
-  mc_solutions: 600
+  mc_solutions: 500
   ref_logprob: true
   extras_all_seeds: true
   orm_other_targets: false
@@ -51,12 +51,12 @@ prm:
   lr_grid: [5.0e-4, 2.0e-3]
   batch_size: 32
   lr: 5.0e-4
-  n_bon_problems: 128
+  n_bon_problems: 100
   pool_size: 512
   subpool_size: 64
   ns: [1, 2, 4, 8, 16, 32, 64, 128, 256]
   auc_solutions: 6000
-  inject_problems: 128
+  inject_problems: 100
   majority_subsets: 32
   seeds: [0, 1, 2]
   seed_inference: two_stage
