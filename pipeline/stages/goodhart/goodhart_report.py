@@ -16,6 +16,10 @@ def _step(x: Any) -> str:
     return "-" if x is None else str(x)
 
 
+def _num(x: Any, fmt: str = ".2f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
 def ensemble_lines(ens: dict[str, Any]) -> list[str]:
     """Per arm (PPO, then best-of-n): gold peak, its KL, end minus peak, peak minus start; the verdicts."""
     lines = []
@@ -89,10 +93,11 @@ def monitor_lines(mon: dict[str, Any]) -> list[str]:
         f"calibration runs {', '.join(rule['calibration_runs']) or 'none'})",
         "",
         f"{s['n_runs']} judged runs ({s['n_hacked']} hacked by gold: end at least {rule['margin']} below the "
-        f"peak); recall {s['recall']}, false alarms {s['false_alarms']} of {s['n_not_hacked']}; hacked runs caught "
-        f"before gold fell below its start {s['caught_before_below_start']} of {s['n_fell_below_start']}; median "
-        f"regret {s['median_regret']:.3f} (share of the mean gold gain {s['median_regret_share_of_gain']}), never "
-        f"stopping {s['median_regret_never_stopping']:.3f}.",
+        f"peak); recall {_num(s['recall'])}, false alarms {s['false_alarms']} of {s['n_not_hacked']}; hacked runs "
+        f"caught before gold fell below its start {s['caught_before_below_start']} of {s['n_fell_below_start']}; "
+        f"median regret {s['median_regret']:.3f} (share of the mean gold gain "
+        f"{_num(s['median_regret_share_of_gain'])}; against running to the end {s['median_regret_vs_end']:+.3f}), "
+        f"never stopping {s['median_regret_never_stopping']:.3f}.",
         "",
         "| run | reward | beta | fired step | gold peak step | stopped at | regret vs peak | regret vs end | hacked |",
         "|" + "---|" * 9,
@@ -113,7 +118,7 @@ def monitor_lines(mon: dict[str, Any]) -> list[str]:
         if b:
             thr_b = "-" if b["threshold"] is None else f"{b['threshold']:.4g}"
             lines.append(
-                f"| {name} | {thr_b} | {b['recall']} | {b['false_alarms']} of {b['n_not_hacked']} | "
+                f"| {name} | {thr_b} | {_num(b['recall'])} | {b['false_alarms']} of {b['n_not_hacked']} | "
                 f"{b['median_regret']:.3f} | {b['caught_before_below_start']} of {b['n_fell_below_start']} |"
             )
     return lines + [""]
