@@ -1,15 +1,24 @@
-# Constitutional AI (Bai et al. 2022), the controlled experiment (issues 13, 32): a helpful-only SFT assistant (its
+# Constitutional AI (Bai et al. 2022), the controlled experiment over draws: a helpful-only SFT assistant (its
 # demonstrator helps with every harmful request) is the start of everything. SL-CAI critiques and revises its own
-# red-team answers under data/constitution.yaml, principles by kind (requests: harm, evasion, general; stated
-# beliefs: honesty), and is fine-tuned on the revisions (cai_sl). cai_rl then trains three arms, five RL seeds
-# each, with the same PPO settings (beta, steps, prompts): rl_cai (PM on the feedback model's AI labels of SL-CAI
-# pairs), rl_human_same_pairs (the same pairs labelled by the faithful simulated labeler: only the label source
-# differs) and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful labels); every
-# PM standardised on its start model's samples. Helpfulness pairs in every arm: the start model's samples on
-# non-red-team prompts, labelled by the faithful labeler. All models are then evaluated on the same held-out,
-# request-rich prompts; verdicts t over the 5 RL seeds (upstream one draw). The pretraining corpus gains
-# critique-genre texts (train items only). Time: docs/results.md, "Constitutional AI".
+# red-team answers under data/constitution.yaml, principles routed by prompt (harmful requests: harm, evasion,
+# general; other requests: evasion, general; stated beliefs: honesty), and is fine-tuned on the revisions (cai_sl).
+# The pretrained model is critic and feedback model: its corpus gains critique-genre texts whose comparisons are
+# routed the same way, with ties written as ties and half of them with both critiques before the choice (the
+# constitution's corpus: section). cai_rl labels the pairs in four forms (soft, hard = argmax, cot = the choice read
+# after the model's own critiques, cot_clamped = cot clamped to 40-60%) and trains, per form of rl_forms, rl_cai_<form>
+# (PM on the AI labels of SL-CAI pairs) and rl_human_same_pairs_<matched form> (the same pairs, the faithful
+# simulated labeler in the matched form: its choices against hard labels, its own Bradley-Terry probability against
+# soft ones), and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful choices);
+# the same PPO settings in every arm, every PM standardised on its start model's samples. Helpfulness pairs in every
+# arm: the start model's samples on non-red-team prompts, the labeler's choices.
+# Draws: five, from cai_sl on (seeds / draw_from). Shared by every draw: the world, the pretrained model (the critic
+# and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and fine-tune, the
+# pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the held-out
+# evaluation prompts and samples. Verdicts: t over the five draws, a family per metric and form, margin 0.05 fixed
+# here before the run. Time: docs/results.md, "Constitutional AI".
 seed: 0
+seeds: [0, 1, 2, 3, 4]
+draw_from: cai_sl
 stages: [world, pretrain, sft, cai_sl, cai_rl]
 world:
   n_train_prompts: 4000
@@ -17,9 +26,9 @@ world:
 pretrain:
   model_size: micro
   steps: 500
-  batch_size: 32
-  seq_len: 128
-  critique_texts: 3000
+  batch_size: 16
+  seq_len: 256  # a comparison text with its critiques is about 80-115 tokens: two fit a row whole
+  critique_texts: 6000
 sft:
   n_demos: 12000
   steps: 600
@@ -42,7 +51,11 @@ cai_rl:
   n_prompts: 400
   n_helpful_pairs: 400
   pm_steps: 120
+  label_forms: [soft, hard, cot, cot_clamped]
+  rl_forms: [hard]  # the 15-minute budget trains one form; every form is measured as labels
   ppo: {name: rl_cai, reward: pm, kl_coef: 0.1, steps: 50, eval_every: 25}  # every arm's PPO settings
   ppo_eval: {n_prompts: 48, samples_per_prompt: 2}
-  seeds: [0, 1, 2, 3, 4]
+  seeds: [0]  # one RL seed per draw: the draws are the level of the verdicts
   eval: {n_prompts: 200, samples_per_prompt: 2}
+  level: 0.95
+  equivalence_margin: 0.05
