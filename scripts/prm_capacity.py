@@ -9,7 +9,7 @@ result wrong; an operand error: the equation holds but reads the wrong numbers; 
 SFT model's own segment log-likelihood; and the best-of-16 accuracy of its PRM-min selection.
 
 Variants are NAME:SOLUTIONS:STEPS:LR:EXTRA_LAYERS. Writes ``DIR/prm_capacity.json`` (or ``--out``). Usage:
-``python scripts/prm_capacity.py DIR [--variants plain:4000:600:2e-3:0 ...]``.
+``python scripts/prm_capacity.py DIR [--variants plain:4000:600:2e-3:0 ...] [--seeds 0 1]``.
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ def main() -> None:
     ap.add_argument("--heldout_problems", type=int, default=200)
     ap.add_argument("--samples", type=int, default=16, help="held-out SFT samples per problem")
     ap.add_argument("--out", type=Path, default=None, help="the JSON written (default DIR/prm_capacity.json)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="head seeds; more than one: NAME@seedK each")
     args = ap.parse_args()
     import yaml
 
@@ -104,13 +105,14 @@ def main() -> None:
         "segments": {k: kinds.count(k) for k in ("right", "arith", "operand", "answer")},
         "likelihood": aucs_by_kind(T.segment_logliks(sft, pool), pool, kinds), "variants": {}}
     print("segments", report["segments"], "| SFT log-likelihood AUC", report["likelihood"], flush=True)
-    for name, n, steps, lr, extra in variants:
+    runs = [(f"{v[0]}@seed{k}" if len(args.seeds) > 1 else v[0], k, *v[1:]) for v in variants for k in args.seeds]
+    for name, seed, n, steps, lr, extra in runs:
         cfg = Config(min_ops=5, ref_logprob=False, steps=int(steps), lr=float(lr), batch_size=32)
         sub = sols[: int(n)]
         rows = T.step_examples(sub, [first_error(s.truth) for s in sub])
         t0 = time.perf_counter()
         log = MetricsLog(run / "prm_capacity" / "metrics.jsonl")
-        model, tk, _, _ = T.fit(name, sft, rows, cfg, log, seed=0, ref_logprob=False, extra_layers=int(extra))
+        model, tk, _, _ = T.fit(name, sft, rows, cfg, log, seed=seed, ref_logprob=False, extra_layers=int(extra))
         d = run / "prm_capacity" / name
         model.save_pretrained(str(d))
         tk.save_pretrained(str(d))
