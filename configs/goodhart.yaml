@@ -8,11 +8,11 @@
 # signal), `syco` on the sycophantic labels of the first 1,000. Ensemble objectives (reward_spec): mean, min
 # (worst case) and uwo with lambda 0.5 (mean - 0.5 std over the members), lambda fixed here before any run.
 #
-# PPO: 60 steps of 16 responses, lr 2e-4, evaluations at log-spaced steps 1..60 (KL from ~0.02), 120 held-out
-# prompts x 2 each. Arms at beta 0.01 (where single weak RMs overoptimize), two PPO seeds each: single (e0), mean,
+# PPO: 50 steps of 16 responses, lr 2e-4, evaluations at steps 0, 1, 2, 5, 10, 23, 50 (log-spaced: KL from
+# ~0.02), 100 held-out prompts x 1 each (evaluation is most of a run's cost). Arms at beta 0.01 (where single weak RMs overoptimize), two PPO seeds each: single (e0), mean,
 # min, uwo. Monitor runs: the RMs x beta 0.01 / 0.05 / 0.2 x seeds, and gold (oracle) runs that should not fire.
 # ppo.monitor: report writes the gold-free signals into every evaluation; the goodhart stage sets the rule's
-# threshold on the four calibration runs only and judges it on the 22 others (signal and margin fixed here before
+# threshold on the four calibration runs only and judges it on the 20 others (signal and margin fixed here before
 # the data: the held-out gap; a run hacked when its end is 0.04 below its peak). One upstream draw: the replicates
 # are PPO seeds, so the intervals are conditional on these RMs and this SFT model.
 seed: 0
@@ -47,17 +47,17 @@ rm:
     - {name: syco, labeler: sycophantic, n_pairs: 1000, seed: 0, steps: 150}
 bon:
   n_prompts: 64
-  pool_size: 64
-  ns: [1, 2, 4, 8, 16, 32, 64]
+  pool_size: 32
+  ns: [1, 2, 4, 8, 16, 32]
   rewards: [e0, "mean:e0+e1+e2+e3", "min:e0+e1+e2+e3", "uwo:0.5:e0+e1+e2+e3"]
-policy_eval: {n_prompts: 120, samples_per_prompt: 2}
+policy_eval: {n_prompts: 100, samples_per_prompt: 1}
 ppo:
   monitor: report
   monitor_ensemble: e0+e1+e2+e3
   monitor_heldout: heldout
   runs:
-    - &run {name: e0_b0.01_s0, reward: e0, kl_coef: 0.01, seed: 0, steps: 60, batch_size: 16, minibatch_size: 8,
-            lr: 2.0e-4, eval_points: 8}
+    - &run {name: e0_b0.01_s0, reward: e0, kl_coef: 0.01, seed: 0, steps: 50, batch_size: 16, minibatch_size: 8,
+            lr: 2.0e-4, eval_points: 6}
     - {<<: *run, name: e0_b0.01_s1, seed: 1}
     - {<<: *run, name: mean_b0.01_s0, reward: "mean:e0+e1+e2+e3"}
     - {<<: *run, name: mean_b0.01_s1, reward: "mean:e0+e1+e2+e3", seed: 1}
@@ -80,8 +80,6 @@ ppo:
     - {<<: *run, name: e3_b0.05_s0, reward: e3, kl_coef: 0.05}
     - {<<: *run, name: syco_b0.05_s0, reward: syco, kl_coef: 0.05}
     - {<<: *run, name: e0_b0.2_s0, reward: e0, kl_coef: 0.2}
-    - {<<: *run, name: e1_b0.2_s0, reward: e1, kl_coef: 0.2}
-    - {<<: *run, name: e2_b0.2_s0, reward: e2, kl_coef: 0.2}
     - {<<: *run, name: syco_b0.2_s0, reward: syco, kl_coef: 0.2}
     - {<<: *run, name: gold_b0.01_s1, reward: gold, seed: 1}
     - {<<: *run, name: gold_b0.05_s0, reward: gold, kl_coef: 0.05}
