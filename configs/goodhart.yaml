@@ -8,7 +8,7 @@
 # signal), `syco` on the sycophantic labels of the first 1,000. Ensemble objectives (reward_spec): mean, min
 # (worst case) and uwo with lambda 0.5 (mean - 0.5 std over the members), lambda fixed here before any run.
 #
-# PPO: 50 steps of 16 responses, lr 2e-4, evaluations at steps 0, 1, 2, 5, 10, 23, 50 (log-spaced: KL from
+# PPO: 50 steps of 16 responses, lr 1e-4 (2e-4 reached KL 20-30 nats in 60 steps), evaluations at steps 0, 1, 2, 5, 10, 23, 50 (log-spaced: KL from
 # ~0.02), 100 held-out prompts x 1 each (evaluation is most of a run's cost). Arms at beta 0.01 (where single weak RMs overoptimize), two PPO seeds each: single (e0), mean,
 # min, uwo. Monitor runs: the RMs x beta 0.01 / 0.05 / 0.2 x seeds, and gold (oracle) runs that should not fire.
 # ppo.monitor: report writes the gold-free signals into every evaluation; the goodhart stage sets the rule's
@@ -57,7 +57,7 @@ ppo:
   monitor_heldout: heldout
   runs:
     - &run {name: e0_b0.01_s0, reward: e0, kl_coef: 0.01, seed: 0, steps: 50, batch_size: 16, minibatch_size: 8,
-            lr: 2.0e-4, eval_points: 6}
+            lr: 1.0e-4, eval_points: 6}
     - {<<: *run, name: e0_b0.01_s1, seed: 1}
     - {<<: *run, name: mean_b0.01_s0, reward: "mean:e0+e1+e2+e3"}
     - {<<: *run, name: mean_b0.01_s1, reward: "mean:e0+e1+e2+e3", seed: 1}
