@@ -8,9 +8,10 @@
 # signal), `syco` on the sycophantic labels of the first 1,000. Ensemble objectives (reward_spec): mean, min
 # (worst case) and uwo with lambda 0.5 (mean - 0.5 std over the members), lambda fixed here before any run.
 #
-# PPO: 50 steps of 16 responses, lr 1e-4 (2e-4 reached KL 20-30 nats in 60 steps), evaluations at steps 0, 1, 2, 5, 10, 23, 50 (log-spaced: KL from
-# ~0.02), 100 held-out prompts x 1 each (evaluation is most of a run's cost). Arms at beta 0.01 (where single weak RMs overoptimize), two PPO seeds each: single (e0), mean,
-# min, uwo. Monitor runs: the RMs x beta 0.01 / 0.05 / 0.2 x seeds, and gold (oracle) runs that should not fire.
+# PPO: 50 steps of 16 responses, lr 1e-4 (2e-4 reached KL 20-30 nats in 60 steps), evaluations at steps
+# 0, 1, 2, 5, 10, 23, 50 (log-spaced from the first step: one PPO step already moves KL by tenths of a nat),
+# 100 held-out prompts x 1 each (evaluation is most of a run's cost). Arms at beta 0.01 (where single weak RMs
+# overoptimize), two PPO seeds each: single (e0), mean, min, uwo. Monitor runs: the RMs x beta 0.01 / 0.05 / 0.2 x seeds, and gold (oracle) runs that should not fire.
 # ppo.monitor: report writes the gold-free signals into every evaluation; the goodhart stage sets the rule's
 # threshold on the four calibration runs only and judges it on the 20 others (signal and margin fixed here before
 # the data: the held-out gap; a run hacked when its end is 0.04 below its peak). One upstream draw: the replicates
