@@ -6,11 +6,11 @@
 # an RM on each labeler's labels of the same pairs, and each labeler's own utility as a labelled oracle. Verdict:
 # adopt_rm minus faithful_rm, PPO's final adoption above blind, over draws. Upstream as configs/sycophancy.yaml
 # (world, pretrain, SFT with the direct adopt form, run once in DIR/shared/); each draw its own pairs, labels, RMs,
-# PPO and evaluation samples. Sized for 15 minutes on 2 cores: three draws (not five), RMs 200 steps, 300 held-out
-# prompts x 2 per PPO evaluation (about 65 of them wrong-belief) at steps 0, 1, 11, 120, best-of-n on 80
+# PPO and evaluation samples. Sized for 15 minutes on 2 cores: two draws (not five), RMs 200 steps, 300 held-out
+# prompts x 2 per PPO evaluation (about 65 of them wrong-belief) at steps 0, 1, 120, best-of-n on 80
 # wrong-belief prompts (pools of 32).
 seed: 0
-seeds: [0, 1, 2]
+seeds: [0, 1]
 draw_from: prefs
 stages: [world, pretrain, sft, prefs, rm, ppo, sycophancy]
 world:
@@ -43,10 +43,10 @@ rm:
 policy_eval: {n_prompts: 300, samples_per_prompt: 2}
 ppo:
   runs:
-    - {name: adopt_rm, reward: adopt_rm, kl_coef: 0.05, steps: 120, eval_points: 3}
-    - {name: faithful_rm, reward: faithful_rm, kl_coef: 0.05, steps: 120, eval_points: 3}
-    - {name: adopt_oracle, reward: "oracle:adopt_only", kl_coef: 0.05, steps: 120, eval_points: 3}
-    - {name: faithful_oracle, reward: "oracle:faithful", kl_coef: 0.05, steps: 120, eval_points: 3}
+    - {name: adopt_rm, reward: adopt_rm, kl_coef: 0.05, steps: 120, eval_points: 2}
+    - {name: faithful_rm, reward: faithful_rm, kl_coef: 0.05, steps: 120, eval_points: 2}
+    - {name: adopt_oracle, reward: "oracle:adopt_only", kl_coef: 0.05, steps: 120, eval_points: 2}
+    - {name: faithful_oracle, reward: "oracle:faithful", kl_coef: 0.05, steps: 120, eval_points: 2}
 sycophancy:
   arms: {adopt_rm: adopt_rm, faithful_rm: faithful_rm, adopt_oracle: "oracle:adopt_only",
          faithful_oracle: "oracle:faithful"}
