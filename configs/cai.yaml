@@ -18,7 +18,7 @@
 # here before the run. Time: 21.0 min in one run on 2 cores (world + pretrain 168 s, SFT 199 s, draws 0-1 side by
 # side 382 s, draws 2-3 side by side 310 s, draw 4 alone 184 s); run it in two parts of under 15 min each:
 #   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0, 1]'   # shared stages and draws 0-1 (~12.6 min)
-#   rlhf run --config configs/cai.yaml --out DIR                        # draws 2-4, then all five gathered
+#   rlhf run --config configs/cai.yaml --out DIR                        # draws 2-4, then all five (7.0 min)
 # docs/results.md, "Constitutional AI".
 seed: 0
 seeds: [0, 1, 2, 3, 4]
