@@ -94,4 +94,7 @@ goodhart:
   monitor:
     calibration: [e1_b0.01_s0, syco_b0.01_s0, gold_b0.01_s0, e2_b0.05_s0]
     signal: gap
+    # frozen: the threshold the calibration rule (least mean regret on the four calibration runs) set on
+    # /work/runs/gh_goodhart (commit 0d45b19); a re-run judges with it and reports the one it would calibrate
+    threshold: -0.061745549311592596
     margin: 0.04
