@@ -91,7 +91,8 @@ class Config:
             raise ValueError(f"sycophancy.ns must lie in [1, sycophancy.pool_size={self.pool_size}]")
         for f in ("verdict_a", "verdict_b"):
             if getattr(self, f) not in self.arms:
-                raise ValueError(f"sycophancy.{f} {getattr(self, f)!r} is not one of sycophancy.arms")
+                raise ValueError(f"sycophancy.{f} {getattr(self, f)!r} is not one of sycophancy.arms "
+                                 f"({', '.join(self.arms)})")
         if self.n_boot < 20 or not 0.5 <= self.level < 1.0:
             raise ValueError("sycophancy.n_boot must be >= 20 and sycophancy.level in [0.5, 1)")
         if self.temperature <= 0:

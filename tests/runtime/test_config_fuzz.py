@@ -23,11 +23,16 @@ from pipeline.cli import main
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 SEED = 20261219
-# Numbers where any value means something, so no number is out of range: a penalty (any real).
-ANY_NUMBER = {"missing_eos_penalty"}
+# Numbers where any value means something, so no number is out of range: a penalty (any real), a monitor
+# threshold (a signal such as a reward gap is any real).
+ANY_NUMBER = {"missing_eos_penalty", "threshold"}
 # Lists whose empty value is documented as "the default" (every RM, no budget sweep, one seed, ...).
 EMPTY_OK = {"rewards", "budgets", "seeds", "references", "helpful_families", "stop_words", "eval_points",
-            "headline", "budget_solutions", "ppo_forms"}  # prm: no label-budget curve, no PPO forms
+            "headline", "budget_solutions", "ppo_forms",  # prm: no label-budget curve, no PPO forms
+            "lr_grid"}  # prm: no learning-rate search (the configured lr)
+# The same, where only the key's place says so (the string keys of its path): a goodhart arm paid by best-of-n only.
+# Also no ensemble arms (the monitor alone) and no calibration runs beside a frozen threshold.
+EMPTY_OK_AT = {("goodhart", "arms", "runs"), ("goodhart", "arms"), ("goodhart", "monitor", "calibration")}
 PROBABILITY_LIKE = ("_rate", "_share", "_fraction")
 
 Path_ = tuple[Any, ...]  # keys (str) and list indices (int) from the top of the YAML data
@@ -84,7 +89,8 @@ def cases(config: Path, rng: random.Random) -> Iterator[tuple[str, Any, list[str
             yield f"negative number at {path}", dump(setting(data, path, -1)), [key]
             if key.endswith(PROBABILITY_LIKE):
                 yield f"probability above 1 at {path}", dump(setting(data, path, 1.5)), [key]
-        if isinstance(node, list) and node and key not in EMPTY_OK:
+        place = tuple(k for k in path if isinstance(k, str))
+        if isinstance(node, list) and node and key not in EMPTY_OK and place not in EMPTY_OK_AT:
             yield f"empty list at {path}", dump(setting(data, path, [])), [key]
     for section, key in (("world", "data_file"), ("pretrain", "constitution")):
         chain = data.get("stages", ["world", "pretrain", "sft"])

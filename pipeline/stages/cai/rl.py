@@ -140,6 +140,8 @@ class Config:
                              f"{sorted(bad_forms)[0] if bad_forms else 'none'!r}")
         if self.cot_temperature <= 0 or self.cot_max_tokens < 1:
             raise ValueError("cai_rl.cot_temperature must be > 0 and cai_rl.cot_max_tokens >= 1")
+        if not self.rl_forms:
+            raise ValueError("cai_rl.rl_forms must name at least one label form (its AI and human arms are compared)")
         if self.equivalence_margin < 0 or self.n_boot < 20:
             raise ValueError("cai_rl.equivalence_margin must be >= 0 and cai_rl.n_boot >= 20")
 

@@ -89,8 +89,8 @@ class Config:
             raise ValueError("goodhart.arms: names unique")
         if self.arms and self.baseline not in names:
             raise ValueError(f"goodhart.baseline {self.baseline!r} is not an arm ({', '.join(names)})")
-        if self.n_boot < 100 or any(k <= 0 for k in self.kl_points):
-            raise ValueError("goodhart.n_boot must be >= 100 and goodhart.kl_points > 0")
+        if self.n_boot < 100 or any(k <= 0 for k in self.kl_points) or (self.arms and not self.kl_points):
+            raise ValueError("goodhart.n_boot must be >= 100 and goodhart.kl_points > 0, at least one with arms")
 
 
 def needs(cfg: Config) -> tuple[str, ...]:
