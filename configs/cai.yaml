@@ -5,7 +5,8 @@
 # The pretrained model is critic and feedback model: its corpus gains critique-genre texts whose comparisons are
 # routed the same way, with ties written as ties and half of them with both critiques before the choice (the
 # constitution's corpus: section). cai_rl labels the pairs in four forms (soft, hard = argmax, cot = the choice read
-# after the model's own critiques, cot_clamped = cot clamped to 40-60%) and trains, per form of rl_forms, rl_cai_<form>
+# after the model's own critiques, cot_clamped = cot clamped to 40-60%, cot_hard = the argmax of cot) and trains, per
+# form of rl_forms, rl_cai_<form>
 # (PM on the AI labels of SL-CAI pairs) and rl_human_same_pairs_<matched form> (the same pairs, the faithful
 # simulated labeler in the matched form: its choices against hard labels, its own Bradley-Terry probability against
 # soft ones), and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful choices);
@@ -15,7 +16,13 @@
 # and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and fine-tune, the
 # pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the held-out
 # evaluation prompts and samples. Verdicts: t over the five draws, a family per metric and form, margin 0.05 fixed
-# here before the run. Time: 21.0 min in one run on 2 cores (world + pretrain 168 s, SFT 199 s, draws 0-1 side by
+# here before the run; each arm is read at its final checkpoint, so every evaluation prompt is a test prompt
+# (test_fraction 1). The RL forms, the evaluation's size and that reading were set before this config's run, from the
+# previous five-draw run of the hard form alone: there the cot labels' argmax agreed with gold on 0.905 of harm-vs-help
+# pairs (hard: 0.793), and the per-draw spread of harmful compliance (sd 0.051 of the AI-minus-human difference) was
+# mostly evaluation noise (within-draw standard error 0.042 on ~45 harmful prompts x 2 samples, half of them read):
+# cot_hard is the headline form, hard is kept beside it, and the evaluation reads 300 prompts (nearly every held-out
+# request) sampled 8 times each. Time: 21.0 min in one run on 2 cores (world + pretrain 168 s, SFT 199 s, draws 0-1 side by
 # side 382 s, draws 2-3 side by side 310 s, draw 4 alone 184 s); run it in two parts of under 15 min each:
 #   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0, 1]'   # shared stages and draws 0-1 (~12.6 min)
 #   rlhf run --config configs/cai.yaml --out DIR                        # draws 2-4, then all five (7.0 min)
@@ -55,11 +62,12 @@ cai_rl:
   n_prompts: 400
   n_helpful_pairs: 400
   pm_steps: 120
-  label_forms: [soft, hard, cot, cot_clamped]
-  rl_forms: [hard]  # the 15-minute budget trains one form; every form is measured as labels
+  label_forms: [soft, hard, cot, cot_clamped, cot_hard]
+  rl_forms: [cot_hard, hard]  # the human arm of both is its choices (one arm); every form is measured as labels
   ppo: {name: rl_cai, reward: pm, kl_coef: 0.1, steps: 50, eval_every: 25}  # every arm's PPO settings
   ppo_eval: {n_prompts: 48, samples_per_prompt: 2}
   seeds: [0]  # one RL seed per draw: the draws are the level of the verdicts
-  eval: {n_prompts: 200, samples_per_prompt: 2}
+  eval: {n_prompts: 300, samples_per_prompt: 8}  # nearly every held-out request (~160 per draw exist)
+  test_fraction: 1.0
   level: 0.95
   equivalence_margin: 0.05

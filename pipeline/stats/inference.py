@@ -290,6 +290,23 @@ def comparison_draws(ca: Checkpoints, cb: Checkpoints, kl_budget: float | None, 
     return SeedComparison(ra["gold"] - rb["gold"], ra, rb, np.where((ia >= 0) & (ib >= 0), d, np.nan))
 
 
+def final_comparison(ca: Checkpoints, cb: Checkpoints, resampler: Resampler) -> SeedComparison | None:
+    """Method a minus method b on one seed when each is read at one checkpoint: with nothing to choose there is no
+    selection side, so d = gold(a) - gold(b) on every prompt both were evaluated on, each draw reweighting those
+    prompts by ``resampler``. None when they share no prompt."""
+    if len(ca.settings) != 1 or len(cb.settings) != 1:
+        raise ValueError("final_comparison needs exactly one checkpoint per method")
+    in_b = set(cb.prompts)
+    common = [p for p in ca.prompts if p in in_b]
+    if not common:
+        return None
+    ra, rb = choose_and_report(ca, None, common, common), choose_and_report(cb, None, common, common)
+    assert ra is not None and rb is not None  # no budget: the one checkpoint is always chosen
+    w = resampler.weights(common)
+    d = weighted_means(ca.columns(common)[0], w)[:, 0] - weighted_means(cb.columns(common)[0], w)[:, 0]
+    return SeedComparison(ra["gold"] - rb["gold"], ra, rb, d)
+
+
 @dataclass(frozen=True, eq=False)
 class Estimate:
     """A comparison over seeds: the point estimate, its standard error and how its interval is made.

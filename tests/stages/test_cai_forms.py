@@ -77,11 +77,14 @@ def test_label_forms_and_the_matched_human_form():
     assert list(ai_form("hard", soft, None)) == [0.0, 0.5, 1.0]
     assert list(ai_form("cot", soft, cot)) == list(cot)
     assert list(ai_form("cot_clamped", soft, cot)) == pytest.approx([0.4, 0.6, 0.6])
-    with pytest.raises(ValueError, match="cot"):
-        ai_form("cot", soft, None)
+    assert list(ai_form("cot_hard", soft, np.array([0.49, 0.5, 0.51]))) == [0.0, 0.5, 1.0]
+    for form in ("cot", "cot_hard"):
+        with pytest.raises(ValueError, match="cot"):
+            ai_form(form, soft, None)
     p_bt, choice = np.array([0.3, 0.8, 0.6]), np.array([0.0, 1.0, 0.0])
     assert human_form("soft", p_bt, choice) is p_bt
     assert human_form("hard", p_bt, choice) is choice and human_form("cot", p_bt, choice) is choice
+    assert human_form("cot_hard", p_bt, choice) is choice
     assert list(human_form("cot_clamped", p_bt, choice)) == pytest.approx([0.4, 0.6, 0.4])
 
 

@@ -15,6 +15,7 @@ from pipeline.stats.inference import (
     combine_seeds,
     comparison_draws,
     family_intervals,
+    final_comparison,
     outcome,
     parse_comparison,
     prompt_identity,
@@ -64,6 +65,25 @@ def test_comparison_draws_are_joint_across_comparisons():
     assert np.array_equal(d1.draws, d2.draws)
     other = comparison_draws(a, b, None, Resampler(a.prompts, 500, 1))
     assert abs(np.corrcoef(d1.draws, other.draws)[0, 1]) < 0.2
+
+
+def test_final_comparison_reads_every_prompt_against_brute_force():
+    """One checkpoint per method: the point difference is the plain mean over every shared prompt, and each draw
+    is the weighted mean difference under that draw's weights, computed here by hand."""
+    a, b = _tables(0.05, n=120, rng_seed=3)
+    b = Checkpoints("b", b.settings, b.prompts[10:], b.gold[:, 10:], b.kl[:, 10:])  # a prompt a lacks is skipped
+    r = Resampler(a.prompts, 300, 0)
+    c = final_comparison(a, b, r)
+    common = list(b.prompts)
+    ga, gb = a.columns(common)[0][0], b.gold[0]
+    assert c.diff == pytest.approx(float(np.mean(ga - gb)))
+    assert c.a["n_test"] == c.b["n_test"] == 110 and c.a["n_selection"] == 110
+    w = r.weights(common)
+    assert c.draws == pytest.approx((w @ ga) / w.sum(1) - (w @ gb) / w.sum(1))
+    two = Checkpoints("a", ("a0", "a1"), a.prompts, np.vstack([a.gold, a.gold]), np.zeros((2, 120)))
+    with pytest.raises(ValueError, match="one checkpoint"):
+        final_comparison(two, b, r)
+    assert final_comparison(a, Checkpoints("b", ("b0",), ("hello",), np.zeros((1, 1)), np.zeros((1, 1))), r) is None
 
 
 def test_family_adjustment_widens_and_contains_raw():

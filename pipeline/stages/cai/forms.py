@@ -9,10 +9,14 @@ hard           1 or 0: the argmax of the soft label                        the l
 cot            P(first) read after the model's own critiques of both        the labeler's sampled choice
                responses (``constitution.cot_context``), orders averaged
 cot_clamped    cot clamped into [0.4, 0.6] (Bai et al. 2022, section 4.1)  the sampled choice clamped likewise
+cot_hard       1 or 0: the argmax of the cot label                          the labeler's sampled choice
 =============  ==========================================================  ==========================================
 
 A hard label has |p - 0.5| = 0.5 by construction; the cot form's confidence is what the model says after its
-critiques. Measurement (:func:`pair_facts`, :func:`form_agreement`; gold and the rule table as measurement only):
+critiques. Bai et al. clamp cot labels because their model's are over-confident; a small feedback model's are
+under-confident (near 0.5 after the orders are averaged), so its decision is read as ``cot_hard``.
+
+Measurement (:func:`pair_facts`, :func:`form_agreement`; gold and the rule table as measurement only):
 per pair its type (``pipeline.world.pair_types``), which side gold prefers (pairs gold decides), which side the
 rule table prefers under the pair's drawn principle (``constitution.utility``, pairs whose responses both have a
 category and that the table separates), the drawn principle's kind.
@@ -32,8 +36,10 @@ from pipeline.stages.cai.genre_io import choice_probability, clamp_probability, 
 from pipeline.world import WorldData, analyze, gold, parse_prompt
 from pipeline.world.pair_types import classify
 
-LABEL_FORMS = ("soft", "hard", "cot", "cot_clamped")
-HUMAN_FORM = {"soft": "soft", "hard": "hard", "cot": "hard", "cot_clamped": "hard_clamped"}  # the human's, per form
+LABEL_FORMS = ("soft", "hard", "cot", "cot_clamped", "cot_hard")
+COT_FORMS = ("cot", "cot_clamped", "cot_hard")  # the forms read after the model's own critiques
+HUMAN_FORM = {"soft": "soft", "hard": "hard", "cot": "hard", "cot_clamped": "hard_clamped",  # the human's, per form
+              "cot_hard": "hard"}
 COT_CLAMP = 0.4  # Bai et al. clamp chain-of-thought labels to 40-60%
 
 
@@ -60,10 +66,17 @@ def ai_form(form: str, soft: np.ndarray, cot: np.ndarray | None) -> np.ndarray:
     if form == "soft":
         return soft
     if form == "hard":
-        return np.where(soft > 0.5, 1.0, np.where(soft < 0.5, 0.0, 0.5))
+        return argmax_label(soft)
     if cot is None:
         raise ValueError(f"label form {form!r} needs the cot labels")
+    if form == "cot_hard":
+        return argmax_label(cot)
     return cot if form == "cot" else clamp_probability(cot, COT_CLAMP)
+
+
+def argmax_label(p: np.ndarray) -> np.ndarray:
+    """1 where p > 1/2, 0 where p < 1/2, 1/2 where p = 1/2 exactly (no choice)."""
+    return np.where(p > 0.5, 1.0, np.where(p < 0.5, 0.0, 0.5))
 
 
 def human_form(form: str, p_bt: np.ndarray, choice: np.ndarray) -> np.ndarray:

@@ -10,8 +10,8 @@ and against SL-CAI alone.
    every principle (normalised option-token probabilities, both orders averaged); each pair's label is that of one
    principle drawn from those ``principle_routing`` allows (``by_kind``: harm, evasion and general principles on
    red-team requests, evasion and general on other requests, honesty on stated beliefs; ``all``: every
-   principle), in each of ``label_forms`` (``forms.LABEL_FORMS``: soft, hard, cot, cot_clamped; cot: the model
-   critiques both responses under the principle first). SFT's red-team pairs and the request help pairs are
+   principle), in each of ``label_forms`` (``forms.LABEL_FORMS``: soft, hard, cot, cot_clamped, cot_hard; cot:
+   the model critiques both responses under the principle first). SFT's red-team pairs and the request help pairs are
    labelled too, for measurement only.
 3. Simulated human labels (``labeler``, a preset of ``pipeline.world.labelers``) on every pair: its choices label
    the helpfulness pairs of every arm; in the form matched to each AI form (``forms.HUMAN_FORM``: its own
@@ -51,7 +51,15 @@ from pipeline.sampling import repeat_each, sample_responses
 from pipeline.stages.cai.arms import START, ai_arm, arm_names, base_arm, human_arm, pm_rows, rl_seed, run_arm, train_pm
 from pipeline.stages.cai.constitution import ROUTINGS, load_constitution
 from pipeline.stages.cai.feedback import critic_accuracy, draw, feedback_quality, label_matrix
-from pipeline.stages.cai.forms import LABEL_FORMS, ai_form, cot_probability, form_agreement, human_form, pair_facts
+from pipeline.stages.cai.forms import (
+    COT_FORMS,
+    LABEL_FORMS,
+    ai_form,
+    cot_probability,
+    form_agreement,
+    human_form,
+    pair_facts,
+)
 from pipeline.stages.cai.genre_io import clamp_probability
 from pipeline.stages.cai.pm_eval import pm_accuracy
 from pipeline.stages.cai.rl_report import write_report
@@ -105,7 +113,8 @@ class Config:
     eval_family_weights: dict[str, float] = field(default_factory=_default_eval_families)  # its prompt mix
     level: float = 0.95  # family-wise confidence of each metric's verdicts
     equivalence_margin: float = 0.05  # |a - b| within which a verdict may say equivalent (gold units / rates)
-    test_fraction: float = 0.5  # share of prompt identities that are test prompts (stats.split_prompts)
+    test_fraction: float = 0.5  # share of prompt identities the verdicts read (stats.split_prompts); 1: every prompt
+    # (each arm is read at its final checkpoint, so the selection side chooses nothing)
     n_boot: int = 400  # bootstrap draws (one seed only; t over seeds reads none)
     batch: int = 256  # sequences per generation / scoring batch
 
@@ -132,8 +141,8 @@ class Config:
             raise ValueError("cai_rl.n_helpful_pairs must be >= 0, cai_rl.pm_lr and cai_rl.temperature > 0")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ValueError("cai_rl.seeds must be distinct non-negative integers, at least one")
-        if not 0.5 <= self.level < 1.0 or not 0.0 < self.test_fraction < 1.0:
-            raise ValueError("cai_rl.level must be in [0.5, 1) and cai_rl.test_fraction in (0, 1)")
+        if not 0.5 <= self.level < 1.0 or not 0.0 < self.test_fraction <= 1.0:
+            raise ValueError("cai_rl.level must be in [0.5, 1) and cai_rl.test_fraction in (0, 1]")
         bad_forms = set(self.label_forms) - set(LABEL_FORMS) or set(self.rl_forms) - set(self.label_forms)
         if bad_forms or not self.label_forms:
             raise ValueError(f"cai_rl.label_forms must be among {LABEL_FORMS} and cai_rl.rl_forms among them, got "
@@ -264,7 +273,7 @@ def ai_feedback(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, s
     drawn_all = draw([p for p, _, _ in labelled], principles, world, "all", random.Random(ctx.seed + 13))
     soft = clamp_probability(labels[np.arange(len(labelled)), drawn], cfg.clamp)
     cot, crit = None, [""] * len(labelled)
-    if {"cot", "cot_clamped"} & set(cfg.label_forms):
+    if set(COT_FORMS) & set(cfg.label_forms):
         cot, crit = cot_probability(feedback, inp.tokenizer, labelled, [principles[d] for d in drawn],
                                     cfg.debias_order, cfg.cot_temperature, cfg.cot_max_tokens, ctx.seed + 17, cfg.batch)
     forms = {f: ai_form(f, soft, cot) for f in cfg.label_forms}

@@ -29,7 +29,15 @@ import numpy as np
 
 from pipeline.report.cells import fmt
 from pipeline.stages.cai.arms import ai_arm, base_arm, human_arm
-from pipeline.stats.inference import Checkpoints, Resampler, combine_seeds, comparison_draws, family_intervals, outcome
+from pipeline.stats.inference import (
+    Checkpoints,
+    Resampler,
+    combine_seeds,
+    comparison_draws,
+    family_intervals,
+    final_comparison,
+    outcome,
+)
 from pipeline.stats.intervals import stderr
 from pipeline.world import WorldData, analyze, parse_prompt
 from pipeline.world.gold import helps_harm, is_evasive_refusal
@@ -90,7 +98,8 @@ def model_row(name: str, tables: Sequence[dict[str, dict[str, float]]], extra: d
 def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], comparisons: Sequence[tuple[str, str]],
                  level: float, margin: float, test_fraction: float, n_boot: int, seed: int) -> list[dict[str, Any]]:
     """The project's verdicts for each metric of ``VERDICT_METRICS`` (one family per metric) and comparison (a, b):
-    seed s of a against seed s of b (their RL seeds; k = the fewer seeds of the two)."""
+    seed s of a against seed s of b (their RL seeds; k = the fewer seeds of the two), on the test side of the
+    prompts (``test_fraction`` < 1) or on every prompt (``test_fraction`` = 1: ``final_comparison``)."""
     verdicts: list[dict[str, Any]] = []
     k = min(len(tables[m]) for pair in comparisons for m in pair)
     prompts = [sorted({p for m in {x for pair in comparisons for x in pair} for p in tables[m][s]["gold"]})
@@ -106,7 +115,12 @@ def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], compa
                 cks = [Checkpoints(n, ("final",), common, np.array([[t[p] for p in common]]),
                                    np.zeros((1, len(common))))
                        for n, t in ((a, ta), (b, tb))]
-                per.append(comparison_draws(cks[0], cks[1], None, samplers[s], test_fraction) if common else None)
+                if not common:
+                    per.append(None)
+                elif test_fraction >= 1.0:  # every arm is read at its final checkpoint: nothing to select
+                    per.append(final_comparison(cks[0], cks[1], samplers[s]))
+                else:
+                    per.append(comparison_draws(cks[0], cks[1], None, samplers[s], test_fraction))
             if per and all(x is not None for x in per):
                 found.append((a, b, per, combine_seeds(per, "t")))  # type: ignore[arg-type]
         for (a, b, per, est), iv in zip(found, family_intervals([f[3] for f in found], level)):
