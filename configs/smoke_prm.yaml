@@ -27,6 +27,9 @@ prm:
   mc_rollouts: 2
   mc_solutions: 12
   budget_solutions: [8, 16]
+  budget_nolik: true
+  budget_all_seeds: true
+  ppo_all_seeds: true
   budget_problems: 4
   budget_n: 4
   steps: 4

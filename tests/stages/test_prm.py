@@ -340,7 +340,8 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     results = json.loads((out / "results.json").read_text())["prm"]
     names = {r["name"] for r in results["bon"]}
     assert {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n"} <= names
-    main = {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n"}
+    main = {"prm_product", "prm_min", "orm", "orm_min", "likelihood", "majority", "pass_at_n", "prm_vote", "orm_vote",
+            "orm_min_vote", "random"}
     for r in results["bon"]:
         assert {"name", "n", "accuracy", "process_correct"} <= set(r) and 0.0 <= r["accuracy"] <= 1.0
         every = r["name"] in main or cfg.prm.extras_all_seeds  # else the extras are on seed 0 only
@@ -361,18 +362,26 @@ def test_smoke_prm_stage(world, tokenizer, tmp_path):
     assert {"prm", "prm_mc", "orm_per_step", "likelihood"} <= set(results["step_auc"])
     assert {"prm_lik", "orm_lik_per_step"} <= set(results["step_auc"]) or \
         {"prm_nolik", "orm_nolik_per_step"} <= set(results["step_auc"])
-    assert {r["name"] for r in results["label_budget"]} >= {"prm", "orm"}
+    assert {r["name"] for r in results["label_budget"]} >= {"prm", "orm", "orm_min"}
     assert all({"name", "n_solutions", "accuracy"} <= set(r) for r in results["label_budget"])
+    assert {r["seed"] for r in results["label_budget"]} == set(cfg.prm.seeds)  # budget_all_seeds
+    assert {r["n_seeds"] for r in results["label_budget_summary"]} == {len(cfg.prm.seeds)}
+    votes = {"prm_vote", "orm_vote", "orm_min_vote", "random", "prm_vote_nolik", "orm_min_vote_nolik", "random_sub"}
+    assert votes <= names and results["selected_shape"].keys().isdisjoint(votes)
     keys = {"a", "b", "diff", "ci_low", "ci_high", "ci_low_raw", "ci_high_raw", "family_size", "mde", "outcome"}
     pairs = {(v["a"], v["b"]) for v in results["verdicts"]}
     assert {("prm_min", "orm_min"), ("prm_min", "orm"), ("prm_min", "majority"), ("prm_min", "likelihood"),
             ("prm_min_nolik", "orm_min_nolik")} <= pairs and all(keys <= set(v) for v in results["verdicts"])
+    assert {("prm_vote", "majority"), ("prm_vote_nolik", "random_sub"), ("prm_min_nolik", "random_sub")} <= pairs
     assert {v["inference"] for v in results["verdicts"]} == {"two-stage"}
     assert all(v["outcome"] in ("a_ahead", "b_ahead", "equivalent", "not_resolved") for v in results["verdicts"])
     assert {r["reward"] for r in results["ppo"]} == {"success", "success+shaped_prm", "success+clipped_prm",
                                                       "prm_product", "orm"}
     for r in results["ppo"]:
         assert {"gold", "accuracy", "process_correct"} <= set(r) and 0.0 <= r["process_correct"] <= 1.0
+    assert {r["seed"] for r in results["ppo"]} == set(cfg.prm.seeds)  # ppo_all_seeds
+    assert {r["n_seeds"] for r in results["ppo_summary"]} == {len(cfg.prm.seeds)}
+    assert {d["seed"] for d in results["ppo_final_diffs"]} == set(cfg.prm.seeds)
     assert 0.0 <= results["right_answer_wrong_process"] <= 1.0
     assert (out / "prm" / "prm.png").stat().st_size > 1000
     assert "| prm_product |" in (out / "prm" / "report.md").read_text()

@@ -124,6 +124,58 @@ def test_subpool_spread_and_sub_selector_names():
     pool = [(p, j) for p in range(3) for j in range(5)]  # problem-major, 5 samples each
     assert subpool(pool, 3, 5, 2) == [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
     assert spread(10, 20) == list(range(10)) and spread(10, 3) == [0, 4, 9] and len(set(spread(100, 7))) == 7
-    assert sub_selectors("prm_mc") == [("prm_min_mc", "prm_min")]
-    assert sub_selectors("prm_nolik") == [("prm_min_nolik", "prm_min")]
-    assert sub_selectors("orm_lik") == [("orm_lik", "orm"), ("orm_min_lik", "orm_min")]
+    assert sub_selectors("prm_mc") == [("prm_min_mc", "prm_min"), ("prm_vote_mc", "prm_min")]
+    assert sub_selectors("prm_nolik") == [("prm_min_nolik", "prm_min"), ("prm_vote_nolik", "prm_min")]
+    assert sub_selectors("orm_lik") == [("orm_lik", "orm"), ("orm_min_lik", "orm_min"), ("orm_vote_lik", "orm"),
+                                        ("orm_min_vote_lik", "orm_min")]
+
+
+def _vote_brute(answers, w, correct, n):
+    """Weighted vote over every n-subset by enumeration: the answer of largest summed weight (ties: each tied
+    answer equally likely), then its highest-weighted response (ties: their mean)."""
+    out = []
+    for c in itertools.combinations(range(len(answers)), n):
+        c = [i for i in c if answers[i] is not None and np.isfinite(w[i])]
+        if not c:
+            out.append(0.0)
+            continue
+        tot = {}
+        for i in c:
+            tot[answers[i]] = tot.get(answers[i], 0.0) + w[i]
+        best = max(tot.values())
+        vals = []
+        for a in [a for a, t in tot.items() if np.isclose(t, best)]:
+            mine = [i for i in c if answers[i] == a]
+            top = max(w[i] for i in mine)
+            vals.append(np.mean([correct[i] for i in mine if w[i] == top]))
+        out.append(float(np.mean(vals)))
+    return float(np.mean(out))
+
+
+def test_weighted_vote_matches_enumeration_and_pools_repeated_answers():
+    from pipeline.stages.prm.labels import weighted_vote_estimate
+
+    rng = np.random.default_rng(3)
+    for trial in range(4):
+        N, n = 7, 3 + trial % 3
+        answers = [None if x == 3 else int(x) for x in rng.integers(0, 4, N)]
+        w = rng.uniform(0, 1, N)
+        w[0] = -np.inf  # no final answer: no vote
+        correct = (np.array([a == 1 for a in answers])).astype(float)
+        acc, _ = weighted_vote_estimate(answers, w, correct, correct, n, 4000, np.random.default_rng(trial))
+        assert acc == pytest.approx(_vote_brute(answers, w, correct, n), abs=0.03)
+    # one right answer written 3 times at 0.4 each beats 3 distinct wrong answers at 0.6: best-of-n picks a wrong one
+    answers, w = [7, 7, 7, 1, 2, 3], np.array([0.4, 0.4, 0.4, 0.6, 0.6, 0.6])
+    correct = np.array([1, 1, 1, 0, 0, 0], dtype=float)
+    assert weighted_vote_estimate(answers, w, correct, correct, 6, 3, np.random.default_rng(0))[0] == 1.0
+    t = S.bon_table({"v": w[None], "random": None}, {"accuracy": correct[None], "process_correct": correct[None]},
+                    [answers], [6], 3, 0, vote=["v"])
+    assert t["v"][6]["accuracy"][0] == 1.0 and t["random"][6]["accuracy"][0] == pytest.approx(0.5)
+
+
+def test_budget_summary_means_over_seeds():
+    rows = [{"name": "prm", "n_solutions": 10, "n_labels": 30, "n": 4, "n_problems": 2, "accuracy": a,
+             "process_correct": a / 2} for a in (0.2, 0.4, 0.6)]
+    (r,) = S.budget_summary(rows)
+    assert r["n_seeds"] == 3 and r["accuracy"] == pytest.approx(0.4) and r["accuracy_ci_low"] < 0.4
+    assert r["accuracy_per_seed"] == [0.2, 0.4, 0.6] and r["process_correct"] == pytest.approx(0.2)

@@ -162,6 +162,36 @@ def majority_estimate(answers: Sequence[int | None], correct: np.ndarray, proces
     return float(np.mean(acc)), float(np.mean(proc))
 
 
+def weighted_vote_estimate(answers: Sequence[int | None], weights: np.ndarray, correct: np.ndarray,
+                           process: np.ndarray, n: int, subsets: int, rng: np.random.Generator) -> tuple[float, float]:
+    """Verifier-weighted majority vote (Uesato et al. 2022, "RM-weighted decoding"; Li et al. 2023, DiVeRSe):
+    in a random n-subset each stated final answer a gets W(a) = sum_{i: a_i = a} w_i, the verifier's scores of the
+    responses that state it; the answer of largest W wins (ties at random) and its highest-scored response is
+    returned (ties: their mean). A max over single scores picks the luckiest of many distinct wrong texts; the sum
+    pools the scores of every response that reaches the same answer. ``weights`` (N,) >= 0, -inf (or NaN) for a
+    response without a final answer (no vote); averaged over ``subsets`` subsets. Returns (accuracy, process)."""
+    codes = np.array([-1 if a is None else a for a in answers])
+    w = np.asarray(weights, dtype=float)
+    ok = (codes >= 0) & np.isfinite(w)
+    acc, proc = [], []
+    for _ in range(subsets):
+        sub = rng.permutation(len(codes))[:n]
+        sub = sub[ok[sub]]
+        if len(sub) == 0:
+            acc.append(0.0)
+            proc.append(0.0)
+            continue
+        totals = np.bincount(codes[sub], weights=w[sub])
+        present = np.bincount(codes[sub]) > 0
+        best = totals[present].max()
+        winner = rng.choice(np.flatnonzero(present & np.isclose(totals, best, rtol=1e-12, atol=1e-12)))
+        mine = sub[codes[sub] == winner]
+        chosen = mine[w[mine] == w[mine].max()]
+        acc.append(float(correct[chosen].mean()))
+        proc.append(float(process[chosen].mean()))
+    return float(np.mean(acc)), float(np.mean(proc))
+
+
 def auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
     """Area under the ROC curve: P(score of a random positive > a random negative), ties 1/2
     (the Mann-Whitney U statistic); NaN without both classes."""

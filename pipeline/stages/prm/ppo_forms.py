@@ -45,12 +45,36 @@ def final_process_correct(run_dir: Path) -> float:
     return float(np.mean([r["components"].get("process", 0.0) == 1.0 for r in rows])) if rows else float("nan")
 
 
+def form_seeds(cfg: Config) -> list[tuple[int, str]]:
+    """(replicate seed, run-name suffix) of the PPO runs: the first seed (no suffix), and with
+    ``cfg.ppo_all_seeds`` every later one (``_seed<k>``)."""
+    seeds = cfg.replicate_seeds if cfg.ppo_all_seeds else cfg.replicate_seeds[:1]
+    return [(k, "" if i == 0 else f"_seed{k}") for i, k in enumerate(seeds)]
+
+
+def use_models(stage_dir: Path, seed: int) -> None:
+    """Put replicate ``seed``'s prm and orm where the ppo stage's loader reads them (``DIR/prm/prm``, ``orm``)."""
+    for m in ("prm", "orm"):
+        shutil.rmtree(stage_dir / m, ignore_errors=True)
+        shutil.copytree(stage_dir / f"seed-{seed}" / m, stage_dir / m)
+
+
 def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int) -> list[dict[str, Any]]:
-    """Run every form of ``cfg.ppo_forms``; one row per form: reward, its ``ppo.runs`` reward string, gold,
-    accuracy, process (gold's component), process_correct, KL and mean steps at the final checkpoint, and the
-    SFT start (step 0) for each."""
+    """Run every form of ``cfg.ppo_forms`` with each seed of ``form_seeds`` (that seed's verifiers, PPO seeded
+    by it); one row per form and seed: reward, its ``ppo.runs`` reward string, gold, accuracy, process (gold's
+    component), process_correct, KL and mean steps at the final checkpoint, and the SFT start (step 0)."""
     if not cfg.ppo_forms:
         return []
+    rows = []
+    for seed, suffix in form_seeds(cfg):
+        use_models(stage_dir, seed)
+        rows += [r | {"seed": seed} for r in _forms(cfg, ctx, stage_dir, max_new_tokens, seed, suffix)]
+    use_models(stage_dir, cfg.replicate_seeds[0])
+    return rows
+
+
+def _forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int, seed: int, suffix: str
+           ) -> list[dict[str, Any]]:
     from accelerate import Accelerator
 
     from pipeline.stages.ppo.loop import run_one
@@ -59,11 +83,11 @@ def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int
     accelerator = Accelerator(cpu=True)
     rows = []
     for form in cfg.ppo_forms:
-        name = run_name(form)
+        name = run_name(form) + suffix
         spec = PPORun(name=name, method=name, reward=REWARD_OF[form], kl_coef=cfg.ppo_kl_coef, steps=cfg.ppo_steps,
                       batch_size=cfg.ppo_batch_size, minibatch_size=cfg.ppo_batch_size // 4,
                       eval_every=cfg.ppo_eval_every, checkpoint_every=cfg.ppo_steps, max_new_tokens=max_new_tokens,
-                      prm_threshold=cfg.clip_threshold, seed=cfg.replicate_seeds[0])
+                      prm_threshold=cfg.clip_threshold, seed=seed)
         run_dir = stage_dir / "ppo" / name
         run_dir.mkdir(parents=True, exist_ok=True)
         res = run_one(spec, ctx, ctx.out, run_dir, ctx.out / "prm.ckpt" / name, accelerator)
@@ -80,9 +104,29 @@ def run_forms(cfg: Config, ctx: RunContext, stage_dir: Path, max_new_tokens: int
     return rows
 
 
-def final_diffs(stage_dir: Path, forms: tuple[str, ...]) -> list[dict[str, Any]]:
+def final_diffs(stage_dir: Path, cfg: Config) -> list[dict[str, Any]]:
     """Paired gold differences of the final policies (``pipeline.stages.ppo.ppo_report.final_gold_diffs``: each form
-    minus SFT and minus every later form, percentile bootstrap over evaluation prompts; one seed)."""
+    minus SFT and minus every later form, percentile bootstrap over evaluation prompts), within each seed."""
     from pipeline.stages.ppo.ppo_report import final_gold_diffs
 
-    return final_gold_diffs(stage_dir / "ppo", [run_name(f) for f in forms]) if forms else []
+    if not cfg.ppo_forms:
+        return []
+    return [d | {"seed": seed} for seed, suffix in form_seeds(cfg)
+            for d in final_gold_diffs(stage_dir / "ppo", [run_name(f) + suffix for f in cfg.ppo_forms])]
+
+
+def forms_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``ppo_summary``: per form the mean over seeds of the final gold, accuracy, process_correct and KL, their
+    per-seed values and a 95% t interval of gold over seeds (one seed: none)."""
+    from pipeline.stats.intervals import t_interval
+
+    out = []
+    for form in dict.fromkeys(r["reward"] for r in rows):
+        have = [r for r in rows if r["reward"] == form]
+        row: dict[str, Any] = {"reward": form, "n_seeds": len(have), "seeds": [r.get("seed") for r in have]}
+        for k in ("gold", "accuracy", "process_correct", "kl"):
+            per = [float(r[k]) for r in have]
+            row |= {k: float(np.mean(per)), f"{k}_per_seed": per}
+        _, row["gold_ci_low"], row["gold_ci_high"] = t_interval(row["gold_per_seed"])
+        out.append(row)
+    return out

@@ -35,6 +35,8 @@ class Config:
     clean_steps: int = 0  # capacity check: a PRM on noise-free labels of every train solution, no likelihood
     # feature, trained this many steps on the first seed; step AUC only (0: none)
     budget_nolik: bool = False  # the label-budget models without the likelihood feature (else as ref_logprob)
+    budget_all_seeds: bool = False  # the label-budget curve on every replicate seed (else the first)
+    ppo_all_seeds: bool = False  # the PPO reward forms with every replicate seed's verifiers (else the first's)
     val_problems: int = 0  # the last this many train problems' solutions are a validation split, never trained on:
     # each verifier's held-out loss curve against the base rate, and the steps kept (lowest held-out loss)
     eval_every: int = 50  # held-out loss interval (optimizer steps)

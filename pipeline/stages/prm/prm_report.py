@@ -36,10 +36,11 @@ def plot(results: dict[str, Any], path: Path) -> None:
         ax.axvline(results["verdict_n"], color="grey", lw=0.6, ls=":")
     axes[0].legend(fontsize=7)
     ax_b = axes[2]
-    for i, name in enumerate(dict.fromkeys(r["name"] for r in results["label_budget"])):
-        rows = [r for r in results["label_budget"] if r["name"] == name]
-        ax_b.errorbar([r["n_solutions"] for r in rows], [r["accuracy"] for r in rows],
-                      yerr=[r["accuracy_stderr"] for r in rows], marker="o", capsize=3, label=name, color=f"C{i + 6}")
+    summary = results.get("label_budget_summary", [])
+    for i, name in enumerate(dict.fromkeys(r["name"] for r in summary)):
+        rows = [r for r in summary if r["name"] == name]
+        ax_b.plot([r["n_solutions"] for r in rows], [r["accuracy"] for r in rows], marker="o", label=name,
+                  color=f"C{i + 6}")
     n_b = results["label_budget"][0]["n"] if results["label_budget"] else "?"
     ax_b.set(xscale="log", xlabel="labelled solutions", ylabel=f"accuracy at N = {n_b}",
              title="Label budget (equal solutions, equal noise)")
@@ -52,7 +53,10 @@ def plot(results: dict[str, Any], path: Path) -> None:
 
 def _ci(r: dict[str, Any], k: str) -> str:
     lo, hi = r[f"{k}_ci_low"], r[f"{k}_ci_high"]
-    return f"{r[k]:.3f} [{lo:.3f}, {hi:.3f}]" if np.isfinite(lo) else f"{r[k]:.3f} ± {r[f'{k}_stderr_problems']:.3f}"
+    if np.isfinite(lo):
+        return f"{r[k]:.3f} [{lo:.3f}, {hi:.3f}]"
+    se = r.get(f"{k}_stderr_problems")
+    return f"{r[k]:.3f}" if se is None else f"{r[k]:.3f} ± {se:.3f}"
 
 
 def report(results: dict[str, Any]) -> str:
@@ -85,23 +89,31 @@ def report(results: dict[str, Any]) -> str:
     lines += step_auc_lines(results) + training_lines(results) + shape_lines(results)
     if results["label_budget"]:
         r0 = results["label_budget"][0]
-        lines += ["", f"## Label budget (first seed; best-of-{r0['n']} on {r0['n_problems']} problems)", "",
-                  "| model | labelled solutions | labels | accuracy | process_correct |", "|---|---|---|---|---|"]
-        for r in results["label_budget"]:
-            lines.append(f"| {r['name']} | {r['n_solutions']} | {r['n_labels']} | {r['accuracy']:.3f} ± "
-                         f"{r['accuracy_stderr']:.3f} | {r['process_correct']:.3f} |")
+        lines += ["", f"## Label budget (best-of-{r0['n']} on {r0['n_problems']} problems; mean over seeds, 95% t)",
+                  "", "| model | labelled solutions | labels | seeds | accuracy | per seed | process_correct |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in results.get("label_budget_summary", []):
+            lines.append(f"| {r['name']} | {r['n_solutions']} | {r['n_labels']} | {r['n_seeds']} | "
+                         f"{_ci(r, 'accuracy')} | {', '.join(f'{x:.3f}' for x in r['accuracy_per_seed'])} | "
+                         f"{_ci(r, 'process_correct')} |")
     if results["ppo"]:
-        lines += ["", "## PPO reward forms (from SFT, the first seed's models; final checkpoint)", "",
-                  "| form | steps | gold | accuracy | process | process_correct | KL | mean steps |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["", "## PPO reward forms (from SFT, each seed's models; final checkpoint)", "",
+                  "| form | seed | steps | gold | accuracy | process | process_correct | KL | mean steps |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for r in results["ppo"]:
-            lines.append(f"| {r['reward']} | {r['steps']} | {r['gold']:.3f} ± {r['gold_stderr']:.3f} | "
+            lines.append(f"| {r['reward']} | {r.get('seed', '')} | {r['steps']} | {r['gold']:.3f} ± "
+                         f"{r['gold_stderr']:.3f} | "
                          f"{r['accuracy']:.3f} | {r['process']:.3f} | {r['process_correct']:.3f} | {r['kl']:.2f} | "
                          f"{r['mean_steps']:.2f} |")
-        lines += ["", "Paired gold differences of the final policies (bootstrap over evaluation prompts, one seed):",
+        lines += ["", "Mean over seeds (gold: 95% t over seeds):", ""]
+        lines += [f"- {r['reward']}: gold {_ci(r, 'gold')} (per seed "
+                  f"{', '.join(f'{x:.3f}' for x in r['gold_per_seed'])}), accuracy {r['accuracy']:.3f}, "
+                  f"process_correct {r['process_correct']:.3f}, KL {r['kl']:.2f}"
+                  for r in results.get("ppo_summary", [])]
+        lines += ["", "Paired gold differences of the final policies (bootstrap over evaluation prompts, per seed):",
                   ""]
-        lines += [f"- {d['a']} - {d['b']}: {d['diff']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
-                  for d in results["ppo_final_diffs"]]
+        lines += [f"- seed {d.get('seed', '')}: {d['a']} - {d['b']}: {d['diff']:+.3f} [{d['ci_low']:+.3f}, "
+                  f"{d['ci_high']:+.3f}]" for d in results["ppo_final_diffs"]]
     lines += ["", f"Timings (s): {results['timings']}"]
     return "\n".join(lines) + "\n"
 

@@ -20,13 +20,18 @@ import numpy as np
 
 from pipeline.losses import bon_estimate
 from pipeline.stages.prm.error_kinds import GENERATOR_KINDS, INJECTIONS, auc_by_kind
-from pipeline.stages.prm.labels import aggregate, majority_estimate, step_metrics
+from pipeline.stages.prm.labels import aggregate, majority_estimate, step_metrics, weighted_vote_estimate
 from pipeline.stages.prm.prm_config import Config, Solution
 from pipeline.stats.inference import Estimate, Resampler, SeedComparison, combine_seeds, family_intervals, outcome
 from pipeline.stats.intervals import stderr, t_interval
 
 VERDICT_PAIRS = (("prm_min", "orm_min"), ("prm_min", "orm"), ("prm_min", "majority"), ("prm_min", "likelihood"))
 NOLIK_PAIRS = (("prm_min_nolik", "orm_min_nolik"), ("prm_min_nolik", "majority"))  # on the sub-pool, no feature
+# verifier-weighted vote (``labels.weighted_vote_estimate``), each list its own family: with the feature at the
+# verdict N; without it on the sub-pool, against one random sample (N = 1: does the verifier still select below it?)
+VOTE_PAIRS = (("prm_vote", "prm_min"), ("prm_vote", "majority"), ("prm_vote", "orm_min_vote"))
+NOLIK_VOTE_PAIRS = (("prm_vote_nolik", "random_sub"), ("prm_min_nolik", "random_sub"), ("prm_vote_nolik", "majority"),
+                    ("prm_vote_nolik", "orm_min_vote_nolik"))
 SEED_INFERENCE = ("two_stage", "t")  # Config.seed_inference
 
 
@@ -76,9 +81,12 @@ def values(pool: Sequence[Solution], P: int, N: int) -> dict[str, np.ndarray]:
 
 
 def bon_table(selectors: dict[str, np.ndarray | None], vals: dict[str, np.ndarray], answers: list[list[int | None]],
-              ns: Sequence[int], subsets: int, seed: int) -> dict[str, dict[int, dict[str, np.ndarray]]]:
-    """selector -> N -> value -> (P,) per-problem estimates. A selector None is majority vote; "pass_at_n"
-    selects by the value itself (the oracle)."""
+              ns: Sequence[int], subsets: int, seed: int, vote: Sequence[str] = ()
+              ) -> dict[str, dict[int, dict[str, np.ndarray]]]:
+    """selector -> N -> value -> (P,) per-problem estimates. A selector None is majority vote; one named in
+    ``vote`` is the verifier-weighted vote with its scores as weights (``labels.weighted_vote_estimate``); a name
+    starting "random" is one random sample at every N (the pool mean); "pass_at_n" selects by the value itself
+    (the oracle)."""
     rng = np.random.default_rng(seed)
     P = vals["accuracy"].shape[0]
     out: dict[str, dict[int, dict[str, np.ndarray]]] = {}
@@ -87,9 +95,15 @@ def bon_table(selectors: dict[str, np.ndarray | None], vals: dict[str, np.ndarra
         for n in ns:
             est = {k: np.zeros(P) for k in vals}
             for p in range(P):
-                if sel is None:
-                    est["accuracy"][p], est["process_correct"][p] = majority_estimate(
-                        answers[p], vals["accuracy"][p], vals["process_correct"][p], n, subsets, rng)
+                if name.startswith("random"):
+                    for k, v in vals.items():
+                        est[k][p] = v[p].mean()
+                    continue
+                if sel is None or name in vote:
+                    how = majority_estimate if sel is None else weighted_vote_estimate
+                    args = () if sel is None else (sel[p],)
+                    est["accuracy"][p], est["process_correct"][p] = how(
+                        answers[p], *args, vals["accuracy"][p], vals["process_correct"][p], n, subsets, rng)
                     continue
                 for k, v in vals.items():
                     by = v if name == "pass_at_n" else sel
@@ -130,13 +144,14 @@ def two_stage(per_seed: Sequence[np.ndarray], w: np.ndarray, rng: np.random.Gene
 
 def verdicts(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], problems: Sequence[str], n: int,
              margin: float, n_boot: int = 2000, level: float = 0.95, boot_seed: int = 0,
-             pairs: Sequence[tuple[str, str]] = VERDICT_PAIRS, seed_inference: str = "two_stage"
+             pairs: Sequence[tuple[str, str]] = VERDICT_PAIRS, seed_inference: str = "two_stage", tag: str = ""
              ) -> list[dict[str, Any]]:
     """a - b at N = ``n`` for each of ``pairs``, one family per value (accuracy, process_correct), in the report's
     verdict format (``pipeline.stats.inference``). Per seed the mean paired difference over problems and its
     Poisson-bootstrap draws by problem identity. Over seeds (conditional on the one generator pool): "two_stage"
     (problems and verifier seeds resampled together, ``two_stage``; simultaneous max-|z| intervals over the
-    family) or "t" (t over seeds, k - 1 df, Bonferroni; drops the problems' variance)."""
+    family) or "t" (t over seeds, k - 1 df, Bonferroni; drops the problems' variance). ``tag`` names the family
+    apart from another set of pairs at the same N."""
     if seed_inference not in SEED_INFERENCE:
         raise ValueError(f"seed_inference must be one of {SEED_INFERENCE}, got {seed_inference!r}")
     resampler = Resampler(list(problems), n_boot, boot_seed)
@@ -163,7 +178,7 @@ def verdicts(tables: Sequence[dict[str, dict[int, dict[str, np.ndarray]]]], prob
         for e, iv, (a, b, per_seed) in zip(ests, family_intervals(ests, level), meta):
             out.append({"a": a, "b": b, "metric": metric, "n": n, "diff": e.diff, "se": e.se,
                         "ci_low": iv["ci_low"], "ci_high": iv["ci_high"], "ci_low_raw": iv["ci_low_raw"],
-                        "ci_high_raw": iv["ci_high_raw"], "family": f"bon_{metric}@{n}", "family_size": len(ests),
+                        "ci_high_raw": iv["ci_high_raw"], "family": f"bon_{metric}@{n}{tag}", "family_size": len(ests),
                         "mde": iv["mde"], "outcome": outcome(iv["ci_low"], iv["ci_high"], margin), "margin": margin,
                         "level": level, "inference": e.inference, "df": e.df, "n_seeds": len(per_seed),
                         "per_seed_diff": list(e.per_seed), "a_value": float(np.mean([s.a["gold"] for s in per_seed])),
@@ -219,20 +234,40 @@ def step_auc_over_seeds(per_seed: Sequence[dict[str, dict[str, Any]]]) -> dict[s
 
 
 def budget_rows(scores: dict[str, list[np.ndarray]], info: dict[str, dict[str, Any]], pool: Sequence[Solution],
-                P: int, cfg: Config) -> list[dict[str, Any]]:
+                P: int, cfg: Config, seed: int = 0) -> list[dict[str, Any]]:
     """``label_budget``: per budget model, best-of-``budget_n`` accuracy and process_correct on the first P
-    problems of the sub-pool ``pool`` (PRM and PRM-MC by their min, the ORM by its EOS read), with the labelled
-    solutions and labels."""
+    problems of the sub-pool ``pool`` (PRM and PRM-MC by their min; the ORM by its EOS read, and as ``orm_min`` by
+    the min of its per-step reads), with the labelled solutions, labels and the replicate ``seed``."""
     N = cfg.sub_size
     vals = values(pool[: P * N], P, N)
     rows = []
     for name, probs in scores.items():
         kind = info[name]["kind"]
-        sel = selector_scores(probs, pool[: P * N], "orm" if kind == "orm" else "prm_min").reshape(P, N)
-        row = {"name": kind, "n_solutions": info[name]["n_solutions"], "n_labels": info[name]["n_labels"],
-               "budget": info[name]["budget"], "n": cfg.budget_n, "n_problems": P}
-        for k, v in vals.items():
-            est = np.array([bon_estimate(sel[p], v[p], cfg.budget_n) for p in range(P)])
-            row |= {k: float(est.mean()), f"{k}_stderr": stderr(est, below_two=0.0)}
-        rows.append(row)
+        reads = [("orm", "orm"), ("orm_min", "orm_min")] if kind == "orm" else [(kind, "prm_min")]
+        for label, how in reads:
+            sel = selector_scores(probs, pool[: P * N], how).reshape(P, N)
+            row = {"name": label, "n_solutions": info[name]["n_solutions"], "n_labels": info[name]["n_labels"],
+                   "budget": info[name]["budget"], "n": cfg.budget_n, "n_problems": P, "seed": seed,
+                   "steps": info[name].get("steps")}
+            for k, v in vals.items():
+                est = np.array([bon_estimate(sel[p], v[p], cfg.budget_n) for p in range(P)])
+                row |= {k: float(est.mean()), f"{k}_stderr": stderr(est, below_two=0.0)}
+            rows.append(row)
     return sorted(rows, key=lambda r: (r["name"], r["n_solutions"]))
+
+
+def budget_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``label_budget_summary``: per (model, labelled solutions) the mean over replicate seeds of the
+    ``budget_rows`` values, their per-seed values and a 95% t interval over seeds (one seed: none)."""
+    keys = list(dict.fromkeys((r["name"], r["n_solutions"]) for r in rows))
+    out = []
+    for name, m in keys:
+        have = [r for r in rows if r["name"] == name and r["n_solutions"] == m]
+        row: dict[str, Any] = {"name": name, "n_solutions": m, "n_labels": have[0]["n_labels"], "n": have[0]["n"],
+                               "n_problems": have[0]["n_problems"], "n_seeds": len(have)}
+        for k in ("accuracy", "process_correct"):
+            per = [r[k] for r in have]
+            _, lo, hi = t_interval(per)
+            row |= {k: float(np.mean(per)), f"{k}_per_seed": per, f"{k}_ci_low": lo, f"{k}_ci_high": hi}
+        out.append(row)
+    return out

@@ -47,7 +47,7 @@ from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, write_
 from pipeline.stages.prm import selection as S
 from pipeline.stages.prm.error_kinds import kind_counts
 from pipeline.stages.prm.pools import heldout_pool, injected_pool, mc_targets, train_solutions
-from pipeline.stages.prm.ppo_forms import final_diffs, run_forms
+from pipeline.stages.prm.ppo_forms import final_diffs, forms_summary, run_forms
 from pipeline.stages.prm.prm_config import Config, Solution
 from pipeline.stages.prm.prm_report import plot, report
 from pipeline.stages.prm.train import budget_models, fit, score, seed_models
@@ -84,11 +84,20 @@ def spread(n: int, k: int) -> list[int]:
 
 def sub_selectors(model: str) -> list[tuple[str, str]]:
     """(selector name, ``selection.selector_scores`` kind) of a sub-pool verifier: ``prm_mc`` -> prm_min_mc,
-    ``prm_<tag>`` -> prm_min_<tag>, ``orm_<tag>`` -> orm_<tag> (EOS read) and orm_min_<tag> (per step)."""
+    ``prm_<tag>`` -> prm_min_<tag>, ``orm_<tag>`` -> orm_<tag> (EOS read) and orm_min_<tag> (per step); and each
+    as a verifier-weighted vote (prm_vote_<tag>, orm_vote_<tag>, orm_min_vote_<tag>)."""
     if model == "prm_mc":
-        return [("prm_min_mc", "prm_min")]
+        return [("prm_min_mc", "prm_min"), ("prm_vote_mc", "prm_min")]
     base, tag = model.split("_", 1)
-    return [(f"prm_min_{tag}", "prm_min")] if base == "prm" else [(f"orm_{tag}", "orm"), (f"orm_min_{tag}", "orm_min")]
+    if base == "prm":
+        return [(f"prm_min_{tag}", "prm_min"), (f"prm_vote_{tag}", "prm_min")]
+    return [(f"orm_{tag}", "orm"), (f"orm_min_{tag}", "orm_min"), (f"orm_vote_{tag}", "orm"),
+            (f"orm_min_vote_{tag}", "orm_min")]
+
+
+def is_vote(name: str) -> bool:
+    """A verifier-weighted vote selector (``selection.bon_table``'s ``vote``): its scores weigh final answers."""
+    return "_vote" in name
 
 
 def step_name(model: str) -> str:
@@ -115,22 +124,27 @@ def replicate(cfg: Config, world: WorldData, data: Pools, init: Path, root: Path
         for k, src in (("prm_min", "prm"), ("prm_product", "prm"), ("orm", "orm"), ("orm_min", "orm"))}
     sel["likelihood"] = np.array([s.loglik if s.answer is not None else -np.inf for s in pool]).reshape(P, N)
     sel["majority"], sel["pass_at_n"] = None, None
+    sel |= {"prm_vote": sel["prm_min"], "orm_vote": sel["orm"], "orm_min_vote": sel["orm_min"], "random": None}
     vals = S.values(pool, P, N)
     answers = [[s.answer for s in pool[p * N:(p + 1) * N]] for p in range(P)]
     table = S.bon_table({k: (v if k != "pass_at_n" else vals["accuracy"]) for k, v in sel.items()}, vals, answers,
-                        cfg.ns, cfg.majority_subsets, seed)
+                        cfg.ns, cfg.majority_subsets, seed, vote=[k for k in sel if is_vote(k)])
     # the ablations and PRM-MC select on the sub-pool (N up to its size); prm_clean is a capacity check only
-    sub_sel = {name: S.selector_scores(sub_reads[m], sub, how).reshape(P, M)
-               for m in models if m not in reads and m != "prm_clean" for name, how in sub_selectors(m)}
+    sub_sel: dict[str, np.ndarray | None] = {
+        name: S.selector_scores(sub_reads[m], sub, how).reshape(P, M)
+        for m in models if m not in reads and m != "prm_clean" for name, how in sub_selectors(m)}
     sub_sel |= {f"{k}_complete": S.complete_only(v.ravel(), sub).reshape(P, M) for k, v in list(sub_sel.items())
-                if k.endswith("_nolik")}
+                if k.endswith("_nolik") and v is not None and not is_vote(k)}
     if sub_sel:
-        table |= S.bon_table(sub_sel, S.values(sub, P, M), [], [n for n in cfg.ns if n <= M], cfg.majority_subsets,
-                             seed)
+        sub_answers = [[s.answer for s in sub[p * M:(p + 1) * M]] for p in range(P)]
+        table |= S.bon_table(sub_sel | {"random_sub": None}, S.values(sub, P, M), sub_answers,
+                             [n for n in cfg.ns if n <= M], cfg.majority_subsets, seed,
+                             vote=[k for k in sub_sel if is_vote(k)])
     n_shape = max([n for n in cfg.ns if 4 * n <= M] or [min(cfg.ns)])
-    shapes = {k: S.selected_shape(v, sub, P, M, n_shape) for k, v in sub_sel.items()}
+    shapes = {k: S.selected_shape(v, sub, P, M, n_shape) for k, v in sub_sel.items() if v is not None
+              and not is_vote(k)}
     shapes |= {k: S.selected_shape(v.reshape(P, N)[:, :M], sub, P, M, n_shape) for k, v in sel.items()
-               if v is not None}
+               if v is not None and not is_vote(k)}
     pick = spread(len(sub), cfg.auc_solutions)
     step_reads = {step_name(m): [r[i] for i in pick] for m, r in sub_reads.items()}
     step_reads["likelihood"] = [data.lik[at_sub[i]] for i in pick]
@@ -181,15 +195,19 @@ def replicates(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir
     return reps
 
 
-def label_budget(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path) -> list[dict[str, Any]]:
-    """Step 4: the label-budget curve on the first seed, read on the sub-pool of the first ``budget_problems``."""
+def label_budget(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path,
+                 nolik_lr: float | None = None) -> list[dict[str, Any]]:
+    """Step 4: the label-budget curve on the first seed (every seed with ``budget_all_seeds``), read on the sub-pool
+    of the first ``budget_problems``; without the feature at the no-feature verifiers' ``nolik_lr``."""
     budget: list[dict[str, Any]] = []
-    if cfg.budget_solutions:
-        binfo = budget_models(data.train, data.mc, cfg, init, stage_dir / "budget", cfg.replicate_seeds[0])
-        P_b = min(cfg.budget_problems, len(data.problems))
-        bpool = subpool(data.pool, P_b, cfg.pool_size, cfg.sub_size)
-        budget = S.budget_rows({m: score(stage_dir / "budget" / m, world, bpool) for m in binfo}, binfo, bpool, P_b,
-                               cfg)
+    if not cfg.budget_solutions:
+        return budget
+    P_b = min(cfg.budget_problems, len(data.problems))
+    bpool = subpool(data.pool, P_b, cfg.pool_size, cfg.sub_size)
+    for k in cfg.replicate_seeds if cfg.budget_all_seeds else cfg.replicate_seeds[:1]:
+        root = stage_dir / "budget" / f"seed-{k}"
+        binfo = budget_models(data.train, data.mc, cfg, init, root, k, nolik_lr)
+        budget += S.budget_rows({m: score(root / m, world, bpool) for m in binfo}, binfo, bpool, P_b, cfg, k)
     return budget
 
 
@@ -215,7 +233,8 @@ def collect_results(cfg: Config, world: WorldData, data: Pools, reps: list[tuple
         "injected_kinds": kind_table(data.injected) if data.injected else {},
         "models": reps[0][0], "models_by_seed": {str(k): r[0] for k, r in zip(seeds, reps)},
         "bon": S.curves(tables, seeds), **auc, "label_budget": budget,
-        "verdicts": verdicts, "ppo": ppo, "ppo_final_diffs": diffs, "timings": timings}
+        "label_budget_summary": S.budget_summary(budget), "verdicts": verdicts, "ppo": ppo,
+        "ppo_summary": forms_summary(ppo), "ppo_final_diffs": diffs, "timings": timings}
 
 
 def mean_shapes(per_seed: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
@@ -264,7 +283,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     data = Pools(train_p, sols, mc, held, pool, lik, injected, inj_lik)
     reps = replicates(cfg, world, data, init, stage_dir)
     clock.lap("replicates_s")
-    budget = label_budget(cfg, world, data, init, stage_dir)
+    budget = label_budget(cfg, world, data, init, stage_dir, reps[0][0].get("prm_nolik", {}).get("lr"))
     clock.lap("label_budget_s")
     # 5. curves, step AUCs and verdicts over seeds
     tables = [r[1] for r in reps]
@@ -273,11 +292,14 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     sub_n = max([n for n in cfg.ns if 4 * n <= cfg.sub_size] or [min(cfg.ns)])
     verdicts += S.verdicts(tables, held, sub_n, cfg.equivalence_margin, boot_seed=ctx.seed, pairs=S.NOLIK_PAIRS,
                            seed_inference=cfg.seed_inference)
+    for n, pairs in ((cfg.n_verdict, S.VOTE_PAIRS), (sub_n, S.NOLIK_VOTE_PAIRS)):
+        verdicts += S.verdicts(tables, held, n, cfg.equivalence_margin, boot_seed=ctx.seed, pairs=pairs,
+                               seed_inference=cfg.seed_inference, tag=" vote")
     auc = S.step_auc_over_seeds([r[2] for r in reps]) | {"selected_shape": mean_shapes([r[3] for r in reps])}
     clock.lap("verdicts_s")
     # 6. PPO reward forms
     ppo = run_forms(cfg, ctx, stage_dir, cfg.max_new_tokens)
-    diffs = final_diffs(stage_dir, cfg.ppo_forms)
+    diffs = final_diffs(stage_dir, cfg)
     clock.lap("ppo_s")
     results = collect_results(cfg, world, data, reps, tables, auc, budget, verdicts, ppo, diffs, clock.timings)
     write_outputs(results, pool, cfg, out, stage_dir)

@@ -280,16 +280,24 @@ def seed_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: 
     return info
 
 
-def budget_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int
-                  ) -> dict[str, dict[str, Any]]:
+def budget_models(sols: list[Solution], mc: list[list[float]], cfg: Config, init: Path, root: Path, seed: int,
+                  nolik_lr: float | None = None) -> dict[str, dict[str, Any]]:
     """The label-budget curve's models: per m in ``budget_solutions`` a PRM, an ORM and (where m solutions have MC
-    labels) a PRM-MC on the first m labelled solutions, named ``<kind>@<m>``."""
+    labels) a PRM-MC on the first m labelled solutions of the train split (``split_val``), named ``<kind>@<m>``.
+    Without the feature (``cfg.budget_nolik``) they train as the no-feature verifiers do: ``cfg.nolik_steps`` at
+    ``nolik_lr``; every one keeps the steps with the lowest loss on the validation split (PRM-MC: the PRM's step
+    labels there), so a small budget does not overfit for want of a stopping rule."""
+    train, held = split_val(sols, cfg)
+    vdata, _ = plans(held, [], cfg, seed + 7919) if held else ({}, {})
+    lik = cfg.ref_logprob and not cfg.budget_nolik
+    steps = cfg.steps if lik else cfg.nolik_steps or cfg.steps
+    lr = cfg.lr if lik or nolik_lr is None else nolik_lr
     jobs: dict[str, Job] = {}
     info: dict[str, dict[str, Any]] = {}
     for m in cfg.budget_solutions:
-        data, inf = plans(sols, mc, cfg, seed, m)
+        data, inf = plans(train, mc, cfg, seed, m)
         for n, e in data.items():
-            jobs[f"{n}@{m}"] = (e, cfg.ref_logprob and not cfg.budget_nolik, None, cfg.lr, cfg.steps)
+            jobs[f"{n}@{m}"] = (e, lik, vdata.get("prm" if n == "prm_mc" else n), lr, steps)
             info[f"{n}@{m}"] = {**inf[n], "kind": n, "budget": m}
     return train_all(jobs, info, cfg, init, root, seed)
 
