@@ -15,6 +15,7 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from typing import Any
@@ -51,12 +52,35 @@ def run_workers(ctx: RunContext, stage: str, n_runs: int, threads: int) -> tuple
     return workers, each
 
 
-def _init_worker(threads: int) -> None:
-    """A worker's start: the libraries quiet, as in ``rlhf``, and its share of the threads, pinned: the load a
-    worker's neighbours put on the cores is mostly its sibling workers', which its share already leaves room for."""
+def die_with_parent(parent: int) -> bool:
+    """Ask the kernel (Linux) to send this process SIGTERM when its parent dies: a parent killed mid-run runs no
+    ``atexit`` and cannot end its workers, which would otherwise compute on, holding cores, until their task is
+    done. The signal follows the death of the parent's spawning thread, so pools are created from a thread that
+    lives as long as they do (every ``map_runs`` caller is a process's main thread). Exits at once when ``parent``
+    is already gone. False where it is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    import signal
+
+    try:
+        if ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0) != 0:  # 1: PR_SET_PDEATHSIG
+            return False
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != parent:
+        os._exit(1)
+    return True
+
+
+def _init_worker(threads: int, parent: int) -> None:
+    """A worker's start: it dies with its parent, the libraries are quiet, as in ``rlhf``, and its share of the
+    threads is pinned: the load a worker's neighbours put on the cores is mostly its sibling workers', which its
+    share already leaves room for."""
     from pipeline.runtime import threads as _threads
     from pipeline.runtime.context import quiet_libraries
 
+    die_with_parent(parent)
     _threads.configure_openmp()
     quiet_libraries()
     _threads.pin(threads)
@@ -74,7 +98,8 @@ def _workers(workers: int, threads: int) -> ProcessPoolExecutor:
         close()
     if _pool is None:
         # spawn, not fork: a forked child inherits this process's OpenMP thread pool, which it cannot use
-        _pool = (key, ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), _init_worker, (threads,)))
+        _pool = (key, ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), _init_worker,
+                                          (threads, os.getpid())))
     return _pool[1]
 
 
