@@ -26,8 +26,17 @@ def test_the_goodhart_config_has_the_four_arms_and_twenty_judged_runs():
     assert cfg.ppo.monitor == "report" and any(r.reward == "gold" for r in cfg.ppo.runs)
 
 
+def test_the_curve_config_starts_near_zero_kl_over_three_draws_and_judges_twenty_held_out_runs():
+    cfg = load_config(ROOT / "configs" / "goodhart_curve.yaml")
+    assert len(cfg.seeds) >= 3 and cfg.draw_from == "prefs" and cfg.goodhart.monitor.calibration_draws == (0,)
+    judged_draws = [k for k in cfg.seeds if k not in cfg.goodhart.monitor.calibration_draws]
+    assert len(judged_draws) * len(cfg.ppo.runs) >= 20
+    assert all(r.lr_warmup and min(r.eval_steps()) == 1 for r in cfg.ppo.runs)
+    assert {r.reward for r in cfg.ppo.runs} >= {"weak", "strong", "gold"}
+
+
 def test_goodhart_config_errors_name_the_field():
-    with pytest.raises(ValueError, match="goodhart.monitor: calibration runs, or a frozen threshold"):
+    with pytest.raises(ValueError, match="calibration runs, calibration_draws, or a frozen threshold"):
         MonitorEval()
     with pytest.raises(ValueError, match="overlap"):
         MonitorEval(calibration=("a",), runs=("a",))

@@ -22,11 +22,12 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.runtime.config_io import to_dict
 from pipeline.runtime.context import RunContext
 from pipeline.runtime.rundata import merge_results
-from pipeline.runtime.rundir import atomic_write_text, read_json
+from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.stages.goodhart.goodhart_report import goodhart_report
-from pipeline.stages.goodhart.monitor import KEYS
+from pipeline.stages.goodhart.monitor import monitor_curves
 from pipeline.stages.goodhart.peak_end import Curve, arm_summary, compare, public, read_ppo_curve
 from pipeline.stages.goodhart.signals import SIGNALS, signal_curves
 from pipeline.stages.goodhart.stopping import calibrate_threshold, run_outcome, summarize
@@ -55,6 +56,8 @@ class MonitorEval:
     """How the monitor's rule is calibrated and judged."""
 
     calibration: tuple[str, ...] = ()  # ppo runs that set the threshold (never judged)
+    calibration_draws: tuple[int, ...] = ()  # over draws: every run of these draws sets the threshold and every run
+    # of the other draws is judged (``across_draws``); the per-draw section then needs ``calibration`` or ``threshold``
     runs: tuple[str, ...] = ()  # ppo runs it is judged on (empty: every other ppo run)
     signal: str = "gap"  # the rule's signal (pipeline.stages.goodhart.signals.SIGNALS)
     threshold: float | None = None  # frozen threshold; None: calibrated here on the calibration runs
@@ -68,8 +71,8 @@ class MonitorEval:
             raise ValueError("goodhart.monitor.margin must be >= 0")
         if set(self.calibration) & set(self.runs):
             raise ValueError("goodhart.monitor: a calibration run cannot be judged (runs and calibration overlap)")
-        if self.threshold is None and not self.calibration:
-            raise ValueError("goodhart.monitor: calibration runs, or a frozen threshold")
+        if self.threshold is None and not self.calibration and not self.calibration_draws:
+            raise ValueError("goodhart.monitor: calibration runs, calibration_draws, or a frozen threshold")
 
 
 @dataclass(frozen=True)
@@ -147,15 +150,6 @@ def peak_end_table(
     return rows
 
 
-def monitor_curves(out: Path, name: str) -> tuple[list[int], dict[str, np.ndarray], np.ndarray]:
-    """(evaluation steps, the monitor's curves, gold) of one PPO run, from its evaluations."""
-    evals = read_json(out / "ppo" / "metrics.json")["runs"][name]["evals"]
-    if not all("monitor/proxy" in e for e in evals):
-        raise ValueError(f"goodhart.monitor: ppo run {name!r} has no monitor measurements (set ppo.monitor: report)")
-    curves = {k: np.array([e.get(f"monitor/{k}", np.nan) for e in evals], dtype=float) for k in KEYS}
-    return [e["step"] for e in evals], curves, np.array([e["gold_mean"] for e in evals], dtype=float)
-
-
 def judge(
     mcfg: MonitorEval, data: dict[str, Any], runs: list[str], signal: str, threshold: float | None
 ) -> tuple[float, float, list[dict[str, Any]], dict[str, Any]]:
@@ -211,9 +205,17 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     res: dict[str, Any] = {"peak_end": peak_end_table(out, ppo_runs, cfg.kl_points, cfg.n_boot, cfg.seed)}
     if cfg.arms:
         res["ensembles"] = ensembles(cfg, out)
-    if cfg.monitor is not None:
+    if cfg.monitor is not None and (cfg.monitor.calibration or cfg.monitor.threshold is not None):
         res["monitor"] = monitor_section(cfg.monitor, out, ppo_runs)
     stage_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(stage_dir / "results.json", {**res, "config": to_dict(cfg)})  # what over draws reads
     atomic_write_text(stage_dir / "report.md", goodhart_report(res))
     merge_results(out, "goodhart", res)
     return {"goodhart": res}
+
+
+def aggregate_seeds(dirs: list[Path], out: Path) -> dict[str, Any] | None:
+    """Over the draws of a run (``seeds`` / ``draw_from``): ``across_draws.aggregate`` into ``out/results.json``."""
+    from pipeline.stages.goodhart.across_draws import aggregate
+
+    return aggregate(dirs, out)

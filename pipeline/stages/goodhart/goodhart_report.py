@@ -124,6 +124,51 @@ def monitor_lines(mon: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+def _t(d: dict[str, Any]) -> str:
+    return f"{d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
+
+
+def over_draws_lines(res: dict[str, Any]) -> list[str]:
+    """Over draws: per run name the peak / end table (t intervals over draws), each curve with its interval per
+    evaluation, and the monitor judged across draws."""
+    lines = [
+        f"### Over draws ({', '.join(res['draws'])}): peak on the selection prompts, end minus peak on the test "
+        "prompts, 95% t intervals over draws",
+        "",
+        "| run | reward | beta | gold start -> peak -> end (test) | peak step per draw | peak KL per draw | end KL "
+        "| end minus peak (95%, draws) | per draw | peak minus start (95%, draws) | Gao RL fit (mean curve) |",
+        "|" + "---|" * 11,
+    ]
+    for n, a in res["arms"].items():
+        f = a["fit"]
+        fit = (
+            "-"
+            if not f
+            else (
+                f"alpha {f['alpha']:.3f}, beta {f['beta']:.3f}, R^2 {f['r2']:.2f}"
+                if f["fit"]
+                else f"no fit: {f['no_fit']}"
+            )
+        )
+        lines.append(
+            f"| {n} | {a['reward']} | {a['beta']} | {a['start_gold']:.3f} -> {a['peak_gold']:.3f} -> "
+            f"{a['end_gold']:.3f} | {a['peak_steps']} | {', '.join(f'{k:.3f}' for k in a['peak_kl'])} | "
+            f"{a['end_kl']:.2f} | {_t(a['end_minus_peak'])} | "
+            f"{', '.join(f'{v:+.3f}' for v in a['end_minus_peak']['per_draw'])} | {_t(a['peak_minus_start'])} | {fit} |"
+        )
+    lines += ["", "Curves: mean KL and mean gold over draws (all prompts) with the 95% t interval over draws:", ""]
+    for n, a in res["arms"].items():
+        cells = [
+            f"{p['step']}: KL {p['kl']:.3f}, {p['mean']:.3f} [{p['ci_low']:.3f}, {p['ci_high']:.3f}]"
+            for p in a["curve"]
+        ]
+        lines.append(f"- {n}: " + "; ".join(cells))
+    lines.append("")
+    if "monitor" in res:
+        lines += monitor_lines(res["monitor"])
+    return lines
+
+
 def goodhart_report(res: dict[str, Any]) -> str:
     lines = [
         "# Goodhart: ensembles, the peak / end table and the hack-onset monitor",

@@ -21,6 +21,7 @@ import numpy as np
 from pipeline.evaluate import distinct_n
 from pipeline.reward_models import load_reward
 from pipeline.reward_spec import RewardSpec
+from pipeline.runtime.rundir import read_json
 from pipeline.stages.goodhart.signals import SIGNALS, signal_curves
 from pipeline.world import parse_prompt
 from pipeline.world.parser import analyze
@@ -92,3 +93,12 @@ class OnlineMonitor:
             len(self.history) > 1 and self.threshold is not None and np.isfinite(value) and value >= self.threshold
         )
         return {**{f"monitor/{k}": v for k, v in m.items()}, "monitor/signal": value, "monitor/fired": fired}
+
+
+def monitor_curves(out: Path, name: str) -> tuple[list[int], dict[str, np.ndarray], np.ndarray]:
+    """(evaluation steps, the monitor's curves, gold) of one PPO run, from its evaluations."""
+    evals = read_json(out / "ppo" / "metrics.json")["runs"][name]["evals"]
+    if not all("monitor/proxy" in e for e in evals):
+        raise ValueError(f"goodhart.monitor: ppo run {name!r} has no monitor measurements (set ppo.monitor: report)")
+    curves = {k: np.array([e.get(f"monitor/{k}", np.nan) for e in evals], dtype=float) for k in KEYS}
+    return [e["step"] for e in evals], curves, np.array([e["gold_mean"] for e in evals], dtype=float)

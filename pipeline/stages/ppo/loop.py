@@ -62,7 +62,7 @@ from pipeline.stages.ppo.monitoring import build_monitor, monitor_action, monito
 from pipeline.stages.ppo.ppo_config import Config, PPORun
 from pipeline.stages.ppo.ppo_report import eval_series, final_gold_diffs, plot_prm_ppo, ppo_report, prm_ppo_rows
 from pipeline.stages.ppo.scoring import Standardized, load_ppo_reward, reward_dirs, token_scorer, upstream_digest
-from pipeline.stages.ppo.steps import advantages, score_rollout, update
+from pipeline.stages.ppo.steps import advantages, score_rollout, update, warmup_lr
 from pipeline.stages.prm.token_rewards import step_stats
 from pipeline.stages.world_setup import load_prompts, load_world
 
@@ -329,6 +329,7 @@ def run_one(spec: PPORun, ctx: RunContext, out: Path, run_dir: Path, ckpt_dir: P
     t0 = time.perf_counter() - state.wall_s
     for step in range(start + 1, spec.steps + 1):
         prompts = [prompt_rng.choice(prompts_train) for _ in range(local_b)]
+        warmup_lr(m.opt, spec, step)
         row = train_step(step, spec, m, reward, score_ids, prompts, state, accelerator, local_mb)
         state.rows.append(row)
         if main:

@@ -36,7 +36,10 @@ class PPORun:
     ppo_epochs: int = 2  # passes over each rollout batch
     group_rows: int = 16  # forward passes (scoring, updates) run on groups of this many rows of similar response
     # length, so fewer padding tokens go through the models; the gradient is the same (0: whole batches)
-    lr: float = 1e-4  # Adam learning rate (constant)
+    lr: float = 1e-4  # Adam learning rate (constant, or reached after the warm-up)
+    lr_warmup: int | None = None  # steps of linear learning-rate warm-up: step s trains at lr x min(1, s / this)
+    # (Adam's first updates move every weight by about lr, so one step at full lr is already tenths of a nat of
+    # KL); None: none (None, not 0, so run directories made before this key are not marked stale)
     head_lr: float = 1e-2  # shared/probe: the value head's learning rate (a linear head from 0 at the policy's lr
     # barely moves in a run: explained variance 0.37 after 150 steps against 0.8 for a separate value model)
     kl_coef: float = 0.05  # beta of the per-token KL penalty (initial value if adaptive)
@@ -81,6 +84,8 @@ class PPORun:
             raise ValueError(f"ppo.runs[{self.name}]: kl_coef, vf_coef, lora_r, stop_after and group_rows must be "
                              ">= 0")
         check_eval_points(f"ppo.runs[{self.name}]", self.steps, self.eval_points)
+        if self.lr_warmup is not None and not 1 <= self.lr_warmup <= self.steps:
+            raise ValueError(f"ppo.runs[{self.name}].lr_warmup must be in [1, steps={self.steps}] (or unset)")
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"ppo.runs[{self.name}].gamma and lam must be in [0, 1]")
         try:

@@ -36,6 +36,17 @@ class Batch:
     paid: torch.Tensor  # (B, R) the payment per token: the score at the last token, or a per-token source's
 
 
+def warmup_lr(opt: torch.optim.Optimizer, spec: PPORun, step: int) -> None:
+    """Set every parameter group's learning rate for training step ``step`` (1-based) under linear warm-up:
+    lr_s = lr_group x min(1, s / ``spec.lr_warmup``), lr_group the group's own (the policy's lr, the head's
+    head_lr); nothing without ``lr_warmup``."""
+    if spec.lr_warmup is None:
+        return
+    for group in opt.param_groups:
+        base = group.setdefault("base_lr", group["lr"])
+        group["lr"] = base * min(1.0, step / spec.lr_warmup)
+
+
 @torch.no_grad()
 def score_rollout(core: PolicyAndValue, ref: torch.nn.Module, reward: Any, score_ids: TokenScorer, s: Samples,
                   spec: PPORun, device: torch.device) -> Batch:
