@@ -11,7 +11,12 @@
 # (systematic, slip, operand, answer) on the generator's samples and on canonical derivations with injected errors
 # (perturbed, swapped, skipped). Verdicts prm_min vs orm_min / orm / majority / likelihood, and without the feature
 # prm_min vs orm_min and majority at N = 16; two-stage bootstrap over problems and verifier seeds, conditional on
-# the one pool. No label-budget curve and no PPO forms here (time). Wall time (prm.timings): docs/results.md.
+# the one pool. Verifier-weighted majority vote (Uesato et al. 2022, Li et al. 2023: each final answer scored by the
+# sum of its responses' verifier scores) beside every best-of-N selector, and one random sample (N = 1) as a
+# selector; its verdicts (family "vote"): prm_vote vs prm_min / majority / orm_min_vote at N = 128, and without the
+# feature at N = 16 prm_vote_nolik and prm_min_nolik vs one random sample, prm_vote_nolik vs majority and
+# orm_min_vote_nolik. The label-budget curve and the PPO forms: configs/prm_budget.yaml (its own part). Two parts:
+# world, pretrain, sft; then the prm stage, each under 15 minutes on 2 cores. Wall time (prm.timings): docs/results.md.
 seed: 0
 stages: [world, pretrain, sft, prm]
 world:

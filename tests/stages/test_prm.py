@@ -441,3 +441,8 @@ def test_capacity_script_names_the_kind_of_each_first_error(world):
              np.array([0.8, 0.8, 0.3, 0.5])]
     got = mod.aucs_by_kind(reads, sols, mod.first_wrong_kinds(sols, world))
     assert got["arith"] == 1.0 and got["operand"] == 1.0 and got["answer"] == 1.0 and got["all"] == 1.0
+    # within-problem AUC: right against wrong answers of the same problem only (never across problems)
+    scores = np.array([[0.9, 0.1, 0.5], [0.2, 0.3, 0.3]])
+    correct = np.array([[1, 0, 0], [0, 1, 0]])
+    assert mod.within_problem_auc(scores, correct) == pytest.approx((1 + 1 + 1 + 0.5) / 4)
+    assert np.isnan(mod.within_problem_auc(scores[:1], np.ones((1, 3))))
