@@ -79,3 +79,16 @@ def test_the_smoke_goodhart_config_writes_the_contract(tmp_path):
         assert e["ci_low"] <= e["mean"] <= e["ci_high"]
     assert {"fired_step", "peak_step", "regret"} <= set(g["monitor"]["runs"][0])
     assert {"recall", "false_alarms", "median_regret"} <= set(g["monitor"]["summary"])
+
+
+@pytest.mark.slow
+def test_the_smoke_curve_config_writes_the_curves_and_the_monitor_across_draws(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "pipeline", "run", "--config", str(ROOT / "configs" / "smoke_goodhart_curve.yaml")]
+    subprocess.run([*cmd, "--out", str(out)], check=True, cwd=ROOT, capture_output=True)
+    od = json.loads((out / "results.json").read_text())["goodhart"]["over_draws"]
+    arm = od["arms"]["weak_b0.01"]
+    assert arm["draws"] == 2 and len(arm["end_minus_peak"]["per_draw"]) == 2 and len(arm["curve"]) == 4
+    assert sorted(od["monitor"]["rule"]["calibration_runs"]) == ["seed-0/gold_b0.01", "seed-0/weak_b0.01"]
+    assert [o["draw"] for o in od["monitor"]["runs"]] == [1, 1]
+    assert (out / "goodhart_over_draws.md").is_file()
