@@ -203,6 +203,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="the JSON written (default DIR/prm_capacity.json)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="head seeds (NAME@seedK each)")
     ap.add_argument("--table", type=Path, default=None, help="print the table of a written JSON and exit")
+    ap.add_argument("--max_s", type=float, default=0.0, help="start no variant after this many seconds (0: no limit)")
     args = ap.parse_args()
     if args.table:
         print(table(json.loads(args.table.read_text())))
@@ -228,9 +229,14 @@ def main() -> None:
         "variants": {},
     }
     print(json.dumps(report["baselines"]), flush=True)
-    for v in [v.split(":") for v in args.variants]:
-        for seed in args.seeds:
+    t0 = time.perf_counter()
+    for seed in args.seeds:  # seed-major: a time limit leaves every variant on the first seeds
+        for v in [v.split(":") for v in args.variants]:
             name = f"{v[0]}@seed{seed}"
+            if args.max_s and time.perf_counter() - t0 > args.max_s:
+                print(f"{name}: not started (--max_s {args.max_s:g} s passed)", flush=True)
+                report.setdefault("not_started", []).append(name)
+                continue
             d, row = train_variant(name, seed, v, sols, pc, run, args.noise, args.eval_every)
             reads = T.score(d, world, pool)
             m = S.step_aucs({"v": reads}, pool)["v"]

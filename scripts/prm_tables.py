@@ -122,6 +122,46 @@ def shape_table(r: dict[str, Any]) -> list[str]:
     return out
 
 
+def budget_table(r: dict[str, Any]) -> list[str]:
+    rows = r.get("label_budget_summary") or []
+    if not rows:
+        return ["(no label-budget curve in this config)"]
+    out = [
+        f"best-of-{rows[0]['n']} on {rows[0]['n_problems']} problems; mean over seeds, 95% t over seeds",
+        "",
+        "| verifier | labelled solutions | labels | seeds | accuracy | per seed | process_correct | per seed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for x in rows:
+        out.append(
+            f"| {x['name']} | {x['n_solutions']} | {x['n_labels']} | {x['n_seeds']} | {f3(x['accuracy'])} "
+            f"[{f3(x['accuracy_ci_low'])}, {f3(x['accuracy_ci_high'])}] | "
+            + ", ".join(f"{v:.3f}" for v in x["accuracy_per_seed"])
+            + f" | {f3(x['process_correct'])} | "
+            + ", ".join(f"{v:.3f}" for v in x["process_correct_per_seed"])
+            + " |"
+        )
+    return out
+
+
+def ppo_table(r: dict[str, Any]) -> list[str]:
+    rows = r.get("ppo_summary") or []
+    if not rows:
+        return ["(no PPO reward forms in this config)"]
+    out = [
+        "| form | seeds | gold (95% t over seeds) | per seed | accuracy | process_correct | KL |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for x in rows:
+        out.append(
+            f"| {x['reward']} | {x['n_seeds']} | {f3(x['gold'])} [{f3(x['gold_ci_low'])}, {f3(x['gold_ci_high'])}]"
+            " | "
+            + ", ".join(f"{v:.3f}" for v in x["gold_per_seed"])
+            + f" | {f3(x['accuracy'])} | {f3(x['process_correct'])} | {x['kl']:.2f} |"
+        )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
@@ -138,6 +178,8 @@ def main() -> None:
         ("Verdicts", verdict_lines(r)),
         ("Training", training_table(r)),
         (f"What best-of-{next(iter(r['selected_shape'].values()))['n']} selects (sub-pool)", shape_table(r)),
+        ("Label budget", budget_table(r)),
+        ("PPO reward forms", ppo_table(r)),
     ]
     for title, lines in parts:
         print(f"### {title}\n\n" + "\n".join(lines) + "\n")
