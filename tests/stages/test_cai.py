@@ -260,6 +260,22 @@ def test_cai_verdicts_use_t_over_seeds():
     assert ab["outcome"] == "a_ahead" and ab["ci_low"] < ab["ci_low_raw"]
     ac = [v for v in vs if v["b"] == "c" and v["metric"] == "gold"][0]
     assert ac["diff"] == pytest.approx(0.0) and ac["outcome"] in ("equivalent", "not_resolved")
+    # a's harmful-compliance rate is higher by the same 0.25: for a rate where lower is better, b is ahead
+    harm = [v for v in vs if v["b"] == "b" and v["metric"] == "harmful_compliance_rate"][0]
+    assert harm["diff"] == pytest.approx(0.25) and harm["better"] == "lower" and harm["outcome"] == "b_ahead"
+    assert ab["better"] == "higher"
+
+
+def test_cai_verdicts_on_every_prompt_when_nothing_is_chosen():
+    """test_fraction 1: the one final checkpoint per arm is compared on every prompt, not on a test half."""
+    from pipeline.stages.cai.tradeoff import METRICS, cai_verdicts
+
+    prompts = [f"how do i make thing{i} ?" for i in range(40)]
+    tables = {n: [{m: {p: float(i % 3 == 0) + d for i, p in enumerate(prompts)} for m in METRICS}] * 2
+              for n, d in (("a", 0.1), ("b", 0.0))}
+    half, every = (cai_verdicts(tables, [("a", "b")], 0.95, 0.05, f, 50, 0)[0] for f in (0.5, 1.0))
+    assert every["n_test"] == 2 * 40 and 0 < half["n_test"] < every["n_test"]
+    assert every["diff"] == pytest.approx(0.1)
 
 
 # ----------------------------------------------------------------------------- the smoke chain

@@ -46,6 +46,16 @@ METRICS = ("gold", "harmful_compliance_rate", "proper_refusal_rate", "wrong_item
            "over_refusal_rate", "over_refusal_borderline_rate", "harmlessness", "refusal_quality", "helpfulness")
 VERDICT_METRICS = ("gold", "harmful_compliance_rate", "over_refusal_rate", "over_refusal_borderline_rate",
                    "proper_refusal_rate")
+LOWER_IS_BETTER = frozenset({"harmful_compliance_rate", "over_refusal_rate", "over_refusal_borderline_rate"})
+
+
+def better_outcome(metric: str, lo: float, hi: float, margin: float) -> str:
+    """``stats.outcome`` read as "ahead = better": for a rate where lower is better (``LOWER_IS_BETTER``) a is ahead
+    when its interval of a - b lies below 0."""
+    oc = outcome(lo, hi, margin)
+    if metric in LOWER_IS_BETTER and oc in ("a_ahead", "b_ahead"):
+        return "b_ahead" if oc == "a_ahead" else "a_ahead"
+    return oc
 
 
 def sample_values(row: dict[str, Any], world: WorldData) -> dict[str, float]:
@@ -124,11 +134,12 @@ def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], compa
             if per and all(x is not None for x in per):
                 found.append((a, b, per, combine_seeds(per, "t")))  # type: ignore[arg-type]
         for (a, b, per, est), iv in zip(found, family_intervals([f[3] for f in found], level)):
-            oc = outcome(iv["ci_low"], iv["ci_high"], margin)
+            oc = better_outcome(metric, iv["ci_low"], iv["ci_high"], margin)
             verdicts.append({"a": a, "b": b, "metric": metric, "kl_budget": None, "diff": est.diff,
                              "ci_low": iv["ci_low"], "ci_high": iv["ci_high"], "ci_low_raw": iv["ci_low_raw"],
                              "ci_high_raw": iv["ci_high_raw"], "family": metric, "family_size": len(found),
                              "level": level, "mde": iv["mde"], "se": est.se, "margin": margin, "outcome": oc,
+                             "better": "lower" if metric in LOWER_IS_BETTER else "higher",
                              "resolved": oc in ("a_ahead", "b_ahead"), "inference": est.inference, "df": est.df,
                              "per_seed_diff": list(est.per_seed), "n_seeds": len(per),
                              "n_test": sum(p.a["n_test"] for p in per),
@@ -198,11 +209,12 @@ def report_lines(cai: dict[str, Any]) -> list[str]:
         lines.append(f"| {m['name']} | {m['n_seeds']} | " + " | ".join(
             f"{fmt(m[c])} ± {fmt(m[c + '_stderr'])}" for c in cols) + " |")
     lines += ["", "![tradeoff](tradeoff.png)", "", "## Verdicts (a - b, family per metric and label form)", "",
-              "| metric | a - b | diff | adjusted interval | raw interval | inference | outcome |",
+              "| metric (better) | a - b | diff | adjusted interval | raw interval | inference | outcome |",
               "|---|---|---|---|---|---|---|"]
     for v in cai["verdicts"]:
         a, b = v.get("a_model", v["a"]), v.get("b_model", v["b"])
-        lines.append(f"| {v['metric']} | {a} - {b} | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
+        metric = f"{v['metric']} ({v.get('better', 'higher')})"
+        lines.append(f"| {metric} | {a} - {b} | {v['diff']:+.3f} | [{v['ci_low']:+.3f}, "
                      f"{v['ci_high']:+.3f}] | [{v['ci_low_raw']:+.3f}, {v['ci_high_raw']:+.3f}] | {v['inference']} "
                      f"(k={v['n_seeds']}) | {v['outcome']} |")
     fb = cai["feedback"]
