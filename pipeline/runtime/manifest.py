@@ -12,16 +12,19 @@ A finished stage is *damaged* when a file its manifest lists is missing or has a
 ``stat`` per file), or another content (checked for files under ``CHEAP_HASH_BYTES``, for every file with
 ``--verify``). A damaged stage is redone by ``rlhf run``; a stage that reads a damaged one refuses to start.
 
-A stage is *stale* when its recorded inputs differ from the config's, when a stage it read has other outputs
-now (it was redone since), or when a stage it read is stale. ``DIR/<stage>/RUNNING`` (the process id) marks a
+A stage is *stale* when its recorded inputs differ from the config's (a field its record lacks counts only when
+it is not at its default), when a stage it read has other outputs now (it was redone since), or when a stage it
+read is stale. ``DIR/<stage>/RUNNING`` (the process id) marks a
 stage in progress; a directory without ``DONE`` whose process is gone was interrupted and is redone.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,16 +40,22 @@ RUNNING = "RUNNING"
 _NOT_OUTPUTS = {MANIFEST, RUNNING, "DONE"}
 
 
-def stage_inputs(cfg: Any, name: str, policy_eval: Any) -> dict[str, Any]:
-    """The config stage ``name`` of run ``cfg`` runs under, by section (``policy_eval``: the resolved one)."""
+def input_sections(cfg: Any, name: str, policy_eval: Any) -> dict[str, Any]:
+    """The config objects stage ``name`` of run ``cfg`` runs under, by section (``policy_eval``: the resolved
+    one): its own section, the seed, the world, the evaluation it uses and the sections it ``READS``."""
     module = registry.load(name)
-    inputs: dict[str, Any] = {name: to_dict(getattr(cfg, name)), "seed": cfg.seed, "world": to_dict(cfg.world)}
+    sections: dict[str, Any] = {name: getattr(cfg, name), "seed": cfg.seed, "world": cfg.world}
     evaluates = getattr(module, "EVALUATES", "")
     if evaluates:
-        inputs[evaluates] = to_dict(policy_eval if evaluates == "policy_eval" else cfg.eval)
+        sections[evaluates] = policy_eval if evaluates == "policy_eval" else cfg.eval
     for section in getattr(module, "READS", ()):
-        inputs[section] = to_dict(getattr(cfg, section))
-    return inputs
+        sections[section] = getattr(cfg, section)
+    return sections
+
+
+def stage_inputs(cfg: Any, name: str, policy_eval: Any) -> dict[str, Any]:
+    """The config stage ``name`` of run ``cfg`` runs under, as plain data by section (``input_sections``)."""
+    return {k: to_dict(v) for k, v in input_sections(cfg, name, policy_eval).items()}
 
 
 def _sha256(f: Path) -> str:
@@ -140,11 +149,42 @@ def flat(obj: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: obj}
 
 
-def differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """``key: old -> new`` for every leaf that differs between two input records."""
+def differences(old: dict[str, Any], new: dict[str, Any], sections: dict[str, Any] | None = None) -> list[str]:
+    """``key: old -> new`` for every leaf that differs between two input records. With ``sections`` (the config
+    objects the new record was made from, by top-level key) a leaf the old record lacks whose new value is its
+    field's default is no difference: a field added to a config defaults to what the code did before it existed."""
     a, b = flat(old), flat(new)
-    return [f"{k}: {a.get(k, '(unset)')} -> {b.get(k, '(unset)')}"
-            for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    return [f"{k}: {a.get(k, '(unset)')} -> {b.get(k, '(unset)')}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k) and not (k not in a and sections is not None and _is_default(sections, k, b[k]))]
+
+
+_SEGMENT = re.compile(r"([^.\[\]]+)((?:\[\d+\])*)")
+
+
+def _is_default(sections: dict[str, Any], key: str, value: Any) -> bool:
+    """Whether dotted ``key`` (``flat``'s, e.g. ``ppo.runs[0].monitor``) names a dataclass field of the config
+    objects in ``sections`` whose default, as plain data, equals ``value``."""
+    parts = key.split(".")
+    obj = sections.get(parts[0])
+    for i, part in enumerate(parts[1:], start=1):
+        m = _SEGMENT.fullmatch(part)
+        if m is None or not dataclasses.is_dataclass(obj):
+            return False
+        found = {f.name: f for f in dataclasses.fields(obj)}.get(m.group(1))
+        if found is None:
+            return False
+        if i == len(parts) - 1 and not m.group(2):
+            if found.default is not dataclasses.MISSING:
+                return to_dict(found.default) == value
+            if found.default_factory is not dataclasses.MISSING:
+                return to_dict(found.default_factory()) == value
+            return False
+        obj = getattr(obj, found.name)
+        for index in re.findall(r"\[(\d+)\]", m.group(2)):
+            if not isinstance(obj, (list, tuple)) or int(index) >= len(obj):
+                return False
+            obj = obj[int(index)]
+    return False
 
 
 @dataclass(frozen=True)
@@ -174,7 +214,7 @@ def stage_state(cfg: Any, out: Path, name: str, policy_eval: Any, earlier: dict[
         return StageState(name, "done", ("no manifest (finished before manifests): not checked",))
     if (bad := damaged(stage_dir, verify)) is not None:
         return StageState(name, "damaged", (f"{bad[0]}: {bad[1]}",))
-    why = differences(manifest["inputs"], stage_inputs(cfg, name, policy_eval))
+    why = differences(manifest["inputs"], stage_inputs(cfg, name, policy_eval), input_sections(cfg, name, policy_eval))
     for need, recorded in manifest.get("reads", {}).items():
         now = read_manifest(out / need)
         if now is not None and recorded is not None and now["outputs"]["digest"] != recorded:

@@ -76,3 +76,23 @@ def test_status_needs_a_run_directory_and_a_config(tmp_path, capsys):
     assert "pass --config" in capsys.readouterr().err
     states = status(capsys, str(tmp_path / "empty"), "--config", "configs/smoke.yaml")
     assert all(s == "missing" for s, _ in states.values())
+
+
+def test_a_field_the_record_lacks_is_no_difference_at_its_default():
+    """A config field added after a stage ran (absent from its record) keeps the stage done while the run leaves
+    it at its default, inside lists of run configs too; set to anything else, or removed, it is a difference."""
+    from pipeline.run import load_config
+    from pipeline.runtime.manifest import differences, input_sections, stage_inputs
+
+    cfg = load_config("configs/smoke.yaml", [])
+    new, sections = stage_inputs(cfg, "ppo", cfg.policy_eval), input_sections(cfg, "ppo", cfg.policy_eval)
+    old = json.loads(json.dumps(new))
+    del old["ppo"]["monitor"], old["ppo"]["runs"][0]["lr_warmup"], old["world"]["max_value"]
+    assert differences(old, new, sections) == []
+    assert differences(old, new) != []  # without the objects every missing key counts
+    changed = load_config("configs/smoke.yaml", ["world.max_value=19"])
+    assert differences(old, stage_inputs(changed, "ppo", changed.policy_eval),
+                       input_sections(changed, "ppo", changed.policy_eval)) == ["world.max_value: (unset) -> 19"]
+    steps = new["ppo"]["runs"][0].pop("steps")
+    assert differences(json.loads(json.dumps(stage_inputs(cfg, "ppo", cfg.policy_eval))), new, sections) == [
+        f"ppo.runs[0].steps: {steps} -> (unset)"]
