@@ -1,10 +1,12 @@
-# The prm stage's label-budget curve without the likelihood feature on every verifier seed (PRM, ORM read at EOS and
-# per step as orm_min, PRM on Monte Carlo labels), a part of its own beside configs/prm.yaml (same world, pretrain
-# and SFT sections, so a run directory holding prm.yaml's first part reuses them). Budget models train as the
-# no-feature verifiers of prm.yaml do (400 steps of 32 at lr 5e-4, the rate prm.yaml's validation search chose), each
-# keeping the steps with the lowest loss on the validation split (the last 100 train problems' solutions), and are
-# read by best-of-16 on 64 held-out problems x 64 samples. The replicates here (PRM and ORM with the feature, 150
-# steps) are what every seed's budget row sits beside; their best-of-N is on this smaller pool, not prm.yaml's.
+# The prm stage's label-budget point without the likelihood feature on every verifier seed: PRM, ORM (read at EOS
+# and per step as orm_min) and PRM on Monte Carlo labels, each on the first 200 labelled train solutions, a part of
+# its own beside configs/prm.yaml (same world, pretrain and SFT sections, so a run directory holding prm.yaml's first
+# part reuses them). The budget models train as prm.yaml's no-feature verifiers do (400 steps of 32 at lr 5e-4, the
+# rate prm.yaml's validation search chose), each keeping the steps with the lowest loss on the validation split (the
+# last 100 train problems' solutions), and are read by best-of-16 on 64 held-out problems x 64 samples. The full-data
+# point (3,600 solutions) is prm.yaml's prm_nolik / orm_nolik (the same recipe, every seed, best-of-16 on its
+# 100 x 64 sub-pool); more budget points did not fit a 15-minute part (each no-feature model ~1 min on 2 cores). The
+# replicates the stage always trains here (PRM and ORM with the feature) are cut to 60 steps: nothing here reads them.
 seed: 0
 stages: [world, pretrain, sft, prm]
 world:
@@ -39,7 +41,7 @@ prm:
   ablate_likelihood: false
   orm_other_targets: false
   extras_all_seeds: false
-  steps: 150
+  steps: 60
   nolik_steps: 400
   batch_size: 32
   lr: 5.0e-4
@@ -50,7 +52,7 @@ prm:
   majority_subsets: 32
   seeds: [0, 1, 2]
   seed_inference: two_stage
-  budget_solutions: [200, 3600]
+  budget_solutions: [200]
   budget_problems: 64
   budget_n: 16
   budget_nolik: true
