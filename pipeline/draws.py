@@ -96,6 +96,24 @@ def run_draw(cfg: RunConfig, out: Path, seed: int, force: bool = False, verify: 
     return run_chain(draw_config(cfg, seed), d, force, log, verify)
 
 
+def pending_draws(cfg: RunConfig, out: Path, force: bool = False, verify: bool = False) -> tuple[int, ...]:
+    """The draws of ``cfg.seeds`` with a stage left to run (every draw with ``force``). A resumed run gives the
+    executor these alone, so it plans its processes for them and a finished draw takes no worker's share of the
+    cores; a draw whose stages are all done is gathered as it is."""
+    if force:
+        return tuple(cfg.seeds)
+    from pipeline.run import shared_eval
+    from pipeline.runtime.manifest import chain_states
+
+    todo = []
+    for k in cfg.seeds:
+        dcfg = draw_config(cfg, k)
+        states = chain_states(dcfg, out / f"seed-{k}", dcfg.stages, shared_eval(dcfg), verify)
+        if any(s.state != "done" for s in states) or not (out / f"seed-{k}" / "summary.json").exists():
+            todo.append(k)
+    return tuple(todo)
+
+
 def run_draws(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,
               verify: bool = False) -> dict[str, Any]:
     """The shared stages once, every draw of ``cfg.seeds`` (through the configured executor), then
@@ -104,7 +122,11 @@ def run_draws(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str
     if shared := shared_stages(cfg):
         log(f"== shared stages {', '.join(shared)} (seed {cfg.seed}) -> {out / SHARED_DIR}")
         run_chain(shared_config(cfg), out / SHARED_DIR, force, log, verify)
-    failed = executor.run_all(run_draw, cfg, out, force, verify, log)
+    todo = pending_draws(cfg, out, force, verify)
+    if len(todo) < len(cfg.seeds):
+        log(f"== draws finished before: {', '.join(str(k) for k in cfg.seeds if k not in todo)}; to run: "
+            f"{', '.join(map(str, todo)) or 'none'}")
+    failed = executor.run_all(run_draw, replace(cfg, seeds=todo), out, force, verify, log) if todo else {}
     if not is_main():  # a rank of a distributed launch other than 0: rank 0 aggregates
         return {}
     ok = replace(cfg, seeds=tuple(k for k in cfg.seeds if k not in failed))

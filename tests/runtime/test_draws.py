@@ -84,6 +84,29 @@ def test_failed_draws_are_left_out_and_all_failed_is_one_line(tmp_path, monkeypa
         draws.run_draws(replace(cfg, seeds=(1,)), tmp_path, log=lambda _: None)
 
 
+def test_a_resumed_run_gives_the_executor_only_the_draws_left(tmp_path, monkeypatch):
+    """Draw 0 finished before (its stages done, its summary written), draw 1 stopped half-way, draw 2 never ran:
+    the executor plans for 1 and 2 alone (a finished draw would hold a worker and its cores); ``force`` redoes all,
+    and the verdicts still read every draw."""
+    for name in ("sft", "prefs"):
+        (tmp_path / "seed-0" / name).mkdir(parents=True)
+        (tmp_path / "seed-0" / name / "DONE").write_text("")
+    (tmp_path / "seed-0" / "summary.json").write_text("{}")
+    (tmp_path / "seed-1" / "sft").mkdir(parents=True)
+    (tmp_path / "seed-1" / "sft" / "DONE").write_text("")
+    given, read = [], []
+    monkeypatch.setattr(draws, "run_chain", lambda *a, **k: {})
+    monkeypatch.setattr(executor, "run_all", lambda job, cfg, out, force, verify, log: given.append(cfg.seeds) or {})
+    monkeypatch.setattr(draws, "compute_verdicts", lambda dirs, cfg: read.append(dirs) or {})
+    monkeypatch.setattr(draws, "write_draws_summary", lambda cfg, out, stats, failed: {})
+    monkeypatch.setattr(draws, "render_report", lambda out, dirs, stats: out / "report.md")
+    cfg = RunConfig(stages=CHAIN, seeds=(0, 1, 2), draw_from="sft")
+    draws.run_draws(cfg, tmp_path, log=lambda _: None)
+    draws.run_draws(cfg, tmp_path, force=True, log=lambda _: None)
+    assert given == [(1, 2), (0, 1, 2)] and read[0] == [tmp_path / f"seed-{k}" for k in (0, 1, 2)]
+    assert draws.pending_draws(replace(cfg, seeds=(0,)), tmp_path) == ()
+
+
 @pytest.mark.parametrize("threads, parallel_draws, seeds, plan", [
     (2, 0, 6, (2, 1)), (2, 1, 6, (1, 2)), (4, 0, 3, (3, 1)), (2, 0, 1, (1, 2)), (4, 2, 6, (2, 2)),
 ])
