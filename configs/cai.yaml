@@ -22,10 +22,13 @@
 # pairs (hard: 0.793), and the per-draw spread of harmful compliance (sd 0.051 of the AI-minus-human difference) was
 # mostly evaluation noise (within-draw standard error 0.042 on ~45 harmful prompts x 2 samples, half of them read):
 # cot_hard is the headline form, hard is kept beside it, and the evaluation reads 300 prompts (nearly every held-out
-# request) sampled 8 times each. Time: 21.0 min in one run on 2 cores (world + pretrain 168 s, SFT 199 s, draws 0-1 side by
-# side 382 s, draws 2-3 side by side 310 s, draw 4 alone 184 s); run it in two parts of under 15 min each:
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0, 1]'   # shared stages and draws 0-1 (~12.6 min)
-#   rlhf run --config configs/cai.yaml --out DIR                        # draws 2-4, then all five (7.0 min)
+# request) sampled 8 times each. Time, measured on a slow host (python_loop_ms 22-23): cai_rl 614-625 s per draw
+# with two side by side on one thread each, 283-310 s alone on two threads (cai_sl 27-55 s per draw; world +
+# pretrain 168 s and SFT 199 s on the previous run's faster host); about 32 min in all, so run it in three parts of
+# about 11 min each (a part runs only the draws not yet done, then gathers every draw finished):
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0]'         # shared stages and draw 0
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0, 1, 2]'   # draws 1-2 side by side
+#   rlhf run --config configs/cai.yaml --out DIR                           # draws 3-4, then all five
 # docs/results.md, "Constitutional AI".
 seed: 0
 seeds: [0, 1, 2, 3, 4]
