@@ -66,4 +66,7 @@ goodhart:
   monitor:
     calibration_draws: [0]
     signal: gap
+    # frozen: the threshold the calibration rule (least mean regret over the ten runs of draw 0) set on
+    # /work/runs/gh4_curve (commit 25a870d); a re-run judges with it and reports the one it would calibrate
+    threshold: 0.20382887544463302
     margin: 0.04
