@@ -14,7 +14,7 @@ verifier-weighted vote, beside majority vote and one random sample.
 
 Variants are NAME:SOLUTIONS:STEPS:LR:EXTRA_LAYERS[:BACKBONE]. Writes ``DIR/prm_capacity.json`` (or ``--out``) and
 prints the markdown table (``--table FILE`` prints it again from a written JSON). Usage:
-``python scripts/prm_capacity.py DIR [--variants long:3600:1200:5e-4:0 ...] [--seeds 0 1]``.
+``python scripts/prm_capacity.py DIR [--variants long:3600:1200:5e-4:0 ...] [--seeds 0 1]``; ``--table A.json B.json``.
 """
 
 from __future__ import annotations
@@ -186,6 +186,19 @@ def table(report: dict[str, Any]) -> str:
             f"{a.get('slip', float('nan')):.3f} | {a.get('operand', float('nan')):.3f} | "
             f"{r['within_problem_auc']:.3f} | {r['bon_min']:.3f} | {r['bon_vote']:.3f} | {r['train_s']} |"
         )
+    lines += ["", "Mean over seeds:", ""]
+    for base in dict.fromkeys(n.split("@")[0] for n in report["variants"]):
+        rs = [r for n, r in report["variants"].items() if n.split("@")[0] == base]
+        mean = {
+            k: float(np.mean([r[k] for r in rs]))
+            for k in ("heldout_loss", "base_rate_loss", "within_problem_auc", "bon_min", "bon_vote")
+        }
+        auc = float(np.mean([r["step_auc"]["all"] for r in rs]))
+        lines.append(
+            f"- {base} ({len(rs)} seeds): held-out loss {mean['heldout_loss']:.4f} (base rate "
+            f"{mean['base_rate_loss']:.4f}), step AUC {auc:.3f}, within-problem AUC "
+            f"{mean['within_problem_auc']:.3f}, best-of-N min {mean['bon_min']:.3f}, vote {mean['bon_vote']:.3f}"
+        )
     lines += ["", "Held-out loss curves (step: loss):", ""]
     lines += [
         f"- {name}: " + ", ".join(f"{s}: {x:.3f}" for s, x in zip(r["curve"]["step"], r["curve"]["val_loss"]))
@@ -196,17 +209,25 @@ def table(report: dict[str, Any]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("run_dir", type=Path, nargs="?", help="a finished prm run (not with --table)")
     ap.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS))
     ap.add_argument("--noise", type=float, default=0.05, help="annotator error rate (the stage's)")
     ap.add_argument("--eval_every", type=int, default=100, help="held-out loss interval (steps)")
     ap.add_argument("--out", type=Path, default=None, help="the JSON written (default DIR/prm_capacity.json)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="head seeds (NAME@seedK each)")
-    ap.add_argument("--table", type=Path, default=None, help="print the table of a written JSON and exit")
+    ap.add_argument(
+        "--table",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="print the table of written JSONs (their variants together) and exit",
+    )
     ap.add_argument("--max_s", type=float, default=0.0, help="start no variant after this many seconds (0: no limit)")
     args = ap.parse_args()
     if args.table:
-        print(table(json.loads(args.table.read_text())))
+        reports = [json.loads(f.read_text()) for f in args.table]
+        merged = reports[0] | {"variants": {k: v for r in reports for k, v in r["variants"].items()}}
+        print(table(merged))
         return
     from pipeline.runtime.rundir import atomic_write_json
     from pipeline.stages.prm import selection as S
