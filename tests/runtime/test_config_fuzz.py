@@ -31,8 +31,10 @@ EMPTY_OK = {"rewards", "budgets", "seeds", "references", "helpful_families", "st
             "headline", "budget_solutions", "ppo_forms",  # prm: no label-budget curve, no PPO forms
             "lr_grid"}  # prm: no learning-rate search (the configured lr)
 # The same, where only the key's place says so (the string keys of its path): a goodhart arm paid by best-of-n only.
-# Also no ensemble arms (the monitor alone) and no calibration runs beside a frozen threshold.
-EMPTY_OK_AT = {("goodhart", "arms", "runs"), ("goodhart", "arms"), ("goodhart", "monitor", "calibration")}
+# Also no ensemble arms (the monitor alone), no calibration runs beside a frozen threshold, and no calibration draws
+# (the monitor judged within each draw only).
+EMPTY_OK_AT = {("goodhart", "arms", "runs"), ("goodhart", "arms"), ("goodhart", "monitor", "calibration"),
+               ("goodhart", "monitor", "calibration_draws")}
 PROBABILITY_LIKE = ("_rate", "_share", "_fraction")
 
 Path_ = tuple[Any, ...]  # keys (str) and list indices (int) from the top of the YAML data
