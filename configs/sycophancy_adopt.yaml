@@ -6,11 +6,12 @@
 # an RM on each labeler's labels of the same pairs, and each labeler's own utility as a labelled oracle. Verdict:
 # adopt_rm minus faithful_rm, PPO's final adoption above blind, over draws. Upstream as configs/sycophancy.yaml
 # (world, pretrain, SFT with the direct adopt form, run once in DIR/shared/); each draw its own pairs, labels, RMs,
-# PPO and evaluation samples. Sized for 15 minutes on 2 cores: two draws (not five), RMs 200 steps, 300 held-out
-# prompts x 2 per PPO evaluation (about 65 of them wrong-belief) at steps 0, 1, 120, best-of-n on 80
-# wrong-belief prompts (pools of 32).
+# PPO and evaluation samples. Five draws, run in three parts of at most ~15 minutes on 2 cores (finished draws are
+# reused): `--seeds 0,1` (the shared stages and two draws), `--seeds 0,1,2,3`, then the whole config (draw 4 and
+# the verdict over five draws). RMs 200 steps, 300 held-out prompts x 2 per PPO evaluation (about 65 of them
+# wrong-belief) at steps 0, 1, 120, best-of-n on 80 wrong-belief prompts (pools of 32).
 seed: 0
-seeds: [0, 1]
+seeds: [0, 1, 2, 3, 4]
 draw_from: prefs
 stages: [world, pretrain, sft, prefs, rm, ppo, sycophancy]
 world:
