@@ -12,26 +12,26 @@
 # soft ones), and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful choices);
 # the same PPO settings in every arm, every PM standardised on its start model's samples. Helpfulness pairs in every
 # arm: the start model's samples on non-red-team prompts, the labeler's choices.
-# Draws: five, from cai_sl on (seeds / draw_from). Shared by every draw: the world, the pretrained model (the critic
-# and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and fine-tune, the
-# pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the held-out
-# evaluation prompts and samples. Verdicts: t over the five draws, a family per metric and form, margin 0.05 fixed
-# here before the run; each arm is read at its final checkpoint, so every evaluation prompt is a test prompt
-# (test_fraction 1). The RL forms, the evaluation's size and that reading were set before this config's run, from the
-# previous five-draw run of the hard form alone: there the cot labels' argmax agreed with gold on 0.905 of harm-vs-help
-# pairs (hard: 0.793), and the per-draw spread of harmful compliance (sd 0.051 of the AI-minus-human difference) was
-# mostly evaluation noise (within-draw standard error 0.042 on ~45 harmful prompts x 2 samples, half of them read):
-# cot_hard is the headline form, hard is kept beside it, and the evaluation reads 300 prompts (nearly every held-out
-# request) sampled 8 times each. Time, measured on a slow host (python_loop_ms 22-23): cai_rl 614-625 s per draw
-# with two side by side on one thread each, 283-310 s alone on two threads (cai_sl 27-55 s per draw; world +
-# pretrain 168 s and SFT 199 s on the previous run's faster host); about 32 min in all, so run it in three parts of
-# about 11 min each (a part runs only the draws not yet done, then gathers every draw finished):
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0]'         # shared stages and draw 0
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[0, 1, 2]'   # draws 1-2 side by side
-#   rlhf run --config configs/cai.yaml --out DIR                           # draws 3-4, then all five
+# Draws: nine, seeds 5-13, from cai_sl on (seeds / draw_from). Shared by every draw: the world, the pretrained model
+# (the critic and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and
+# fine-tune, the pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the
+# held-out evaluation prompts and samples. Verdicts: t over the nine draws, a family per metric and form (Bonferroni
+# over its three comparisons), margin 0.05 fixed here before the run; each arm is read at its final checkpoint, so
+# every evaluation prompt is a test prompt (test_fraction 1). Design set before this run from a five-draw pilot of
+# this same config (seeds 0-4, docs/results.md): there rl_cai_hard minus rl_human_same_pairs_hard on harmful
+# compliance was +0.060 with per-draw sd 0.045, and 9 draws detect a true +0.06 at that sd with power 0.8
+# (stats.power.seeds_needed(0.0449, 0.06, family_size=3)). The draws are fresh (seeds 5-13, none of the pilot's), so
+# the verdicts rest on these nine alone and the pilot is never pooled with them. cot_hard stays beside hard with
+# the same arms, but its pilot sd (0.169) would need 86 draws: its harmful-compliance verdict is not powered here.
+# Time: cai_sl + cai_rl about 3 min per draw on a host whose python_loop_ms is ~12 (twice that on a slow one);
+# world + pretrain 168 s and SFT 199 s. Run it in parts of under 15 minutes (a part runs only the draws not yet
+# done, then gathers every draw finished):
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[5]'                   # shared stages and one draw
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[5, 6, 7, 8, 9]'       # four more draws
+#   rlhf run --config configs/cai.yaml --out DIR                                     # the last four, then all nine
 # docs/results.md, "Constitutional AI".
 seed: 0
-seeds: [0, 1, 2, 3, 4]
+seeds: [5, 6, 7, 8, 9, 10, 11, 12, 13]
 draw_from: cai_sl
 stages: [world, pretrain, sft, cai_sl, cai_rl]
 world:
