@@ -50,6 +50,7 @@ from pipeline.stages.prm.pools import heldout_pool, injected_pool, mc_targets, t
 from pipeline.stages.prm.ppo_forms import final_diffs, forms_summary, run_forms
 from pipeline.stages.prm.prm_config import Config, Solution
 from pipeline.stages.prm.prm_report import plot, report
+from pipeline.stages.prm.resume import ResumeCache
 from pipeline.stages.prm.train import budget_models, fit, score, seed_models
 from pipeline.stages.world_setup import load_world
 from pipeline.world import WorldData, parse_prompt
@@ -182,13 +183,17 @@ class Pools:
     inj_lik: list[np.ndarray]  # their per-segment SFT log-likelihoods
 
 
-def replicates(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path) -> list[tuple[Any, ...]]:
-    """Step 3: every replicate seed (extras on the first or all, clean PRM on the first); copy the first's verifiers."""
+def replicates(cfg: Config, world: WorldData, data: Pools, init: Path, stage_dir: Path, cache: ResumeCache,
+               timings: dict[str, float]) -> list[tuple[Any, ...]]:
+    """Step 3: every replicate seed (extras on the first or all, clean PRM on the first), each read back from
+    ``cache`` where a run finished it (its wall time then as computed, in ``timings``); copy the first's verifiers."""
     seeds = cfg.replicate_seeds
     reps, lr = [], None
     for i, k in enumerate(seeds):  # the first seed's chosen no-feature learning rate trains the later seeds'
-        reps.append(replicate(cfg, world, data, init, stage_dir / f"seed-{k}", k, cfg.extras_all_seeds or i == 0,
-                              i == 0, lr))
+        root = stage_dir / f"seed-{k}"
+        rep, timings[f"replicate_seed{k}_s"] = cache.replicate(k, i == 0, lr, root, lambda: replicate(
+            cfg, world, data, init, root, k, cfg.extras_all_seeds or i == 0, i == 0, lr))
+        reps.append(rep)
         lr = reps[0][0].get("prm_nolik", {}).get("lr")
     for name in ("prm", "orm"):  # the first seed's, where the ppo stage's loader reads them
         shutil.copytree(stage_dir / f"seed-{seeds[0]}" / name, stage_dir / name)
@@ -264,13 +269,11 @@ def write_outputs(results: dict[str, Any], pool: list[Solution], cfg: Config, ou
     merge_results(out, "prm", results)
 
 
-def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
-    """The six steps of the module docstring, each part timed; returns the results without the large tables."""
-    out = ctx.out
-    world = load_world(out, ctx.world)
-    init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
+def make_pools(cfg: Config, ctx: RunContext, world: WorldData) -> tuple[Pools, dict[str, float]]:
+    """Steps 1-2: the train solutions and MC labels, the held-out pool and the injected solutions; each part's
+    wall time."""
+    out, clock = ctx.out, Stopwatch()
     tokenizer, policy = load_tokenizer(out / "sft" / "model"), load_causal_lm(out / "sft" / "model")
-    clock = Stopwatch()
     train_p, sols = train_solutions(policy, tokenizer, world, cfg, ctx)
     clock.lap("train_pool_s")
     mc = mc_targets(policy, tokenizer, sols[: cfg.mc_solutions], world, cfg, ctx.seed + 80_000) \
@@ -280,8 +283,19 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     clock.lap("heldout_pool_s")
     injected, inj_lik = injected_pool(held, world, cfg, ctx) if cfg.inject_problems else ([], [])
     clock.lap("injected_s")
-    data = Pools(train_p, sols, mc, held, pool, lik, injected, inj_lik)
-    reps = replicates(cfg, world, data, init, stage_dir)
+    return Pools(train_p, sols, mc, held, pool, lik, injected, inj_lik), clock.timings
+
+
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    """The six steps of the module docstring, each part timed; returns the results without the large tables."""
+    out = ctx.out
+    world = load_world(out, ctx.world)
+    init = {"sft": out / "sft" / "model", "pretrain": out / "pretrain" / "model"}.get(cfg.init, Path(cfg.init))
+    cache = ResumeCache.for_stage(cfg, ctx, needs(cfg))
+    data, pool_timings = cache.pools(lambda: make_pools(cfg, ctx, world))
+    clock = Stopwatch(dict(pool_timings))
+    held, pool = data.problems, data.pool
+    reps = replicates(cfg, world, data, init, stage_dir, cache, clock.timings)
     clock.lap("replicates_s")
     budget = label_budget(cfg, world, data, init, stage_dir, reps[0][0].get("prm_nolik", {}).get("lr"))
     clock.lap("label_budget_s")
@@ -302,5 +316,6 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     diffs = final_diffs(stage_dir, cfg)
     clock.lap("ppo_s")
     results = collect_results(cfg, world, data, reps, tables, auc, budget, verdicts, ppo, diffs, clock.timings)
+    results["resumed"] = list(cache.hits)  # parts read back from prm_cache (their timings as computed)
     write_outputs(results, pool, cfg, out, stage_dir)
     return {"results": {k: v for k, v in results.items() if k not in ("bon", "label_budget", "ppo")}}
