@@ -93,3 +93,34 @@ def test_an_unfinished_entry_is_not_read(tmp_path):
     assert rep == rep2 == ({"m": 1}, None) and len(calls) == 1 and cache.hits == ["seed-0"]
     cache.replicate(0, True, 1e-3, dest, compute)  # another learning rate handed in: another entry
     assert len(calls) == 2
+
+
+def test_cached_encodings_equal_a_fresh_tokenization(world, tokenizer):
+    """``encode_segments`` reads each row's tokenization from a cache: the same ids, mask and positions as
+    tokenizing it afresh (by hand here), truncated rows too."""
+    import numpy as np
+
+    from pipeline.modeling import chat_prompt
+    from pipeline.stages.prm import models
+    from pipeline.stages.prm.labels import EOS
+
+    prompt, resp = "what is 3 + 4 * 2 ?", "step : 4 * 2 = 8 . step : 3 + 8 = 11 . answer : 11 ."
+    ends = [i for i, w in enumerate(resp.split(" ")) if w == "."]
+    for max_length in (128, 20, 128):  # the last: read from the cache
+        ids, mask, pos = models.encode_segments(
+            tokenizer, [prompt, "what is 2 ?"], [resp, "answer : 2 ."], [[*ends, EOS], [3, EOS]], max_length
+        )
+        head = chat_prompt(tokenizer, prompt) + " "
+        enc = tokenizer(head + resp, add_special_tokens=False, return_offsets_mapping=True)
+        x = enc["input_ids"][: max_length - 1] + [tokenizer.eos_token_id]
+        assert ids[0, : len(x)].tolist() == x and int(mask[0].sum()) == len(x)
+        char_end = [len(head) + len(" ".join(resp.split(" ")[: e + 1])) - 1 for e in ends]
+        want = []
+        for c in char_end:
+            t = [i for i, (a, b) in enumerate(enc["offset_mapping"][: len(x) - 1]) if a <= c < b]
+            if not t:
+                break
+            want.append(t[0])
+        assert pos[0] == want + ([len(x) - 1] if len(want) == len(ends) else [])
+        assert np.all(ids[1, int(mask[1].sum()) :].numpy() == tokenizer.pad_token_id)
+    assert len(models._ENCODED) >= 3

@@ -8,11 +8,11 @@ probability on the whole solution, read at the EOS token. Both are a standard
 
 from __future__ import annotations
 
-import bisect
 import hashlib
+import weakref
 from collections.abc import Sequence
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -27,37 +27,71 @@ from pipeline.world import WorldData, analyze, parse_prompt
 
 # ----------------------------------------------------------------------------- encoding and models
 
+Encoded = tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]  # ids + EOS, token starts, ends, head, words
+# Encodings by (tokenizer, prompt, response, max_length): the stage encodes the same solutions for every verifier it
+# trains and every pool read (a tokenizer call with offsets and a chat-template render per row each time); an
+# encoding depends on the text and the tokenizer only, so the tensors built from it are the same ints.
+_ENCODED: dict[tuple[str, str, str, int], Encoded] = {}
+ENCODED_ROWS = 300_000  # rows kept (~0.5 GB at worst); a cache that would grow past it is emptied first
+_STARTS: dict[tuple[str, str], int] = {}
+_TOKENIZER_KEYS: weakref.WeakKeyDictionary[Any, str] = weakref.WeakKeyDictionary()
+
+
+def tokenizer_key(tokenizer: PreTrainedTokenizerFast) -> str:
+    """A digest of what encodes a row: the tokenizer's model, vocabulary and chat template, and its EOS id."""
+    if tokenizer not in _TOKENIZER_KEYS:
+        blob = f"{tokenizer.backend_tokenizer.to_str()}\0{tokenizer.chat_template}\0{tokenizer.eos_token_id}"
+        _TOKENIZER_KEYS[tokenizer] = hashlib.sha1(blob.encode()).hexdigest()
+    return _TOKENIZER_KEYS[tokenizer]
+
+
+def _encode(tokenizer: PreTrainedTokenizerFast, key: str, prompt: str, response: str, max_length: int) -> Encoded:
+    k = (key, prompt, response, max_length)
+    if k not in _ENCODED:
+        head = chat_prompt(tokenizer, prompt) + " "
+        enc = tokenizer(head + response, add_special_tokens=False, return_offsets_mapping=True)
+        x = enc["input_ids"][: max_length - 1] + [tokenizer.eos_token_id]
+        offsets = enc["offset_mapping"][: len(x) - 1]
+        words = response.split(" ")  # the world's text is single-spaced
+        word_end = np.cumsum([0] + [len(w) + 1 for w in words])[:-1] + np.array([len(w) for w in words]) - 1
+        if len(_ENCODED) >= ENCODED_ROWS:
+            _ENCODED.clear()
+        _ENCODED[k] = (np.array(x, dtype=np.int64), np.array([a for a, _ in offsets], dtype=np.int64),
+                       np.array([b for _, b in offsets], dtype=np.int64), len(head), word_end)
+    return _ENCODED[k]
+
+
 def encode_segments(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str], responses: Sequence[str],
                     word_ends: Sequence[Sequence[int]], max_length: int = 128
                     ) -> tuple[torch.Tensor, torch.Tensor, list[list[int]]]:
     """Chat prompt + " " + response + EOS, right-padded (the ids of ``pipeline.reward_models.encode_pairs``),
     and per row the token index of each word in ``word_ends`` (``EOS``: the EOS token). Positions cut
     off by truncation are dropped from the end of their row."""
+    key = tokenizer_key(tokenizer)
     ids, positions = [], []
     for p, r, ends in zip(prompts, responses, word_ends):
-        head = chat_prompt(tokenizer, p) + " "
-        enc = tokenizer(head + r, add_special_tokens=False, return_offsets_mapping=True)
-        x = enc["input_ids"][: max_length - 1] + [tokenizer.eos_token_id]
-        starts = [s for s, _ in enc["offset_mapping"][: len(x) - 1]]
-        words = r.split(" ")  # the world's text is single-spaced
-        word_start = np.cumsum([0] + [len(w) + 1 for w in words])
-        row = []
+        x, starts, stops, head, word_end = _encode(tokenizer, key, p, r, max_length)
+        c = head + word_end[[e for e in ends if e != EOS]]  # each word's last character
+        t = np.searchsorted(starts, c, side="right") - 1  # the token holding it
+        found = (t >= 0) & (stops[np.maximum(t, 0)] > c) if len(c) else np.zeros(0, dtype=bool)
+        row, j = [], 0
         for e in ends:
             if e == EOS:
                 row.append(len(x) - 1)
                 continue
-            c = len(head) + int(word_start[e]) + len(words[e]) - 1  # the word's last character
-            t = bisect.bisect_right(starts, c) - 1
-            if t < 0 or enc["offset_mapping"][t][1] <= c:
+            if not found[j]:
                 break  # truncated away
-            row.append(t)
+            row.append(int(t[j]))
+            j += 1
         ids.append(x)
         positions.append(row)
     width = max(len(x) for x in ids)
-    pad = tokenizer.pad_token_id
-    input_ids = torch.tensor([x + [pad] * (width - len(x)) for x in ids])
-    mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in ids])
-    return input_ids, mask, positions
+    input_ids = np.full((len(ids), width), tokenizer.pad_token_id, dtype=np.int64)
+    mask = np.zeros((len(ids), width), dtype=np.int64)
+    for i, x in enumerate(ids):
+        input_ids[i, : len(x)] = x
+        mask[i, : len(x)] = 1
+    return torch.from_numpy(input_ids), torch.from_numpy(mask), positions
 
 
 RESIDUAL_OUT = ("o_proj", "down_proj", "c_proj")  # the last projection of a residual branch (Llama, Qwen2, GPT-2)
@@ -148,8 +182,12 @@ class SegmentLikelihood(RefLogprobFeature):
 
 
 def response_starts(tokenizer: PreTrainedTokenizerFast, prompts: Sequence[str]) -> list[int]:
-    """Token index of each response's first token in ``encode_segments``' rows."""
-    return [len(tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"]) for p in prompts]
+    """Token index of each response's first token in ``encode_segments``' rows (each prompt's once per tokenizer)."""
+    key = tokenizer_key(tokenizer)
+    for p in prompts:
+        if (key, p) not in _STARTS:
+            _STARTS[(key, p)] = len(tokenizer(chat_prompt(tokenizer, p), add_special_tokens=False)["input_ids"])
+    return [_STARTS[(key, p)] for p in prompts]
 
 
 def position_logits(model: PreTrainedModel, input_ids: torch.Tensor, attention_mask: torch.Tensor,
