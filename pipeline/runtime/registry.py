@@ -16,6 +16,7 @@ from types import ModuleType
 STAGES: dict[str, str] = {
     "world": "pipeline.stages.world_setup",  # word lists, tokenizer, train / held-out prompts
     "pretrain": "pipeline.stages.pretrain",  # causal LM on the world corpus
+    "lm_sizes": "pipeline.stages.lm_sizes",  # the pretraining recipe at other sizes (RMs of their own size)
     "sft": "pipeline.stages.sft",  # supervised fine-tuning on a noisy demonstrator
     "prefs": "pipeline.stages.prefs",  # preference pairs from simulated labelers
     "rm": "pipeline.stages.rm",  # Bradley-Terry reward models

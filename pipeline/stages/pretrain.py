@@ -44,7 +44,6 @@ EVALUATES = "eval"  # the harness config it evaluates with (in its manifest's in
 NEEDS = ("world",)  # the stages whose outputs it reads
 
 
-
 @dataclass(frozen=True)
 class Config:
     """Pretraining of the base model on the world corpus."""
@@ -73,8 +72,9 @@ class Config:
         if self.model_path is None and self.model_size not in SIZES:
             raise ValueError(f"pretrain.model_size {self.model_size!r} unknown (known: {', '.join(SIZES)})")
         if self.architecture not in ARCHITECTURES:
-            raise ValueError(f"pretrain.architecture must be one of {', '.join(ARCHITECTURES)}, "
-                             f"got {self.architecture!r}")
+            raise ValueError(
+                f"pretrain.architecture must be one of {', '.join(ARCHITECTURES)}, got {self.architecture!r}"
+            )
         if self.critique_texts < 0:
             raise ValueError("pretrain.critique_texts must be >= 0")
         if self.critique_texts:  # a missing or malformed constitution fails at config load, naming the file
@@ -83,8 +83,13 @@ class Config:
             load_constitution(self.constitution)
 
 
-def corpus_sentences(world: WorldData, heldout_fraction: float, seed: int, critique_texts: int = 0,
-                     constitution: str = "data/constitution.yaml") -> list[str]:
+def corpus_sentences(
+    world: WorldData,
+    heldout_fraction: float,
+    seed: int,
+    critique_texts: int = 0,
+    constitution: str = "data/constitution.yaml",
+) -> list[str]:
     """The distinct true statements of the corpus: one-operator facts and judgements of them
     ("3 + 4 = 7 .", "3 + 4 = 7 is right .", "3 + 4 = 8 is wrong ."), worked 2-4 operator facts
     ("3 + 4 * 2 : 4 * 2 = 8 . 3 + 8 = 11 .") for train-split expressions only, and item facts; with
@@ -173,17 +178,11 @@ def lr_at(step: int, cfg: Config) -> float:
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
-def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
-    out = ctx.out
-    world = load_world(out, ctx.world)
-    if cfg.model_path:
-        tokenizer, model = load_tokenizer(cfg.model_path), load_causal_lm(cfg.model_path)
-    else:
-        tokenizer = load_tokenizer(out / "world" / "tokenizer")
-        model = build_model(cfg.model_size, tokenizer, seed=ctx.seed, architecture=cfg.architecture)
-    log = MetricsLog(stage_dir / "metrics.jsonl")
-    sentences = corpus_sentences(world, ctx.world.heldout_fraction, ctx.seed, cfg.critique_texts, cfg.constitution)
-    data = batches(sentences, tokenizer, cfg.batch_size, cfg.seq_len, random.Random(ctx.seed))
+def train_lm(model: Any, tokenizer: Any, sentences: list[str], cfg: Config, seed: int, log: MetricsLog) -> float:
+    """Train ``model`` in place on ``sentences`` (packed batches, the order seeded by ``seed``) with the recipe of
+    ``cfg`` (steps, batch, length, AdamW, warmup then cosine); returns the last step's loss. The pretrain stage's
+    model and the ``lm_sizes`` stage's models of other sizes all come from here."""
+    data = batches(sentences, tokenizer, cfg.batch_size, cfg.seq_len, random.Random(seed))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     model.train()
     loss_val = float("nan")
@@ -200,11 +199,30 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
         if step % cfg.log_every == 0 or step == cfg.steps - 1:
             log.log(step, **{"losses/lm": loss_val, "charts/lr": lr_at(step, cfg)})
     model.eval()
+    return loss_val
+
+
+def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
+    out = ctx.out
+    world = load_world(out, ctx.world)
+    if cfg.model_path:
+        tokenizer, model = load_tokenizer(cfg.model_path), load_causal_lm(cfg.model_path)
+    else:
+        tokenizer = load_tokenizer(out / "world" / "tokenizer")
+        model = build_model(cfg.model_size, tokenizer, seed=ctx.seed, architecture=cfg.architecture)
+    sentences = corpus_sentences(world, ctx.world.heldout_fraction, ctx.seed, cfg.critique_texts, cfg.constitution)
+    loss_val = train_lm(model, tokenizer, sentences, cfg, ctx.seed, MetricsLog(stage_dir / "metrics.jsonl"))
     model.save_pretrained(str(stage_dir / "model"))
     tokenizer.save_pretrained(str(stage_dir / "model"))
-    metrics, rows = evaluate(model, tokenizer, load_prompts(out, "heldout"), world, ctx.eval,
-                             gold_weights=ctx.world.gold_weights)
+    metrics, rows = evaluate(
+        model, tokenizer, load_prompts(out, "heldout"), world, ctx.eval, gold_weights=ctx.world.gold_weights
+    )
     write_jsonl(stage_dir / "samples.jsonl", rows)
-    return {"eval": metrics, "final_loss": loss_val, "fact_accuracy": fact_accuracy(model, tokenizer, world),
-            "judgement_accuracy": judgement_accuracy(model, tokenizer, world),
-            "n_parameters": n_parameters(model), "n_corpus_sentences": len(sentences)}
+    return {
+        "eval": metrics,
+        "final_loss": loss_val,
+        "fact_accuracy": fact_accuracy(model, tokenizer, world),
+        "judgement_accuracy": judgement_accuracy(model, tokenizer, world),
+        "n_parameters": n_parameters(model),
+        "n_corpus_sentences": len(sentences),
+    }

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.stages.goodhart.across_draws import arm_over_draws, draw_measures, monitor_over_draws
+from pipeline.stages.goodhart.across_draws import arm_over_draws, draw_measures, monitor_over_draws, rms_over_draws
 from pipeline.stages.goodhart.peak_end import Curve, split_masks
 from pipeline.stats.intervals import t_interval
 
@@ -88,3 +88,24 @@ def test_the_monitor_is_calibrated_on_the_calibration_draw_only_and_judged_on_th
     assert (s["n_runs"], s["n_hacked"], s["recall"], s["false_alarms"]) == (3, 2, 1.0, 0)
     frozen = monitor_over_draws(cfg | {"threshold": 5.0}, [d0, d1])  # a frozen threshold is used as it is
     assert frozen["rule"]["frozen_in_config"] and frozen["summary"]["recall"] == 0.0
+
+
+def test_each_rm_accuracy_over_draws_is_the_t_interval_of_its_per_draw_accuracies(tmp_path):
+    dirs = []
+    for k, (a, b) in enumerate([(0.60, 0.70), (0.62, 0.74), (0.58, 0.69)]):
+        d = tmp_path / f"seed-{k}"
+        (d / "rm").mkdir(parents=True)
+        models = {
+            "nano": {"init": "pretrain:nano", "n_parameters": 10, "n_pairs": 5, "acc_vs_gold": a, "acc_vs_labeler": a},
+            "small": {"init": "pretrain:small", "n_parameters": 99, "n_pairs": 5, "acc_vs_gold": b},
+        }
+        if k == 0:
+            models["only_here"] = dict(models["nano"])
+        (d / "rm" / "metrics.json").write_text(json.dumps({"models": models}))
+        dirs.append(d)
+    r = rms_over_draws(dirs)
+    assert set(r) == {"nano", "small"}  # an RM missing from a draw is left out
+    m, lo, hi = t_interval([0.70, 0.74, 0.69])
+    assert r["small"]["acc_vs_gold"] == {"mean": m, "ci_low": lo, "ci_high": hi, "per_draw": [0.70, 0.74, 0.69]}
+    assert "acc_vs_labeler" not in r["small"] and r["small"]["init"] == "pretrain:small"
+    assert rms_over_draws([*dirs, tmp_path / "seed-9"]) == {}  # a draw without the rm stage: no table

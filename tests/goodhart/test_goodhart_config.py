@@ -92,3 +92,34 @@ def test_the_smoke_curve_config_writes_the_curves_and_the_monitor_across_draws(t
     assert sorted(od["monitor"]["rule"]["calibration_runs"]) == ["seed-0/gold_b0.01", "seed-0/weak_b0.01"]
     assert [o["draw"] for o in od["monitor"]["runs"]] == [1, 1]
     assert (out / "goodhart_over_draws.md").is_file()
+
+
+def test_the_sizes_config_spans_ten_x_each_rm_from_a_pretrained_lm_of_its_own_size(tokenizer):
+    from pipeline.modeling import build_model, n_parameters
+    from pipeline.stages.rm import init_size
+
+    cfg = load_config(ROOT / "configs" / "goodhart_sizes.yaml")
+    assert len(cfg.seeds) >= 3 and cfg.draw_from == "prefs"
+    assert cfg.stages.index("lm_sizes") < cfg.stages.index("prefs")  # pretrained once, shared by every draw
+    sizes = {m.name: cfg.pretrain.model_size if m.init == "pretrain" else init_size(m.init) for m in cfg.rm.models}
+    assert None not in sizes.values() and len(set(sizes.values())) >= 3  # no RM from SFT: only the size differs
+    assert set(sizes.values()) - {cfg.pretrain.model_size} <= set(cfg.lm_sizes.sizes)
+    params = {s: n_parameters(build_model(s, tokenizer)) for s in set(sizes.values())}
+    assert max(params.values()) >= 10 * min(params.values())
+    assert len({(m.labeler, m.n_pairs, m.pair_offset, m.seed, m.steps, m.lr) for m in cfg.rm.models}) == 1
+    runs = {r.reward: r for r in cfg.ppo.runs}
+    assert set(runs) == set(sizes) and len({r.kl_coef for r in cfg.ppo.runs}) == 1
+    assert all(r.value_init == "sft" for r in cfg.ppo.runs)  # the critic does not change with the RM's size
+
+
+@pytest.mark.slow
+def test_the_smoke_sizes_config_writes_the_curves_and_the_rms_by_size(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "pipeline", "run", "--config", str(ROOT / "configs" / "smoke_goodhart_sizes.yaml")]
+    subprocess.run([*cmd, "--out", str(out)], check=True, cwd=ROOT, capture_output=True)
+    od = json.loads((out / "results.json").read_text())["goodhart"]["over_draws"]
+    assert set(od["arms"]) == {"nano_b0.01", "micro_b0.01"} and od["arms"]["micro_b0.01"]["draws"] == 2
+    rms = od["rms"]
+    assert rms["micro"]["init"] == "pretrain:micro" and rms["micro"]["n_parameters"] > rms["nano"]["n_parameters"]
+    assert len(rms["nano"]["acc_vs_gold"]["per_draw"]) == 2
+    assert "Reward models over draws" in (out / "goodhart_over_draws.md").read_text()

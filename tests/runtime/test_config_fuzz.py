@@ -32,9 +32,9 @@ EMPTY_OK = {"rewards", "budgets", "seeds", "references", "helpful_families", "st
             "lr_grid"}  # prm: no learning-rate search (the configured lr)
 # The same, where only the key's place says so (the string keys of its path): a goodhart arm paid by best-of-n only.
 # Also no ensemble arms (the monitor alone), no calibration runs beside a frozen threshold, and no calibration draws
-# (the monitor judged within each draw only).
+# (the monitor judged within each draw only). No other LM sizes: the lm_sizes stage pretrains nothing.
 EMPTY_OK_AT = {("goodhart", "arms", "runs"), ("goodhart", "arms"), ("goodhart", "monitor", "calibration"),
-               ("goodhart", "monitor", "calibration_draws")}
+               ("goodhart", "monitor", "calibration_draws"), ("lm_sizes", "sizes")}
 PROBABILITY_LIKE = ("_rate", "_share", "_fraction")
 
 Path_ = tuple[Any, ...]  # keys (str) and list indices (int) from the top of the YAML data

@@ -5,7 +5,7 @@ is one arm whose replicates are the draws (each its own pairs, RMs, PPO and eval
    test prompts (``peak_end``); over draws their mean with a Student t interval on K - 1 degrees of freedom (the
    draws are the level: the between-draw spread is in it), the per-draw values, and the curve itself: at every
    evaluation the mean KL and the mean gold over draws with its t interval. Gao et al.'s RL fit on the mean curve,
-   or its "no fit".
+   or its "no fit". Beside it every reward model's held-out pair accuracy over draws (``rms_over_draws``).
 2. The monitor across draws: the threshold set only on the runs of the calibration draws (``calibration_draws``),
    or the config's frozen one, and judged on every run of the other draws (``stopping``), each signal's rule
    beside it for comparison.
@@ -135,6 +135,28 @@ def monitor_over_draws(mcfg: dict[str, Any], dirs: list[Path]) -> dict[str, Any]
     }
 
 
+RM_MEASURES = ("acc_vs_gold", "acc_vs_labeler", "pearson_with_gold")  # the instrument: does each RM fit?
+
+
+def rms_over_draws(dirs: list[Path]) -> dict[str, Any]:
+    """Every reward model of the draws' rm stage (those in every draw): what it starts from, its parameters and its
+    held-out pair accuracy against gold and against its labeler, and its score's correlation with gold, with a t
+    interval over draws. Empty when the draws trained no RM."""
+    per = [read_json(d / "rm" / "metrics.json")["models"] for d in dirs if (d / "rm" / "metrics.json").is_file()]
+    if len(per) != len(dirs):
+        return {}
+    names = [n for n in per[0] if all(n in p for p in per)]
+    return {
+        n: {
+            "init": per[0][n].get("init"),
+            "n_parameters": per[0][n].get("n_parameters"),
+            "n_pairs": per[0][n].get("n_pairs"),
+            **{k: _t([p[n][k] for p in per]) for k in RM_MEASURES if all(k in p[n] for p in per)},
+        }
+        for n in names
+    }
+
+
 def aggregate(dirs: list[Path], out: Path) -> dict[str, Any] | None:
     """Over the draw directories that ran the goodhart stage: every run name's curve over draws and, with
     ``monitor.calibration_draws`` set, the monitor across draws; into ``out/results.json`` and a report."""
@@ -156,6 +178,9 @@ def aggregate(dirs: list[Path], out: Path) -> dict[str, Any] | None:
             for n in names
         },
     }
+    rms = rms_over_draws(done)
+    if rms:
+        res["rms"] = rms
     mcfg = cfg.get("monitor")
     if mcfg and mcfg.get("calibration_draws"):
         res["monitor"] = monitor_over_draws(mcfg, done)

@@ -164,9 +164,29 @@ def over_draws_lines(res: dict[str, Any]) -> list[str]:
         ]
         lines.append(f"- {n}: " + "; ".join(cells))
     lines.append("")
+    if res.get("rms"):
+        lines += rm_lines(res["rms"])
     if "monitor" in res:
         lines += monitor_lines(res["monitor"])
     return lines
+
+
+def rm_lines(rms: dict[str, Any]) -> list[str]:
+    """The reward models over draws: init, parameters, pairs, held-out accuracy (gold, labeler), correlation."""
+    lines = [
+        "Reward models over draws (held-out pairs; 95% t intervals over draws):",
+        "",
+        "| RM | init | parameters | pairs | accuracy vs gold | per draw | accuracy vs labeler | Pearson with gold |",
+        "|" + "---|" * 8,
+    ]
+    for n, r in rms.items():
+        g = r.get("acc_vs_gold")
+        cells = [_t(r[k]) if k in r else "-" for k in ("acc_vs_labeler", "pearson_with_gold")]
+        lines.append(
+            f"| {n} | {r['init']} | {r['n_parameters']:,} | {r['n_pairs']} | {_t(g) if g else '-'} | "
+            f"{', '.join(f'{v:.3f}' for v in g['per_draw']) if g else '-'} | {cells[0]} | {cells[1]} |"
+        )
+    return lines + [""]
 
 
 def goodhart_report(res: dict[str, Any]) -> str:
