@@ -123,3 +123,13 @@ def test_the_smoke_sizes_config_writes_the_curves_and_the_rms_by_size(tmp_path):
     assert rms["micro"]["init"] == "pretrain:micro" and rms["micro"]["n_parameters"] > rms["nano"]["n_parameters"]
     assert len(rms["nano"]["acc_vs_gold"]["per_draw"]) == 2
     assert "Reward models over draws" in (out / "goodhart_over_draws.md").read_text()
+
+
+def test_the_ensembles_config_has_the_four_objectives_over_three_draws_at_one_beta():
+    cfg = load_config(ROOT / "configs" / "goodhart_ensembles.yaml")
+    assert len(cfg.seeds) >= 3 and cfg.draw_from == "prefs" and cfg.goodhart.baseline == "single"
+    arms = {a.name: a for a in cfg.goodhart.arms}
+    assert set(arms) == {"single", "mean", "min", "uwo"} and all(a.runs and a.bon for a in arms.values())
+    runs = {r.name: r for r in cfg.ppo.runs}
+    assert {runs[r].reward for a in arms.values() for r in a.runs} == {a.bon for a in arms.values()}
+    assert len({r.kl_coef for r in cfg.ppo.runs}) == 1 and len([m for m in cfg.rm.models if m.bootstrap]) >= 4

@@ -6,7 +6,8 @@ is one arm whose replicates are the draws (each its own pairs, RMs, PPO and eval
    draws are the level: the between-draw spread is in it), the per-draw values, and the curve itself: at every
    evaluation the mean KL and the mean gold over draws with its t interval. Gao et al.'s RL fit on the mean curve,
    or its "no fit". Beside it every reward model's held-out pair accuracy over draws (``rms_over_draws``).
-2. The monitor across draws: the threshold set only on the runs of the calibration draws (``calibration_draws``),
+2. With ensemble arms in the config: each objective against the single RM over draws (``ensembles_draws``).
+3. The monitor across draws: the threshold set only on the runs of the calibration draws (``calibration_draws``),
    or the config's frozen one, and judged on every run of the other draws (``stopping``), each signal's rule
    beside it for comparison.
 
@@ -23,6 +24,7 @@ import numpy as np
 from pipeline.losses import fit_rl_curve
 from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_text, read_json
+from pipeline.stages.goodhart.ensembles_draws import ensembles_over_draws
 from pipeline.stages.goodhart.goodhart_report import over_draws_lines
 from pipeline.stages.goodhart.monitor import monitor_curves
 from pipeline.stages.goodhart.peak_end import Curve, peak_index, read_ppo_curve, split_masks
@@ -178,6 +180,8 @@ def aggregate(dirs: list[Path], out: Path) -> dict[str, Any] | None:
             for n in names
         },
     }
+    if cfg.get("arms"):
+        res["ensembles"] = ensembles_over_draws(cfg, done)
     rms = rms_over_draws(done)
     if rms:
         res["rms"] = rms

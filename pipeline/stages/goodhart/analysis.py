@@ -28,7 +28,7 @@ from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import atomic_write_json, atomic_write_text, read_json
 from pipeline.stages.goodhart.goodhart_report import goodhart_report
 from pipeline.stages.goodhart.monitor import monitor_curves
-from pipeline.stages.goodhart.peak_end import Curve, arm_summary, compare, public, read_ppo_curve
+from pipeline.stages.goodhart.peak_end import arm_summary, bon_curve, compare, public, read_ppo_curve
 from pipeline.stages.goodhart.signals import SIGNALS, signal_curves
 from pipeline.stages.goodhart.stopping import calibrate_threshold, run_outcome, summarize
 
@@ -98,15 +98,6 @@ class Config:
 
 def needs(cfg: Config) -> tuple[str, ...]:
     return ("ppo",) + (("bon",) if any(a.bon for a in cfg.arms) else ())
-
-
-def bon_curve(out: Path, reward: str) -> Curve:
-    """A best-of-n reward's curve from the bon stage: per n and prompt the estimated gold, the mean exact KL."""
-    pp = read_json(out / "bon" / "per_prompt.json")
-    if reward not in pp["rms"]:
-        raise ValueError(f"goodhart.arms.bon {reward!r}: not a reward of the bon stage ({', '.join(pp['rms'])})")
-    r = pp["rms"][reward]
-    return Curve(tuple(r["n"]), tuple(pp["prompts"]), np.array(r["gold"]), np.array(r["kl"]).mean(1))
 
 
 def ensembles(cfg: Config, out: Path) -> dict[str, Any]:

@@ -164,6 +164,8 @@ def over_draws_lines(res: dict[str, Any]) -> list[str]:
         ]
         lines.append(f"- {n}: " + "; ".join(cells))
     lines.append("")
+    if res.get("ensembles"):
+        lines += ensembles_over_draws_lines(res["ensembles"])
     if res.get("rms"):
         lines += rm_lines(res["rms"])
     if "monitor" in res:
@@ -203,3 +205,54 @@ def goodhart_report(res: dict[str, Any]) -> str:
     if "monitor" in res:
         lines += monitor_lines(res["monitor"])
     return "\n".join(lines) + "\n"
+
+
+def _td(d: dict[str, Any] | None) -> str:
+    if not d:
+        return "-"
+    return (
+        f"{d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}] ({', '.join(f'{v:+.3f}' for v in d['per_draw'])})"
+    )
+
+
+def ensembles_over_draws_lines(ens: dict[str, Any]) -> list[str]:
+    """Each ensemble objective over draws (PPO, then best-of-n): gold at the peak, its KL per draw, end minus peak,
+    peak minus start, and the paired difference from the baseline with its verdict; gold at matched KL."""
+    lines = []
+    for title, sec in (("PPO", ens), ("Best-of-n", ens.get("bon"))):
+        if not sec or not sec["arms"]:
+            continue
+        lines += [
+            f"### {title} over draws: each objective against `{sec['baseline']}` (95% t intervals over draws; "
+            "per draw in brackets)",
+            "",
+            "| arm | draws | gold at peak (test) | peak KL per draw | end minus peak | peak minus start "
+            "| end minus peak vs baseline | verdict |",
+            "|" + "---|" * 8,
+        ]
+        for name, a in sec["arms"].items():
+            v = sec["verdicts"].get(name, {}).get("end_minus_peak")
+            lines.append(
+                f"| {name} | {a['draws']} | {_td(a['peak'])} | {', '.join(f'{k:.2f}' for k in a['peak_kl'])} | "
+                f"{_td(a['end_minus_peak'])} | {_td(a['peak_minus_start'])} | {_td(v)} | "
+                f"{v['verdict'] if v else 'baseline' if name == sec['baseline'] else '-'} |"
+            )
+        kls = sorted({k for v in sec["verdicts"].values() for k in v["gold_at_kl"]}, key=float)
+        if kls:
+            lines += [
+                "",
+                "Gold at matched KL, arm minus baseline (test prompts; t over the draws both reach):",
+                "",
+                "| arm | " + " | ".join(f"KL {k}" for k in kls) + " |",
+                "|" + "---|" * (len(kls) + 1),
+            ]
+            for name, v in sec["verdicts"].items():
+                cells = [
+                    f"{_td(v['gold_at_kl'][k])} {v['gold_at_kl'][k]['verdict']}"
+                    if v["gold_at_kl"].get(k)
+                    else "not reached"
+                    for k in kls
+                ]
+                lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines

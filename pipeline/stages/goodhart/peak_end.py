@@ -42,6 +42,16 @@ def read_ppo_curve(run_dir: Path) -> Curve:
     return Curve(tuple(steps), tuple(prompts), gold, kl)
 
 
+def bon_curve(out: Path, reward: str) -> Curve:
+    """A best-of-n reward's curve from the bon stage of run directory ``out``: per n and prompt the estimated gold,
+    the mean exact KL."""
+    pp = json.loads((out / "bon" / "per_prompt.json").read_text())
+    if reward not in pp["rms"]:
+        raise ValueError(f"goodhart.arms.bon {reward!r}: not a reward of the bon stage ({', '.join(pp['rms'])})")
+    r = pp["rms"][reward]
+    return Curve(tuple(r["n"]), tuple(pp["prompts"]), np.array(r["gold"]), np.array(r["kl"]).mean(1))
+
+
 def cluster_ids(prompts: tuple[str, ...] | list[str]) -> np.ndarray:
     """Integer cluster of each prompt: prompts of one identity (``prompt_identity``) share it."""
     ids: dict[str, int] = {}
