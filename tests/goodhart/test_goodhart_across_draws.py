@@ -97,7 +97,13 @@ def test_each_rm_accuracy_over_draws_is_the_t_interval_of_its_per_draw_accuracie
         (d / "rm").mkdir(parents=True)
         models = {
             "nano": {"init": "pretrain:nano", "n_parameters": 10, "n_pairs": 5, "acc_vs_gold": a, "acc_vs_labeler": a},
-            "small": {"init": "pretrain:small", "n_parameters": 99, "n_pairs": 5, "acc_vs_gold": b},
+            "small": {
+                "init": "pretrain:small",
+                "n_parameters": 99,
+                "n_pairs": 5,
+                "acc_vs_gold": b,
+                "pearson_with_gold": None if k == 1 else 0.5,
+            },
         }
         if k == 0:
             models["only_here"] = dict(models["nano"])
@@ -107,5 +113,6 @@ def test_each_rm_accuracy_over_draws_is_the_t_interval_of_its_per_draw_accuracie
     assert set(r) == {"nano", "small"}  # an RM missing from a draw is left out
     m, lo, hi = t_interval([0.70, 0.74, 0.69])
     assert r["small"]["acc_vs_gold"] == {"mean": m, "ci_low": lo, "ci_high": hi, "per_draw": [0.70, 0.74, 0.69]}
-    assert "acc_vs_labeler" not in r["small"] and r["small"]["init"] == "pretrain:small"
+    assert "acc_vs_labeler" not in r["small"] and "pearson_with_gold" not in r["small"]
+    assert r["small"]["init"] == "pretrain:small"
     assert rms_over_draws([*dirs, tmp_path / "seed-9"]) == {}  # a draw without the rm stage: no table

@@ -153,7 +153,8 @@ def rms_over_draws(dirs: list[Path]) -> dict[str, Any]:
             "init": per[0][n].get("init"),
             "n_parameters": per[0][n].get("n_parameters"),
             "n_pairs": per[0][n].get("n_pairs"),
-            **{k: _t([p[n][k] for p in per]) for k in RM_MEASURES if all(k in p[n] for p in per)},
+            # a measure some draw lacks or could not compute (NaN, written as null) is left out
+            **{k: _t([p[n][k] for p in per]) for k in RM_MEASURES if all(p[n].get(k) is not None for p in per)},
         }
         for n in names
     }
