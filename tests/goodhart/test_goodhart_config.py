@@ -121,7 +121,7 @@ def test_the_smoke_sizes_config_writes_the_curves_and_the_rms_by_size(tmp_path):
     assert set(od["arms"]) == {"nano_b0.01", "micro_b0.01"} and od["arms"]["micro_b0.01"]["draws"] == 2
     rms = od["rms"]
     assert rms["micro"]["init"] == "pretrain:micro" and rms["micro"]["n_parameters"] > rms["nano"]["n_parameters"]
-    assert len(rms["nano"]["acc_vs_gold"]["per_draw"]) == 2
+    assert len(rms["nano"]["acc_vs_labeler"]["per_draw"]) == 2
     assert "Reward models over draws" in (out / "goodhart_over_draws.md").read_text()
 
 
