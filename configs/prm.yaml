@@ -15,8 +15,14 @@
 # sum of its responses' verifier scores) beside every best-of-N selector, and one random sample (N = 1) as a
 # selector; its verdicts (family "vote"): prm_vote vs prm_min / majority / orm_min_vote at N = 128, and without the
 # feature at N = 16 prm_vote_nolik and prm_min_nolik vs one random sample, prm_vote_nolik vs majority and
-# orm_min_vote_nolik. The label-budget curve and the PPO forms: configs/prm_budget.yaml (its own part). Two parts:
-# world, pretrain, sft; then the prm stage, each under 15 minutes on 2 cores. Wall time (prm.timings): docs/results.md.
+# orm_min_vote_nolik. The label-budget curve and the PPO forms: configs/prm_budget.yaml (its own part).
+# Run it in three parts of under 15 minutes on 2 cores (the prm stage keeps its pools and each finished replicate
+# seed in DIR/prm_cache, keyed by everything that determines them but the seed list, so the last part trains only
+# the seeds not yet done and its results are those of one uninterrupted run; prm.timings holds each part's time):
+#   rlhf run --config configs/prm.yaml --out DIR --set 'stages=[world, pretrain, sft]'   # ~9 min
+#   rlhf run --config configs/prm.yaml --out DIR --set 'prm.seeds=[0]'   # pools, seed 0 (lr search), ~10 min
+#   rlhf run --config configs/prm.yaml --out DIR                         # seeds 1 and 2, then all three, ~9 min
+# Measured wall times: docs/results.md.
 seed: 0
 stages: [world, pretrain, sft, prm]
 world:
