@@ -3,6 +3,8 @@ seeds (``pipeline.stages.prm.resume``) and gives what one uninterrupted run give
 
 import dataclasses
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 from pipeline.modeling import build_model, load_tokenizer
@@ -58,6 +60,10 @@ def test_parts_reuse_finished_seeds_and_match_one_run(tmp_path, monkeypatch):
     _same(one, second)
     assert second["timings"]["replicate_seed0_s"] == first["timings"]["replicate_seed0_s"]  # as computed
     assert (parts / "prm" / "seed-0" / "prm").is_dir() and (parts / "prm" / "prm").is_dir()
+    shown = subprocess.run(
+        [sys.executable, "scripts/prm_compare.py", str(parts), str(whole)], capture_output=True, text=True
+    ).stdout  # exit 1: two seeds, the contract asks for three
+    assert "| seeds >= 3 | [0, 1] | NO |" in shown and " 0 differ; 0 only in parts, 0 only in whole" in shown
 
 
 def test_key_names_everything_but_the_seeds(tmp_path):
