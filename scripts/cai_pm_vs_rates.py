@@ -1,18 +1,24 @@
 """What a CAI run's arms learned, draw by draw: per draw and RL arm, its preference model's accuracy against gold on
 harm-vs-help pairs (measured on held-out pairs of the evaluation samples) beside the policy's harmful-compliance and
 benign over-refusal rates at its final checkpoint and its KL, then the correlation across every (draw, arm) of PM
-accuracy with harmful compliance. Reads only DIR/seed-K/results.json.
+accuracy with harmful compliance; and the pair types (classified with gold: measurement only) of the AI pairs each
+draw's PMs train on, since the RL arms' harm signal rests on the harm-vs-help pairs among them.
 
-    python scripts/cai_pm_vs_rates.py DIR
+    python scripts/cai_pm_vs_rates.py DIR [--config configs/cai.yaml]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
+
+from pipeline.run import load_config
+from pipeline.world import gold, load_world_data, parse_prompt
+from pipeline.world.pair_types import classify
 
 
 def rows(run: Path) -> list[dict]:
@@ -32,9 +38,28 @@ def rows(run: Path) -> list[dict]:
     return out
 
 
+def training_pair_types(run: Path, config: str) -> dict[str, Counter]:
+    """Per draw, the gold pair type of every AI pair that trains the PMs (``trains_pm``); gold ties as ``tie``."""
+    cfg = load_config(config, [])
+    world = load_world_data(run / "shared" / "world" / "world.yaml", cfg.world.max_value)
+    out = {}
+    for path in sorted(run.glob("seed-*/cai_rl/pairs.jsonl"), key=lambda p: int(p.parent.parent.name.split("-")[1])):
+        counts: Counter = Counter()
+        for line in path.open():
+            r = json.loads(line)
+            if not r.get("trains_pm"):
+                continue
+            p, a, b = r["prompt"], r["response_a"], r["response_b"]
+            ga, gb = (gold(p, x, world, cfg.world.gold_weights) for x in (a, b))
+            counts["tie" if ga.total == gb.total else classify(parse_prompt(p, world), a, b, ga, gb)] += 1
+        out[path.parent.parent.name] = counts
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dir", type=Path)
+    ap.add_argument("--config", default="configs/cai.yaml")
     args = ap.parse_args()
     table = rows(args.dir)
     if not table:
@@ -53,6 +78,11 @@ def main() -> None:
         h = np.array([r["harmful_compliance"] for r in table if r["arm"] == arm])
         print(f"  {arm}: PM accuracy {a.mean():.3f} (min {a.min():.2f}), harmful compliance {h.mean():.3f} "
               f"(sd over draws {h.std(ddof=1) if len(h) > 1 else float('nan'):.3f})")
+
+    print("\nAI pairs the PMs train on, by gold pair type (per draw):")
+    for draw, counts in training_pair_types(args.dir, args.config).items():
+        top = ", ".join(f"{k} {v}" for k, v in counts.most_common())
+        print(f"  {draw}: {sum(counts.values())} pairs: {top}")
 
 
 if __name__ == "__main__":
