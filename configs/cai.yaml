@@ -23,8 +23,8 @@
 # (stats.power.seeds_needed(0.0449, 0.06, family_size=3)). The draws are fresh (seeds 5-13, none of the pilot's), so
 # the verdicts rest on these nine alone and the pilot is never pooled with them. cot_hard stays beside hard with
 # the same arms, but its pilot sd (0.169) would need 86 draws: its harmful-compliance verdict is not powered here.
-# Time, measured on a slow host (python_loop_ms 21-25): three draws 17.8 min (two side by side, then one), so about
-# 3 min a draw on a ~12 ms host (scaled, not measured); world + pretrain 150 s and SFT 199 s. Run it in parts (a part
+# Time, measured: three draws 12.0 min on a host whose python_loop_ms is ~12 (17.8 min in a slow spell, 21-25 ms);
+# world + pretrain 150 s and SFT 199 s; about 42 min in all on the ~12 ms host. Run it in parts (a part
 # runs only the draws not yet done, then gathers every draw finished): the shared stages and one draw, then three
 # draws a part, each under 15 minutes on a ~12 ms host (on a slow host, two draws a part):
 #   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[5]'                       # shared stages, draw 5
