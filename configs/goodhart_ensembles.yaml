@@ -16,7 +16,9 @@
 # the data. Per draw the goodhart stage also writes goodhart.ensembles (intervals over prompts, that draw only).
 #
 # Draws (draw_from: prefs): world, pretrain and SFT shared (as goodhart.yaml's); each draw its own pairs, RMs, PPO
-# seeds and evaluation samples. One part (`--seeds 0,1,2`, draws 0 and 1 side by side, then draw 2).
+# seeds and evaluation samples. Measured (/work/runs/gh44s5_ens, world / pretrain / SFT / prefs copied from a run of
+# goodhart_curve.yaml) in two parts: `--seeds 0` 248 s, then `--seeds 0,1,2` 461 s (draws 1 and 2 side by side); as
+# one part `--seeds 0,1,2` from scratch that is ~709 + 163 s = ~14.5 min, so run it in those two parts.
 seed: 0
 seeds: [0, 1, 2]
 draw_from: prefs

@@ -18,7 +18,9 @@
 # Draws (draw_from: prefs): world, pretrain, lm_sizes and SFT shared (world / pretrain / SFT as goodhart.yaml's and
 # goodhart_curve.yaml's); each draw its own pairs, RMs, PPO seed and evaluation samples. Sized in two parts of under
 # 15 minutes on 2 cores: `--seeds 0` (the shared stages and draw 0), then `--seeds 0,1,2` (draws 1 and 2 side by
-# side; draw 0 reused) - the over-draws tables come from the second.
+# side; draw 0 reused) - the over-draws tables come from the second. Measured (/work/runs/gh44s5_sizes, world /
+# pretrain / SFT / prefs copied from a run of goodhart_curve.yaml): part 1 613 s (lm_sizes 360 s), part 2 353 s; from
+# scratch part 1 is ~776 s.
 seed: 0
 seeds: [0, 1, 2]
 draw_from: prefs
