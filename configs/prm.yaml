@@ -19,10 +19,11 @@
 # Run it in three parts of under 15 minutes on 2 cores (the prm stage keeps its pools and each finished replicate
 # seed in DIR/prm_cache, keyed by everything that determines them but the seed list, so the last part trains only
 # the seeds not yet done and its results are those of one uninterrupted run; prm.timings holds each part's time):
-#   rlhf run --config configs/prm.yaml --out DIR --set 'stages=[world, pretrain, sft]'   # ~9 min
-#   rlhf run --config configs/prm.yaml --out DIR --set 'prm.seeds=[0]'   # pools, seed 0 (lr search), ~10 min
-#   rlhf run --config configs/prm.yaml --out DIR                         # seeds 1 and 2, then all three, ~9 min
-# Measured wall times: docs/results.md.
+#   rlhf run --config configs/prm.yaml --out DIR --set 'stages=[world, pretrain, sft]'   # 9.8 min
+#   rlhf run --config configs/prm.yaml --out DIR --set 'prm.seeds=[0]'   # pools, seed 0 (lr search), 10.7 min
+#   rlhf run --config configs/prm.yaml --out DIR                         # seeds 1 and 2, then all three, 9.2 min
+# (measured alone under the heavy lock, host python_loop_ms ~12; 29.7 min in all; docs/results.md). The parts give
+# the figures of one uninterrupted run, leaf for leaf.
 seed: 0
 stages: [world, pretrain, sft, prm]
 world:
