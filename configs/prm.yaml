@@ -22,7 +22,7 @@
 #   rlhf run --config configs/prm.yaml --out DIR --set 'stages=[world, pretrain, sft]'   # 9.8 min
 #   rlhf run --config configs/prm.yaml --out DIR --set 'prm.seeds=[0]'   # pools, seed 0 (lr search), 10.7 min
 #   rlhf run --config configs/prm.yaml --out DIR                         # seeds 1 and 2, then all three, 9.2 min
-# (measured alone under the heavy lock, host python_loop_ms ~12; 29.7 min in all; docs/results.md). The parts give
+# (measured under the heavy lock, host python_loop_ms ~12; 29.7 min in all; docs/results.md). The parts give
 # the figures of one uninterrupted run, leaf for leaf.
 seed: 0
 stages: [world, pretrain, sft, prm]
