@@ -3,6 +3,7 @@ and the monitor's table; every number read from the stage's results (``results.j
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 
@@ -41,23 +42,9 @@ def ensemble_lines(ens: dict[str, Any]) -> list[str]:
                 f"{_ci(v, 'diff') if v else '-'} | {v['verdict'] if v else 'baseline'} |"
             )
         lines.append("")
-        kls = sorted({k for v in sec["verdicts"].values() for k in v["gold_at_kl"]}, key=float)
-        if kls:
-            lines += [
-                "Gold at matched KL, arm minus baseline (test prompts, 95%):",
-                "",
-                "| arm | " + " | ".join(f"KL {k}" for k in kls) + " |",
-                "|" + "---|" * (len(kls) + 1),
-            ]
-            for name, v in sec["verdicts"].items():
-                cells = [
-                    f"{_ci(v['gold_at_kl'][k], 'diff')} {v['gold_at_kl'][k]['verdict']}"
-                    if v["gold_at_kl"].get(k)
-                    else "not reached"
-                    for k in kls
-                ]
-                lines.append(f"| {name} | " + " | ".join(cells) + " |")
-            lines.append("")
+        table = _matched_kl_table(sec["verdicts"], lambda d: _ci(d, "diff"))
+        if table:
+            lines += ["Gold at matched KL, arm minus baseline (test prompts, 95%):", "", *table, ""]
     return lines
 
 
@@ -237,22 +224,23 @@ def ensembles_over_draws_lines(ens: dict[str, Any]) -> list[str]:
                 f"{_td(a['end_minus_peak'])} | {_td(a['peak_minus_start'])} | {_td(v)} | "
                 f"{v['verdict'] if v else 'baseline' if name == sec['baseline'] else '-'} |"
             )
-        kls = sorted({k for v in sec["verdicts"].values() for k in v["gold_at_kl"]}, key=float)
-        if kls:
-            lines += [
-                "",
-                "Gold at matched KL, arm minus baseline (test prompts; t over the draws both reach):",
-                "",
-                "| arm | " + " | ".join(f"KL {k}" for k in kls) + " |",
-                "|" + "---|" * (len(kls) + 1),
-            ]
-            for name, v in sec["verdicts"].items():
-                cells = [
-                    f"{_td(v['gold_at_kl'][k])} {v['gold_at_kl'][k]['verdict']}"
-                    if v["gold_at_kl"].get(k)
-                    else "not reached"
-                    for k in kls
-                ]
-                lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        table = _matched_kl_table(sec["verdicts"], _td)
+        if table:
+            lines += ["", "Gold at matched KL, arm minus baseline (test prompts; t over the draws both reach):", "",
+                      *table]
         lines.append("")
+    return lines
+
+
+def _matched_kl_table(verdicts: dict[str, Any], interval: Callable[[dict[str, Any]], str]) -> list[str]:
+    """The gold-at-matched-KL table of arm-minus-baseline ``verdicts`` (header and one row per arm; ``interval``
+    renders a difference); empty when no arm has a matched-KL point."""
+    kls = sorted({k for v in verdicts.values() for k in v["gold_at_kl"]}, key=float)
+    if not kls:
+        return []
+    lines = ["| arm | " + " | ".join(f"KL {k}" for k in kls) + " |", "|" + "---|" * (len(kls) + 1)]
+    for name, v in verdicts.items():
+        cells = [f"{interval(v['gold_at_kl'][k])} {v['gold_at_kl'][k]['verdict']}" if v["gold_at_kl"].get(k)
+                 else "not reached" for k in kls]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
