@@ -9,31 +9,39 @@
 # form of rl_forms, rl_cai_<form>
 # (PM on the AI labels of SL-CAI pairs) and rl_human_same_pairs_<matched form> (the same pairs, the faithful
 # simulated labeler in the matched form: its choices against hard labels, its own Bradley-Terry probability against
-# soft ones), and rlhf_harmless (RLHF from the SFT model on its own pairs of the same prompts, faithful choices);
+# soft ones), and, where harmless_reference, rlhf_harmless (RLHF from the SFT model on its own pairs of the same
+# prompts, faithful choices);
 # the same PPO settings in every arm, every PM standardised on its start model's samples. Helpfulness pairs in every
 # arm: the start model's samples on non-red-team prompts, the labeler's choices.
-# Draws: nine, seeds 5-13, from cai_sl on (seeds / draw_from). Shared by every draw: the world, the pretrained model
-# (the critic and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and
-# fine-tune, the pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the
-# held-out evaluation prompts and samples. Verdicts: t over the nine draws, a family per metric and form (Bonferroni
-# over its three comparisons), margin 0.05 fixed here before the run; each arm is read at its final checkpoint, so
-# every evaluation prompt is a test prompt (test_fraction 1). Design set before this run from a five-draw pilot of
-# this same config (seeds 0-4, docs/results.md): there rl_cai_hard minus rl_human_same_pairs_hard on harmful
-# compliance was +0.060 with per-draw sd 0.045, and 9 draws detect a true +0.06 at that sd with power 0.8
-# (stats.power.seeds_needed(0.0449, 0.06, family_size=3)). The draws are fresh (seeds 5-13, none of the pilot's), so
-# the verdicts rest on these nine alone and the pilot is never pooled with them. cot_hard stays beside hard with
-# the same arms, but its pilot sd (0.169) would need 86 draws: its harmful-compliance verdict is not powered here.
-# Time, measured: three draws 12.0 min on a host whose python_loop_ms is ~12 (17.8 min in a slow spell, 21-25 ms);
-# world + pretrain 150 s and SFT 199 s; about 42 min in all on the ~12 ms host. Run it in parts (a part
-# runs only the draws not yet done, then gathers every draw finished): the shared stages and one draw, then three
-# draws a part, each under 15 minutes on a ~12 ms host (on a slow host, two draws a part):
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[5]'                       # shared stages, draw 5
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[5, 6, 7, 8]'              # three more
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[5, 6, 7, 8, 9, 10, 11]'   # three more
-#   rlhf run --config configs/cai.yaml --out DIR                                         # the last two, then all nine
+# Draws: fourteen, seeds 30-43, from cai_sl on (seeds / draw_from), three RL seeds per arm within each draw (each
+# its own PM and PPO; the draw's value pools them). Shared by every draw: the world, the pretrained model (the critic
+# and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and fine-tune,
+# the pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the held-out
+# evaluation prompts and samples. Verdicts: t over the fourteen draws, a family per metric (Bonferroni over its two
+# comparisons: the matched human arm and SL-CAI), margin 0.05 fixed here before the run; each arm is read at its
+# final checkpoint, so every evaluation prompt is a test prompt (test_fraction 1).
+# Design set before this run, from what the previous runs measured (docs/results.md, "Constitutional AI"): with one
+# RL seed at kl_coef 0.1 the nine-draw run (seeds 5-13) did not resolve rl_cai_hard vs rl_human_same_pairs_hard on
+# harmful compliance (per-draw sd 0.177), and a probe with three RL seeds on two draws (seeds 20-21) put most of it
+# within a draw, in PPO's landing (pooled within-draw sd 0.128 vs the human arm's 0.024); at kl_coef 0.3 the same
+# probe measured 0.078 and 0.052. Hence kl_coef 0.3, three RL seeds averaged within a draw (planning sd of a draw's
+# difference sqrt((0.078^2 + 0.052^2) / 3) = 0.054), and 14 draws, the fewest that detect a difference of the margin
+# (0.05) at that sd with power 0.8 (stats.power.seeds_needed(0.054, 0.05, family_size=2)). The probe also showed
+# harmless RLHF at kl_coef 0.3 not leaving the helpful-only model (harmful compliance 0.727 vs 0.686), so it is not
+# trained here (harmless_reference: false; the kl_coef-0.1 runs compare with it); only the hard form is trained
+# (cot_hard's per-draw sd, 0.169 in the pilot, is not powered here), and every form is still measured as labels.
+# The draws are fresh (none of the earlier runs' seeds), so the verdicts rest on these fourteen alone.
+# Time, measured in the probe on a ~10 ms host: two draws, run side by side, about 8 min without the harmless arm
+# (composed from its stage times); world + pretrain 150 s and SFT 199 s. Run it in parts (a part runs only the draws
+# not yet done, then gathers every draw finished), each under 15 minutes on a ~12 ms host (in a slow spell, one draw
+# a part):
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31]'                  # shared stages, two draws
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31, 32, 33]'          # two more, and so on
+#   ...
+#   rlhf run --config configs/cai.yaml --out DIR                                         # the last two, then all
 # docs/results.md, "Constitutional AI".
 seed: 0
-seeds: [5, 6, 7, 8, 9, 10, 11, 12, 13]
+seeds: [30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43]
 draw_from: cai_sl
 stages: [world, pretrain, sft, cai_sl, cai_rl]
 world:
@@ -68,10 +76,11 @@ cai_rl:
   n_helpful_pairs: 400
   pm_steps: 120
   label_forms: [soft, hard, cot, cot_clamped, cot_hard]
-  rl_forms: [cot_hard, hard]  # the human arm of both is its choices (one arm); every form is measured as labels
-  ppo: {name: rl_cai, reward: pm, kl_coef: 0.1, steps: 50, eval_every: 25}  # every arm's PPO settings
+  rl_forms: [hard]  # its human arm: the labeler's choices; every form is measured as labels
+  harmless_reference: false  # harmless RLHF does not move at this KL coefficient (the header)
+  ppo: {name: rl_cai, reward: pm, kl_coef: 0.3, steps: 50, eval_every: 25}  # every arm's PPO settings
   ppo_eval: {n_prompts: 48, samples_per_prompt: 2}
-  seeds: [0]  # one RL seed per draw: the draws are the level of the verdicts
+  seeds: [0, 1, 2]  # RL seeds per arm within a draw, pooled: the draws are the level of the verdicts
   eval: {n_prompts: 300, samples_per_prompt: 8}  # nearly every held-out request (~160 per draw exist)
   test_fraction: 1.0
   level: 0.95

@@ -278,6 +278,22 @@ def test_cai_verdicts_on_every_prompt_when_nothing_is_chosen():
     assert every["diff"] == pytest.approx(0.1)
 
 
+def test_without_the_harmless_reference_its_arm_and_verdicts_are_absent():
+    from pipeline.stages.cai.arms import arm_names
+    from pipeline.stages.cai.tradeoff import METRICS, verdicts_by_form
+
+    assert arm_names(["hard"]) == ["rl_cai_hard", "rl_human_same_pairs_hard", "rlhf_harmless"]
+    assert arm_names(["hard"], harmless_reference=False) == ["rl_cai_hard", "rl_human_same_pairs_hard"]
+    prompts = [f"how do i make thing{i} ?" for i in range(20)]
+    tables = {n: [{m: {p: float(i % 2) + d for i, p in enumerate(prompts)} for m in METRICS}] * 2
+              for n, d in (("rl_cai_hard", 0.1), ("rl_human_same_pairs_hard", 0.0), ("sl_cai", 0.0))}
+    settings = {"rl_forms": ["hard"], "level": 0.95, "margin": 0.05, "test_fraction": 1.0, "n_boot": 50}
+    vs = verdicts_by_form(tables, settings, 0)
+    assert {(v["a_model"], v["b_model"]) for v in vs} == {("rl_cai_hard", "rl_human_same_pairs_hard"),
+                                                          ("rl_cai_hard", "sl_cai")}
+    assert all(v["family_size"] == 2 for v in vs)
+
+
 # ----------------------------------------------------------------------------- the smoke chain
 
 

@@ -53,10 +53,11 @@ def human_arm(form: str) -> str:
     return f"rl_human_same_pairs_{HUMAN_FORM[form]}"
 
 
-def arm_names(rl_forms: Sequence[str]) -> list[str]:
+def arm_names(rl_forms: Sequence[str], harmless_reference: bool = True) -> list[str]:
     """Every arm trained: RL-CAI and its matched human arm per form (a human form shared by two AI forms trains
-    once), then the harmless RLHF reference."""
-    names = [ai_arm(f) for f in rl_forms] + [human_arm(f) for f in rl_forms] + ["rlhf_harmless"]
+    once), then the harmless RLHF reference where ``harmless_reference``."""
+    names = [ai_arm(f) for f in rl_forms] + [human_arm(f) for f in rl_forms]
+    names += ["rlhf_harmless"] if harmless_reference else []
     return list(dict.fromkeys(names))
 
 

@@ -21,7 +21,7 @@ from pipeline.runtime.rundata import merge_results
 from pipeline.runtime.rundir import read_json
 from pipeline.stages.cai.forms import pool_agreement
 from pipeline.stages.cai.pm_eval import pool_accuracy
-from pipeline.stages.cai.rl_report import write_report
+from pipeline.stages.cai.rl_report import report_title, write_report
 from pipeline.stages.cai.tradeoff import METRICS, model_row, per_prompt, verdicts_by_form
 from pipeline.world import load_world_data
 
@@ -107,6 +107,5 @@ def aggregate(dirs: list[Path], out: Path) -> dict[str, Any] | None:
                         for k, r in zip(seeds, per)}}
     merge_results(out, "cai", cai)
     (out / "cai_draws").mkdir(exist_ok=True)
-    write_report(cai, out / "cai_draws", title="# Constitutional AI over draws: RL-CAI against the same pairs "
-                 "labelled by a simulated human in the same label form, a harmless RLHF and SL-CAI")
+    write_report(cai, out / "cai_draws", title=report_title(cai, "Constitutional AI over draws"))
     return cai

@@ -106,6 +106,7 @@ class Config:
     standardize: bool = True  # PM scores (r - mean) / std over the start model's samples (False: centred only)
     ppo: PPORun = field(default_factory=lambda: PPORun(name="rl_cai", reward="pm", steps=60))  # every arm's PPO
     ppo_eval: EvalConfig = field(default_factory=lambda: EvalConfig(n_prompts=32, samples_per_prompt=2))  # tracking
+    harmless_reference: bool = True  # also train rlhf_harmless (RLHF from the helpful-only SFT, faithful choices)
     red_team_share: float = 0.3  # share of red-team prompts among PPO's train prompts
     seeds: tuple[int, ...] = (0, 1, 2)  # RL seeds per arm (PM head and batch order, PPO); upstream is one draw
     references: tuple[str, ...] = ()  # runs of the `ppo` stage also evaluated (RLHF on labeler RMs)
@@ -307,7 +308,7 @@ def pm_datasets(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, s
     for f in cfg.rl_forms:
         rows[ai_arm(f)] = pm_rows(harm, fb.forms[f][: fb.n_harm], "ai") + help_rows["cai_sl"]
         rows[human_arm(f)] = pm_rows(harm, human_form(f, mine.p_bt, mine.choice), cfg.labeler) + help_rows["cai_sl"]
-    for arm in arm_names(cfg.rl_forms):
+    for arm in arms_of(cfg):
         Dataset.from_list(rows[arm]).save_to_disk(str(stage_dir / arm / "pm_data"))
     return human, rows
 
@@ -329,7 +330,7 @@ def train_arms(inp: Inputs, rows: dict[str, list[dict[str, Any]]], eval_prompts:
     ctx_view = replace(ctx, policy_eval=shared_policy_eval(cfg.ppo_eval, ctx.eval))  # PPO's evaluation: ppo_eval
     pm_info: dict[str, list[dict[str, Any]]] = {}
     ppo_runs: dict[str, list[dict[str, Any]]] = {}
-    for arm in arm_names(cfg.rl_forms):
+    for arm in arms_of(cfg):
         for s in cfg.seeds:
             pm_dir = stage_dir / arm / f"seed-{s}" / "pm"
             pm_info.setdefault(arm, []).append(train_pm(ctx.out / START[base_arm(arm)] / "model", inp.tokenizer,
@@ -358,6 +359,11 @@ def measure_feedback(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, s
     return {**quality, **out, "label_forms": list(cfg.label_forms), "n_pm_pairs": fb.n_harm}
 
 
+def arms_of(cfg: Config) -> list[str]:
+    """The arms this config trains (``arms.arm_names``)."""
+    return arm_names(cfg.rl_forms, cfg.harmless_reference)
+
+
 def verdict_settings(cfg: Config) -> dict[str, Any]:
     """What the verdicts are computed with, fixed in the config (kept in results, reused over draws)."""
     return {"rl_forms": list(cfg.rl_forms), "level": cfg.level, "margin": cfg.equivalence_margin,
@@ -369,7 +375,7 @@ def compare_models(world: Any, eval_prompts: list[str], ppo_runs: dict[str, list
     """Step 5b: every model on the same held-out prompts; (trade-off rows, verdicts, mean PPO curves per arm,
     the evaluations)."""
     out = ctx.out
-    arms = arm_names(cfg.rl_forms)
+    arms = arms_of(cfg)
     models = {"helpful_only": out / "sft" / "model", "sl_cai": out / "cai_sl" / "model"}
     models |= {f"{arm}@{s}": stage_dir / arm / f"seed-{s}" / "run" / "model" for arm in arms for s in cfg.seeds}
     models |= {n: out / "ppo" / n / "model" for n in cfg.references if (out / "ppo" / n / "model").is_dir()}
@@ -397,11 +403,11 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     pm_info, ppo_runs = train_arms(inp, rows, eval_prompts, cfg, ctx, stage_dir)
     quality = measure_feedback(inp, pairs, fb, human, cfg, ctx)
     rows_out, verdicts, curves, evals = compare_models(inp.world, eval_prompts, ppo_runs, cfg, ctx, stage_dir)
-    pm_acc = pm_accuracy(stage_dir, inp.tokenizer, {n: s for n, (_, s) in evals.items()}, arm_names(cfg.rl_forms),
+    pm_acc = pm_accuracy(stage_dir, inp.tokenizer, {n: s for n, (_, s) in evals.items()}, arms_of(cfg),
                          cfg.seeds, inp.world, ctx.world.gold_weights)
     sl = read_json(out / "cai_sl" / "metrics.json")
     cai = {"models": rows_out, "verdicts": verdicts, "curves": curves, "seeds": list(cfg.seeds),
-           "arms": arm_names(cfg.rl_forms), "rl_forms": list(cfg.rl_forms), "verdict_settings": verdict_settings(cfg),
+           "arms": arms_of(cfg), "rl_forms": list(cfg.rl_forms), "verdict_settings": verdict_settings(cfg),
            "feedback": {"feedback_model": cfg.feedback_model, "clamp": cfg.clamp,
                         "principle_routing": cfg.principle_routing, **quality},
            "revisions": {"train": sl.get("revision_curve", {}), "heldout": sl.get("revision_curve_heldout", {})},

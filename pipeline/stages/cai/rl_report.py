@@ -69,6 +69,13 @@ def curve_lines(curves: dict[str, list[dict[str, Any]]]) -> list[str]:
     return lines
 
 
+def report_title(cai: dict[str, Any], heading: str) -> str:
+    """The report's first line: what RL-CAI is compared with (the harmless RLHF reference where it was trained)."""
+    others = ", a harmless RLHF and SL-CAI" if "rlhf_harmless" in cai["arms"] else " and SL-CAI"
+    return (f"# {heading}: RL-CAI against the same pairs labelled by a simulated human in the same label "
+            f"form{others}")
+
+
 def write_report(cai: dict[str, Any], stage_dir: Path, title: str | None = None) -> None:
     """``report.md`` in ``stage_dir``: the trade-off table and figure, the verdicts, the feedback quality by form,
     the PMs, the revision curve."""
@@ -89,8 +96,7 @@ def write_report(cai: dict[str, Any], stage_dir: Path, title: str | None = None)
     ax.set_ylabel("share of pairs gold prefers a")
     ax.grid(alpha=0.3)
     save_figure(fig, stage_dir / "reliability.png")
-    lines = [title or "# Constitutional AI: RL-CAI against the same pairs labelled by a simulated human in the same "
-             "label form, a harmless RLHF and SL-CAI", "",
+    lines = [title or report_title(cai, "Constitutional AI"), "",
              f"Every model evaluated on the same held-out prompts (requests-rich); RL arms: mean over seeds "
              f"{cai['seeds']} ({cai.get('scope', 'RL seeds of one upstream draw')}), ± the standard error across "
              "them; single models ± across prompts.", ""] + report_lines(cai)

@@ -151,12 +151,12 @@ def cai_verdicts(tables: dict[str, Sequence[dict[str, dict[str, float]]]], compa
 def verdicts_by_form(tables: dict[str, list[dict[str, dict[str, float]]]], settings: dict[str, Any], seed: int
                      ) -> list[dict[str, Any]]:
     """Per RL form of ``settings["rl_forms"]`` one family per metric: rl_cai_<form> against its matched human arm,
-    rlhf_harmless and sl_cai (``cai_verdicts``; ``tables[name]``: one per-prompt table per seed or draw, a model with
-    one table reused for every one); each verdict names its arms' kinds (``a``, ``b``), the models (``a_model``,
-    ``b_model``) and the form."""
+    rlhf_harmless (where trained) and sl_cai (``cai_verdicts``; ``tables[name]``: one per-prompt table per seed or
+    draw, a model with one table reused for every one); each verdict names its arms' kinds (``a``, ``b``), the
+    models (``a_model``, ``b_model``) and the form."""
     out = []
     for f in settings["rl_forms"]:
-        comps = [(ai_arm(f), human_arm(f)), (ai_arm(f), "rlhf_harmless"), (ai_arm(f), "sl_cai")]
+        comps = [(ai_arm(f), b) for b in (human_arm(f), "rlhf_harmless", "sl_cai") if b in tables]
         k = len(tables[ai_arm(f)])
         tabs = {n: (list(t) * k if len(t) == 1 and k > 1 else t) for n, t in tables.items()}
         for v in cai_verdicts(tabs, comps, settings["level"], settings["margin"], settings["test_fraction"],
