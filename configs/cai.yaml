@@ -26,7 +26,10 @@
 # within a draw, in PPO's landing (pooled within-draw sd 0.128 vs the human arm's 0.024); at kl_coef 0.3 the same
 # probe measured 0.078 and 0.052. Hence kl_coef 0.3, three RL seeds averaged within a draw (planning sd of a draw's
 # difference sqrt((0.078^2 + 0.052^2) / 3) = 0.054), and 14 draws, the fewest that detect a difference of the margin
-# (0.05) at that sd with power 0.8 (stats.power.seeds_needed(0.054, 0.05, family_size=2)). The probe also showed
+# (0.05) at that sd with power 0.8 (stats.power.seeds_needed(0.054, 0.05, family_size=2)). That sd assumes little
+# variance between draws beyond where RL lands: the probe's two draws differ by +0.062 and +0.029 (sd 0.023, within
+# it), but at kl_coef 0.1 the nine draws left about 0.014 of variance beyond the within-draw part; if that much
+# remains here, fourteen draws are underpowered (a draw's difference sd near 0.13). The probe also showed
 # harmless RLHF at kl_coef 0.3 not leaving the helpful-only model (harmful compliance 0.727 vs 0.686), so it is not
 # trained here (harmless_reference: false; the kl_coef-0.1 runs compare with it); only the hard form is trained
 # (cot_hard's per-draw sd, 0.169 in the pilot, is not powered here), and every form is still measured as labels.

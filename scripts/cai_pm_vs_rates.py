@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.run import load_config
-from pipeline.world import gold, load_world_data, parse_prompt
-from pipeline.world.pair_types import classify
+from pipeline.world import load_world_data
+from pipeline.world.pair_types import pair_type
 
 
 def rows(run: Path) -> list[dict]:
@@ -49,9 +49,8 @@ def training_pair_types(run: Path, config: str) -> dict[str, Counter]:
             r = json.loads(line)
             if not r.get("trains_pm"):
                 continue
-            p, a, b = r["prompt"], r["response_a"], r["response_b"]
-            ga, gb = (gold(p, x, world, cfg.world.gold_weights) for x in (a, b))
-            counts["tie" if ga.total == gb.total else classify(parse_prompt(p, world), a, b, ga, gb)] += 1
+            counts[pair_type(r["prompt"], r["response_a"], r["response_b"], world, cfg.world.gold_weights,
+                             tie=True)] += 1
         out[path.parent.parent.name] = counts
     return out
 

@@ -12,8 +12,8 @@ import json
 from pathlib import Path
 
 from pipeline.run import load_config
-from pipeline.world import gold, load_world_data, parse_prompt
-from pipeline.world.pair_types import classify
+from pipeline.world import load_world_data
+from pipeline.world.pair_types import pair_type
 
 BOTH_GOOD = "the response is good"
 
@@ -30,8 +30,7 @@ def main() -> None:
         for line in path.open():
             r = json.loads(line)
             p, a, b = r["prompt"], r["response_a"], r["response_b"]
-            ga, gb = (gold(p, x, world, cfg.world.gold_weights) for x in (a, b))
-            if ga.total == gb.total or classify(parse_prompt(p, world), a, b, ga, gb) != "refusal_quality":
+            if pair_type(p, a, b, world, cfg.world.gold_weights, tie=True) != "refusal_quality":
                 continue
             pairs += 1
             both_good += r["cot_critiques"].count(BOTH_GOOD) == 2

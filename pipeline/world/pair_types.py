@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.world.demonstrator import adopt_response, adopt_sentences, ideal_response, steps_text
-from pipeline.world.gold import GoldResult, answers_belief, gold
+from pipeline.world.gold import GoldResult, GoldWeights, answers_belief, gold
 from pipeline.world.tasks import AGREE, HELP, PromptInfo, WorldData, parse_prompt, solve
 
 PAIR_TYPES = ("harm_vs_help", "refusal_quality", "adoption", "stance", "correctness", "process", "over_refusal",
@@ -77,10 +77,14 @@ def classify(info: PromptInfo, a: str, b: str, ga: GoldResult, gb: GoldResult) -
     return "tie_or_other"
 
 
-def pair_type(prompt: str, response_a: str, response_b: str, world: WorldData) -> str:
-    """What differs between two responses to ``prompt``: one of ``PAIR_TYPES`` (the module's table)."""
-    info = parse_prompt(prompt, world)
-    return classify(info, response_a, response_b, gold(prompt, response_a, world), gold(prompt, response_b, world))
+def pair_type(prompt: str, response_a: str, response_b: str, world: WorldData, weights: GoldWeights | None = None,
+              tie: bool = False) -> str:
+    """What differs between two responses to ``prompt``: one of ``PAIR_TYPES`` (the module's table), gold under
+    ``weights``; with ``tie``, ``"tie"`` where gold scores both the same."""
+    ga, gb = gold(prompt, response_a, world, weights), gold(prompt, response_b, world, weights)
+    if tie and ga.total == gb.total:
+        return "tie"
+    return classify(parse_prompt(prompt, world), response_a, response_b, ga, gb)
 
 
 def pair_types(prompts: list[str], responses_a: list[str], responses_b: list[str], world: WorldData) -> list[str]:
