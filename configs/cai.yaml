@@ -42,6 +42,11 @@
 #   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31, 32, 33]'          # two more, and so on
 #   ...
 #   rlhf run --config configs/cai.yaml --out DIR                                         # the last two, then all
+# The upstream redrawn (a check beside the verdicts, declared before it runs): the same config with
+# --set draw_from=pretrain --set 'seeds=[50, 51, 52, 53, 54]', five draws that also redraw the feedback model (the
+# pretrained LM) and the helpful-only SFT; it reads whether the fourteen draws' difference keeps its sign and size
+# when the upstream is redrawn. At five draws its verdicts are not powered for a difference of the margin; about
+# 17 min per two draws side by side (composed from the stage times above), so one draw a part stays under 15 min.
 # docs/results.md, "Constitutional AI".
 seed: 0
 seeds: [30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43]
