@@ -34,10 +34,10 @@
 # trained here (harmless_reference: false; the kl_coef-0.1 runs compare with it); only the hard form is trained
 # (cot_hard's per-draw sd, 0.169 in the pilot, is not powered here), and every form is still measured as labels.
 # The draws are fresh (none of the earlier runs' seeds), so the verdicts rest on these fourteen alone.
-# Time, measured in the probe on a ~10 ms host: two draws, run side by side, about 8 min without the harmless arm
-# (composed from its stage times); world + pretrain 150 s and SFT 199 s. Run it in parts (a part runs only the draws
-# not yet done, then gathers every draw finished), each under 15 minutes on a ~12 ms host (in a slow spell, one draw
-# a part):
+# Time, measured (docs/results.md, the fourteen-draw entry; host python_loop_ms 9.7-12.5): the first part 744 s
+# (world + pretrain + SFT 203 s, then two draws side by side), then 454-503 s per two draws; 60.1 min in all. Run it
+# in parts (a part runs only the draws not yet done, then gathers every draw finished), each under 15 minutes on
+# such a host (in a slow spell, one draw a part):
 #   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31]'                  # shared stages, two draws
 #   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31, 32, 33]'          # two more, and so on
 #   ...
