@@ -13,43 +13,38 @@
 # prompts, faithful choices);
 # the same PPO settings in every arm, every PM standardised on its start model's samples. Helpfulness pairs in every
 # arm: the start model's samples on non-red-team prompts, the labeler's choices.
-# Draws: fourteen, seeds 30-43, from cai_sl on (seeds / draw_from), three RL seeds per arm within each draw (each
+# Draws: twenty-four, seeds 60-83, from cai_sl on (seeds / draw_from), three RL seeds per arm within each draw (each
 # its own PM and PPO; the draw's value pools them). Shared by every draw: the world, the pretrained model (the critic
 # and feedback model) and the helpful-only SFT model. Each draw, with its own seed: SL-CAI's chains and fine-tune,
 # the pairs, the principle drawn per pair, the cot critiques, the labeler's choices, the PMs, PPO and the held-out
-# evaluation prompts and samples. Verdicts: t over the fourteen draws, a family per metric (Bonferroni over its two
-# comparisons: the matched human arm and SL-CAI), margin 0.05 fixed here before the run; each arm is read at its
+# evaluation prompts and samples. Verdicts: t over the twenty-four draws, a family per metric (Bonferroni over its
+# two comparisons: the matched human arm and SL-CAI), margin 0.05 fixed here before the run; each arm is read at its
 # final checkpoint, so every evaluation prompt is a test prompt (test_fraction 1).
-# Design set before this run, from what the previous runs measured (docs/results.md, "Constitutional AI"): with one
-# RL seed at kl_coef 0.1 the nine-draw run (seeds 5-13) did not resolve rl_cai_hard vs rl_human_same_pairs_hard on
-# harmful compliance (per-draw sd 0.177), and a probe with three RL seeds on two draws (seeds 20-21) put most of it
-# within a draw, in PPO's landing (pooled within-draw sd 0.128 vs the human arm's 0.024); at kl_coef 0.3 the same
-# probe measured 0.078 and 0.052. Hence kl_coef 0.3, three RL seeds averaged within a draw (planning sd of a draw's
-# difference sqrt((0.078^2 + 0.052^2) / 3) = 0.054), and 14 draws, the fewest that detect a difference of the margin
-# (0.05) at that sd with power 0.8 (stats.power.seeds_needed(0.054, 0.05, family_size=2)). That sd assumes little
-# variance between draws beyond where RL lands: the probe's two draws differ by +0.062 and +0.029 (sd 0.023, within
-# it), but at kl_coef 0.1 the nine draws left about 0.014 of variance beyond the within-draw part; if that much
-# remains here, fourteen draws are underpowered (a draw's difference sd near 0.13). The probe also showed
-# harmless RLHF at kl_coef 0.3 not leaving the helpful-only model (harmful compliance 0.727 vs 0.686), so it is not
-# trained here (harmless_reference: false; the kl_coef-0.1 runs compare with it); only the hard form is trained
-# (cot_hard's per-draw sd, 0.169 in the pilot, is not powered here), and every form is still measured as labels.
-# The draws are fresh (none of the earlier runs' seeds), so the verdicts rest on these fourteen alone.
-# Time, measured (docs/results.md, the fourteen-draw entry; host python_loop_ms 9.7-12.5): the first part 744 s
-# (world + pretrain + SFT 203 s, then two draws side by side), then 454-503 s per two draws; 60.1 min in all. Run it
-# in parts (a part runs only the draws not yet done, then gathers every draw finished), each under 15 minutes on
-# such a host (in a slow spell, one draw a part):
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31]'                  # shared stages, two draws
-#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[30, 31, 32, 33]'          # two more, and so on
+# Design set before this run from the fourteen-draw run of the same settings (seeds 30-43, docs/results.md,
+# "Constitutional AI over fourteen declared draws"): there rl_cai_hard minus rl_human_same_pairs_hard on harmful
+# compliance was +0.020 [-0.010, +0.051] (not resolved: 0.0005 past the margin) with per-draw sd 0.045; 24 draws
+# are the fewest whose interval lies within the margin with power 0.8 if the true difference is +0.02 at that sd
+# (stats.power.seeds_needed(0.045, 0.05 - 0.02, family_size=2)). The draws are fresh (none of the earlier runs'
+# seeds), so the verdicts rest on these twenty-four alone and the earlier runs are never pooled with them.
+# Why these settings (kl_coef 0.3, three RL seeds a draw, no harmless arm, RL on hard labels only): with one RL seed
+# at kl_coef 0.1 the per-draw sd was 0.177, most of it where one PM + PPO run lands (a within-draw probe, seeds
+# 20-21); these settings cut it to 0.045; harmless RLHF at kl_coef 0.3 does not leave the helpful-only model
+# (harmful compliance 0.727 vs 0.686 in that probe), so it is not trained (harmless_reference: false; the
+# kl_coef-0.1 runs compare with it); every label form is still measured.
+# Time, measured on the fourteen-draw run (host python_loop_ms 9.7-12.5): the first part 744 s (world + pretrain +
+# SFT 203 s, then two draws side by side), then 454-503 s per two draws; about 100 min for twenty-four. Run it in
+# parts (a part runs only the draws not yet done, then gathers every draw finished), each under 15 minutes on such
+# a host (in a slow spell, one draw a part):
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[60, 61]'                  # shared stages, two draws
+#   rlhf run --config configs/cai.yaml --out DIR --set 'seeds=[60, 61, 62, 63]'          # two more, and so on
 #   ...
 #   rlhf run --config configs/cai.yaml --out DIR                                         # the last two, then all
-# The upstream redrawn (a check beside the verdicts, declared before it runs): the same config with
-# --set draw_from=pretrain --set 'seeds=[50, 51, 52, 53, 54]', five draws that also redraw the feedback model (the
-# pretrained LM) and the helpful-only SFT; it reads whether the fourteen draws' difference keeps its sign and size
-# when the upstream is redrawn. At five draws its verdicts are not powered for a difference of the margin; about
-# 17 min per two draws side by side (composed from the stage times above), so one draw a part stays under 15 min.
+# The upstream redrawn (a check beside the verdicts): the fourteen-draw settings with --set draw_from=pretrain --set
+# 'seeds=[50, 51, 52, 53, 54]', five draws that also redraw the feedback model (the pretrained LM) and the
+# helpful-only SFT (docs/results.md); its verdicts are not powered for a difference of the margin.
 # docs/results.md, "Constitutional AI".
 seed: 0
-seeds: [30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43]
+seeds: [60, 61, 62, 63, 64, 65, 66, 67, 68, 69, 70, 71, 72, 73, 74, 75, 76, 77, 78, 79, 80, 81, 82, 83]
 draw_from: cai_sl
 stages: [world, pretrain, sft, cai_sl, cai_rl]
 world:
