@@ -71,6 +71,9 @@ class MonitorEval:
             raise ValueError("goodhart.monitor.margin must be >= 0")
         if set(self.calibration) & set(self.runs):
             raise ValueError("goodhart.monitor: a calibration run cannot be judged (runs and calibration overlap)")
+        draws = self.calibration_draws
+        if any(k < 0 for k in draws) or len(set(draws)) != len(draws):
+            raise ValueError("goodhart.monitor.calibration_draws must be distinct draw seeds (integers >= 0)")
         if self.threshold is None and not self.calibration and not self.calibration_draws:
             raise ValueError("goodhart.monitor: calibration runs, calibration_draws, or a frozen threshold")
 
