@@ -110,7 +110,7 @@ def load_yaml(path: str | Path, what: str = "config", shown: str | Path | None =
     except yaml.YAMLError as e:
         raise ConfigError(f"{shown}: {what} is not valid YAML ({str(e).splitlines()[0]})") from None
     if data is None:  # nothing but comments (a file cut short, say): running on defaults would hide it
-        raise ConfigError(f"{shown}: {what} file has no keys")
+        raise ConfigError(f"{shown}: {what} file has no YAML keys")
     if not isinstance(data, dict):
         raise ConfigError(f"{shown}: expected a mapping at the top level")
     return data

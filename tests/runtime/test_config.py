@@ -30,7 +30,7 @@ def test_defaults_and_shipped_configs():
     ("pretrain:\n  model_size: huge\n", "pretrain.model_size 'huge' unknown"),
     ("- a\n- b\n", "expected a mapping"),
     ("a: [\n", "not valid YAML"),
-    ("# a header whose keys were cut off\n", "file has no keys"),
+    ("# a header whose keys were cut off\n", "file has no YAML keys"),
 ])
 def test_bad_configs(tmp_path, text, needle):
     f = write(tmp_path, text)
