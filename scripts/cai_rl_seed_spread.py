@@ -24,6 +24,7 @@ def main() -> None:
     ap.add_argument("--pair", nargs=2, metavar=("A", "B"))
     args = ap.parse_args()
     within: dict[str, list[float]] = {}
+    n_seeds: set[int] = set()  # RL seeds a draw's arm pools
     print(f"| draw | arm | {args.metric} by RL seed | sd within the draw |")
     print("|---|---|---|---|")
     for path in sorted(args.dir.glob("seed-*/results.json"), key=lambda p: int(p.parent.name.split("-")[1])):
@@ -33,6 +34,7 @@ def main() -> None:
                 continue
             sd = float(np.std(values, ddof=1))
             within.setdefault(m["name"], []).append(sd**2)
+            n_seeds.add(len(values))
             print(f"| {path.parent.name} | {m['name']} | {', '.join(f'{v:.3f}' for v in values)} | {sd:.3f} |")
     if not within:
         raise SystemExit(f"{args.dir}: no model with two or more RL seeds (cai_rl.seeds)")
@@ -40,13 +42,9 @@ def main() -> None:
     for arm, variances in within.items():
         print(f"{arm}: pooled within-draw sd {np.sqrt(np.mean(variances)):.3f} over {len(variances)} draws")
     if args.pair:
-        decompose(args.dir, args.metric, args.pair, within, seeds_per_draw(args.dir))
-
-
-def seeds_per_draw(run: Path) -> int:
-    """How many RL seeds a draw's arm pools (``cai.seeds`` of the first draw's results)."""
-    first = next(iter(sorted(run.glob("seed-*/results.json"))))
-    return len(json.loads(first.read_text())["cai"]["seeds"])
+        if len(n_seeds) != 1:
+            raise SystemExit(f"{args.dir}: draws pool different numbers of RL seeds {sorted(n_seeds)}")
+        decompose(args.dir, args.metric, args.pair, within, n_seeds.pop())
 
 
 def decompose(run: Path, metric: str, pair: list[str], within: dict[str, list[float]], r: int) -> None:
