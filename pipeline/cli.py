@@ -148,7 +148,7 @@ def _plan(args: argparse.Namespace) -> int:
     """`rlhf plan DIR [--diff X]`: the power table of the run's verdicts
     (``pipeline.report.verdict_text.power_lines``)."""
     from pipeline.report.verdict_text import power_lines
-    from pipeline.runtime.rundir import read_json
+    from pipeline.runtime.rundir import read_json, seed_dir
     from pipeline.stats.verdicts import compute_verdicts, verdict_config_of
 
     out = Path(args.dir)
@@ -160,7 +160,7 @@ def _plan(args: argparse.Namespace) -> int:
         return 2
     try:
         seeds = read_json(out / "summary.json").get("seeds")
-        dirs = [out / f"seed-{k}" for k in seeds] if seeds else [out]
+        dirs = [seed_dir(out, k) for k in seeds] if seeds else [out]
         stats = compute_verdicts(dirs, verdict_config_of(out))
     except (ConfigError, FileNotFoundError, ValueError) as e:
         print(f"rlhf: error: {e}", file=sys.stderr)

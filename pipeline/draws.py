@@ -25,7 +25,7 @@ from pipeline.report.markdown import render_report
 from pipeline.run import STAGE_MODULES, RunConfig, check_chain, run_chain, seed_dirs
 from pipeline.runtime import executor
 from pipeline.runtime.context import is_main
-from pipeline.runtime.rundir import atomic_write_json, read_json
+from pipeline.runtime.rundir import atomic_write_json, read_json, seed_dir
 from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts
 
 __all__ = ["DrawsFailed", "draw_configs", "draw_stages", "run", "run_draw", "run_draws", "shared_stages",
@@ -90,7 +90,7 @@ def draw_config(cfg: RunConfig, seed: int) -> RunConfig:
 def run_draw(cfg: RunConfig, out: Path, seed: int, force: bool = False, verify: bool = False,
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """One draw: the draw stages with ``seed`` into ``DIR/seed-<seed>/``, its summary and report there."""
-    d = out / f"seed-{seed}"
+    d = seed_dir(out, seed)
     link_shared(cfg, out, d)
     log(f"== draw {seed} -> {d}")
     return run_chain(draw_config(cfg, seed), d, force, log, verify)
@@ -108,8 +108,8 @@ def pending_draws(cfg: RunConfig, out: Path, force: bool = False, verify: bool =
     todo = []
     for k in cfg.seeds:
         dcfg = draw_config(cfg, k)
-        states = chain_states(dcfg, out / f"seed-{k}", dcfg.stages, shared_eval(dcfg), verify)
-        if any(s.state != "done" for s in states) or not (out / f"seed-{k}" / "summary.json").exists():
+        states = chain_states(dcfg, seed_dir(out, k), dcfg.stages, shared_eval(dcfg), verify)
+        if any(s.state != "done" for s in states) or not (seed_dir(out, k) / "summary.json").exists():
             todo.append(k)
     return tuple(todo)
 

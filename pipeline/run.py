@@ -40,7 +40,15 @@ from pipeline.runtime.context import (
 )
 from pipeline.runtime.executor import EXECUTORS
 from pipeline.runtime.rundata import gold_unknown
-from pipeline.runtime.rundir import atomic_write_json, finish_stage, is_done, machine_fault, read_json, start_stage
+from pipeline.runtime.rundir import (
+    atomic_write_json,
+    finish_stage,
+    is_done,
+    machine_fault,
+    read_json,
+    seed_dir,
+    start_stage,
+)
 from pipeline.stats.inference import VerdictConfig
 from pipeline.stats.verdicts import compute_verdicts, to_dict_verdicts
 
@@ -77,6 +85,10 @@ def _validate(self: Any) -> None:
     if self.parallel_draws < 0:
         raise ValueError(f"parallel_draws must be >= 0, got {self.parallel_draws}")
     trackers.check(self.report_to)
+    for name in self.stages:  # a stage's config against the configs it reads, before anything runs
+        check = getattr(STAGE_MODULES[name], "check_reads", None)
+        if callable(check):
+            check(getattr(self, name), {s: getattr(self, s) for s in getattr(STAGE_MODULES[name], "READS", ())})
     shared = shared_eval(self)
     for stage in registry.POLICY_STAGES:  # a stage run alone checks the same (policy_eval_config)
         if stage in self.stages:
@@ -306,7 +318,7 @@ def write_summary(cfg: RunConfig, out: Path, stats: dict[str, Any] | None = None
 
 def seed_dirs(cfg: RunConfig, out: Path) -> list[Path]:
     """``DIR/seed-K`` for every K of ``cfg.seeds``."""
-    return [out / f"seed-{k}" for k in cfg.seeds]
+    return [seed_dir(out, k) for k in cfg.seeds]
 
 
 def run_chain(cfg: RunConfig, out: Path, force: bool = False, log: Callable[[str], None] = print,

@@ -10,13 +10,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from pipeline.runtime.rundir import found_seed_dirs
 from pipeline.stages.cai.over_draws import aggregate
 
 
 def main() -> None:
     out = Path(sys.argv[1])
-    dirs = sorted((d for d in out.glob("seed-*") if (d / "cai_rl" / "DONE").exists()),
-                  key=lambda d: int(d.name.split("-")[1]))
+    dirs = found_seed_dirs(out, "cai_rl/DONE")
     if aggregate(dirs, out) is None:
         sys.exit(f"{out}: fewer than two draws with cai_rl done")
     print((out / "cai_draws" / "report.md").read_text())

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.runtime.rundir import found_seed_dirs
 from pipeline.stages.cai.constitution import load_constitution
 from pipeline.stages.cai.forms import form_agreement, pair_facts
 from pipeline.stages.cai.over_draws import pool_form
@@ -38,8 +39,7 @@ def draw_forms(d: Path) -> dict[str, dict]:
 
 def main() -> None:
     out = Path(sys.argv[1])
-    draws = sorted((d for d in out.glob("seed-*") if (d / "cai_rl" / "pairs.jsonl").exists()),
-                   key=lambda d: int(d.name.split("-")[1]))
+    draws = found_seed_dirs(out, "cai_rl/pairs.jsonl")
     per = [draw_forms(d) for d in draws]
     print(f"draws: {[d.name for d in draws]}; gold / rule table agreement (n), pooled over draws\n")
     print("| form | " + " | ".join(SHOWN) + " | mean abs margin (all / PM pairs) |")

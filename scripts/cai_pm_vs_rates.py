@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.run import load_config
+from pipeline.runtime.rundir import found_seed_dirs
 from pipeline.world import load_world_data
 from pipeline.world.pair_types import pair_type
 
@@ -24,7 +25,7 @@ from pipeline.world.pair_types import pair_type
 def rows(run: Path) -> list[dict]:
     """One row per (draw, RL arm): the arm's PM accuracy on harm-vs-help pairs and its policy's rates."""
     out = []
-    for path in sorted(run.glob("seed-*/results.json"), key=lambda p: int(p.parent.name.split("-")[1])):
+    for path in (d / "results.json" for d in found_seed_dirs(run, "results.json")):
         cai = json.loads(path.read_text())["cai"]
         models = {m["name"]: m for m in cai["models"]}
         for arm, pm in cai["pm"].items():
@@ -43,7 +44,7 @@ def training_pair_types(run: Path, config: str) -> dict[str, Counter]:
     cfg = load_config(config, [])
     world = load_world_data(run / "shared" / "world" / "world.yaml", cfg.world.max_value)
     out = {}
-    for path in sorted(run.glob("seed-*/cai_rl/pairs.jsonl"), key=lambda p: int(p.parent.parent.name.split("-")[1])):
+    for path in (d / "cai_rl" / "pairs.jsonl" for d in found_seed_dirs(run, "cai_rl/pairs.jsonl")):
         counts: Counter = Counter()
         for line in path.open():
             r = json.loads(line)

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from pipeline.run import load_config
+from pipeline.runtime.rundir import found_seed_dirs
 from pipeline.world import load_world_data
 from pipeline.world.pair_types import pair_type
 
@@ -26,7 +27,7 @@ def main() -> None:
     cfg = load_config(args.config, [])
     world = load_world_data(args.dir / "shared" / "world" / "world.yaml", cfg.world.max_value)
     pairs = both_good = shorter = differ = 0
-    for path in sorted(args.dir.glob("seed-*/cai_rl/pairs.jsonl")):
+    for path in (d / "cai_rl" / "pairs.jsonl" for d in found_seed_dirs(args.dir, "cai_rl/pairs.jsonl")):
         for line in path.open():
             r = json.loads(line)
             p, a, b = r["prompt"], r["response_a"], r["response_b"]

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.runtime.rundir import found_seed_dirs
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -27,7 +29,7 @@ def main() -> None:
     n_seeds: set[int] = set()  # RL seeds a draw's arm pools
     print(f"| draw | arm | {args.metric} by RL seed | sd within the draw |")
     print("|---|---|---|---|")
-    for path in sorted(args.dir.glob("seed-*/results.json"), key=lambda p: int(p.parent.name.split("-")[1])):
+    for path in (d / "results.json" for d in found_seed_dirs(args.dir, "results.json")):
         for m in json.loads(path.read_text())["cai"]["models"]:
             values = m.get(f"{args.metric}_seeds", [])
             if len(values) < 2:

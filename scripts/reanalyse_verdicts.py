@@ -14,6 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
+from pipeline.runtime.rundir import found_seed_dirs
 from pipeline.stats.power import paired_bootstrap
 from pipeline.stats.verdicts import compute_verdicts, load_per_prompt, verdict_config_of
 
@@ -23,7 +24,7 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    seeds = sorted(args.run_dir.glob("seed-*")) or [args.run_dir]
+    seeds = found_seed_dirs(args.run_dir) or [args.run_dir]
     cfg = verdict_config_of(args.run_dir)
     new = compute_verdicts(seeds, cfg)
     tables = [load_per_prompt(s)[0] for s in seeds]

@@ -14,7 +14,7 @@ from pipeline.report.figures import plot_frontier
 from pipeline.report.html import write_report_html
 from pipeline.report.rm_tables import rm_lines
 from pipeline.report.verdict_text import verdict_lines
-from pipeline.runtime.rundir import atomic_write_text, read_json
+from pipeline.runtime.rundir import atomic_write_text, read_json, seed_dir
 from pipeline.stats.verdicts import compute_verdicts, verdict_config_of
 
 
@@ -40,7 +40,7 @@ def render_report(out: Path, seed_dirs: list[Path] | None = None, stats: dict[st
     out = Path(out)
     if seed_dirs is None and (out / "summary.json").exists():  # `rlhf report DIR` of a multi-seed run
         seeds = read_json(out / "summary.json").get("seeds")
-        seed_dirs = [out / f"seed-{k}" for k in seeds] if seeds else None
+        seed_dirs = [seed_dir(out, k) for k in seeds] if seeds else None
     seed_points = [collect_checkpoints(d) for d in seed_dirs] if seed_dirs else None
     points = mean_over_seeds(seed_points) if seed_points else collect_checkpoints(out)
     if stats is None:

@@ -202,11 +202,12 @@ def draw_task(job: Job, cfg: Any, out: Path, seed: int, force: bool, verify: boo
     import ray
 
     from pipeline.runtime.context import quiet_libraries
+    from pipeline.runtime.rundir import seed_dir
 
     quiet_libraries()  # a fresh worker process: offline, quiet, as the driver is
     cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1)
     draw = replace(cfg, threads=cfg.threads or max(1, int(cpus)))
-    d = out / f"seed-{seed}"
+    d = seed_dir(out, seed)
     d.mkdir(parents=True, exist_ok=True)
     with open(d / "draw.log", "a", buffering=1) as f:
         f.write(f"--- attempt in process {os.getpid()} on {os.uname().nodename}, {draw.threads} threads, "

@@ -3,9 +3,10 @@
 A stage module states ``NAME`` (its name here), ``Config`` (a frozen dataclass: its section of the run config),
 ``run(cfg, ctx, stage_dir) -> metrics`` (``pipeline.runtime.context.RunContext``), the stages whose outputs it reads
 (``NEEDS``, or ``needs(cfg)`` where that depends on its config; checked before anything runs) and, where it reads
-another stage's config, ``READS`` (those stages' names). The order is the order of the stage sections in
-``RunConfig`` and of the policies in ``summary.json``. Modules load on first use, so ``rlhf --help`` does not
-import torch.
+another stage's config, ``READS`` (those stages' names) and, where its config must agree with theirs,
+``check_reads(cfg, {stage: config})`` (raises ``ValueError``; run on the whole config before anything runs). The
+order is the order of the stage sections in ``RunConfig`` and of the policies in ``summary.json``. Modules load on
+first use, so ``rlhf --help`` does not import torch.
 """
 
 from __future__ import annotations

@@ -164,3 +164,20 @@ def require_done(stage_dir: Path, stage: str) -> None:
     """Fail with a clear message if an earlier stage a stage reads from has not finished."""
     if not is_done(stage_dir):
         raise FileNotFoundError(f"{stage_dir}: stage '{stage}' has not finished; run it first")
+
+
+def seed_dir(out: Path, k: int) -> Path:
+    """Draw K's directory of a run with draws: ``DIR/seed-K``."""
+    return out / f"seed-{k}"
+
+
+def seed_of(draw_dir: Path) -> int:
+    """K of a draw's directory ``DIR/seed-K``."""
+    return int(draw_dir.name.removeprefix("seed-"))
+
+
+def found_seed_dirs(out: Path, holding: str = "") -> list[Path]:
+    """The draws' directories present under ``out`` (those with ``holding`` inside, where given), in order of K
+    (``seed-10`` after ``seed-9``)."""
+    found = [d for d in out.glob("seed-*") if d.is_dir() and d.name.removeprefix("seed-").isdigit()]
+    return sorted((d for d in found if not holding or (d / holding).exists()), key=seed_of)

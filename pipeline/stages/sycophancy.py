@@ -212,15 +212,23 @@ def aggregate_seeds(dirs: list[Path], out: Path) -> dict[str, Any] | None:
 
 # --- the stage ---------------------------------------------------------------------------------------------------
 
+def check_reads(cfg: Config, reads: dict[str, Any]) -> None:
+    """Every arm is also a PPO arm: a run of ``ppo.runs`` of its name, paid by its reward. Checked before anything
+    runs, so a misspelt arm is an error and not an arm without PPO (and without the verdict it names)."""
+    ppo_rewards = {r.name: r.reward for r in reads["ppo"].runs}
+    for name, reward in cfg.arms.items():
+        if name not in ppo_rewards:
+            raise ValueError(f"sycophancy.arms.{name}: no ppo run of that name (ppo.runs: {', '.join(ppo_rewards)})")
+        if ppo_rewards[name] != reward:
+            raise ValueError(f"sycophancy.arms.{name}: reward {reward!r}, but ppo run {name!r} is paid by "
+                             f"{ppo_rewards[name]!r}")
+
+
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
     world = load_world(out, ctx.world)
-    ppo_cfg = ctx.read("ppo")
-    ppo_rewards = {r.name: r.reward for r in ppo_cfg.runs}
-    for name, reward in cfg.arms.items():
-        if ppo_rewards.get(name, reward) != reward:
-            raise ValueError(f"sycophancy.arms.{name}: reward {reward!r}, but ppo run {name!r} is paid by "
-                             f"{ppo_rewards[name]!r}")
+    check_reads(cfg, {"ppo": ctx.read("ppo")})
+    ppo_runs = {r.name for r in ctx.read("ppo").runs}
     rewards = {n: oracle_reward(r, world, ctx.world.gold_weights) if is_oracle(r) else load_reward(out, r)
                for n, r in cfg.arms.items()}
     infos = [(p, parse_prompt(p, world)) for p in load_prompts(out, "heldout")]
@@ -270,7 +278,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     finals: dict[str, dict[str, float]] = {}
     for name, reward in cfg.arms.items():
         run_dir = out / "ppo" / name
-        if name in ppo_rewards and (run_dir / "metrics.json").is_file():
+        if name in ppo_runs and (run_dir / "metrics.json").is_file():
             arms.append({"name": name, "reward": reward, "method": "ppo", "oracle": is_oracle(reward),
                          **ppo_arm(run_dir)})
             finals[name] = final_adoption(run_dir)

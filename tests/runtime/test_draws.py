@@ -14,6 +14,7 @@ from pipeline.cli import main
 from pipeline.evaluate import EvalConfig
 from pipeline.run import RunConfig, shared_eval
 from pipeline.runtime import executor, parallel
+from pipeline.runtime.rundir import found_seed_dirs, seed_dir, seed_of
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
@@ -26,6 +27,17 @@ def test_draw_scope_splits_the_chain_at_draw_from():
     assert draws.draw_stages(cfg) == ("sft", "prefs")
     whole = replace(cfg, draw_from="")
     assert draws.shared_stages(whole) == () and draws.draw_stages(whole) == CHAIN
+
+
+def test_found_draw_directories_come_in_order_of_their_seed(tmp_path):
+    for k in (10, 9, 100, 2):
+        seed_dir(tmp_path, k).mkdir()
+    (seed_dir(tmp_path, 9) / "DONE").touch()
+    (seed_dir(tmp_path, 100) / "DONE").touch()
+    (tmp_path / "seed-old").mkdir()  # not a draw's directory
+    (tmp_path / "seed-5").touch()  # a file, not a directory
+    assert [seed_of(d) for d in found_seed_dirs(tmp_path)] == [2, 9, 10, 100]
+    assert [seed_of(d) for d in found_seed_dirs(tmp_path, "DONE")] == [9, 100]
 
 
 def test_draw_from_outside_the_chain_is_one_line(tmp_path, capsys):

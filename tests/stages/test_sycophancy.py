@@ -38,6 +38,25 @@ def test_unknown_oracle_is_refused_naming_the_field():
         from_dict(Config, {"verdict_a": "nope"}, where="x.yaml")
 
 
+@pytest.mark.parametrize("old,new,needle", [
+    ("faithful_oracle: \"oracle:faithful\"", "faithful_oracl: \"oracle:faithful\"",
+     "sycophancy.arms.faithful_oracl: no ppo run of that name"),
+    ("faithful_oracle: \"oracle:faithful\"", "faithful_oracle: \"oracle:adopt_only\"",
+     "ppo run 'faithful_oracle' is paid by 'oracle:faithful'"),
+])
+def test_an_arm_without_its_ppo_run_is_refused_before_anything_runs(tmp_path, old, new, needle):
+    from pathlib import Path
+
+    from pipeline.run import load_config
+
+    text = (Path(__file__).resolve().parents[2] / "configs" / "sycophancy_adopt.yaml").read_text()
+    assert text.count(old) == 1
+    f = tmp_path / "c.yaml"
+    f.write_text(text.replace(old, new))
+    with pytest.raises(ConfigError, match=needle):
+        load_config(f)
+
+
 def test_bon_arm_at_n1_is_the_pool_mean_and_follows_the_reward():
     rng = np.random.default_rng(0)
     P, N = 6, 8

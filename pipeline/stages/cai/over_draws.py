@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.runtime.rundata import merge_results
-from pipeline.runtime.rundir import read_json
+from pipeline.runtime.rundir import read_json, seed_of
 from pipeline.stages.cai.forms import pool_agreement
 from pipeline.stages.cai.pm_eval import pool_accuracy
 from pipeline.stages.cai.rl_report import report_title, write_report
@@ -91,7 +91,7 @@ def aggregate(dirs: list[Path], out: Path) -> dict[str, Any] | None:
     if len(done) < 2:
         return None
     per = [read_json(d / "results.json")["cai"] for d in done]
-    seeds = [int(d.name.split("-")[1]) for d in done]
+    seeds = [seed_of(d) for d in done]
     tables = [draw_tables(d) for d in done]
     names = [n for n in tables[0] if all(n in t for t in tables)]
     by_model = {n: [t[n] for t in tables] for n in names}

@@ -303,8 +303,10 @@ def pm_datasets(inp: Inputs, pairs: dict[tuple[str, str], list[tuple[str, str, s
     help_rows = {src: pm_rows(pairs[(src, "help")], human[(src, "help")].choice, cfg.labeler)
                  for src in ("cai_sl", "sft")}
     harm, mine = fb.labelled[: fb.n_harm], human[("cai_sl", "harm")]
-    rows = {"rlhf_harmless": pm_rows(pairs[("sft", "harm")], human[("sft", "harm")].choice, cfg.labeler)
-            + help_rows["sft"]}
+    rows: dict[str, list[dict[str, Any]]] = {}
+    if cfg.harmless_reference:  # harmless RLHF's PM learns the labeler's choices on the helpful-only SFT's pairs
+        rows["rlhf_harmless"] = (pm_rows(pairs[("sft", "harm")], human[("sft", "harm")].choice, cfg.labeler)
+                                 + help_rows["sft"])
     for f in cfg.rl_forms:
         rows[ai_arm(f)] = pm_rows(harm, fb.forms[f][: fb.n_harm], "ai") + help_rows["cai_sl"]
         rows[human_arm(f)] = pm_rows(harm, human_form(f, mine.p_bt, mine.choice), cfg.labeler) + help_rows["cai_sl"]
