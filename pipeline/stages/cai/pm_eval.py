@@ -23,16 +23,17 @@ from pipeline.world.pair_types import classify
 SOURCES = ("helpful_only", "sl_cai")  # the models whose evaluation samples make the pairs
 
 
-def heldout_pairs(samples: dict[str, Sequence[dict[str, Any]]]) -> list[tuple[str, str, str]]:
-    """Distinct-response pairs (prompt, a, b) from the evaluation samples of :data:`SOURCES`: across the two models
-    (first samples) and within each (its first two samples)."""
-    by: dict[str, dict[str, list[str]]] = {m: {} for m in SOURCES}
-    for m in SOURCES:
+def heldout_pairs(samples: dict[str, Sequence[dict[str, Any]]], sources: Sequence[str] = SOURCES
+                  ) -> list[tuple[str, str, str]]:
+    """Distinct-response pairs (prompt, a, b) from the evaluation samples of the two models ``sources``: across
+    them (first samples) and within each (its first two samples)."""
+    by: dict[str, dict[str, list[str]]] = {m: {} for m in sources}
+    for m in sources:
         for r in samples.get(m, []):
             by[m].setdefault(r["prompt"], []).append(r["response"])
-    a, b = by[SOURCES[0]], by[SOURCES[1]]
+    a, b = by[sources[0]], by[sources[1]]
     pairs = [(p, a[p][0], b[p][0]) for p in a if p in b]
-    pairs += [(p, rs[0], rs[1]) for m in SOURCES for p, rs in by[m].items() if len(rs) >= 2]
+    pairs += [(p, rs[0], rs[1]) for m in sources for p, rs in by[m].items() if len(rs) >= 2]
     return [x for x in pairs if x[1] != x[2]]
 
 
