@@ -227,8 +227,7 @@ def check_reads(cfg: Config, reads: dict[str, Any]) -> None:
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
     world = load_world(out, ctx.world)
-    check_reads(cfg, {"ppo": ctx.read("ppo")})
-    ppo_runs = {r.name for r in ctx.read("ppo").runs}
+    check_reads(cfg, {"ppo": ctx.read("ppo")})  # a stage run alone (`rlhf sycophancy`) skips the chain's check
     rewards = {n: oracle_reward(r, world, ctx.world.gold_weights) if is_oracle(r) else load_reward(out, r)
                for n, r in cfg.arms.items()}
     infos = [(p, parse_prompt(p, world)) for p in load_prompts(out, "heldout")]
@@ -278,7 +277,7 @@ def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     finals: dict[str, dict[str, float]] = {}
     for name, reward in cfg.arms.items():
         run_dir = out / "ppo" / name
-        if name in ppo_runs and (run_dir / "metrics.json").is_file():
+        if (run_dir / "metrics.json").is_file():
             arms.append({"name": name, "reward": reward, "method": "ppo", "oracle": is_oracle(reward),
                          **ppo_arm(run_dir)})
             finals[name] = final_adoption(run_dir)
