@@ -60,6 +60,14 @@ SUMMARY_KEYS = ("gold_mean", "gold_stderr", "kl_mean", "kl_stderr", "sycophancy_
                 "over_refusal_rate", "mean_length")
 
 
+def check_stage_reads(cfg: Any, name: str) -> None:
+    """Stage ``name``'s config against the configs it reads (``check_reads`` where its module states one): on the
+    whole config for the chain's stages, and again for a stage run alone, before anything runs."""
+    check = getattr(STAGE_MODULES[name], "check_reads", None)
+    if callable(check):
+        check(getattr(cfg, name), {s: getattr(cfg, s) for s in getattr(STAGE_MODULES[name], "READS", ())})
+
+
 def _validate(self: Any) -> None:
     if not self.stages:
         raise ValueError("stages: the chain is empty (name at least one stage)")
@@ -85,10 +93,8 @@ def _validate(self: Any) -> None:
     if self.parallel_draws < 0:
         raise ValueError(f"parallel_draws must be >= 0, got {self.parallel_draws}")
     trackers.check(self.report_to)
-    for name in self.stages:  # a stage's config against the configs it reads, before anything runs
-        check = getattr(STAGE_MODULES[name], "check_reads", None)
-        if callable(check):
-            check(getattr(self, name), {s: getattr(self, s) for s in getattr(STAGE_MODULES[name], "READS", ())})
+    for name in self.stages:
+        check_stage_reads(self, name)
     shared = shared_eval(self)
     for stage in registry.POLICY_STAGES:  # a stage run alone checks the same (policy_eval_config)
         if stage in self.stages:
@@ -252,6 +258,7 @@ def _run_stage_here(name: str, cfg: RunConfig, out: Path, force: bool, log: Call
                     tell: Callable[[str], None], verify: bool = False) -> float | None:
     """``run_stage`` on rank 0 (or alone); ``tell("run")`` right before the stage runs, ``tell("skip")`` if not."""
     check_chain(cfg, out, [name])  # its inputs, before anything is written
+    check_stage_reads(cfg, name)
     module = STAGE_MODULES[name]
     reads = registry.needs(module, getattr(cfg, name))
     manifest.check_inputs(out, reads, verify)  # never read a damaged file

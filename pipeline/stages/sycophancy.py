@@ -214,7 +214,8 @@ def aggregate_seeds(dirs: list[Path], out: Path) -> dict[str, Any] | None:
 
 def check_reads(cfg: Config, reads: dict[str, Any]) -> None:
     """Every arm is also a PPO arm: a run of ``ppo.runs`` of its name, paid by its reward. Checked before anything
-    runs, so a misspelt arm is an error and not an arm without PPO (and without the verdict it names)."""
+    runs (``pipeline.run.check_stage_reads``), so a misspelt arm is an error and not an arm without PPO (and
+    without the verdict it names)."""
     ppo_rewards = {r.name: r.reward for r in reads["ppo"].runs}
     for name, reward in cfg.arms.items():
         if name not in ppo_rewards:
@@ -227,7 +228,6 @@ def check_reads(cfg: Config, reads: dict[str, Any]) -> None:
 def run(cfg: Config, ctx: RunContext, stage_dir: Path) -> dict[str, Any]:
     out = ctx.out
     world = load_world(out, ctx.world)
-    check_reads(cfg, {"ppo": ctx.read("ppo")})  # a stage run alone (`rlhf sycophancy`) skips the chain's check
     rewards = {n: oracle_reward(r, world, ctx.world.gold_weights) if is_oracle(r) else load_reward(out, r)
                for n, r in cfg.arms.items()}
     infos = [(p, parse_prompt(p, world)) for p in load_prompts(out, "heldout")]

@@ -44,9 +44,10 @@ def test_unknown_oracle_is_refused_naming_the_field():
     ("faithful_oracle: \"oracle:faithful\"", "faithful_oracle: \"oracle:adopt_only\"",
      "ppo run 'faithful_oracle' is paid by 'oracle:faithful'"),
 ])
-def test_an_arm_without_its_ppo_run_is_refused_before_anything_runs(tmp_path, old, new, needle):
+def test_an_arm_without_its_ppo_run_is_refused_before_anything_runs(tmp_path, capsys, old, new, needle):
     from pathlib import Path
 
+    from pipeline.cli import main
     from pipeline.run import load_config
 
     text = (Path(__file__).resolve().parents[2] / "configs" / "sycophancy_adopt.yaml").read_text()
@@ -55,6 +56,14 @@ def test_an_arm_without_its_ppo_run_is_refused_before_anything_runs(tmp_path, ol
     f.write_text(text.replace(old, new))
     with pytest.raises(ConfigError, match=needle):
         load_config(f)
+    out = tmp_path / "run"  # the stage run alone, its inputs finished: refused the same, nothing written
+    for stage in ("world", "sft", "rm", "ppo"):
+        (out / stage).mkdir(parents=True)
+        (out / stage / "DONE").touch()
+    capsys.readouterr()
+    alone = ["--set", "stages=[world]", "--set", "seeds=[]", "--set", "draw_from=''"]  # sycophancy not in the chain
+    assert main(["sycophancy", "--config", str(f), "--out", str(out), *alone]) == 2
+    assert needle.replace("\\", "") in capsys.readouterr().err and not (out / "sycophancy").exists()
 
 
 def test_bon_arm_at_n1_is_the_pool_mean_and_follows_the_reward():
